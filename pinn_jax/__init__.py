@@ -1,0 +1,16 @@
+"""pinn_jax: model predictive control of process systems with physics-informed neural networks.
+
+Importing the package enables float64 in JAX (``jax_enable_x64``): the reference integration
+and the MPC run in float64; PINN training may run in float32 by configuration.
+"""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+from pinn_jax import reference, systems  # noqa: E402
+from pinn_jax.systems import System  # noqa: E402
+
+__version__ = "0.1.0"
+
+__all__ = ["System", "reference", "systems", "__version__"]
