@@ -1,0 +1,180 @@
+"""Structured configuration (Hydra/OmegaConf dataclasses) and its validation.
+
+One schema serves both entry points (``pinn_jax.train`` and ``pinn_jax.mpc``); the YAML files in
+``conf/`` fill it in, a ``case`` file per system.  OmegaConf rejects unknown keys and wrong types
+when the config is composed; ``validate`` rejects values that are well typed but meaningless,
+naming the key and the value, before any work starts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+
+@dataclass
+class NetConfig:
+    width: int = 64
+    depth: int = 4
+    activation: str = "tanh"
+    out_scale: list[float] | None = None  # S per state; None: the state ranges
+    ansatz: str = "plain"  # "plain" or "exponential" (ODE only; see pinn_jax.nets)
+
+
+@dataclass
+class SamplingConfig:
+    points: int = 12800  # collocation pool size
+    t0_fraction: float = 0.0  # share of pool points at t = 0
+    operating_fraction: float = 0.0  # share drawn near states visited in operation
+    operating_trajectories: int = 64
+    operating_steps: int = 100
+    operating_hold: int = 3  # steps between input moves in the operating trajectories
+    operating_jitter: float = 0.02  # Gaussian jitter, fraction of each state range
+    operating_u_spread: float = 1.5  # inputs drawn within this many max moves of the trajectory's
+    resample_every: int = 0  # Adam steps between pool resamples; 0 keeps one pool
+
+
+@dataclass
+class AdamConfig:
+    steps: int = 20000
+    batch: int = 2048
+    lr: float = 1.0e-3
+    lr_final: float = 1.0e-5
+    warmup: int = 500
+
+
+@dataclass
+class LBFGSConfig:
+    steps: int = 0
+    points: int = 8192
+    memory: int = 20
+
+
+@dataclass
+class NTKConfig:
+    weighting: str = "ntk"  # "ntk" or "fixed" (all weights 1)
+    every: int = 500
+    points: int = 256
+    decay: float = 0.9
+
+
+@dataclass
+class TrainConfig:
+    precision: str = "float32"
+    stiffness_weighting: bool = True
+    chunk: int = 100  # steps per jitted call (progress and NaN checks between chunks)
+    checkpoint_every: int = 5000
+    resume: bool = False
+    net: NetConfig = field(default_factory=NetConfig)
+    sampling: SamplingConfig = field(default_factory=SamplingConfig)
+    adam: AdamConfig = field(default_factory=AdamConfig)
+    lbfgs: LBFGSConfig = field(default_factory=LBFGSConfig)
+    ntk: NTKConfig = field(default_factory=NTKConfig)
+
+
+@dataclass
+class EvalConfig:
+    seed: int = 20_231
+    box_samples: int = 1000
+    near_trajectories: int = 20
+    near_steps: int = 50
+    near_samples: int = 1000
+    near_hold: int = 3
+    rollouts: int = 20
+    rollout_steps: int = 90
+    rollout_hold: int = 10
+    extrapolation_steps: int = 90
+    figures: bool = True
+
+
+@dataclass
+class MPCConfig:
+    P: int = 20
+    M: int = 6
+    alpha: list[float] = field(default_factory=lambda: [1.0e4, 0.0])
+    beta: list[float] = field(default_factory=lambda: [1.0, 1.0])
+    solver: str = "lbfgsb"
+    maxiter: int = 100
+    tol: float = 1.0e-8
+    starts: int = 4
+    offset_free: bool = False
+    true_integrator: str = "accurate"
+    trust_region: float = 0.0
+
+
+@dataclass
+class ClosedLoopConfig:
+    steps: int = 130
+    setpoints: list[list[float]] = field(default_factory=lambda: [[0, 0.265]])
+    tracked: int = 0
+    x0: list[float] | None = None
+    u_prev: list[float] | None = None
+
+
+@dataclass
+class AppConfig:
+    system: str = "cstr"
+    seed: int = 0
+    out_dir: str = "."
+    model: str = "pinn"
+    model_dir: str = "models/${system}"
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    mpc: MPCConfig = field(default_factory=MPCConfig)
+    closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
+
+
+def _fail(key: str, value: Any, why: str) -> None:
+    raise ValueError(f"config {key}={value!r}: {why}")
+
+
+def validate_train(cfg: Any) -> None:
+    """Reject meaningless training settings (``cfg`` is an AppConfig-shaped DictConfig)."""
+    t = cfg.train
+    if t.precision not in ("float32", "float64"):
+        _fail("train.precision", t.precision, "must be float32 or float64")
+    for key in ("net.width", "net.depth", "sampling.points", "adam.batch", "chunk",
+                "checkpoint_every", "ntk.every", "ntk.points", "lbfgs.points", "lbfgs.memory"):
+        v = OmegaConf.select(t, key)
+        if v <= 0:
+            _fail(f"train.{key}", v, "must be > 0")
+    for key in ("adam.steps", "lbfgs.steps", "adam.warmup", "sampling.resample_every"):
+        v = OmegaConf.select(t, key)
+        if v < 0:
+            _fail(f"train.{key}", v, "must be >= 0")
+    if t.adam.steps + t.lbfgs.steps == 0:
+        _fail("train.adam.steps", t.adam.steps, "adam.steps + lbfgs.steps must be > 0")
+    if t.adam.batch > t.sampling.points:
+        _fail("train.adam.batch", t.adam.batch, f"exceeds sampling.points={t.sampling.points}")
+    for key in ("sampling.t0_fraction", "sampling.operating_fraction"):
+        v = OmegaConf.select(t, key)
+        if not 0.0 <= v <= 1.0:
+            _fail(f"train.{key}", v, "must be in [0, 1]")
+    if not (t.adam.lr > 0 and t.adam.lr_final > 0):
+        _fail("train.adam.lr", t.adam.lr, "lr and lr_final must be > 0")
+    if t.ntk.weighting not in ("ntk", "fixed"):
+        _fail("train.ntk.weighting", t.ntk.weighting, "must be 'ntk' or 'fixed'")
+    if not 0.0 <= t.ntk.decay < 1.0:
+        _fail("train.ntk.decay", t.ntk.decay, "must be in [0, 1)")
+    if t.net.activation not in ("tanh", "sin", "gelu", "swish"):
+        _fail("train.net.activation", t.net.activation, "must be tanh, sin, gelu or swish")
+    if t.sampling.operating_jitter < 0 or t.sampling.operating_u_spread < 0:
+        _fail("train.sampling.operating_jitter", t.sampling.operating_jitter, "must be >= 0")
+
+
+def to_dict(cfg: Any) -> dict:
+    """A plain, resolved dict of the config (for saving)."""
+    if isinstance(cfg, DictConfig):
+        return OmegaConf.to_container(cfg, resolve=True)
+    return dataclasses.asdict(cfg)
+
+
+def structured(overrides: dict | None = None) -> DictConfig:
+    """An AppConfig DictConfig (defaults), merged with ``overrides`` (type-checked)."""
+    base = OmegaConf.structured(AppConfig)
+    if overrides:
+        base = OmegaConf.merge(base, overrides)
+    return base

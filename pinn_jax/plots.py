@@ -1,0 +1,176 @@
+"""Figures like the paper's: PINN predictions (Figs. 3, 5, 6), closed loops (Figs. 4, 7) and
+time per MPC step (Fig. 8), plus training histories.  Every function writes PNG files and
+returns their paths."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from pinn_jax import reference  # noqa: E402
+
+Array = Any
+
+
+def _label(sys, i: int, kind: str = "state") -> str:
+    if kind == "state":
+        return f"{sys.state_names[i]} [{sys.state_units[i]}]"
+    return f"{sys.input_names[i]} [{sys.input_units[i]}]"
+
+
+def _save(fig, path: str) -> str:
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def training_history(history: Mapping[str, Any], sys, path: str) -> str:
+    """Loss terms and NTK weights against the Adam step."""
+    adam, w = history["adam"], history["ntk_weights"]
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
+    ax[0].semilogy(adam["step"], adam["loss"], "k", label="total (weighted)")
+    for k in w:
+        if k != "step":
+            ax[0].semilogy(adam["step"], adam[k], label=k)
+            ax[1].plot(w["step"], w[k], ".-", label=k)
+    ax[0].set_xlabel("Adam step")
+    ax[0].set_ylabel("mean squared scaled residual")
+    ax[0].legend()
+    ax[1].set_xlabel("Adam step")
+    ax[1].set_ylabel("NTK weight")
+    ax[1].legend()
+    fig.suptitle(f"{sys.name}: training")
+    return _save(fig, path)
+
+
+def extrapolation_figure(model, res: Mapping[str, Any], path: str) -> str:
+    """Fig. 3: recursive PINN vs reference under MV changes, trained bounds dashed green, steps
+    with inputs beyond them shaded orange."""
+    sys = model.system
+    arr = res["_arrays"]
+    us, outside = arr["extrap_us"], arr["extrap_outside"]
+    k = np.arange(1, us.shape[0] + 1)
+    n = sys.nx + sys.nu
+    fig, axes = plt.subplots(n, 1, figsize=(8, 2.1 * n), sharex=True)
+    for i in range(sys.nx):
+        ax = axes[i]
+        ax.plot(k, arr["extrap_true"][:, i], color="tab:purple", label="reference (diffrax)")
+        ax.plot(k, arr["extrap_pinn"][:, i], "r--", label="PINN (self-loop)")
+        ax.set_ylabel(_label(sys, i))
+    for j in range(sys.nu):
+        ax = axes[sys.nx + j]
+        ax.step(np.arange(us.shape[0]), us[:, j], where="post", color="k")
+        ax.axhline(sys.u_lo[j], color="g", ls="--", lw=1)
+        ax.axhline(sys.u_hi[j], color="g", ls="--", lw=1, label="trained bounds")
+        ax.set_ylabel(_label(sys, j, "input"))
+    for ax in axes:
+        for s in np.flatnonzero(outside):
+            ax.axvspan(s, s + 1, color="orange", alpha=0.15, lw=0)
+    axes[0].legend(loc="best", fontsize=8)
+    axes[sys.nx].legend(loc="best", fontsize=8)
+    axes[-1].set_xlabel(f"step (dt = {sys.dt} {sys.time_unit})")
+    fig.suptitle(f"{sys.name}: recursive PINN prediction; orange = inputs beyond trained bounds")
+    return _save(fig, path)
+
+
+def rollout_figure(model, res: Mapping[str, Any], path: str, which: int = 0) -> str:
+    """One 90-step random-input rollout: PINN self-loop vs reference."""
+    sys = model.system
+    arr = res["_arrays"]
+    us = arr["rollout_us"][which]
+    k = np.arange(1, us.shape[0] + 1)
+    n = sys.nx + sys.nu
+    fig, axes = plt.subplots(n, 1, figsize=(8, 2.0 * n), sharex=True)
+    for i in range(sys.nx):
+        axes[i].plot(k, arr["rollout_true"][which, :, i], color="tab:purple", label="reference")
+        axes[i].plot(k, arr["rollout_pinn"][which, :, i], "r--", label="PINN (self-loop)")
+        axes[i].set_ylabel(_label(sys, i))
+    for j in range(sys.nu):
+        ax = axes[sys.nx + j]
+        ax.step(np.arange(us.shape[0]), us[:, j], where="post", color="k")
+        ax.axhline(sys.u_lo[j], color="g", ls="--", lw=1)
+        ax.axhline(sys.u_hi[j], color="g", ls="--", lw=1)
+        ax.set_ylabel(_label(sys, j, "input"))
+    axes[0].legend(fontsize=8)
+    axes[-1].set_xlabel("step")
+    return _save(fig, path)
+
+
+def dae_initial_conditions_figure(model, path: str,
+                                  y1s: Sequence[float] = (0.05, 0.3, 0.6, 0.85),
+                                  temps: Sequence[float] = (278.15, 298.15, 318.15, 338.15)
+                                  ) -> str:
+    """Fig. 5: PINN vs reference within one step, for several initial y1 and temperatures."""
+    sys = model.system
+    ts = np.linspace(0.0, sys.t_max, 26)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    colors = plt.cm.viridis(np.linspace(0, 1, len(y1s) * len(temps)))
+    c = 0
+    for y1 in y1s:
+        for temp in temps:
+            x0 = reference.consistent(sys, jnp.array([y1, 0.4]), jnp.array([temp]))
+            u = jnp.array([temp])
+            ref = np.asarray(jax.vmap(lambda t, x0=x0, u=u: reference.simulate(sys, x0, u, t))(ts))
+            pin = np.asarray(model.predict(x0, u, ts))
+            for i in range(2):
+                axes[i].plot(ts, ref[:, i], color=colors[c], lw=1.5)
+                axes[i].plot(ts, pin[:, i], "--", color="r", lw=0.8)
+            c += 1
+    for i in range(2):
+        axes[i].set_xlabel("t [s]")
+        axes[i].set_ylabel(_label(sys, i))
+    axes[0].plot([], [], color="k", label="reference (coloured by y1(0), T)")
+    axes[0].plot([], [], "r--", label="PINN")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"electrochem: y1(0) in {list(y1s)}, T in {list(temps)} K")
+    return _save(fig, path)
+
+
+def dae_step_figure(model, path: str, steps: int = 40) -> str:
+    """Fig. 6: +-20 K steps in T; PINN fed with plant states, PINN in self-loop, reference."""
+    sys = model.system
+    nom = float(sys.u_nominal[0])
+    seq = [nom] * 5 + [nom + 20] * 10 + [nom - 20] * 10 + [nom + 20] * 10 + [nom] * steps
+    us = np.asarray(seq[:steps], float)[:, None]
+    x0 = reference.consistent(sys, sys.x_nominal, sys.u_nominal)
+    true = np.asarray(reference.rollout(sys, x0, us))
+    starts = np.concatenate([np.asarray(x0)[None], true[:-1]])
+    fed = np.asarray(model.step(starts, us))
+    loop = np.asarray(model.rollout(x0, us))
+    k = np.arange(1, steps + 1)
+    fig, axes = plt.subplots(3, 1, figsize=(8, 6.5), sharex=True)
+    for i in range(2):
+        axes[i].plot(k, true[:, i], color="tab:purple", label="DAE model (reference)")
+        axes[i].plot(k, fed[:, i], "bo", ms=3, label="PINN (plant state at k)")
+        axes[i].plot(k, loop[:, i], "r--", label="PINN (self-loop)")
+        axes[i].set_ylabel(_label(sys, i))
+    axes[2].step(np.arange(steps), us[:, 0], where="post", color="k")
+    axes[2].set_ylabel(_label(sys, 0, "input"))
+    axes[2].set_xlabel("step (500 s)")
+    axes[0].legend(fontsize=8)
+    return _save(fig, path)
+
+
+def model_figures(model, res: Mapping[str, Any], out_dir: str,
+                  history: Mapping[str, Any] | None = None) -> list[str]:
+    """All prediction figures for a model into ``out_dir``."""
+    sys = model.system
+    paths = [extrapolation_figure(model, res, os.path.join(out_dir, "fig_extrapolation.png")),
+             rollout_figure(model, res, os.path.join(out_dir, "fig_rollout.png"))]
+    if sys.is_dae:
+        paths.append(dae_initial_conditions_figure(model, os.path.join(out_dir, "fig_dae_ics.png")))
+        paths.append(dae_step_figure(model, os.path.join(out_dir, "fig_dae_steps.png")))
+    if history is not None:
+        paths.append(training_history(history, sys, os.path.join(out_dir, "fig_training.png")))
+    return paths

@@ -1,0 +1,97 @@
+"""Physics loss terms of the PINN, scaled to O(1).
+
+For a batch of collocation points (x_k, U, t) with the PINN prediction X(t) = (x, z):
+
+* differential residual of state i:  r_i = (dx_i/dt - f_i(x, z, U)) * t_max / S_i, with dx/dt by
+  forward-mode AD (``jax.jvp`` in t).  With stiffness weighting, r_i is divided by
+  (1 + t_max * ||J||_F), J = diag(1/S) df/dx diag(S) at the prediction (gradient stopped): a
+  residual r at a point with local rate lambda moves the state by about r / (lambda + 1/t_max),
+  so the weighted residual measures the state error it causes, and the stiff (igniting) part of
+  the box does not drown the slow part.
+* algebraic residual of state j:  g_j(x, z, U) / (|dg_j/dz_j| * S_j) (gradient stopped in the
+  denominator): the error in z_j, in units of its half-range, that the residual implies.
+
+``residuals`` returns per-point residuals (dict of (B,) arrays); ``loss_terms`` their mean squares.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from pinn_jax.nets import Scaling, apply_pinn
+from pinn_jax.systems.base import System
+
+Array = Any
+
+
+class Batch(NamedTuple):
+    """Collocation points: x (B, n_diff) start states, u (B, nu) inputs, t (B,) times."""
+
+    x: Array
+    u: Array
+    t: Array
+
+
+def term_names(sys: System) -> tuple[str, ...]:
+    """Loss term names: "res_<state>" per differential state, "alg_<state>" per algebraic one."""
+    nd = sys.n_diff
+    return tuple(f"res_{n}" for n in sys.state_names[:nd]) + tuple(
+        f"alg_{n}" for n in sys.state_names[nd:]
+    )
+
+
+def predict_with_rate(net: nn.Module, params: Any, scaling: Scaling, batch: Batch,
+                      sys: System | None = None) -> tuple[Array, Array]:
+    """PINN states X(t) (B, nx) and their time derivatives dX/dt (B, nx) by ``jax.jvp`` in t."""
+    fn = lambda t: apply_pinn(net, params, scaling, batch.x, batch.u, t, sys)  # noqa: E731
+    return jax.jvp(fn, (batch.t,), (jnp.ones_like(batch.t),))
+
+
+def residuals(net: nn.Module, params: Any, scaling: Scaling, sys: System, batch: Batch,
+              stiffness_weighting: bool = True) -> dict[str, Array]:
+    """Scaled residuals per point, a dict of (B,) arrays keyed by ``term_names(sys)``."""
+    dtype = batch.t.dtype
+    p: Mapping[str, Array] = {k: jnp.asarray(v, dtype) for k, v in sys.params.items()}
+    X, dX = predict_with_rate(net, params, scaling, batch, sys)
+    nd = sys.n_diff
+    s = jnp.asarray(scaling.out_scale, dtype)
+    x, z = X[:, :nd], X[:, nd:]
+    f = jax.vmap(lambda xi, zi, ui: sys.f(xi, zi, ui, p))
+    r = (dX[:, :nd] - f(x, z, batch.u)) * (scaling.t_max / s[:nd])
+    if stiffness_weighting:
+        jac = jax.vmap(jax.jacfwd(lambda xi, zi, ui: sys.f(xi, zi, ui, p)))(
+            jax.lax.stop_gradient(x), jax.lax.stop_gradient(z), batch.u)
+        jac = jac * s[None, None, :nd] / s[None, :nd, None]
+        rate = jnp.sqrt(jnp.sum(jac**2, axis=(1, 2)))
+        r = r / (1.0 + scaling.t_max * rate)[:, None]
+    names = term_names(sys)
+    out = {names[i]: r[:, i] for i in range(nd)}
+    if sys.is_dae:
+        g = jax.vmap(lambda xi, zi, ui: sys.g(xi, zi, ui, p))
+        res = g(x, z, batch.u)
+        dgdz = jax.vmap(jax.jacfwd(lambda xi, zi, ui: sys.g(xi, zi, ui, p), argnums=1))(
+            jax.lax.stop_gradient(x), jax.lax.stop_gradient(z), batch.u)
+        diag = jnp.abs(jnp.diagonal(dgdz, axis1=1, axis2=2))
+        res = res / (jax.lax.stop_gradient(diag) * s[nd:] + jnp.finfo(dtype).tiny)
+        for j in range(sys.n_alg):
+            out[names[nd + j]] = res[:, j]
+    return out
+
+
+def loss_terms(net: nn.Module, params: Any, scaling: Scaling, sys: System, batch: Batch,
+               stiffness_weighting: bool = True) -> dict[str, Array]:
+    """Mean squared scaled residual per term (dict of scalars)."""
+    res = residuals(net, params, scaling, sys, batch, stiffness_weighting)
+    return {k: jnp.mean(v**2) for k, v in res.items()}
+
+
+def total_loss(terms: Mapping[str, Array], weights: Mapping[str, Array]) -> Array:
+    """Sum of ``weights[k] * terms[k]`` over the terms (jaxpi style: same keys in both dicts)."""
+    if set(terms) != set(weights):
+        raise ValueError(f"loss terms {sorted(terms)} and weights {sorted(weights)} differ")
+    return sum(weights[k] * terms[k] for k in terms)

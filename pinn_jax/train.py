@@ -1,0 +1,94 @@
+"""Hydra entry point: ``python -m pinn_jax.train case=cstr`` (or ``case=electrochem``).
+
+Overrides as usual (``train.adam.steps=2000 seed=3``), ``-m`` for multirun sweeps,
+``preset=paper`` for the paper's own setting.  Writes a model directory at ``out_dir`` (by
+default Hydra's run directory): parameters, the resolved config, metrics (loss, NTK weights,
+accuracy) and figures.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys as _sys
+import time
+from typing import Any
+
+import hydra
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig, OmegaConf
+
+from pinn_jax import config as C
+
+ConfigStore.instance().store(name="app_schema", node=C.AppConfig)
+
+
+def versions() -> dict[str, str]:
+    """Versions of Python and of the packages that shape numerical results."""
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for pkg in ("jax", "jaxlib", "flax", "optax", "diffrax", "jaxopt", "equinox", "numpy"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = "absent"
+    return out
+
+
+def train_and_evaluate(cfg: Any, out_dir: str, progress: bool = True,
+                       evaluate_model: bool = True) -> dict[str, Any]:
+    """Train per ``cfg`` (an AppConfig DictConfig), evaluate, write the model to ``out_dir``."""
+    import jax
+
+    from pinn_jax import evaluate as E
+    from pinn_jax import model as M
+    from pinn_jax import systems, training
+
+    C.validate_train(cfg)
+    sys = systems.get(cfg.system)
+    os.makedirs(out_dir, exist_ok=True)
+    ckpt = os.path.join(out_dir, "checkpoint.msgpack")
+    t0 = time.perf_counter()
+    result = training.train(sys, cfg.train, seed=int(cfg.seed), checkpoint_path=ckpt,
+                            progress=progress)
+    t_train = time.perf_counter() - t0
+    model = M.from_training(result, sys)
+    metrics: dict[str, Any] = {"system": sys.name, "train_time_s": t_train, **result.info,
+                               "history": result.history, "versions": versions(),
+                               "devices": [str(d) for d in jax.devices()]}
+    res = None
+    if evaluate_model:
+        t1 = time.perf_counter()
+        res = E.evaluate(model, cfg.eval)
+        metrics["accuracy"] = E.public(res)
+        metrics["eval_time_s"] = time.perf_counter() - t1
+    cfg_yaml = OmegaConf.to_yaml(cfg, resolve=True)
+    M.save_model(out_dir, sys, result.net, result.params, result.scaling, config_yaml=cfg_yaml,
+                 metrics=metrics)
+    if os.path.exists(ckpt):
+        os.unlink(ckpt)
+    if res is not None and cfg.eval.figures:
+        from pinn_jax import plots
+
+        loaded = M.load_pinn(out_dir)
+        plots.model_figures(loaded, res, out_dir, history=result.history)
+    if res is not None:
+        print(E.format_table(metrics["accuracy"], sys))
+    return metrics
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="train")
+def main(cfg: DictConfig) -> None:
+    out_dir = cfg.out_dir
+    try:
+        train_and_evaluate(cfg, out_dir, progress=True)
+    except ValueError as err:
+        print(f"error: {err}", file=_sys.stderr)
+        raise SystemExit(2) from err
+    print(json.dumps({"model_dir": os.path.abspath(out_dir)}))
+
+
+if __name__ == "__main__":
+    main()
