@@ -65,6 +65,7 @@ class NTKConfig:
 class TrainConfig:
     precision: str = "float32"
     stiffness_weighting: bool = True
+    dae_residual: str = "reduced"  # "reduced" (f with the exact z) or "coupled" (f with the net's z)
     chunk: int = 100  # steps per jitted call (progress and NaN checks between chunks)
     checkpoint_every: int = 5000
     resume: bool = False
@@ -108,7 +109,8 @@ class MPCConfig:
 @dataclass
 class ClosedLoopConfig:
     steps: int = 130
-    setpoints: list[list[float]] = field(default_factory=lambda: [[0, 0.265]])
+    setpoint_steps: list[int] = field(default_factory=lambda: [0])  # first step of each segment
+    setpoint_values: list[float] = field(default_factory=lambda: [0.265])
     tracked: int = 0
     x0: list[float] | None = None
     u_prev: list[float] | None = None
@@ -155,6 +157,8 @@ def validate_train(cfg: Any) -> None:
             _fail(f"train.{key}", v, "must be in [0, 1]")
     if not (t.adam.lr > 0 and t.adam.lr_final > 0):
         _fail("train.adam.lr", t.adam.lr, "lr and lr_final must be > 0")
+    if t.dae_residual not in ("reduced", "coupled"):
+        _fail("train.dae_residual", t.dae_residual, "must be 'reduced' or 'coupled'")
     if t.ntk.weighting not in ("ntk", "fixed"):
         _fail("train.ntk.weighting", t.ntk.weighting, "must be 'ntk' or 'fixed'")
     if not 0.0 <= t.ntk.decay < 1.0:

@@ -79,7 +79,7 @@ def rollout_inputs(sys: System, key: Array, n: int, steps: int, hold: int) -> np
     """(n, steps, nu) random input levels uniform in the bounds, each held ``hold`` steps; the
     first level is the nominal input."""
     n_lev = -(-steps // hold)
-    lev = np.asarray(jax.random.uniform(key, (n, n_lev, sys.nu), jnp.float64, sys.u_lo, sys.u_hi))
+    lev = np.array(jax.random.uniform(key, (n, n_lev, sys.nu), jnp.float64, sys.u_lo, sys.u_hi))
     lev[:, 0] = sys.u_nominal
     return np.repeat(lev, hold, axis=1)[:, :steps]
 

@@ -9,9 +9,9 @@ Output X(t), shape (nx,):
 
 With ``ansatz="exponential"`` (ODEs) the differential states carry the exponential-Euler step
 of the model linearised at (x_k, U), exact for linear dynamics, and the network learns the
-second-order remainder:
+remainder (a factor t, not t^2, so that it can carry the fast transients of stiff starts):
 
-    x(t) = x_k + S * sat(phi_1(t J) t f) + (t / t_max)^2 * S * NN(z),
+    x(t) = x_k + S * sat(phi_1(t J) t f) + (t / t_max) * S * NN(z),
     phi_1(A) = A^-1 (e^A - I),   J, f in units of S at (x_k, U),
 
 where ``sat`` is a soft clip at 5 state ranges, and growth rates beyond e^8 over the step are
@@ -153,7 +153,7 @@ def assemble(scaling: Scaling, x_k: Array, t: Array, out: Array, prior: Array | 
     if prior is None:
         diff = x_k + frac * s[:nd] * out[..., :nd]
     else:
-        diff = x_k + prior + frac**2 * s[:nd] * out[..., :nd]
+        diff = x_k + prior + frac * s[:nd] * out[..., :nd]
     alg = c[nd:] + s[nd:] * out[..., nd:]
     return jnp.concatenate([diff, alg], axis=-1)
 

@@ -8,6 +8,11 @@ For a batch of collocation points (x_k, U, t) with the PINN prediction X(t) = (x
   residual r at a point with local rate lambda moves the state by about r / (lambda + 1/t_max),
   so the weighted residual measures the state error it causes, and the stiff (igniting) part of
   the box does not drown the slow part.
+* DAE, ``dae_residual="reduced"`` (default): the differential residual uses f(x, z*(x, U), U)
+  with z* the exact root of g = 0 (Newton, float64), not the network's z: the rate dy1/dt of the
+  electrode is so sensitive to y2 (a 1 mV error changes it by ~17 %) that the coupled residual
+  f(x, z_net, U) leaves the loss ill-conditioned.  The network's algebraic output is trained by
+  the algebraic residual alone.  ``"coupled"`` keeps f(x, z_net, U).
 * algebraic residual of state j:  g_j(x, z, U) / (|dg_j/dz_j| * S_j) (gradient stopped in the
   denominator): the error in z_j, in units of its half-range, that the residual implies.
 
@@ -24,6 +29,7 @@ import jax
 import jax.numpy as jnp
 
 from pinn_jax.nets import Scaling, apply_pinn
+from pinn_jax.reference import solve_algebraic
 from pinn_jax.systems.base import System
 
 Array = Any
@@ -52,8 +58,29 @@ def predict_with_rate(net: nn.Module, params: Any, scaling: Scaling, batch: Batc
     return jax.jvp(fn, (batch.t,), (jnp.ones_like(batch.t),))
 
 
+def _rate_fn(sys: System, dtype: Any, dae_residual: str):
+    """f(x, z, u) for one point, as the differential residual uses it."""
+    p: Mapping[str, Array] = {k: jnp.asarray(v, dtype) for k, v in sys.params.items()}
+    if not sys.is_dae or dae_residual == "coupled":
+        return lambda x, z, u: sys.f(x, z, u, p)
+    if dae_residual != "reduced":
+        raise ValueError(f"dae_residual must be 'reduced' or 'coupled', got {dae_residual!r}")
+    p64 = {k: jnp.asarray(v, jnp.float64) for k, v in sys.params.items()}
+    lo, hi = sys.x_lo[: sys.n_diff], sys.x_hi[: sys.n_diff]
+
+    def reduced(x, z, u):
+        # z* at x clipped to the box: outside it (an untrained network) the root need not exist
+        del z
+        x64, u64 = x.astype(jnp.float64), u.astype(jnp.float64)
+        z_star = solve_algebraic(sys, jnp.clip(x64, lo, hi), u64, p64)
+        return sys.f(x64, z_star, u64, p64).astype(dtype)
+
+    return reduced
+
+
 def residuals(net: nn.Module, params: Any, scaling: Scaling, sys: System, batch: Batch,
-              stiffness_weighting: bool = True) -> dict[str, Array]:
+              stiffness_weighting: bool = True, dae_residual: str = "reduced"
+              ) -> dict[str, Array]:
     """Scaled residuals per point, a dict of (B,) arrays keyed by ``term_names(sys)``."""
     dtype = batch.t.dtype
     p: Mapping[str, Array] = {k: jnp.asarray(v, dtype) for k, v in sys.params.items()}
@@ -61,14 +88,15 @@ def residuals(net: nn.Module, params: Any, scaling: Scaling, sys: System, batch:
     nd = sys.n_diff
     s = jnp.asarray(scaling.out_scale, dtype)
     x, z = X[:, :nd], X[:, nd:]
-    f = jax.vmap(lambda xi, zi, ui: sys.f(xi, zi, ui, p))
+    rate = _rate_fn(sys, dtype, dae_residual)
+    f = jax.vmap(rate)
     r = (dX[:, :nd] - f(x, z, batch.u)) * (scaling.t_max / s[:nd])
     if stiffness_weighting:
-        jac = jax.vmap(jax.jacfwd(lambda xi, zi, ui: sys.f(xi, zi, ui, p)))(
+        jac = jax.vmap(jax.jacfwd(rate))(
             jax.lax.stop_gradient(x), jax.lax.stop_gradient(z), batch.u)
         jac = jac * s[None, None, :nd] / s[None, :nd, None]
-        rate = jnp.sqrt(jnp.sum(jac**2, axis=(1, 2)))
-        r = r / (1.0 + scaling.t_max * rate)[:, None]
+        norm = jnp.sqrt(jnp.sum(jac**2, axis=(1, 2)))
+        r = r / (1.0 + scaling.t_max * norm)[:, None]
     names = term_names(sys)
     out = {names[i]: r[:, i] for i in range(nd)}
     if sys.is_dae:
@@ -84,9 +112,10 @@ def residuals(net: nn.Module, params: Any, scaling: Scaling, sys: System, batch:
 
 
 def loss_terms(net: nn.Module, params: Any, scaling: Scaling, sys: System, batch: Batch,
-               stiffness_weighting: bool = True) -> dict[str, Array]:
+               stiffness_weighting: bool = True, dae_residual: str = "reduced"
+               ) -> dict[str, Array]:
     """Mean squared scaled residual per term (dict of scalars)."""
-    res = residuals(net, params, scaling, sys, batch, stiffness_weighting)
+    res = residuals(net, params, scaling, sys, batch, stiffness_weighting, dae_residual)
     return {k: jnp.mean(v**2) for k, v in res.items()}
 
 

@@ -160,18 +160,22 @@ def load_checkpoint(path: str, template: TrainState) -> TrainState:
 
 
 def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None = None,
-          progress: bool = True) -> TrainResult:
+          progress: bool = True,
+          callback: Callable[[int, dict[str, list]], None] | None = None) -> TrainResult:
     """Train a PINN for ``sys`` with the ``train`` section ``cfg`` of the config.
 
     Adam (warm-up + cosine schedule) on minibatches of a collocation pool, NTK weights updated
     every ``ntk.every`` steps, then ``lbfgs.steps`` L-BFGS iterations with frozen weights on a
     freshly drawn pool.  A non-finite loss or weight raises ``TrainingDiverged`` naming the step
-    and the term; the last checkpoint (if any) stays as it was.
+    and the term; the last checkpoint (if any) stays as it was.  With ``cfg.resume`` and an
+    existing ``checkpoint_path`` training continues from the checkpoint and reproduces the
+    uninterrupted run.  ``callback(step, adam_history)`` runs after every chunk.
     """
     dtype = jnp.float32 if cfg.precision == "float32" else jnp.float64
     scaling = make_scaling(sys, cfg.net.out_scale, str(cfg.net.ansatz))
     net = make_net(sys, cfg.net, dtype)
     stiff = bool(cfg.stiffness_weighting)
+    dae_res = str(cfg.dae_residual)
     names = term_names(sys)
     key = jax.random.PRNGKey(seed)
     k_init, k_bank, k_pool, k_run = jax.random.split(key, 4)
@@ -198,7 +202,7 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
     batch_size = int(cfg.adam.batch)
 
     def loss_fn(params, batch, weights):
-        terms = loss_terms(net, params, scaling, sys, batch, stiff)
+        terms = loss_terms(net, params, scaling, sys, batch, stiff, dae_res)
         return total_loss(terms, weights), terms
 
     def adam_step(carry, _):
@@ -218,7 +222,7 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
         (st, _), hist = jax.lax.scan(adam_step, (st, pool), None, length=n)
         return st, hist
 
-    res_fn = lambda p, b: residuals(net, p, scaling, sys, b, stiff)  # noqa: E731
+    res_fn = lambda p, b: residuals(net, p, scaling, sys, b, stiff, dae_res)  # noqa: E731
     n_ntk = min(int(cfg.ntk.points), n_pool)
     traces_fn = jax.jit(lambda p, b: ntk.ntk_traces(res_fn, p, b))
 
@@ -240,9 +244,8 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
     chunk = int(cfg.chunk)
     start = int(state.step)
     step = start
-    pool_key = jax.random.fold_in(k_pool, step)
-    pool = pool_fn(pool_key)
     resample = int(sampling.resample_every)
+    pool = pool_fn(jax.random.fold_in(k_pool, (step // resample) * resample if resample else 0))
     t0 = time.perf_counter()
     bar = tqdm(total=n_adam, initial=min(start, n_adam), desc=f"adam {sys.name}",
                disable=not progress, mininterval=2.0, dynamic_ncols=True)
@@ -265,6 +268,9 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
             bounds.append((step // int(cfg.ntk.every) + 1) * int(cfg.ntk.every))
         if resample > 0:
             bounds.append((step // resample + 1) * resample)
+        if checkpoint_path:
+            every = int(cfg.checkpoint_every)
+            bounds.append((step // every + 1) * every)
         chunk_len = min(bounds) - step
         state_new, hist = adam_chunk(state, pool, chunk_len)
         hist = {k: np.asarray(v) for k, v in hist.items()}
@@ -290,6 +296,8 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
             pool = pool_fn(jax.random.fold_in(k_pool, step))
         if checkpoint_path and step % int(cfg.checkpoint_every) == 0:
             save_checkpoint(checkpoint_path, state)
+        if callback is not None:
+            callback(step, history)
     bar.close()
     t_adam = time.perf_counter() - t0
 
@@ -298,7 +306,7 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
     lbfgs_hist: dict[str, list] = {"iter": [], "loss": []}
     n_lbfgs = int(cfg.lbfgs.steps)
     if n_lbfgs > 0:
-        params, lbfgs_hist = _lbfgs(net, scaling, sys, cfg, params, state.weights, stiff,
+        params, lbfgs_hist = _lbfgs(net, scaling, sys, cfg, params, state.weights, (stiff, dae_res),
                                     jax.random.fold_in(k_pool, 10**9), bank, dtype, progress)
     t_lbfgs = time.perf_counter() - t1
     info = {
@@ -326,7 +334,7 @@ def _lbfgs(net, scaling, sys, cfg, params, weights, stiff, key, bank, dtype, pro
     hist: dict[str, list] = {"iter": [], "loss": []}
 
     def make_value(batch):
-        return lambda p: total_loss(loss_terms(net, p, scaling, sys, batch, stiff), weights)
+        return lambda p: total_loss(loss_terms(net, p, scaling, sys, batch, *stiff), weights)
 
     @jax.jit
     def run_round(params, batch):

@@ -1,0 +1,92 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pinn_jax as pj
+from pinn_jax import nets
+
+CSTR = pj.systems.get("cstr")
+DAE = pj.systems.get("electrochem")
+
+
+def _tiny(sys, ansatz="plain"):
+    net = nets.ResMLP(width=8, depth=3, out=sys.nx, dtype=jnp.float64)
+    sc = nets.make_scaling(sys, None, ansatz)
+    params = net.init(jax.random.PRNGKey(0), jnp.zeros((1, len(sc.in_lo))))
+    return net, sc, params
+
+
+def test_resmlp_shapes_and_skip_connections():
+    net = nets.ResMLP(width=8, depth=3, out=2, dtype=jnp.float64)
+    params = net.init(jax.random.PRNGKey(0), jnp.zeros((1, 5)))
+    assert net.apply(params, jnp.zeros((7, 5))).shape == (7, 2)
+    assert len(params["params"]) == 4  # 3 hidden + output
+    # the residual layers add to their input: zeroing a residual layer's weights leaves h as is
+    p = jax.tree_util.tree_map(lambda a: a, params)
+    p["params"]["Dense_1"]["kernel"] = jnp.zeros_like(p["params"]["Dense_1"]["kernel"])
+    p["params"]["Dense_1"]["bias"] = jnp.zeros_like(p["params"]["Dense_1"]["bias"])
+    p["params"]["Dense_2"]["kernel"] = jnp.zeros_like(p["params"]["Dense_2"]["kernel"])
+    p["params"]["Dense_2"]["bias"] = jnp.zeros_like(p["params"]["Dense_2"]["bias"])
+    h = jnp.tanh(jnp.zeros((1, 5)) @ p["params"]["Dense_0"]["kernel"] + p["params"]["Dense_0"]["bias"])
+    out = h @ p["params"]["Dense_3"]["kernel"] + p["params"]["Dense_3"]["bias"]
+    np.testing.assert_allclose(net.apply(p, jnp.zeros((1, 5))), out, rtol=1e-12)
+
+
+def test_input_scaling_maps_box_to_unit_cube():
+    sc = nets.make_scaling(CSTR)
+    z_lo = nets.network_input(sc, jnp.asarray(CSTR.x_lo)[None], jnp.asarray(CSTR.u_lo)[None],
+                              jnp.zeros(1))
+    z_hi = nets.network_input(sc, jnp.asarray(CSTR.x_hi)[None], jnp.asarray(CSTR.u_hi)[None],
+                              jnp.full(1, CSTR.t_max))
+    np.testing.assert_allclose(z_lo, -1.0)
+    np.testing.assert_allclose(z_hi, 1.0)
+    # the DAE network sees y1, T, t only
+    assert nets.make_scaling(DAE).in_lo.shape == (3,)
+
+
+@pytest.mark.parametrize("sys,ansatz", [(CSTR, "plain"), (CSTR, "exponential"), (DAE, "plain")])
+def test_hard_initial_condition(sys, ansatz):
+    net, sc, params = _tiny(sys, ansatz)
+    rng = np.random.default_rng(0)
+    x = jnp.asarray(rng.uniform(sys.x_lo, sys.x_hi, (5, sys.nx))[:, : sys.n_diff])
+    u = jnp.asarray(rng.uniform(sys.u_lo, sys.u_hi, (5, sys.nu)))
+    out = nets.apply_pinn(net, params, sc, x, u, jnp.zeros(5), sys)
+    np.testing.assert_array_equal(out[:, : sys.n_diff], x)
+    later = nets.apply_pinn(net, params, sc, x, u, jnp.full(5, sys.dt), sys)
+    assert np.all(np.abs(np.asarray(later[:, : sys.n_diff] - x)) > 0)
+
+
+def test_exponential_prior_is_exact_for_a_linear_system():
+    # near the steady state the CSTR is nearly linear: the prior alone is a good one-step model,
+    # and its error shrinks quadratically with the displacement
+    x0 = jnp.asarray(CSTR.x_nominal)
+    sc = nets.make_scaling(CSTR, None, "exponential")
+    errs = []
+    for d in (0.02, 0.01):
+        xk = x0 * (1 + d)
+        prior = nets.exponential_euler(CSTR, sc, xk[None], jnp.asarray(CSTR.u_nominal)[None],
+                                       jnp.array([0.6]))[0]
+        true = pj.reference.simulate(CSTR, xk, CSTR.u_nominal, 0.6)
+        errs.append(float(jnp.max(jnp.abs(xk + prior - true) / x0)))
+    assert errs[0] < 1e-3
+    assert errs[1] < errs[0] / 3
+
+
+def test_exponential_prior_is_finite_over_the_box():
+    sc = nets.make_scaling(CSTR, None, "exponential")
+    rng = np.random.default_rng(1)
+    x = jnp.asarray(rng.uniform(CSTR.x_lo, CSTR.x_hi, (2000, 2)), jnp.float32)
+    u = jnp.asarray(rng.uniform(CSTR.u_lo, CSTR.u_hi, (2000, 2)), jnp.float32)
+    t = jnp.asarray(rng.uniform(0, CSTR.t_max, 2000), jnp.float32)
+    v, dv = jax.jvp(lambda t: nets.exponential_euler(CSTR, sc, x, u, t), (t,), (jnp.ones_like(t),))
+    assert np.all(np.isfinite(v)) and np.all(np.isfinite(dv))
+
+
+def test_bad_scaling_settings():
+    with pytest.raises(ValueError, match="ansatz"):
+        nets.make_scaling(CSTR, None, "quadratic")
+    with pytest.raises(ValueError, match="needs an ODE"):
+        nets.make_scaling(DAE, None, "exponential")
+    with pytest.raises(ValueError, match="out_scale"):
+        nets.make_scaling(CSTR, [1.0, -2.0])

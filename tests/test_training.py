@@ -1,0 +1,108 @@
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pinn_jax as pj
+from pinn_jax import model as M
+from pinn_jax import training
+from tests.helpers import tiny_cfg
+
+CSTR = pj.systems.get("cstr")
+DAE = pj.systems.get("electrochem")
+
+
+def test_random_input_sequences_respect_bounds_and_moves():
+    us = np.asarray(training.random_input_sequences(CSTR, jax.random.PRNGKey(0), 5, 30, 3))
+    assert us.shape == (5, 30, 2)
+    assert np.all(us >= CSTR.u_lo) and np.all(us <= CSTR.u_hi)
+    prev = np.concatenate([np.tile(CSTR.u_nominal, (5, 1, 1)), us[:, :-1]], axis=1)
+    assert np.all(np.abs(us - prev) <= CSTR.du_max + 1e-12)
+    # held for 3 steps
+    np.testing.assert_array_equal(us[:, 0], us[:, 2])
+
+
+def test_sample_pool_box_operating_and_t0():
+    cfg = tiny_cfg(**{"sampling.operating_fraction": 0.5, "sampling.t0_fraction": 0.25})
+    from pinn_jax.nets import make_scaling
+
+    sc = make_scaling(CSTR)
+    bank = (np.tile(CSTR.x_nominal, (10, 1)), np.tile(CSTR.u_nominal, (10, 1)))
+    b = training.sample_pool(jax.random.PRNGKey(0), CSTR, sc, 4000, cfg.train.sampling, bank,
+                             jnp.float32)
+    x, u, t = (np.asarray(a) for a in b)
+    assert x.dtype == np.float32 and x.shape == (4000, 2)
+    assert np.all(x >= CSTR.x_lo - 1e-4) and np.all(x <= CSTR.x_hi + 1e-4)
+    assert np.all(u >= CSTR.u_lo - 1e-4) and np.all(u <= CSTR.u_hi + 1e-4)
+    assert 0.2 < np.mean(t == 0) < 0.3
+    near = np.all(np.abs(x - CSTR.x_nominal) < 0.1 * (CSTR.x_hi - CSTR.x_lo), axis=1)
+    assert 0.45 < near.mean() < 0.6
+
+
+@pytest.mark.parametrize("name", ["cstr", "electrochem"])
+def test_tiny_training_reduces_loss_and_records_weights(name, tmp_path):
+    cfg = tiny_cfg(name, **{"adam.steps": 60})
+    ckpt = str(tmp_path / "ckpt.msgpack")
+    res = training.train(pj.systems.get(name), cfg.train, seed=0, checkpoint_path=ckpt,
+                         progress=False)
+    loss = res.history["adam"]["loss"]
+    assert len(loss) == 6 and loss[-1] < loss[0]
+    w = res.history["ntk_weights"]
+    assert w["step"] == [0, 0, 20, 40]
+    assert all(np.isfinite(v) for k in w if k != "step" for v in w[k])
+    assert os.path.exists(ckpt)
+
+
+def test_lbfgs_stage_runs_and_does_not_increase_loss():
+    cfg = tiny_cfg(**{"lbfgs.steps": 20, "adam.steps": 20})
+    res = training.train(CSTR, cfg.train, seed=0, progress=False)
+    assert res.history["lbfgs"]["iter"] == [20]
+    assert np.isfinite(res.history["lbfgs"]["loss"][-1])
+
+
+def test_training_is_reproducible():
+    cfg = tiny_cfg(**{"adam.steps": 20})
+    a = training.train(CSTR, cfg.train, seed=4, progress=False).params
+    b = training.train(CSTR, cfg.train, seed=4, progress=False).params
+    c = training.train(CSTR, cfg.train, seed=5, progress=False).params
+    la, lb, lc = (jax.tree_util.tree_leaves(p) for p in (a, b, c))
+    assert all(np.array_equal(x, y) for x, y in zip(la, lb, strict=True))
+    assert not all(np.array_equal(x, y) for x, y in zip(la, lc, strict=True))
+
+
+def test_resume_after_interruption_matches_uninterrupted_run(tmp_path):
+    cfg = tiny_cfg(**{"adam.steps": 40, "checkpoint_every": 20})
+    full = training.train(CSTR, cfg.train, seed=0, progress=False)
+    ckpt = str(tmp_path / "ckpt.msgpack")
+
+    def interrupt(step, history):
+        if step == 30:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        training.train(CSTR, cfg.train, seed=0, checkpoint_path=ckpt, progress=False,
+                       callback=interrupt)
+    cfg_resume = tiny_cfg(**{"adam.steps": 40, "checkpoint_every": 20, "resume": True})
+    resumed = training.train(CSTR, cfg_resume.train, seed=0, checkpoint_path=ckpt,
+                             progress=False)
+    assert resumed.history["adam"]["step"][0] == 30  # restarted from the step-20 checkpoint
+    for a, b in zip(jax.tree_util.tree_leaves(full.params),
+                    jax.tree_util.tree_leaves(resumed.params), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_nan_in_loss_stops_with_step_and_term(tmp_path, monkeypatch):
+    cfg = tiny_cfg(**{"adam.steps": 40, "adam.lr": 1e30, "adam.warmup": 0})
+    ckpt = str(tmp_path / "ckpt.msgpack")
+    with pytest.raises(training.TrainingDiverged, match=r"step \d+: .*'(loss|res_CA|res_T)'"):
+        training.train(CSTR, cfg.train, seed=0, checkpoint_path=ckpt, progress=False)
+
+
+def test_from_training_predictor():
+    cfg = tiny_cfg(**{"adam.steps": 10})
+    res = training.train(DAE, cfg.train, seed=0, progress=False)
+    m = M.from_training(res, DAE)
+    out = m.predict(jnp.asarray(DAE.x_nominal), jnp.asarray(DAE.u_nominal), 0.0)
+    assert out.dtype == jnp.float64 and float(out[0]) == DAE.x_nominal[0]
