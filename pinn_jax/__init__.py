@@ -8,9 +8,25 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from pinn_jax import reference, systems  # noqa: E402
+from pinn_jax import config, nets, ntk, reference, residuals, systems, training  # noqa: E402
+from pinn_jax import mpc  # noqa: E402
+from pinn_jax.model import ModelFileError, PINNModel, load_pinn  # noqa: E402
 from pinn_jax.systems import System  # noqa: E402
 
 __version__ = "0.1.0"
 
-__all__ = ["System", "reference", "systems", "__version__"]
+__all__ = [
+    "ModelFileError",
+    "PINNModel",
+    "System",
+    "config",
+    "load_pinn",
+    "mpc",
+    "nets",
+    "ntk",
+    "reference",
+    "residuals",
+    "systems",
+    "training",
+    "__version__",
+]

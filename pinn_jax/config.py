@@ -9,6 +9,7 @@ naming the key and the value, before any work starts.
 from __future__ import annotations
 
 import dataclasses
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -32,6 +33,8 @@ class SamplingConfig:
     operating_trajectories: int = 64
     operating_steps: int = 100
     operating_hold: int = 3  # steps between input moves in the operating trajectories
+    operating_level_fraction: float = 0.0  # share of trajectories under random input levels
+    operating_level_hold: int = 10  # steps each random level is held
     operating_jitter: float = 0.02  # Gaussian jitter, fraction of each state range
     operating_u_spread: float = 1.5  # inputs drawn within this many max moves of the trajectory's
     resample_every: int = 0  # Adam steps between pool resamples; 0 keeps one pool
@@ -182,3 +185,70 @@ def structured(overrides: dict | None = None) -> DictConfig:
     if overrides:
         base = OmegaConf.merge(base, overrides)
     return base
+
+
+def validate_closed_loop(cfg: Any) -> None:
+    """Reject meaningless MPC / closed-loop settings before any work starts."""
+    m, cl = cfg.mpc, cfg.closed_loop
+    if m.P < 1:
+        _fail("mpc.P", m.P, "must be >= 1")
+    if not 1 <= m.M <= m.P:
+        _fail("mpc.M", m.M, f"must satisfy 1 <= M <= P (P={m.P})")
+    if m.maxiter < 1:
+        _fail("mpc.maxiter", m.maxiter, "must be >= 1")
+    if m.starts < 1:
+        _fail("mpc.starts", m.starts, "must be >= 1")
+    if not m.tol > 0:
+        _fail("mpc.tol", m.tol, "must be > 0")
+    if m.solver not in ("lbfgsb", "pgd", "gn"):
+        _fail("mpc.solver", m.solver, "must be lbfgsb, pgd or gn")
+    if m.true_integrator not in ("accurate", "fast"):
+        _fail("mpc.true_integrator", m.true_integrator, "must be 'accurate' or 'fast'")
+    if any(a < 0 for a in m.alpha):
+        _fail("mpc.alpha", list(m.alpha), "weights must be >= 0")
+    if any(b < 0 for b in m.beta):
+        _fail("mpc.beta", list(m.beta), "weights must be >= 0")
+    if m.trust_region < 0:
+        _fail("mpc.trust_region", m.trust_region, "must be >= 0")
+    if cl.steps < 1:
+        _fail("closed_loop.steps", cl.steps, "must be > 0")
+    if cfg.model not in ("pinn", "true"):
+        _fail("model", cfg.model, "must be 'pinn' or 'true'")
+    if len(cl.setpoint_steps) != len(cl.setpoint_values) or not cl.setpoint_steps:
+        _fail("closed_loop.setpoint_steps", list(cl.setpoint_steps),
+              f"needs one entry per setpoint value {list(cl.setpoint_values)}")
+    from pinn_jax import systems
+
+    sys = systems.get(cfg.system)
+    if not 0 <= cl.tracked < sys.nx:
+        _fail("closed_loop.tracked", cl.tracked, f"must index a state (0..{sys.nx - 1})")
+    lo, hi = sys.x_lo[cl.tracked], sys.x_hi[cl.tracked]
+    for v in cl.setpoint_values:
+        if not lo <= v <= hi:
+            _fail("closed_loop.setpoint_values", list(cl.setpoint_values),
+                  f"{v} lies outside the bounds [{lo}, {hi}] of {sys.state_names[cl.tracked]}")
+    if len(m.alpha) != sys.nx:
+        _fail("mpc.alpha", list(m.alpha), f"needs {sys.nx} weights")
+    if len(m.beta) != sys.nu:
+        _fail("mpc.beta", list(m.beta), f"needs {sys.nu} weights")
+
+
+CONF_DIR = os.path.join(os.path.dirname(__file__), "..", "conf")
+
+
+def register() -> None:
+    """Register the schema with Hydra's ConfigStore as ``app_schema`` (idempotent)."""
+    from hydra.core.config_store import ConfigStore
+
+    ConfigStore.instance().store(name="app_schema", node=AppConfig)
+
+
+def compose(config_name: str, overrides: list[str] | None = None) -> DictConfig:
+    """Compose ``conf/<config_name>.yaml`` with Hydra overrides, outside a Hydra app (for
+    scripts and tests).  Interpolations of ``hydra:`` nodes are left unresolved."""
+    from hydra import compose as _compose
+    from hydra import initialize_config_dir
+
+    register()
+    with initialize_config_dir(version_base="1.3", config_dir=os.path.abspath(CONF_DIR)):
+        return _compose(config_name, overrides=list(overrides or []))

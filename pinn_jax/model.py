@@ -27,7 +27,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from pinn_jax import systems
-from pinn_jax.nets import ResMLP, Scaling, apply_pinn
+import flax.linen as nn
+
+from pinn_jax.nets import Scaling, apply_pinn, init_module, make_module
 from pinn_jax.systems.base import System
 
 Array = Any
@@ -52,7 +54,7 @@ class PINNModel:
     """
 
     system: System
-    net: ResMLP
+    net: nn.Module
     params: Any
     scaling: Scaling
     meta: Mapping[str, Any] = dataclasses.field(default_factory=dict)
@@ -197,7 +199,7 @@ def _json_default(o: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(o)}")
 
 
-def save_model(path: str, system: System, net: ResMLP, params: Any, scaling: Scaling, *,
+def save_model(path: str, system: System, net: nn.Module, params: Any, scaling: Scaling, *,
                config_yaml: str = "", metrics: Mapping[str, Any] | None = None,
                extra_files: Mapping[str, bytes] | None = None) -> str:
     """Write a model directory at ``path`` atomically (replacing any previous one)."""
@@ -277,9 +279,12 @@ def load_pinn(path: str, *, system: str | None = None, net: Mapping[str, Any] | 
     except ValueError as err:
         raise ModelFileError(f"model in {path!r}: {err}") from err
     stored = jnp.float32 if meta.get("dtype") == "float32" else jnp.float64
-    module = ResMLP(width=int(net_meta["width"]), depth=int(net_meta["depth"]),
-                    out=int(net_meta["out"]), activation=str(net_meta["activation"]), dtype=stored)
-    template = module.init(jax.random.PRNGKey(0), jnp.zeros((1, len(scaling.in_lo)), stored))
+    if int(net_meta["out"]) != sys.nx:
+        raise ModelFileError(f"model in {path!r} has {net_meta['out']} outputs, system {name!r} "
+                             f"has {sys.nx} states")
+    module = make_module(sys.n_diff, sys.n_alg, scaling.ansatz, int(net_meta["width"]),
+                         int(net_meta["depth"]), str(net_meta["activation"]), stored)
+    template = init_module(module, scaling, jax.random.PRNGKey(0))
     try:
         with open(os.path.join(path, "params.msgpack"), "rb") as fh:
             raw = flax.serialization.msgpack_restore(fh.read())

@@ -14,6 +14,15 @@ remainder (a factor t, not t^2, so that it can carry the fast transients of stif
     x(t) = x_k + S * sat(phi_1(t J) t f) + (t / t_max) * S * NN(z),
     phi_1(A) = A^-1 (e^A - I),   J, f in units of S at (x_k, U),
 
+With ``ansatz="manifold"`` (DAEs) a second network gives the algebraic states from the
+predicted differential states and the input, z(t) = c_z + S_z * NN_alg(x(t), U): the algebraic
+states depend on t only through x(t), as in the DAE itself.  The head sees x(t) without
+gradient in training, so the two networks are trained by their own residuals.
+
+With ``ansatz="guided"`` (DAEs with a closed-form ``z_guess``) the algebraic states are the
+guess at the predicted differential states plus a learned correction,
+z(t) = z_guess(x(t), U) + S_z * NN_z(z), so the network only learns where the guess is off.
+
 where ``sat`` is a soft clip at 5 state ranges, and growth rates beyond e^8 over the step are
 capped (ignition makes e^{tJ} explode; the network then carries the transient).  phi_1(tJ) t f is the top-right block of expm([[tJ, tf], [0, 0]]).
 
@@ -22,7 +31,7 @@ The algebraic states at the start of a step are not an input: they follow from (
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 import flax.linen as nn
@@ -63,6 +72,56 @@ class ResMLP(nn.Module):
         return nn.Dense(self.out, kernel_init=init, param_dtype=self.dtype, dtype=self.dtype)(h)
 
 
+class SplitNet(nn.Module):
+    """Two ResMLPs for a DAE: ``diff`` maps the step input (x_k, U, t) to the differential
+    outputs, ``alg`` maps (x(t), U) to the algebraic outputs, so that the algebraic states are a
+    function of the current differential states and the input only (the "manifold" ansatz)."""
+
+    width: int = 64
+    depth: int = 4
+    n_diff: int = 1
+    n_alg: int = 1
+    activation: str = "tanh"
+    dtype: Any = jnp.float32
+
+    def setup(self) -> None:
+        kw = dict(width=self.width, depth=self.depth, activation=self.activation,
+                  dtype=self.dtype)
+        self.diff_net = ResMLP(out=self.n_diff, **kw)
+        self.alg_net = ResMLP(out=self.n_alg, **kw)
+
+    @property
+    def out(self) -> int:
+        return self.n_diff + self.n_alg
+
+    def __call__(self, z: Array, z_alg: Array) -> tuple[Array, Array]:
+        return self.diff_net(z), self.alg_net(z_alg)
+
+    def diff(self, z: Array) -> Array:
+        return self.diff_net(z)
+
+    def alg(self, z_alg: Array) -> Array:
+        return self.alg_net(z_alg)
+
+
+def make_module(n_diff: int, n_alg: int, ansatz: str, width: int, depth: int, activation: str,
+                dtype: Any) -> nn.Module:
+    """The flax module for an ansatz: a SplitNet for "manifold", else one ResMLP."""
+    if ansatz == "manifold":
+        return SplitNet(width=width, depth=depth, n_diff=n_diff, n_alg=n_alg,
+                        activation=activation, dtype=dtype)
+    return ResMLP(width=width, depth=depth, out=n_diff + n_alg, activation=activation,
+                  dtype=dtype)
+
+
+def init_module(net: nn.Module, scaling: "Scaling", key: Array) -> Any:
+    n_in = len(scaling.in_lo)
+    z = jnp.zeros((1, n_in), net.dtype)
+    if isinstance(net, SplitNet):
+        return net.init(key, z, z[:, :-1])
+    return net.init(key, z)
+
+
 class Scaling(NamedTuple):
     """Affine maps between physical and network units (all float64 NumPy arrays).
 
@@ -85,7 +144,7 @@ class Scaling(NamedTuple):
     ansatz: str = "plain"
 
 
-ANSATZES = ("plain", "exponential")
+ANSATZES = ("plain", "exponential", "guided", "manifold")
 
 
 def make_scaling(sys: System, out_scale: Sequence[float] | None = None, ansatz: str = "plain"
@@ -96,6 +155,10 @@ def make_scaling(sys: System, out_scale: Sequence[float] | None = None, ansatz: 
         raise ValueError(f"ansatz must be one of {ANSATZES}, got {ansatz!r}")
     if ansatz == "exponential" and sys.is_dae:
         raise ValueError(f"ansatz 'exponential' needs an ODE; system {sys.name!r} is a DAE")
+    if ansatz == "manifold" and not sys.is_dae:
+        raise ValueError(f"ansatz 'manifold' needs a DAE; system {sys.name!r} is an ODE")
+    if ansatz == "guided" and (not sys.is_dae or sys.z_guess is None):
+        raise ValueError(f"ansatz 'guided' needs a DAE with a z_guess; {sys.name!r} has none")
     rng = sys.x_hi - sys.x_lo
     default = np.concatenate([rng[: sys.n_diff], 0.5 * rng[sys.n_diff :]])
     scale = default if out_scale is None else np.asarray(out_scale, np.float64)
@@ -143,9 +206,10 @@ def exponential_euler(sys: System, scaling: Scaling, x_k: Array, u: Array, t: Ar
     return out.reshape(batch + (n,))
 
 
-def assemble(scaling: Scaling, x_k: Array, t: Array, out: Array, prior: Array | None = None
-             ) -> Array:
-    """Physical state X(t) (..., nx) from the raw network output ``out`` (..., nx)."""
+def assemble(scaling: Scaling, x_k: Array, t: Array, out: Array, prior: Array | None = None,
+             z_guess: Callable[[Array], Array] | None = None) -> Array:
+    """Physical state X(t) (..., nx) from the raw network output ``out`` (..., nx);
+    ``z_guess(x)`` (..., n_alg) centres the algebraic states (guided ansatz)."""
     nd = scaling.n_diff
     s = jnp.asarray(scaling.out_scale, out.dtype)
     c = jnp.asarray(scaling.out_center, out.dtype)
@@ -154,19 +218,55 @@ def assemble(scaling: Scaling, x_k: Array, t: Array, out: Array, prior: Array | 
         diff = x_k + frac * s[:nd] * out[..., :nd]
     else:
         diff = x_k + prior + frac * s[:nd] * out[..., :nd]
-    alg = c[nd:] + s[nd:] * out[..., nd:]
+    centre = c[nd:] if z_guess is None else z_guess(diff)
+    alg = centre + s[nd:] * out[..., nd:]
     return jnp.concatenate([diff, alg], axis=-1)
 
 
 def apply_pinn(net: nn.Module, params: Any, scaling: Scaling, x_k: Array, u: Array, t: Array,
-               sys: System | None = None) -> Array:
+               sys: System | None = None, detach: bool = False) -> Array:
     """X(t) (..., nx) for the differential start state x_k (..., n_diff), input u (..., nu) and
     time t (...); all arrays share their leading batch shape.  ``sys`` is needed by the
-    exponential ansatz."""
+    exponential and guided ansatzes; ``detach`` (training, manifold ansatz) stops gradients
+    from the algebraic head into the differential prediction."""
+    if scaling.ansatz == "manifold":
+        nd = scaling.n_diff
+        out_d = net.apply(params, network_input(scaling, x_k, u, t), method=SplitNet.diff)
+        s = jnp.asarray(scaling.out_scale, out_d.dtype)
+        c = jnp.asarray(scaling.out_center, out_d.dtype)
+        x_t = x_k + (t / scaling.t_max)[..., None] * s[:nd] * out_d
+        # in training the algebraic head sees x(t) without gradient: the algebraic residual
+        # trains the head only and cannot pull the differential prediction off its own residual
+        x_in = jax.lax.stop_gradient(x_t) if detach else x_t
+        v = jnp.concatenate([x_in, u], axis=-1)
+        lo = jnp.asarray(scaling.in_lo[:-1], v.dtype)
+        hi = jnp.asarray(scaling.in_hi[:-1], v.dtype)
+        out_a = net.apply(params, 2.0 * (v - lo) / (hi - lo) - 1.0, method=SplitNet.alg)
+        return jnp.concatenate([x_t, c[nd:] + s[nd:] * out_a], axis=-1)
     out = net.apply(params, network_input(scaling, x_k, u, t))
     prior = None
     if scaling.ansatz == "exponential":
         if sys is None:
             raise ValueError("the exponential ansatz needs the system")
         prior = exponential_euler(sys, scaling, x_k, u, t)
-    return assemble(scaling, x_k, t, out, prior)
+    guess = None
+    if scaling.ansatz == "guided":
+        if sys is None:
+            raise ValueError("the guided ansatz needs the system")
+        guess = _guess_fn(sys, u)
+    return assemble(scaling, x_k, t, out, prior, guess)
+
+
+def _guess_fn(sys: System, u: Array) -> Callable[[Array], Array]:
+    def guess(x: Array) -> Array:
+        p = {k: jnp.asarray(v, x.dtype) for k, v in sys.params.items()}
+        lo = jnp.asarray(sys.x_lo[: sys.n_diff], x.dtype)
+        hi = jnp.asarray(sys.x_hi[: sys.n_diff], x.dtype)
+        xc = jnp.clip(x, lo, hi)
+        batch = x.shape[:-1]
+        fx = xc.reshape((-1, x.shape[-1]))
+        fu = jnp.broadcast_to(u, batch + u.shape[-1:]).reshape((-1, u.shape[-1]))
+        out = jax.vmap(lambda a, b: sys.z_guess(a, None, b, p))(fx, fu)
+        return out.reshape(batch + (sys.n_alg,))
+
+    return guess

@@ -174,3 +174,64 @@ def model_figures(model, res: Mapping[str, Any], out_dir: str,
     if history is not None:
         paths.append(training_history(history, sys, os.path.join(out_dir, "fig_training.png")))
     return paths
+
+
+_STYLES = [("r", "--"), ("tab:purple", "-"), ("tab:blue", ":"), ("tab:green", "-.")]
+
+
+def closed_loop_figure(results: Sequence[Mapping[str, Any]], path: str,
+                       labels: Sequence[str] | None = None) -> str:
+    """Figs. 4 / 7: closed loops overlaid: tracked state and setpoint, the other states, every
+    MV with its bounds."""
+    from pinn_jax import systems
+
+    sys = systems.get(results[0]["summary"]["case"])
+    labels = labels or [r["summary"]["predictor"] for r in results]
+    n = sys.nx + sys.nu
+    fig, axes = plt.subplots(n, 1, figsize=(8, 2.0 * n), sharex=True)
+    for r, lab, (c, ls) in zip(results, labels, _STYLES, strict=False):
+        rec = r["records"]
+        k = np.arange(rec["x_plant"].shape[0])
+        for i in range(sys.nx):
+            axes[i].plot(k, rec["x_plant"][:, i], color=c, ls=ls, label=f"MPC on {lab}")
+        for j in range(sys.nu):
+            axes[sys.nx + j].step(np.arange(rec["u"].shape[0]), rec["u"][:, j], where="post",
+                                  color=c, ls=ls)
+    rec = results[0]["records"]
+    tr = int(results[0]["summary"]["tracked"])
+    axes[tr].step(np.arange(1, rec["setpoint"].shape[0] + 1), rec["setpoint"], where="pre",
+                  color="grey", ls="--", label="setpoint")
+    for i in range(sys.nx):
+        axes[i].set_ylabel(_label(sys, i))
+    for j in range(sys.nu):
+        ax = axes[sys.nx + j]
+        ax.axhline(sys.u_lo[j], color="g", ls="--", lw=0.8)
+        ax.axhline(sys.u_hi[j], color="g", ls="--", lw=0.8)
+        ax.set_ylabel(_label(sys, j, "input"))
+    axes[0].legend(fontsize=8)
+    axes[-1].set_xlabel(f"step (dt = {sys.dt} {sys.time_unit})")
+    fig.suptitle(f"{sys.name}: closed-loop setpoint tracking")
+    return _save(fig, path)
+
+
+def solve_time_figure(results: Sequence[Mapping[str, Any]], path: str,
+                      labels: Sequence[str] | None = None) -> str:
+    """Fig. 8: time per MPC step for several configurations (log scale), with the sampling
+    time for reference."""
+    from pinn_jax import systems
+
+    sys = systems.get(results[0]["summary"]["case"])
+    labels = labels or [r["summary"]["predictor"] for r in results]
+    fig, ax = plt.subplots(figsize=(8, 3.6))
+    for r, lab, (c, ls) in zip(results, labels, _STYLES, strict=False):
+        t = 1e3 * np.asarray(r["records"]["solve_time_s"])
+        med = np.median(t)
+        ax.semilogy(np.arange(t.size), t, color=c, ls=ls, marker=".", ms=3,
+                    label=f"{lab} (median {med:.3g} ms)")
+    dt_ms = sys.dt * (60e3 if sys.time_unit == "min" else 1e3)
+    ax.axhline(dt_ms, color="k", lw=0.8, ls="--", label=f"sampling time {sys.dt} {sys.time_unit}")
+    ax.set_xlabel("closed-loop step")
+    ax.set_ylabel("time per MPC step [ms]")
+    ax.legend(fontsize=8)
+    fig.suptitle(f"{sys.name}: computational time per MPC step")
+    return _save(fig, path)

@@ -14,7 +14,8 @@ For a batch of collocation points (x_k, U, t) with the PINN prediction X(t) = (x
   f(x, z_net, U) leaves the loss ill-conditioned.  The network's algebraic output is trained by
   the algebraic residual alone.  ``"coupled"`` keeps f(x, z_net, U).
 * algebraic residual of state j:  g_j(x, z, U) / (|dg_j/dz_j| * S_j) (gradient stopped in the
-  denominator): the error in z_j, in units of its half-range, that the residual implies.
+  denominator, x clipped to the box): the error in z_j, in units of its half-range, that the
+  residual implies.
 
 ``residuals`` returns per-point residuals (dict of (B,) arrays); ``loss_terms`` their mean squares.
 """
@@ -53,8 +54,10 @@ def term_names(sys: System) -> tuple[str, ...]:
 
 def predict_with_rate(net: nn.Module, params: Any, scaling: Scaling, batch: Batch,
                       sys: System | None = None) -> tuple[Array, Array]:
-    """PINN states X(t) (B, nx) and their time derivatives dX/dt (B, nx) by ``jax.jvp`` in t."""
-    fn = lambda t: apply_pinn(net, params, scaling, batch.x, batch.u, t, sys)  # noqa: E731
+    """PINN states X(t) (B, nx) and their time derivatives dX/dt (B, nx) by ``jax.jvp`` in t
+    (as seen by the loss: see ``apply_pinn(detach=True)``)."""
+    fn = lambda t: apply_pinn(net, params, scaling, batch.x, batch.u, t, sys,  # noqa: E731
+                              detach=True)
     return jax.jvp(fn, (batch.t,), (jnp.ones_like(batch.t),))
 
 
@@ -100,10 +103,13 @@ def residuals(net: nn.Module, params: Any, scaling: Scaling, sys: System, batch:
     names = term_names(sys)
     out = {names[i]: r[:, i] for i in range(nd)}
     if sys.is_dae:
+        # the algebraic equation is posed on the box: outside it (an untrained network) g(z)
+        # need not be monotone and dg/dz may vanish
+        xc = jnp.clip(x, jnp.asarray(sys.x_lo[:nd], dtype), jnp.asarray(sys.x_hi[:nd], dtype))
         g = jax.vmap(lambda xi, zi, ui: sys.g(xi, zi, ui, p))
-        res = g(x, z, batch.u)
+        res = g(xc, z, batch.u)
         dgdz = jax.vmap(jax.jacfwd(lambda xi, zi, ui: sys.g(xi, zi, ui, p), argnums=1))(
-            jax.lax.stop_gradient(x), jax.lax.stop_gradient(z), batch.u)
+            jax.lax.stop_gradient(xc), jax.lax.stop_gradient(z), batch.u)
         diag = jnp.abs(jnp.diagonal(dgdz, axis1=1, axis2=2))
         res = res / (jax.lax.stop_gradient(diag) * s[nd:] + jnp.finfo(dtype).tiny)
         for j in range(sys.n_alg):

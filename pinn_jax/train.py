@@ -16,12 +16,11 @@ import time
 from typing import Any
 
 import hydra
-from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 from pinn_jax import config as C
 
-ConfigStore.instance().store(name="app_schema", node=C.AppConfig)
+C.register()
 
 
 def versions() -> dict[str, str]:

@@ -21,7 +21,9 @@ import optax
 from tqdm.auto import tqdm
 
 from pinn_jax import ntk, reference
-from pinn_jax.nets import ResMLP, Scaling, make_scaling
+import flax.linen as nn
+
+from pinn_jax.nets import Scaling, init_module, make_module, make_scaling
 from pinn_jax.residuals import Batch, loss_terms, residuals, term_names, total_loss
 from pinn_jax.systems.base import System
 
@@ -42,34 +44,40 @@ class TrainState(NamedTuple):
 
 class TrainResult(NamedTuple):
     params: Any
-    net: ResMLP
+    net: nn.Module
     scaling: Scaling
     history: dict[str, list]
     info: dict[str, Any]
 
 
-def make_net(sys: System, net_cfg: Any, dtype: Any) -> ResMLP:
-    """The ResNet for ``sys`` from the ``train.net`` config."""
-    return ResMLP(width=int(net_cfg.width), depth=int(net_cfg.depth), out=sys.nx,
-                  activation=str(net_cfg.activation), dtype=dtype)
+def make_net(sys: System, net_cfg: Any, dtype: Any) -> nn.Module:
+    """The network for ``sys`` from the ``train.net`` config."""
+    return make_module(sys.n_diff, sys.n_alg, str(net_cfg.ansatz), int(net_cfg.width),
+                       int(net_cfg.depth), str(net_cfg.activation), dtype)
 
 
-def init_params(net: ResMLP, scaling: Scaling, key: Array) -> Any:
-    n_in = len(scaling.in_lo)
-    return net.init(key, jnp.zeros((1, n_in), net.dtype))
+def init_params(net: nn.Module, scaling: Scaling, key: Array) -> Any:
+    return init_module(net, scaling, key)
 
 
 # ----------------------------------------------------------------------------- sampling
 
 
-def operating_bank(sys: System, key: Array, n_traj: int, n_steps: int, hold: int
+def operating_bank(sys: System, key: Array, n_traj: int, n_steps: int, hold: int,
+                   level_fraction: float = 0.0, level_hold: int = 10
                    ) -> tuple[np.ndarray, np.ndarray]:
     """States and inputs visited in operation: ``n_traj`` trajectories of ``n_steps`` steps from
-    the nominal point under random piecewise-constant inputs (each input moved every ``hold``
-    steps by up to its max move, within bounds).  Returns x (n, n_diff) and u (n, nu), the state
-    at the start of each step and the input applied over it.  No labels are taken from them:
-    they only place collocation points where the plant operates."""
-    us = random_input_sequences(sys, key, n_traj, n_steps, hold)
+    the nominal point under random piecewise-constant inputs: a share ``1 - level_fraction``
+    moves each input every ``hold`` steps by up to its max move (within bounds), the rest holds
+    random levels anywhere in the bounds for ``level_hold`` steps each.  Returns x (n, n_diff)
+    and u (n, nu), the state at the start of each step and the input applied over it.  No labels
+    are taken from them: they only place collocation points where the plant operates."""
+    n_lev = int(round(level_fraction * n_traj))
+    k_walk, k_lev = jax.random.split(key)
+    us = random_input_sequences(sys, k_walk, n_traj - n_lev, n_steps, hold)
+    if n_lev > 0:
+        us = jnp.concatenate([us, random_level_sequences(sys, k_lev, n_lev, n_steps,
+                                                         level_hold)])
     loose = reference.Integrator(rtol=1e-6, atol=1e-9)
     x0 = reference.consistent(sys, sys.x_nominal, sys.u_nominal)
     xs = jax.jit(jax.vmap(lambda u: reference.rollout(sys, x0, u, integrator=loose)))(us)
@@ -96,6 +104,14 @@ def random_input_sequences(sys: System, key: Array, n: int, steps: int, hold: in
     _, seq = jax.lax.scan(body, jnp.broadcast_to(u0, (n, sys.nu)), jnp.swapaxes(moves, 0, 1))
     seq = jnp.swapaxes(seq, 0, 1)
     return jnp.repeat(seq, hold, axis=1)[:, :steps]
+
+
+def random_level_sequences(sys: System, key: Array, n: int, steps: int, hold: int) -> Array:
+    """(n, steps, nu) input levels uniform in the bounds, each held ``hold`` steps."""
+    n_lev = -(-steps // hold)
+    lev = jax.random.uniform(key, (n, n_lev, sys.nu), jnp.float64, jnp.asarray(sys.u_lo),
+                             jnp.asarray(sys.u_hi))
+    return jnp.repeat(lev, hold, axis=1)[:, :steps]
 
 
 def sample_pool(key: Array, sys: System, scaling: Scaling, n: int, sampling: Any,
@@ -187,7 +203,9 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
     t_bank = time.perf_counter()
     if float(sampling.operating_fraction) > 0:
         bank = operating_bank(sys, k_bank, int(sampling.operating_trajectories),
-                              int(sampling.operating_steps), int(sampling.operating_hold))
+                              int(sampling.operating_steps), int(sampling.operating_hold),
+                              float(sampling.operating_level_fraction),
+                              int(sampling.operating_level_hold))
     t_bank = time.perf_counter() - t_bank
     n_pool = int(sampling.points)
     pool_fn = jax.jit(lambda k: sample_pool(k, sys, scaling, n_pool, sampling, bank, dtype))

@@ -47,8 +47,11 @@ def test_tiny_training_reduces_loss_and_records_weights(name, tmp_path):
     ckpt = str(tmp_path / "ckpt.msgpack")
     res = training.train(pj.systems.get(name), cfg.train, seed=0, checkpoint_path=ckpt,
                          progress=False)
-    loss = res.history["adam"]["loss"]
-    assert len(loss) == 6 and loss[-1] < loss[0]
+    h = res.history["adam"]
+    assert len(h["loss"]) == 6
+    # the weighted total moves when the NTK weights change; each term must fall
+    names = pj.residuals.term_names(pj.systems.get(name))
+    assert all(h[k][-1] < h[k][0] for k in names), {k: (h[k][0], h[k][-1]) for k in names}
     w = res.history["ntk_weights"]
     assert w["step"] == [0, 0, 20, 40]
     assert all(np.isfinite(v) for k in w if k != "step" for v in w[k])

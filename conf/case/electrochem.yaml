@@ -13,10 +13,11 @@ train:
   sampling:
     points: 10000
     t0_fraction: 0.1
-    operating_fraction: 0.0
+    operating_fraction: 0.5
+    operating_level_fraction: 0.5
     resample_every: 1000
   adam:
-    steps: 100000
+    steps: 150000
     batch: 1024
     lr: 1.0e-3
     lr_final: 1.0e-6

@@ -52,16 +52,19 @@ def algebraic(x: Array, z: Array, u: Array, p: Mapping[str, Array]) -> Array:
 
 
 def y2_guess(x: Array, z: Array, u: Array, p: Mapping[str, Array]) -> Array:
-    """Closed-form starting point (1,) for the charge balance: the smaller of the potentials at
-    which j1 alone or j2 alone carries i_app (the root lies close to the smaller one)."""
+    """Closed-form approximation (1,) of the consistent y2: a soft minimum (width RT/(2F)) of the
+    potentials at which j1 alone or j2 alone carries i_app; within 0.2 mV of the root over most
+    of the box, within 40 mV where both reactions share the current (y1 near 1)."""
     del z
-    y1 = jnp.clip(x[0], 1e-9, 1.0 - 1e-9)
+    eps = 1e-6  # representable next to 1 in float32 too
+    y1 = jnp.clip(x[0], eps, 1.0 - eps)
     f_rt = p["F"] / (p["R"] * u[0])
     c = p["i_app"] / p["i01"]
     s = jnp.sqrt(c**2 + 16.0 * y1 * (1.0 - y1))
     y2_j1 = p["phi_eq1"] + 2.0 / f_rt * jnp.log((c + s) / (4.0 * (1.0 - y1)))
     y2_j2 = p["phi_eq2"] + jnp.arcsinh(p["i_app"] / (2.0 * p["i02"])) / f_rt
-    return jnp.stack([jnp.minimum(y2_j1, y2_j2)])
+    tau = 0.5 / f_rt
+    return jnp.stack([-tau * jnp.logaddexp(-y2_j1 / tau, -y2_j2 / tau)])
 
 
 def _consistent_y2(y1: float, temp: float) -> float:

@@ -1,0 +1,302 @@
+"""Closed-loop MPC on a noisy plant; Hydra entry point ``python -m pinn_jax.mpc``.
+
+    python -m pinn_jax.mpc case=cstr model=pinn seed=0        # MPC on the shipped PINN
+    python -m pinn_jax.mpc case=cstr model=true seed=0        # the same MPC on the true model
+
+The plant is the reference integration (``pj.reference.simulate``, accurate settings).  The
+controller sees ``x_measured[k] = x_plant[k] + noise[k]`` with the noise drawn once, up front,
+from ``np.random.default_rng(seed).normal(0, sys.noise_std, (N, nx))``.  Writes
+``summary.json``, ``closed_loop.npz`` and figures into the output directory (Hydra's run
+directory; ``hydra.run.dir=DIR`` places it).
+
+A step whose measurement is not finite, whose solve returns a non-finite or infeasible move, or
+whose predictions diverge falls back to the previous plan shifted by one step (or, without one,
+holds the last input); it is flagged in the records and counted in ``fallbacks``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys as _sys
+import time
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from pinn_jax import mpc, reference
+from pinn_jax.systems.base import System
+
+Array = Any
+TRUE_INTEGRATORS = {
+    "accurate": reference.ACCURATE,
+    "fast": reference.Integrator(solver="kvaerno5", fixed_steps=5, rtol=1e-10, atol=1e-10),
+}
+
+
+class Controller(NamedTuple):
+    """A model to control with: its one-step predictor, its trained-domain measure (or None),
+    and its name."""
+
+    predictor: Callable[[Array, Array], Array]
+    domain_fn: Callable[[Array, Array], Array] | None
+    name: str
+
+
+def pinn_controller(model) -> Controller:
+    """The PINN as the MPC's predictor (``model.step``: t = dt, recursive)."""
+    return Controller(model.step, lambda xs, us: model.domain_excess(xs, us), "pinn")
+
+
+def true_controller(sys: System, integrator: str = "fast") -> Controller:
+    """The nonlinear model (reference integration) as the MPC's predictor."""
+    if integrator not in TRUE_INTEGRATORS:
+        raise ValueError(f"mpc.true_integrator={integrator!r}: must be one of "
+                         f"{sorted(TRUE_INTEGRATORS)}")
+    integ = TRUE_INTEGRATORS[integrator]
+    return Controller(lambda x, u: reference.simulate(sys, x, u, sys.dt, integrator=integ), None,
+                      f"true[{integrator}]")
+
+
+def setpoint_schedule(steps: list[int], values: list[float], n: int) -> np.ndarray:
+    """(n,) setpoint in force at each step from segment starts ``steps`` and ``values``."""
+    if len(steps) != len(values) or not steps or steps[0] != 0 or list(steps) != sorted(steps):
+        raise ValueError(f"config closed_loop.setpoint_steps={list(steps)}: must start at 0, "
+                         f"increase, and match setpoint_values={list(values)}")
+    sp = np.empty(n)
+    for i, (s0, v) in enumerate(zip(steps, values, strict=True)):
+        s1 = steps[i + 1] if i + 1 < len(steps) else n
+        sp[s0:s1] = v
+    return sp
+
+
+def initial_state(sys: System, cfg_x0: Any, cfg_u_prev: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Start state and previous input: the design conventions (CSTR: exact steady state at the
+    nominal input; DAE: y1 = 0.05 with consistent y2 at 298.15 K) unless configured."""
+    u_prev = np.asarray(sys.u_nominal if cfg_u_prev is None else cfg_u_prev, np.float64)
+    x0 = np.asarray(sys.x_nominal if cfg_x0 is None else cfg_x0, np.float64)
+    if u_prev.shape != (sys.nu,) or x0.shape != (sys.nx,):
+        raise ValueError(f"config closed_loop.x0={cfg_x0} / u_prev={cfg_u_prev}: need shapes "
+                         f"({sys.nx},) and ({sys.nu},)")
+    return np.asarray(reference.consistent(sys, x0, u_prev)), u_prev
+
+
+def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps: int,
+        setpoint: np.ndarray, tracked: int, seed: int, x0: np.ndarray, u_prev: np.ndarray,
+        progress: bool = True, measurement_hook: Callable[[int, np.ndarray], np.ndarray] | None
+        = None) -> dict[str, Any]:
+    """Run the closed loop; returns the records (arrays) and the summary (dict).
+
+    ``measurement_hook(k, x_measured) -> x_measured`` lets tests inject faults.
+    """
+    nx, nu = sys.nx, sys.nu
+    if setpoint.shape != (steps,):
+        raise ValueError(f"setpoint must have shape ({steps},), got {setpoint.shape}")
+    lo, hi = sys.x_lo[tracked], sys.x_hi[tracked]
+    if np.any(setpoint < lo) or np.any(setpoint > hi):
+        bad = setpoint[(setpoint < lo) | (setpoint > hi)][0]
+        raise ValueError(f"setpoint {bad} of {sys.state_names[tracked]} lies outside the state "
+                         f"bounds [{lo}, {hi}]")
+    noise = np.random.default_rng(seed).normal(0.0, sys.noise_std, size=(steps, nx))
+    step_fn = mpc.make_step(controller.predictor, settings, controller.domain_fn)
+    plant = jax.jit(lambda x, u: reference.simulate(sys, x, u, sys.dt))
+    predict1 = jax.jit(controller.predictor)
+
+    x_plant = np.zeros((steps + 1, nx))
+    x_meas = np.zeros((steps, nx))
+    u_rec = np.zeros((steps, nu))
+    t_solve = np.zeros(steps)
+    iters = np.zeros(steps, np.int64)
+    values = np.zeros(steps)
+    converged = np.zeros(steps, bool)
+    fallback = np.zeros(steps, bool)
+    excess = np.zeros(steps)
+    dist_rec = np.zeros((steps, nx))
+    x_plant[0] = x0
+    u_last = np.asarray(u_prev, np.float64)
+    plan = np.tile(u_last, (settings.M, 1))
+    x_ref = np.zeros(nx)
+    dist = np.zeros(nx)
+    last_meas, last_u = None, None
+
+    # compile outside the timed loop
+    t_c = time.perf_counter()
+    jax.block_until_ready(step_fn(x0, u_last, x_ref, dist, plan))
+    compile_s = time.perf_counter() - t_c
+
+    bar = tqdm(range(steps), desc=f"closed loop {sys.name} [{controller.name}]",
+               disable=not progress, mininterval=1.0, dynamic_ncols=True)
+    for k in bar:
+        xm = x_plant[k] + noise[k]
+        if measurement_hook is not None:
+            xm = np.asarray(measurement_hook(k, xm.copy()), np.float64)
+        x_meas[k] = xm
+        x_ref = np.array(x_ref)
+        x_ref[tracked] = setpoint[k]
+        meas_ok = bool(np.all(np.isfinite(xm)))
+        if settings.offset_free and last_meas is not None and meas_ok:
+            dist = np.asarray(xm - np.asarray(predict1(last_meas, last_u)))
+            if not np.all(np.isfinite(dist)):
+                dist = np.zeros(nx)
+        dist_rec[k] = dist
+        ok = meas_ok
+        out = None
+        if meas_ok:
+            t0 = time.perf_counter()
+            out = jax.block_until_ready(step_fn(xm, u_last, x_ref, dist, plan))
+            t_solve[k] = time.perf_counter() - t0
+            u_new = np.asarray(out.u)
+            b, m = mpc.feasibility(u_new, u_last, sys)
+            ok = (bool(np.all(np.isfinite(u_new))) and b <= 1e-9 and m <= 1e-9
+                  and bool(np.isfinite(out.value)) and bool(np.all(np.isfinite(out.x_pred))))
+        if ok:
+            u_apply = u_new
+            new_plan = np.asarray(out.plan)
+            iters[k], values[k] = int(out.iters), float(out.value)
+            converged[k], excess[k] = bool(out.converged), float(out.domain_excess)
+        else:
+            fallback[k] = True
+            new_plan = np.asarray(mpc.shift_plan(jnp.asarray(plan)))
+            u_apply = new_plan[0] if k > 0 else u_last
+            b, m = mpc.feasibility(u_apply, u_last, sys)
+            if b > 1e-9 or m > 1e-9:
+                u_apply = u_last
+            values[k] = np.nan
+        u_rec[k] = u_apply
+        x_plant[k + 1] = np.asarray(plant(x_plant[k], u_apply))
+        if meas_ok:
+            last_meas, last_u = xm, u_apply
+        plan = np.asarray(mpc.shift_plan(jnp.asarray(new_plan)))
+        if not ok:
+            plan = np.tile(u_apply, (settings.M, 1))
+        u_last = u_apply
+        bar.set_postfix_str(f"{sys.state_names[tracked]}={x_plant[k + 1, tracked]:.4g} "
+                            f"sp={setpoint[k]:.4g} {1e3 * t_solve[k]:.2f} ms")
+    bar.close()
+
+    err = x_plant[1:, tracked] - setpoint
+    u_full = np.concatenate([u_prev[None], u_rec])
+    du = np.diff(u_full, axis=0)
+    b_viol = float(np.max(np.maximum(np.maximum(sys.u_lo - u_rec, u_rec - sys.u_hi), 0.0)))
+    m_viol = float(np.max(np.maximum(np.abs(du) - sys.du_max, 0.0)))
+    timed = t_solve[~fallback] if np.any(~fallback) else t_solve
+    summary = {
+        "case": sys.name,
+        "model": controller.name.split("[")[0],
+        "predictor": controller.name,
+        "steps": steps,
+        "seed": seed,
+        "tracked": tracked,
+        "ise": float(np.sum(err**2)),
+        "iae": float(np.sum(np.abs(err))),
+        "du_abs_sum": np.sum(np.abs(du), axis=0).tolist(),
+        "max_bound_violation": b_viol,
+        "max_move_violation": m_viol,
+        "solve_time_ms": {"median": 1e3 * float(np.median(timed)),
+                          "p95": 1e3 * float(np.percentile(timed, 95)),
+                          "max": 1e3 * float(np.max(timed))},
+        "compile_time_s": compile_s,
+        "solver_failures": int(np.sum(fallback)),
+        "fallbacks": int(np.sum(fallback)),
+        "not_converged": int(np.sum(~converged & ~fallback)),
+        "steps_outside_domain": int(np.sum(excess > 1e-9)),
+        "max_domain_excess": float(np.max(excess)),
+        "iterations": {"median": float(np.median(iters)), "max": int(np.max(iters))},
+        "mpc": settings._asdict(),
+    }
+    records = {
+        "t": np.arange(steps + 1) * sys.dt,
+        "x_plant": x_plant,
+        "x_measured": x_meas,
+        "u": u_rec,
+        "setpoint": setpoint,
+        "solve_time_s": t_solve,
+        "iterations": iters,
+        "objective": values,
+        "converged": converged,
+        "fallback": fallback,
+        "domain_excess": excess,
+        "disturbance": dist_rec,
+        "u_prev": u_prev,
+    }
+    return {"summary": summary, "records": records}
+
+
+def save(result: dict[str, Any], out_dir: str, extra: dict[str, Any] | None = None) -> None:
+    """``summary.json`` and ``closed_loop.npz`` into ``out_dir``, each written atomically."""
+    from pinn_jax.model import write_json
+
+    os.makedirs(out_dir, exist_ok=True)
+    summary = dict(result["summary"], **(extra or {}))
+    tmp = os.path.join(out_dir, f".closed_loop.tmp-{os.getpid()}.npz")
+    np.savez(tmp, **result["records"])
+    os.replace(tmp, os.path.join(out_dir, "closed_loop.npz"))
+    write_json(os.path.join(out_dir, "summary.json"), summary)
+
+
+def controller_from_config(sys: System, cfg: Any) -> Controller:
+    if cfg.model == "pinn":
+        from pinn_jax.model import load_pinn
+
+        return pinn_controller(load_pinn(cfg.model_dir, system=sys.name))
+    if cfg.model == "true":
+        return true_controller(sys, str(cfg.mpc.true_integrator))
+    raise ValueError(f"config model={cfg.model!r}: must be 'pinn' or 'true'")
+
+
+def run_from_config(cfg: Any, out_dir: str, progress: bool = True) -> dict[str, Any]:
+    """Validate ``cfg`` (AppConfig), run the closed loop, save results and figures."""
+    from omegaconf import OmegaConf
+
+    from pinn_jax import config as C
+    from pinn_jax import systems
+    from pinn_jax.train import versions
+
+    C.validate_closed_loop(cfg)
+    sys = systems.get(cfg.system)
+    settings = mpc.settings_from_config(sys, cfg.mpc)
+    n = int(cfg.closed_loop.steps)
+    sp = setpoint_schedule(list(cfg.closed_loop.setpoint_steps),
+                           list(cfg.closed_loop.setpoint_values), n)
+    x0, u_prev = initial_state(sys, cfg.closed_loop.x0, cfg.closed_loop.u_prev)
+    controller = controller_from_config(sys, cfg)
+    res = run(sys, controller, settings, steps=n, setpoint=sp, tracked=int(cfg.closed_loop.tracked),
+              seed=int(cfg.seed), x0=x0, u_prev=u_prev, progress=progress)
+    save(res, out_dir, {"versions": versions(), "config": OmegaConf.to_container(cfg,
+                                                                                resolve=True)})
+    return res
+
+
+def main() -> None:
+    import hydra
+    from omegaconf import DictConfig
+
+    from pinn_jax import config as C
+
+    C.register()
+
+    @hydra.main(version_base="1.3", config_path="../conf", config_name="mpc")
+    def _main(cfg: DictConfig) -> None:
+        from hydra.core.hydra_config import HydraConfig
+
+        out_dir = HydraConfig.get().runtime.output_dir
+        try:
+            res = run_from_config(cfg, out_dir)
+        except ValueError as err:
+            print(f"error: {err}", file=_sys.stderr)
+            raise SystemExit(2) from err
+        if cfg.eval.figures:
+            from pinn_jax import plots
+
+            plots.closed_loop_figure([res], os.path.join(out_dir, "fig_closed_loop.png"))
+        print(json.dumps(res["summary"], indent=1, default=str))
+
+    _main()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,108 @@
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pinn_jax as pj
+from pinn_jax import closed_loop as CL
+from pinn_jax import config, mpc, training
+from pinn_jax import model as M
+from tests.helpers import tiny_cfg
+
+CSTR = pj.systems.get("cstr")
+DAE = pj.systems.get("electrochem")
+
+
+@pytest.fixture(scope="module")
+def tiny_models():
+    out = {}
+    for sys in (CSTR, DAE):
+        res = training.train(sys, tiny_cfg(sys.name, **{"adam.steps": 20}).train, seed=0,
+                             progress=False)
+        out[sys.name] = M.from_training(res, sys)
+    return out
+
+
+def _settings(sys, **kw):
+    cfg = config.compose("mpc", [f"case={sys.name}", "mpc.maxiter=10", "mpc.starts=2"])
+    s = mpc.settings_from_config(sys, cfg.mpc)
+    return s._replace(**kw)
+
+
+def test_setpoint_schedule_and_initial_state():
+    sp = CL.setpoint_schedule([0, 10, 50, 90], [0.265, 0.30, 0.22, 0.265], 130)
+    assert sp[9] == 0.265 and sp[10] == 0.30 and sp[49] == 0.30 and sp[50] == 0.22
+    assert sp[129] == 0.265
+    with pytest.raises(ValueError, match="must start at 0"):
+        CL.setpoint_schedule([1, 10], [0.2, 0.3], 20)
+    x0, u0 = CL.initial_state(DAE, None, None)
+    assert x0[0] == 0.05 and u0[0] == 298.15
+    p = {k: jnp.float64(v) for k, v in DAE.params.items()}
+    assert abs(float(DAE.g(x0[:1], x0[1:], u0, p)[0])) < 1e-10
+
+
+@pytest.mark.parametrize("name", ["cstr", "electrochem"])
+def test_closed_loop_records_and_summary(name, tiny_models, tmp_path):
+    sys = pj.systems.get(name)
+    n = 5
+    sp = np.full(n, 0.27 if name == "cstr" else 0.3)
+    x0, u0 = CL.initial_state(sys, None, None)
+    res = CL.run(sys, CL.pinn_controller(tiny_models[name]), _settings(sys), steps=n,
+                 setpoint=sp, tracked=0, seed=3, x0=x0, u_prev=u0, progress=False)
+    rec, s = res["records"], res["summary"]
+    assert rec["x_plant"].shape == (n + 1, sys.nx) and rec["u"].shape == (n, sys.nu)
+    noise = np.random.default_rng(3).normal(0.0, sys.noise_std, size=(n, sys.nx))
+    np.testing.assert_allclose(rec["x_measured"], rec["x_plant"][:-1] + noise)
+    # the plant is the reference model under the applied inputs
+    np.testing.assert_allclose(rec["x_plant"][1:], pj.reference.rollout(sys, x0, rec["u"]),
+                               rtol=1e-10)
+    err = rec["x_plant"][1:, 0] - sp
+    assert s["ise"] == pytest.approx(np.sum(err**2))
+    assert s["iae"] == pytest.approx(np.sum(np.abs(err)))
+    du = np.diff(np.concatenate([u0[None], rec["u"]]), axis=0)
+    np.testing.assert_allclose(s["du_abs_sum"], np.abs(du).sum(0))
+    assert s["max_bound_violation"] <= 1e-9 and s["max_move_violation"] <= 1e-9
+    assert s["solver_failures"] == 0
+    CL.save(res, str(tmp_path))
+    loaded = json.loads((tmp_path / "summary.json").read_text())
+    assert loaded["steps"] == n and set(loaded["solve_time_ms"]) == {"median", "p95", "max"}
+    npz = np.load(tmp_path / "closed_loop.npz")
+    for key in ("t", "x_plant", "x_measured", "u", "setpoint", "solve_time_s"):
+        assert key in npz
+
+
+def test_nan_measurement_falls_back_and_stays_feasible(tiny_models):
+    n = 6
+    x0, u0 = CL.initial_state(CSTR, None, None)
+
+    def hook(k, xm):
+        if k in (2, 3):
+            xm[0] = np.nan
+        return xm
+
+    res = CL.run(CSTR, CL.pinn_controller(tiny_models["cstr"]), _settings(CSTR), steps=n,
+                 setpoint=np.full(n, 0.3), tracked=0, seed=0, x0=x0, u_prev=u0, progress=False,
+                 measurement_hook=hook)
+    rec, s = res["records"], res["summary"]
+    assert rec["fallback"].tolist() == [False, False, True, True, False, False]
+    assert np.all(np.isfinite(rec["u"]))
+    assert s["max_bound_violation"] <= 1e-9 and s["max_move_violation"] <= 1e-9
+    assert s["fallbacks"] == 2
+
+
+def test_diverging_predictor_never_gives_a_nan_move():
+    n = 4
+    x0, u0 = CL.initial_state(CSTR, None, None)
+    bad = CL.Controller(lambda x, u: x * jnp.nan, None, "broken")
+    res = CL.run(CSTR, bad, _settings(CSTR), steps=n, setpoint=np.full(n, 0.3), tracked=0,
+                 seed=0, x0=x0, u_prev=u0, progress=False)
+    assert np.all(res["records"]["fallback"])
+    np.testing.assert_array_equal(res["records"]["u"], np.tile(u0, (n, 1)))
+
+
+def test_setpoint_outside_bounds_is_rejected(tiny_models):
+    x0, u0 = CL.initial_state(CSTR, None, None)
+    with pytest.raises(ValueError, match=r"setpoint 1.5 of CA lies outside"):
+        CL.run(CSTR, CL.pinn_controller(tiny_models["cstr"]), _settings(CSTR), steps=3,
+               setpoint=np.full(3, 1.5), tracked=0, seed=0, x0=x0, u_prev=u0, progress=False)

@@ -1,0 +1,138 @@
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pinn_jax as pj
+from pinn_jax import model as M
+from pinn_jax import training
+from tests.helpers import tiny_cfg
+
+CSTR = pj.systems.get("cstr")
+DAE = pj.systems.get("electrochem")
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    out = {}
+    for name in ("cstr", "electrochem"):
+        sys = pj.systems.get(name)
+        res = training.train(sys, tiny_cfg(name, **{"adam.steps": 10}).train, seed=0,
+                             progress=False)
+        d = str(tmp_path_factory.mktemp(name) / "model")
+        M.save_model(d, sys, res.net, res.params, res.scaling, config_yaml="a: 1\n",
+                     metrics={"x": 1})
+        out[name] = (d, res)
+    return out
+
+
+def test_save_load_roundtrip(saved):
+    d, res = saved["cstr"]
+    assert sorted(os.listdir(d)) == ["config.yaml", "metrics.json", "model.json", "params.msgpack"]
+    m = pj.load_pinn(d)
+    assert m.system is CSTR and m.dtype == jnp.float64
+    direct = M.from_training(res, CSTR)
+    x, u = jnp.asarray(CSTR.x_nominal), jnp.asarray(CSTR.u_nominal)
+    np.testing.assert_allclose(m.predict(x, u, 0.6), direct.predict(x, u, 0.6), rtol=1e-12)
+    m32 = pj.load_pinn(d, dtype=jnp.float32)
+    assert m32.predict(x, u, 0.6).dtype == jnp.float32
+
+
+def test_predict_broadcasts_and_rollout_chains(saved):
+    m = pj.load_pinn(saved["electrochem"][0])
+    x0 = jnp.asarray(DAE.x_nominal)
+    us = jnp.full((5, 1), 300.0)
+    out = m.predict(jnp.tile(x0, (3, 1)), jnp.array([300.0]), jnp.array([0.0, 250.0, 500.0]))
+    assert out.shape == (3, 2)
+    assert float(out[0, 0]) == DAE.x_nominal[0]  # hard initial condition
+    xs = m.rollout(x0, us)
+    assert xs.shape == (5, 2)
+    x = x0
+    for k in range(5):
+        x = m.step(x, us[k])
+        np.testing.assert_allclose(xs[k], x, rtol=1e-12)
+    # batched rollouts
+    assert m.rollout(jnp.tile(x0, (4, 1)), jnp.tile(us, (4, 1, 1))).shape == (4, 5, 2)
+    # jit, vmap and grad
+    g = jax.grad(lambda u: jnp.sum(m.rollout(x0, jnp.tile(u, (5, 1)))[:, 0]))(jnp.array([300.0]))
+    assert np.all(np.isfinite(g))
+    assert jax.jit(m.step)(x0, us[0]).shape == (2,)
+
+
+def test_predict_and_rollout_shape_errors(saved):
+    m = pj.load_pinn(saved["cstr"][0])
+    with pytest.raises(ValueError, match=r"x0 must have shape \(\.\.\., 2\), got \(3,\)"):
+        m.predict(jnp.zeros(3), jnp.zeros(2), 0.6)
+    with pytest.raises(ValueError, match=r"u must have shape"):
+        m.predict(jnp.zeros(2), jnp.zeros(1), 0.6)
+    with pytest.raises(ValueError, match="do not broadcast"):
+        m.predict(jnp.zeros((3, 2)), jnp.zeros((4, 2)), 0.6)
+    with pytest.raises(ValueError, match=r"t must be finite and >= 0"):
+        m.predict(jnp.zeros(2), jnp.zeros(2), -1.0)
+    with pytest.raises(ValueError, match=r"us must have shape \(\.\.\., N, 2\)"):
+        m.rollout(jnp.zeros(2), jnp.zeros(2))
+
+
+def test_domain_checks(saved):
+    m = pj.load_pinn(saved["cstr"][0])
+    x, u = jnp.asarray(CSTR.x_nominal), jnp.asarray(CSTR.u_nominal)
+    assert bool(m.in_domain(x, u))
+    assert not bool(m.in_domain(x, jnp.array([19.2, 1.0])))
+    assert float(m.domain_excess(x, jnp.array([19.2, 1.0]))) == pytest.approx(0.2)
+    assert not bool(m.in_domain(jnp.array([0.3, 460.0]), u))
+
+
+def test_load_errors(saved, tmp_path):
+    with pytest.raises(M.ModelFileError, match="does not exist"):
+        pj.load_pinn(str(tmp_path / "nothing"))
+    d, res = saved["cstr"]
+    with pytest.raises(M.ModelFileError, match="trained for system 'cstr', not 'electrochem'"):
+        pj.load_pinn(d, system="electrochem")
+    with pytest.raises(M.ModelFileError, match="width=8, expected 64"):
+        pj.load_pinn(d, net={"width": 64})
+    # partial directory
+    part = tmp_path / "partial"
+    part.mkdir()
+    (part / "model.json").write_text(open(os.path.join(d, "model.json")).read())
+    with pytest.raises(M.ModelFileError, match=r"incomplete: missing \['params.msgpack'\]"):
+        pj.load_pinn(str(part))
+    # corrupt files
+    bad = tmp_path / "corrupt"
+    bad.mkdir()
+    (bad / "model.json").write_text("{not json")
+    (bad / "params.msgpack").write_bytes(b"\x00\x01")
+    with pytest.raises(M.ModelFileError, match="model.json .* is corrupt"):
+        pj.load_pinn(str(bad))
+    (bad / "model.json").write_text(open(os.path.join(d, "model.json")).read())
+    with pytest.raises(M.ModelFileError, match="params.msgpack .* corrupt"):
+        pj.load_pinn(str(bad))
+    # parameters of another network shape
+    other = training.train(CSTR, tiny_cfg(**{"adam.steps": 10, "net.width": 6}).train, seed=0,
+                           progress=False)
+    mixed = tmp_path / "mixed"
+    M.save_model(str(mixed), CSTR, other.net, other.params, other.scaling)
+    meta = json.loads((mixed / "model.json").read_text())
+    meta["net"]["width"] = 8
+    (mixed / "model.json").write_text(json.dumps(meta))
+    with pytest.raises(M.ModelFileError, match=r"has shape \(.*6.*\), the network in model.json"):
+        pj.load_pinn(str(mixed))
+
+
+def test_save_is_atomic_on_failure(saved, tmp_path, monkeypatch):
+    d, res = saved["cstr"]
+    target = tmp_path / "model"
+    M.save_model(str(target), CSTR, res.net, res.params, res.scaling, metrics={"run": 1})
+
+    def boom(*a, **k):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(M, "write_json", boom)
+    with pytest.raises(OSError, match="disk full"):
+        M.save_model(str(target), CSTR, res.net, res.params, res.scaling, metrics={"run": 2})
+    # the previous model is intact and no temporary directory is left behind
+    assert json.loads((target / "metrics.json").read_text()) == {"run": 1}
+    assert pj.load_pinn(str(target)).system is CSTR
+    assert [p for p in os.listdir(tmp_path) if p.startswith(".")] == []

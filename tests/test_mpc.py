@@ -1,0 +1,133 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import pinn_jax as pj
+from pinn_jax import mpc
+
+CSTR = pj.systems.get("cstr")
+
+
+def _settings(**kw):
+    base = dict(P=6, M=3, alpha=(1e4, 0.0), beta=(1.0, 1.0), u_lo=tuple(CSTR.u_lo),
+                u_hi=tuple(CSTR.u_hi), du_max=tuple(CSTR.du_max), maxiter=30, starts=4)
+    base.update(kw)
+    return mpc.MPCSettings(**base)
+
+
+def _linear_predictor(x, u):
+    # a toy stable linear plant (CA-like state driven by F), exact optimum known qualitatively
+    a = jnp.array([0.5, 0.9])
+    return a * x + (1 - a) * jnp.array([0.4 - 0.1 * u[1], 390.0 + 0.5 * (u[0] - 15.0)])
+
+
+@given(
+    lo=st.lists(st.floats(-5, 5), min_size=2, max_size=2),
+    width=st.lists(st.floats(0.1, 10), min_size=2, max_size=2),
+    du=st.lists(st.floats(0.01, 3), min_size=2, max_size=2),
+    prev_frac=st.lists(st.floats(0, 1), min_size=2, max_size=2),
+    d=st.lists(st.floats(-3, 3), min_size=10, max_size=10),
+)
+@settings(max_examples=200, deadline=None)
+def test_constraint_map_always_feasible(lo, width, du, prev_frac, d):
+    lo, hi = np.array(lo), np.array(lo) + np.array(width)
+    du = np.array(du)
+    u_prev = lo + np.array(prev_frac) * (hi - lo)
+    dd = jnp.asarray(np.array(d).reshape(5, 2))
+    U = np.asarray(mpc.decision_to_inputs(dd, u_prev, lo, hi, du))
+    assert np.all(U >= lo - 1e-12) and np.all(U <= hi + 1e-12)
+    prev = np.concatenate([u_prev[None], U[:-1]])
+    assert np.all(np.abs(U - prev) <= du + 1e-12)
+    # the inverse map recovers any feasible sequence
+    d2 = mpc.inputs_to_decision(jnp.asarray(U), u_prev, lo, hi, du)
+    assert np.all(np.abs(np.asarray(d2)) <= 1.0)
+    np.testing.assert_allclose(mpc.decision_to_inputs(d2, u_prev, lo, hi, du), U, atol=1e-9)
+
+
+def test_horizon_holds_last_input_and_shift():
+    U = jnp.arange(6.0).reshape(3, 2)
+    Up = mpc.horizon_inputs(U, 5)
+    assert Up.shape == (5, 2)
+    np.testing.assert_array_equal(Up[3:], jnp.tile(U[-1], (2, 1)))
+    np.testing.assert_array_equal(mpc.shift_plan(U), jnp.array([[2, 3], [4, 5], [4, 5.0]]))
+
+
+def test_objective_is_eq7():
+    s = _settings()
+    d = jnp.zeros((3, 2))
+    u_prev = jnp.asarray(CSTR.u_nominal)
+    x0 = jnp.asarray(CSTR.x_nominal)
+    ref = jnp.array([0.3, 0.0])
+    J = mpc.objective(d, x0, u_prev, ref, jnp.zeros(2), _linear_predictor, s)
+    U = mpc.decision_to_inputs(d, u_prev, CSTR.u_lo, CSTR.u_hi, CSTR.du_max)
+    xs = mpc.predict_horizon(_linear_predictor, x0, mpc.horizon_inputs(U, 6))
+    du = np.diff(np.concatenate([np.asarray(u_prev)[None], np.asarray(U)]), axis=0)
+    expect = 1e4 * np.sum((0.3 - np.asarray(xs[:, 0])) ** 2) + np.sum(du**2)
+    assert float(J) == pytest.approx(expect, rel=1e-12)
+
+
+@pytest.mark.parametrize("solver", mpc.SOLVERS)
+def test_solvers_reduce_objective_and_stay_feasible(solver):
+    s = _settings(solver=solver)
+    step = mpc.make_step(_linear_predictor, s)
+    x0 = jnp.asarray(CSTR.x_nominal)
+    u_prev = jnp.asarray(CSTR.u_nominal)
+    ref = jnp.array([0.31, 0.0])
+    warm = jnp.tile(u_prev, (3, 1))
+    out = step(x0, u_prev, ref, jnp.zeros(2), warm)
+    J_hold = mpc.objective(jnp.zeros((3, 2)), x0, u_prev, ref, jnp.zeros(2), _linear_predictor, s)
+    assert float(out.value) < 0.5 * float(J_hold)
+    b, m = mpc.feasibility(np.asarray(out.u), np.asarray(u_prev), CSTR)
+    assert b == 0.0 and m <= 1e-12
+    # to raise CA the toy plant needs a lower F: the first move goes down
+    assert float(out.u[1]) < 1.0
+
+
+def test_solvers_agree_on_the_optimum():
+    vals = {}
+    for solver in mpc.SOLVERS:
+        s = _settings(solver=solver, maxiter=200, tol=1e-10)
+        out = mpc.make_step(_linear_predictor, s)(
+            jnp.asarray(CSTR.x_nominal), jnp.asarray(CSTR.u_nominal), jnp.array([0.31, 0.0]),
+            jnp.zeros(2), jnp.tile(jnp.asarray(CSTR.u_nominal), (3, 1)))
+        vals[solver] = float(out.value)
+    best = min(vals.values())
+    for v in vals.values():
+        assert v <= best * 1.01 + 1e-9, vals
+
+
+def test_multistart_escapes_a_trapped_warm_start():
+    # a warm start pinned at the wrong corner must not trap the solve when other starts run
+    s1 = _settings(starts=1)
+    s4 = _settings(starts=4)
+    x0, u_prev = jnp.asarray(CSTR.x_nominal), jnp.asarray(CSTR.u_nominal)
+    ref = jnp.array([0.31, 0.0])
+    bad = jnp.array([[CSTR.u_hi[0], CSTR.u_hi[1]]] * 3)
+    one = mpc.make_step(_linear_predictor, s1)(x0, u_prev, ref, jnp.zeros(2), bad)
+    four = mpc.make_step(_linear_predictor, s4)(x0, u_prev, ref, jnp.zeros(2), bad)
+    assert float(four.value) <= float(one.value) + 1e-12
+
+
+def test_settings_validation():
+    with pytest.raises(ValueError, match=r"mpc.M=8: must satisfy 1 <= M <= P \(P=6\)"):
+        mpc.validate(_settings(M=8), CSTR)
+    with pytest.raises(ValueError, match="mpc.alpha"):
+        mpc.validate(_settings(alpha=(1.0,)), CSTR)
+    with pytest.raises(ValueError, match="mpc.solver='newton'"):
+        mpc.validate(_settings(solver="newton"), CSTR)
+    with pytest.raises(ValueError, match="mpc.beta"):
+        mpc.validate(_settings(beta=(-1.0, 1.0)), CSTR)
+
+
+def test_step_is_compiled_once():
+    s = _settings()
+    step = mpc.make_step(_linear_predictor, s)
+    x0, u_prev = jnp.asarray(CSTR.x_nominal), jnp.asarray(CSTR.u_nominal)
+    warm = jnp.tile(u_prev, (3, 1))
+    step(x0, u_prev, jnp.array([0.3, 0.0]), jnp.zeros(2), warm)
+    n = step._cache_size()
+    step(x0 * 1.01, u_prev + 0.1, jnp.array([0.25, 0.0]), jnp.ones(2) * 1e-3, warm + 0.1)
+    assert step._cache_size() == n
