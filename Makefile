@@ -9,7 +9,7 @@ export OMP_NUM_THREADS ?= 1
 export JAX_PLATFORMS ?= cpu
 export TF_CPP_MIN_LOG_LEVEL ?= 2
 
-.PHONY: install test test-all lint demo train train-cstr train-electrochem evaluate mpc bench figures clean
+.PHONY: install test test-all lint demo train train-cstr train-electrochem evaluate mpc bench clean
 
 install: $(STAMP)
 
@@ -41,6 +41,25 @@ train-cstr: install
 train-electrochem: install
 	$(BIN)/python -m pinn_jax.train case=electrochem out_dir=models/electrochem \
 		hydra.run.dir=outputs/train/electrochem
+
+# The main job: closed-loop MPC with the shipped PINNs and with the true model, both cases.
+demo: install
+	$(BIN)/python scripts/demo.py --out results/demo
+
+# Accuracy of the shipped models against the reference (JSON and figures into results/eval/).
+evaluate: install
+	$(BIN)/python -m pinn_jax.evaluate models/cstr --out results/eval/cstr
+	$(BIN)/python -m pinn_jax.evaluate models/electrochem --out results/eval/electrochem
+
+# One closed loop: make mpc CASE=cstr MODEL=pinn SEED=0
+CASE  ?= cstr
+MODEL ?= pinn
+SEED  ?= 0
+mpc: install
+	$(BIN)/python -m pinn_jax.mpc case=$(CASE) model=$(MODEL) seed=$(SEED)
+
+bench: install
+	$(BIN)/python scripts/benchmark.py --out results
 
 lint: install
 	$(BIN)/ruff check pinn_jax tests scripts

@@ -12,10 +12,12 @@ model_dir: models/${system}
 mpc:
   solver: lbfgsb          # lbfgsb | pgd | gn
   maxiter: 100
-  tol: 1.0e-8
-  starts: 4               # parallel starts: shifted plan, hold, ramp up, ramp down
+  tol: 1.0e-3            # projected-gradient tolerance on J (decisions scaled to [-1, 1])
+  starts: 6               # starts screened: shifted plan, hold, ramps up/down, mixed ramps
+  polish: 2               # optimised in parallel: the shifted plan and the best other start
   offset_free: false
   true_integrator: fast   # model=true: fast = Kvaerno5 with 5 fixed steps per sampling step
+  pinn_dtype: float64     # float32 halves the PINN's cost inside the MPC
   trust_region: 0.0
 
 hydra:

@@ -8,8 +8,16 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from pinn_jax import config, nets, ntk, reference, residuals, systems, training  # noqa: E402
-from pinn_jax import mpc  # noqa: E402
+from pinn_jax import (  # noqa: E402
+    config,
+    mpc,  # noqa: E402
+    nets,
+    ntk,
+    reference,
+    residuals,
+    systems,
+    training,
+)
 from pinn_jax.model import ModelFileError, PINNModel, load_pinn  # noqa: E402
 from pinn_jax.systems import System  # noqa: E402
 

@@ -242,7 +242,8 @@ def controller_from_config(sys: System, cfg: Any) -> Controller:
     if cfg.model == "pinn":
         from pinn_jax.model import load_pinn
 
-        return pinn_controller(load_pinn(cfg.model_dir, system=sys.name))
+        dtype = jnp.float32 if cfg.mpc.pinn_dtype == "float32" else jnp.float64
+        return pinn_controller(load_pinn(cfg.model_dir, system=sys.name, dtype=dtype))
     if cfg.model == "true":
         return true_controller(sys, str(cfg.mpc.true_integrator))
     raise ValueError(f"config model={cfg.model!r}: must be 'pinn' or 'true'")

@@ -102,10 +102,12 @@ class MPCConfig:
     beta: list[float] = field(default_factory=lambda: [1.0, 1.0])
     solver: str = "lbfgsb"
     maxiter: int = 100
-    tol: float = 1.0e-8
+    tol: float = 1.0e-3  # on the projected gradient of J (max abs), decisions scaled to [-1, 1]
     starts: int = 4
+    polish: int = 2
     offset_free: bool = False
-    true_integrator: str = "accurate"
+    true_integrator: str = "fast"
+    pinn_dtype: str = "float64"  # dtype of the PINN predictor inside the MPC
     trust_region: float = 0.0
 
 
@@ -198,10 +200,14 @@ def validate_closed_loop(cfg: Any) -> None:
         _fail("mpc.maxiter", m.maxiter, "must be >= 1")
     if m.starts < 1:
         _fail("mpc.starts", m.starts, "must be >= 1")
+    if not 1 <= m.polish <= m.starts:
+        _fail("mpc.polish", m.polish, f"must satisfy 1 <= polish <= starts (starts={m.starts})")
     if not m.tol > 0:
         _fail("mpc.tol", m.tol, "must be > 0")
     if m.solver not in ("lbfgsb", "pgd", "gn"):
         _fail("mpc.solver", m.solver, "must be lbfgsb, pgd or gn")
+    if m.pinn_dtype not in ("float32", "float64"):
+        _fail("mpc.pinn_dtype", m.pinn_dtype, "must be float32 or float64")
     if m.true_integrator not in ("accurate", "fast"):
         _fail("mpc.true_integrator", m.true_integrator, "must be 'accurate' or 'fast'")
     if any(a < 0 for a in m.alpha):

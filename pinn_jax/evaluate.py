@@ -175,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def format_table(res: dict[str, Any], sys: System) -> str:
     """Markdown table of the accuracy figures."""
-    lines = [f"| set | state | median | p95 | max |", "|---|---|---|---|---|"]
+    lines = ["| set | state | median | p95 | max |", "|---|---|---|---|---|"]
     for s in ("box", "near", "rollout"):
         for n in sys.state_names:
             r = res[s][n]

@@ -21,14 +21,13 @@ import tempfile
 from collections.abc import Mapping
 from typing import Any
 
+import flax.linen as nn
 import flax.serialization
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from pinn_jax import systems
-import flax.linen as nn
-
 from pinn_jax.nets import Scaling, apply_pinn, init_module, make_module
 from pinn_jax.systems.base import System
 

@@ -18,8 +18,10 @@ Any predictor ``(x, u) -> x_next`` plugs in (the PINN's ``model.step`` or the re
 integration).  Gradients are exact (``jax.grad`` / ``jax.jacfwd`` through the jitted rollout).
 Solvers: jaxopt's L-BFGS-B (``"lbfgsb"``), jaxopt's projected gradient (``"pgd"``), and a
 projected Gauss-Newton / Levenberg-Marquardt method on the least-squares form of J (``"gn"``).
-Several starts (the shifted previous plan, hold, ramps to the limits) are solved in parallel
-with ``vmap`` and the best is kept: the CSTR problem has local optima at input corners.
+Several starts (the shifted previous plan, hold, ramps to the limits) are screened by their
+objective in parallel with ``vmap``; the warm start and the best ``polish - 1`` others are then
+optimised in parallel and the best result is kept: the CSTR problem has local optima at input
+corners.
 """
 
 from __future__ import annotations
@@ -51,8 +53,9 @@ class MPCSettings(NamedTuple):
     du_max: tuple[float, ...]
     solver: str = "lbfgsb"
     maxiter: int = 100
-    tol: float = 1e-8
+    tol: float = 1e-3
     starts: int = 4
+    polish: int = 2
     offset_free: bool = False
     trust_region: float = 0.0
 
@@ -64,6 +67,7 @@ def settings_from_config(sys: System, cfg: Any) -> MPCSettings:
         beta=tuple(float(b) for b in cfg.beta), u_lo=tuple(sys.u_lo.tolist()),
         u_hi=tuple(sys.u_hi.tolist()), du_max=tuple(sys.du_max.tolist()), solver=str(cfg.solver),
         maxiter=int(cfg.maxiter), tol=float(cfg.tol), starts=int(cfg.starts),
+        polish=int(cfg.polish),
         offset_free=bool(cfg.offset_free), trust_region=float(cfg.trust_region))
     validate(s, sys)
     return s
@@ -89,6 +93,8 @@ def validate(s: MPCSettings, sys: System) -> None:
         fail("tol", s.tol, "must be > 0")
     if s.starts < 1:
         fail("starts", s.starts, "must be >= 1")
+    if not 1 <= s.polish <= s.starts:
+        fail("polish", s.polish, f"must satisfy 1 <= polish <= starts (starts={s.starts})")
     if s.trust_region < 0:
         fail("trust_region", s.trust_region, "must be >= 0")
 
@@ -142,7 +148,7 @@ def predict_horizon(predictor: Predictor, x0: Array, Up: Array) -> Array:
     """States (P, nx) after each step of the horizon inputs Up (P, nu) from x0 (nx,)."""
 
     def body(x, u):
-        xn = predictor(x, u)
+        xn = predictor(x, u).astype(x.dtype)
         return xn, xn
 
     _, xs = jax.lax.scan(body, x0, Up)
@@ -193,9 +199,12 @@ def _solve_pgd(fun, d0, s: MPCSettings):
     return d, SolveInfo(fun(d), res.state.iter_num, res.state.error <= s.tol)
 
 
-def _solve_gn(res_fn, d0, s: MPCSettings):
-    """Projected Levenberg-Marquardt on J = ||r(d)||^2 with d in [-1, 1]: exact Jacobian by
-    forward mode, a step accepted only when J decreases (else the damping grows)."""
+def _solve_gn(res_fn, d0, s: MPCSettings, exact_hessian: bool = False):
+    """Projected Newton / Levenberg-Marquardt on J = ||r(d)||^2 with d in [-1, 1]: exact
+    Jacobian by forward mode; ``exact_hessian`` uses the Hessian of J (forward over reverse,
+    made positive definite) in place of the Gauss-Newton J^T J.  A step is accepted only when J
+    decreases (else the damping grows); variables at a bound with the gradient pushing
+    outwards are held."""
     shape = d0.shape
     flat = lambda v: res_fn(v.reshape(shape))  # noqa: E731
     n = d0.size
@@ -206,9 +215,17 @@ def _solve_gn(res_fn, d0, s: MPCSettings):
 
     def body(state):
         d, J, lam, it, _ = state
-        r, jac = flat(d), jax.jacfwd(flat)(d)
-        g = jac.T @ r
-        H = jac.T @ jac
+        if exact_hessian:
+            half = lambda v: 0.5 * jnp.sum(flat(v) ** 2)  # noqa: E731
+            g = jax.grad(half)(d)
+            H = jax.hessian(half)(d)
+            # keep the model convex: damp by the most negative eigenvalue if any
+            H = H + jnp.maximum(-jnp.linalg.eigvalsh(H)[0], 0.0) * 1.01 * jnp.eye(n, dtype=d.dtype)
+        else:
+            r, lin = jax.linearize(flat, d)
+            jac = jax.vmap(lin, out_axes=1)(jnp.eye(n, dtype=d.dtype))
+            g = jac.T @ r
+            H = jac.T @ jac
         # free variables: not at a bound with the gradient pushing outwards
         at_lo, at_hi = (d <= -1.0) & (g > 0), (d >= 1.0) & (g < 0)
         free = ~(at_lo | at_hi)
@@ -221,10 +238,12 @@ def _solve_gn(res_fn, d0, s: MPCSettings):
         d_out = jnp.where(better, d_new, d)
         J_out = jnp.where(better, J_new, J)
         lam_out = jnp.where(better, jnp.maximum(lam * 0.3, 1e-7), lam * 10.0)
-        # projected-gradient optimality measure at the current point
-        pg = jnp.clip(d - g, -1.0, 1.0) - d
-        small = (jnp.max(jnp.abs(pg)) <= s.tol) | (better & (J - J_new <= s.tol * (1.0 + J)))
-        return d_out, J_out, lam_out, it + 1, small | (lam_out > 1e10)
+        # stop: projected gradient of J below tol at the current point, or no progress left
+        pg = jnp.clip(d - 2.0 * g, -1.0, 1.0) - d
+        tiny_step = jnp.max(jnp.abs(d_new - d)) <= 1e-9
+        stalled = better & (J - J_new <= 1e-12 * (1.0 + J))
+        done = (jnp.max(jnp.abs(pg)) <= s.tol) | tiny_step | stalled | (lam_out > 1e6)
+        return d_out, J_out, lam_out, it + 1, done
 
     d0f = d0.reshape(-1)
     J0 = jnp.sum(flat(d0f) ** 2)
@@ -297,6 +316,13 @@ def make_step(predictor: Predictor, s: MPCSettings,
     def step(x, u_prev, x_ref, dist, U_warm):
         lo, hi, du = jnp.asarray(s.u_lo), jnp.asarray(s.u_hi), jnp.asarray(s.du_max)
         d0s = start_guesses(U_warm, u_prev, s)
+        if s.polish < d0s.shape[0]:
+            # screen every start by its objective (one rollout each), then optimise the warm
+            # start and the best of the others
+            J0 = jax.vmap(lambda d0: jnp.sum(res_fn(d0, x, u_prev, x_ref, dist) ** 2))(d0s)
+            J0 = jnp.where(jnp.isfinite(J0), J0, jnp.inf)
+            order = jnp.argsort(J0[1:]) + 1
+            d0s = jnp.concatenate([d0s[:1], d0s[order[: s.polish - 1]]], axis=0)
         ds, infos = jax.vmap(lambda d0: solve_one(d0, x, u_prev, x_ref, dist))(d0s)
         vals = jnp.where(jnp.isfinite(infos.value), infos.value, jnp.inf)
         best = jnp.argmin(vals)

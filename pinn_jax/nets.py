@@ -14,6 +14,10 @@ remainder (a factor t, not t^2, so that it can carry the fast transients of stif
     x(t) = x_k + S * sat(phi_1(t J) t f) + (t / t_max) * S * NN(z),
     phi_1(A) = A^-1 (e^A - I),   J, f in units of S at (x_k, U),
 
+where ``sat`` is a soft clip at 5 state ranges, and growth rates beyond e^8 over the step are
+capped (ignition makes e^{tJ} explode; the network then carries the transient).
+phi_1(tJ) t f is the top-right block of expm([[tJ, tf], [0, 0]]).
+
 With ``ansatz="manifold"`` (DAEs) a second network gives the algebraic states from the
 predicted differential states and the input, z(t) = c_z + S_z * NN_alg(x(t), U): the algebraic
 states depend on t only through x(t), as in the DAE itself.  The head sees x(t) without
@@ -22,9 +26,6 @@ gradient in training, so the two networks are trained by their own residuals.
 With ``ansatz="guided"`` (DAEs with a closed-form ``z_guess``) the algebraic states are the
 guess at the predicted differential states plus a learned correction,
 z(t) = z_guess(x(t), U) + S_z * NN_z(z), so the network only learns where the guess is off.
-
-where ``sat`` is a soft clip at 5 state ranges, and growth rates beyond e^8 over the step are
-capped (ignition makes e^{tJ} explode; the network then carries the transient).  phi_1(tJ) t f is the top-right block of expm([[tJ, tf], [0, 0]]).
 
 The algebraic states at the start of a step are not an input: they follow from (x_k, U).
 """
@@ -114,7 +115,7 @@ def make_module(n_diff: int, n_alg: int, ansatz: str, width: int, depth: int, ac
                   dtype=dtype)
 
 
-def init_module(net: nn.Module, scaling: "Scaling", key: Array) -> Any:
+def init_module(net: nn.Module, scaling: Scaling, key: Array) -> Any:
     n_in = len(scaling.in_lo)
     z = jnp.zeros((1, n_in), net.dtype)
     if isinstance(net, SplitNet):

@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
+import flax.linen as nn
 import flax.serialization
 import jax
 import jax.numpy as jnp
@@ -21,8 +22,6 @@ import optax
 from tqdm.auto import tqdm
 
 from pinn_jax import ntk, reference
-import flax.linen as nn
-
 from pinn_jax.nets import Scaling, init_module, make_module, make_scaling
 from pinn_jax.residuals import Batch, loss_terms, residuals, term_names, total_loss
 from pinn_jax.systems.base import System

@@ -1,0 +1,323 @@
+"""Benchmark: speed (and the accuracy that comes with it) of the PINN against numerical
+integration, inside and outside the MPC.  ``make bench`` / ``python scripts/benchmark.py``.
+
+Every timed call is jitted, warmed up (compile time reported separately) and wrapped in
+``block_until_ready``; each figure is the median (and spread) of several repeats, and every
+comparison is a ratio of two measurements taken side by side in the same run.  Writes
+``results/benchmark.json``, ``results/benchmark.md`` and ``results/benchmark_scaling.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import pinn_jax as pj
+from pinn_jax import closed_loop as CL
+from pinn_jax import config, mpc, nets, training
+from pinn_jax.model import PINNModel, write_json
+
+
+def timeit(fn, *args, repeats: int = 7, min_time: float = 0.05) -> dict[str, float]:
+    """Compile, then time ``fn(*args)``: each repeat loops until ``min_time`` has passed."""
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    compile_s = time.perf_counter() - t0
+    per_call = []
+    for _ in range(repeats):
+        n, t_start = 0, time.perf_counter()
+        while True:
+            jax.block_until_ready(fn(*args))
+            n += 1
+            el = time.perf_counter() - t_start
+            if el >= min_time:
+                break
+        per_call.append(el / n)
+    a = np.asarray(per_call) * 1e3
+    return {"median_ms": float(np.median(a)), "min_ms": float(a.min()), "max_ms": float(a.max()),
+            "iqr_ms": float(np.subtract(*np.percentile(a, [75, 25]))), "compile_s": compile_s,
+            "repeats": repeats}
+
+
+def _integrators(sys):
+    return {"reference_accurate": pj.reference.ACCURATE,
+            "reference_fast": CL.TRUE_INTEGRATORS["fast"]}
+
+
+def prediction_section(sys, model: PINNModel, P: int, batches: list[int], quick: bool) -> dict:
+    out: dict[str, Any] = {}
+    rng = np.random.default_rng(0)
+    x0 = jnp.asarray(pj.reference.consistent(sys, sys.x_nominal, sys.u_nominal))
+    us = jnp.asarray(np.clip(sys.u_nominal + rng.uniform(-1, 1, (P, sys.nu)) * sys.du_max,
+                             sys.u_lo, sys.u_hi))
+    m32 = PINNModel(sys, model.net.clone(dtype=jnp.float32),
+                    jax.tree_util.tree_map(lambda a: a.astype(jnp.float32), model.params),
+                    model.scaling)
+    preds = {"pinn_float64": model, "pinn_float32": m32}
+    for b in batches:
+        xb = jnp.tile(x0, (b, 1))
+        ub = jnp.tile(us[0], (b, 1))
+        usb = jnp.tile(us, (b, 1, 1))
+        row: dict[str, Any] = {}
+        for name, m in preds.items():
+            row[f"{name}_step"] = timeit(jax.jit(lambda x, u, m=m: m.step(x, u)), xb, ub)
+            row[f"{name}_rollout"] = timeit(jax.jit(lambda x, u, m=m: m.rollout(x, u)), xb, usb)
+        for name, integ in _integrators(sys).items():
+            if quick and b > 64 and name == "reference_accurate":
+                continue
+            step = jax.jit(jax.vmap(lambda x, u, integ=integ: pj.reference.simulate(
+                sys, x, u, sys.dt, integrator=integ)))
+            roll = jax.jit(jax.vmap(lambda x, u, integ=integ: pj.reference.rollout(
+                sys, x, u, integrator=integ)))
+            reps = 3 if b > 64 else 5
+            row[f"{name}_step"] = timeit(step, xb, ub, repeats=reps)
+            row[f"{name}_rollout"] = timeit(roll, xb, usb, repeats=reps)
+        for ref in ("reference_accurate", "reference_fast"):
+            if f"{ref}_rollout" in row:
+                row[f"speedup_rollout_vs_{ref}"] = (row[f"{ref}_rollout"]["median_ms"]
+                                                    / row["pinn_float64_rollout"]["median_ms"])
+                row[f"speedup_step_vs_{ref}"] = (row[f"{ref}_step"]["median_ms"]
+                                                 / row["pinn_float64_step"]["median_ms"])
+        out[f"batch_{b}"] = row
+    # accuracy of the rollout that was timed (batch 1), against the accurate reference
+    true = np.asarray(pj.reference.rollout(sys, x0, us))
+    out["rollout_error_vs_accurate"] = {
+        "pinn": np.max(np.abs(np.asarray(model.rollout(x0, us)) - true) / np.abs(true), 0).tolist(),
+        "reference_fast": np.max(np.abs(np.asarray(pj.reference.rollout(
+            sys, x0, us, integrator=CL.TRUE_INTEGRATORS["fast"])) - true) / np.abs(true),
+            0).tolist(),
+        "units": "max over steps of |err| / |true| per state",
+    }
+    return out
+
+
+def gradient_section(sys, model: PINNModel, settings: mpc.MPCSettings) -> dict:
+    x0 = jnp.asarray(pj.reference.consistent(sys, sys.x_nominal, sys.u_nominal))
+    u0 = jnp.asarray(sys.u_nominal)
+    ref = x0.at[0].set(x0[0] * 1.1)
+    d = jnp.zeros((settings.M, sys.nu)) + 0.3
+    out = {}
+    preds = {"pinn_float64": model.step}
+    for name, integ in _integrators(sys).items():
+        preds[name] = lambda x, u, integ=integ: pj.reference.simulate(sys, x, u, sys.dt,
+                                                                      integrator=integ)
+    grads = {}
+    for name, p in preds.items():
+        f = jax.jit(jax.value_and_grad(lambda d, p=p: mpc.objective(d, x0, u0, ref,
+                                                                    jnp.zeros(sys.nx), p, settings)))
+        out[name] = timeit(f, d, repeats=5)
+        grads[name] = np.asarray(f(d)[1])
+    for ref_name in ("reference_accurate", "reference_fast"):
+        out[f"speedup_vs_{ref_name}"] = out[ref_name]["median_ms"] / out["pinn_float64"]["median_ms"]
+    g_true = grads["reference_accurate"]
+    out["gradient_rel_error_vs_accurate"] = {
+        k: float(np.linalg.norm(v - g_true) / np.linalg.norm(g_true)) for k, v in grads.items()}
+    return out
+
+
+def mpc_section(sys, model: PINNModel, cfg, steps: int) -> dict:
+    settings = mpc.settings_from_config(sys, cfg.mpc)
+    sp = CL.setpoint_schedule(list(cfg.closed_loop.setpoint_steps),
+                              list(cfg.closed_loop.setpoint_values), int(cfg.closed_loop.steps))
+    sp = sp[:steps]
+    x0, u_prev = CL.initial_state(sys, None, None)
+    m32 = pj.load_pinn(model.path, dtype=jnp.float32)
+    runs = {}
+    for label, ctrl, st in (
+        ("pinn_gn_float64", CL.pinn_controller(model), settings._replace(solver="gn")),
+        ("pinn_gn_float32", CL.pinn_controller(m32), settings._replace(solver="gn")),
+        ("pinn_lbfgsb_float64", CL.pinn_controller(model), settings._replace(solver="lbfgsb")),
+        ("true_fast_gn", CL.true_controller(sys, "fast"), settings._replace(solver="gn")),
+        ("true_fast_lbfgsb", CL.true_controller(sys, "fast"), settings._replace(solver="lbfgsb")),
+    ):
+        res = CL.run(sys, ctrl, st, steps=steps, setpoint=sp, tracked=0, seed=0, x0=x0,
+                     u_prev=u_prev, progress=False)
+        s = res["summary"]
+        runs[label] = {k: s[k] for k in ("ise", "iae", "solve_time_ms", "compile_time_s",
+                                         "solver_failures", "not_converged", "iterations",
+                                         "max_bound_violation", "max_move_violation")}
+    for solver in ("gn", "lbfgsb"):
+        runs[f"speedup_median_{solver}"] = (runs[f"true_fast_{solver}"]["solve_time_ms"]["median"]
+                                           / runs[f"pinn_{solver}_float64"]["solve_time_ms"]["median"])
+        runs[f"ise_ratio_{solver}"] = (runs[f"pinn_{solver}_float64"]["ise"]
+                                       / runs[f"true_fast_{solver}"]["ise"])
+    runs["steps"] = steps
+    try:
+        import casadi  # noqa: F401
+
+        runs["casadi_ipopt"] = "casadi is installed but the peer NMPC is not implemented here"
+    except ImportError:
+        runs["casadi_ipopt"] = ("skipped: CasADi is not installed "
+                                "(pip install -e .[peers] to add the peer NMPC row)")
+    return runs
+
+
+def scaling_section(sys, model: PINNModel, horizons: list[int], widths: list[int],
+                    batches: list[int]) -> dict:
+    x0 = jnp.asarray(pj.reference.consistent(sys, sys.x_nominal, sys.u_nominal))
+    u0 = jnp.asarray(sys.u_nominal)
+    out: dict[str, Any] = {"horizon": {}, "width": {}, "batch": {}}
+    for P in horizons:
+        s = mpc.MPCSettings(P=P, M=min(6, P), alpha=(1e4,) + (0.0,) * (sys.nx - 1),
+                            beta=(1.0,) * sys.nu, u_lo=tuple(sys.u_lo), u_hi=tuple(sys.u_hi),
+                            du_max=tuple(sys.du_max))
+        d = jnp.zeros((s.M, sys.nu)) + 0.3
+        f = jax.jit(jax.value_and_grad(lambda d, s=s: mpc.objective(
+            d, x0, u0, x0, jnp.zeros(sys.nx), model.step, s)))
+        out["horizon"][P] = timeit(f, d, repeats=5)["median_ms"]
+    s = mpc.MPCSettings(P=20, M=6, alpha=(1e4,) + (0.0,) * (sys.nx - 1), beta=(1.0,) * sys.nu,
+                        u_lo=tuple(sys.u_lo), u_hi=tuple(sys.u_hi), du_max=tuple(sys.du_max))
+    for w in widths:
+        net = nets.make_module(sys.n_diff, sys.n_alg, model.scaling.ansatz, w, 4, "tanh",
+                               jnp.float64)
+        params = nets.init_module(net, model.scaling, jax.random.PRNGKey(0))
+        m = PINNModel(sys, net, params, model.scaling)
+        d = jnp.zeros((6, sys.nu)) + 0.3
+        f = jax.jit(jax.value_and_grad(lambda d, m=m: mpc.objective(
+            d, x0, u0, x0, jnp.zeros(sys.nx), m.step, s)))
+        out["width"][w] = timeit(f, d, repeats=5)["median_ms"]
+    us = jnp.tile(u0, (20, 1))
+    for b in batches:
+        f = jax.jit(lambda x: model.rollout(x, us))
+        out["batch"][b] = timeit(f, jnp.tile(x0, (b, 1)), repeats=5)["median_ms"]
+    out["units"] = ("ms: value+grad of the P-step MPC objective (horizon, width; width timings "
+                    "use untrained networks of that width); 20-step rollout (batch)")
+    return out
+
+
+def training_section(sys, cfg, steps: int) -> dict:
+    out = {}
+    for prec in ("float32", "float64"):
+        c = config.compose("train", [f"case={sys.name}", f"train.precision={prec}",
+                                     f"train.adam.steps={steps}", "train.lbfgs.steps=0",
+                                     f"train.chunk={steps // 2}", "train.ntk.every=100000",
+                                     "train.sampling.operating_fraction=0.0"])
+        t0 = time.perf_counter()
+        training.train(sys, c.train, seed=0, progress=False)
+        total = time.perf_counter() - t0
+        # the second half of the run is compiled: time it by subtraction of a half run
+        c2 = config.compose("train", [f"case={sys.name}", f"train.precision={prec}",
+                                      f"train.adam.steps={steps // 2}", "train.lbfgs.steps=0",
+                                      f"train.chunk={steps // 2}", "train.ntk.every=100000",
+                                      "train.sampling.operating_fraction=0.0"])
+        t0 = time.perf_counter()
+        training.train(sys, c2.train, seed=0, progress=False)
+        half = time.perf_counter() - t0
+        per = max(total - half, 1e-9) / (steps - steps // 2)
+        out[prec] = {"adam_steps_per_s": 1.0 / per,
+                     "points_per_s": int(c.train.adam.batch) / per,
+                     "batch": int(c.train.adam.batch)}
+    return out
+
+
+def accuracy_section(name: str) -> dict:
+    path = os.path.join("models", name, "metrics.json")
+    if not os.path.exists(path):
+        return {"missing": path}
+    with open(path) as fh:
+        m = json.load(fh)
+    return m.get("accuracy", {})
+
+
+def scaling_plot(results: dict, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.5))
+    for case, r in results["cases"].items():
+        sc = r["scaling"]
+        for ax, key, xl in zip(axes, ("horizon", "width", "batch"),
+                               ("prediction horizon P", "network width", "batch size"),
+                               strict=True):
+            xs = [float(k) for k in sc[key]]
+            ax.loglog(xs, list(sc[key].values()), "o-", label=case)
+            ax.set_xlabel(xl)
+    axes[0].set_ylabel("ms per call")
+    axes[0].set_title("MPC objective + gradient")
+    axes[1].set_title("MPC objective + gradient (P=20)")
+    axes[2].set_title("20-step PINN rollout")
+    axes[0].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def markdown(results: dict) -> str:
+    lines = ["| case | quantity | PINN | reference | ratio |", "|---|---|---|---|---|"]
+    for case, r in results["cases"].items():
+        p = r["prediction"]["batch_1"]
+        for ref in ("reference_accurate", "reference_fast"):
+            lines.append(f"| {case} | P-step rollout, batch 1 (ms) | "
+                         f"{p['pinn_float64_rollout']['median_ms']:.4g} | "
+                         f"{p[ref + '_rollout']['median_ms']:.4g} ({ref}) | "
+                         f"{p['speedup_rollout_vs_' + ref]:.0f}x |")
+        g = r["gradient"]
+        for ref in ("reference_accurate", "reference_fast"):
+            lines.append(f"| {case} | MPC objective + gradient (ms) | "
+                         f"{g['pinn_float64']['median_ms']:.4g} | {g[ref]['median_ms']:.4g} "
+                         f"({ref}) | {g['speedup_vs_' + ref]:.0f}x |")
+        m = r["mpc"]
+        for solver in ("gn", "lbfgsb"):
+            lines.append(f"| {case} | MPC step median, {solver} (ms) | "
+                         f"{m[f'pinn_{solver}_float64']['solve_time_ms']['median']:.4g} | "
+                         f"{m[f'true_fast_{solver}']['solve_time_ms']['median']:.4g} (true, fast) | "
+                         f"{m[f'speedup_median_{solver}']:.1f}x (ISE ratio "
+                         f"{m[f'ise_ratio_{solver}']:.3f}) |")
+        t = r["training"]
+        lines.append(f"| {case} | Adam steps/s (float32 / float64) | "
+                     f"{t['float32']['adam_steps_per_s']:.0f} / "
+                     f"{t['float64']['adam_steps_per_s']:.0f} | | |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="results")
+    ap.add_argument("--cases", nargs="+", default=["cstr", "electrochem"])
+    ap.add_argument("--mpc-steps", type=int, default=30)
+    ap.add_argument("--train-steps", type=int, default=200)
+    ap.add_argument("--quick", action="store_true", help="skip the slowest reference rows")
+    args = ap.parse_args(argv)
+    os.makedirs(args.out, exist_ok=True)
+    t0 = time.perf_counter()
+    results: dict[str, Any] = {
+        "float": "float64 (reference, MPC, PINN predictor) unless a row says float32",
+        "platform": platform.platform(), "devices": [str(d) for d in jax.devices()],
+        "xla_flags": os.environ.get("XLA_FLAGS", ""), "jax": jax.__version__, "cases": {}}
+    for name in args.cases:
+        sys = pj.systems.get(name)
+        model = pj.load_pinn(os.path.join("models", name), system=name)
+        cfg = config.compose("mpc", [f"case={name}"])
+        settings = mpc.settings_from_config(sys, cfg.mpc)
+        r = {"P": settings.P}
+        r["prediction"] = prediction_section(sys, model, settings.P, [1, 64, 4096], args.quick)
+        r["gradient"] = gradient_section(sys, model, settings)
+        r["mpc"] = mpc_section(sys, model, cfg, args.mpc_steps)
+        r["scaling"] = scaling_section(sys, model, [5, 10, 20, 40, 80], [32, 64, 128],
+                                       [1, 16, 256, 4096])
+        r["training"] = training_section(sys, cfg, args.train_steps)
+        r["accuracy"] = accuracy_section(name)
+        results["cases"][name] = r
+        print(f"{name}: done ({time.perf_counter() - t0:.0f} s)")
+    results["wall_time_s"] = time.perf_counter() - t0
+    write_json(os.path.join(args.out, "benchmark.json"), results)
+    md = markdown(results)
+    with open(os.path.join(args.out, "benchmark.md"), "w") as fh:
+        fh.write(md + "\n")
+    scaling_plot(results, os.path.join(args.out, "benchmark_scaling.png"))
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

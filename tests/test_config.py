@@ -1,0 +1,57 @@
+import pytest
+from omegaconf.errors import ConfigKeyError, ValidationError
+
+from pinn_jax import config
+
+
+def test_compose_train_and_mpc_configs():
+    c = config.compose("train", ["case=electrochem"])
+    assert c.system == "electrochem" and c.train.sampling.points == 10000
+    assert c.mpc.P == 7 and c.mpc.M == 3
+    p = config.compose("train", ["case=cstr", "preset=paper"])
+    assert p.train.lbfgs.steps == 0 and p.train.sampling.operating_fraction == 0.0
+    assert p.train.sampling.points == 12800 and p.train.net.width == 64
+    m = config.compose("mpc", ["case=cstr", "model=true"])
+    assert m.model == "true" and m.mpc.P == 20 and list(m.mpc.alpha) == [1e4, 0.0]
+    config.validate_train(c)
+    config.validate_closed_loop(m)
+
+
+def test_unknown_keys_and_wrong_types_are_rejected():
+    with pytest.raises(ConfigKeyError):
+        config.compose("train", ["train.adam.stepz=3"])
+    with pytest.raises(ValidationError):
+        config.compose("train", ["train.adam.steps=many"])
+
+
+@pytest.mark.parametrize(
+    "override, match",
+    [
+        ("train.adam.steps=-5", r"train.adam.steps=-5"),
+        ("train.net.width=0", r"train.net.width=0"),
+        ("train.precision=float16", r"train.precision='float16'"),
+        ("train.ntk.weighting=adaptive", r"train.ntk.weighting='adaptive'"),
+        ("train.adam.batch=999999", r"train.adam.batch=999999"),
+        ("train.sampling.operating_fraction=1.5", r"operating_fraction=1.5"),
+    ],
+)
+def test_bad_training_values(override, match):
+    with pytest.raises(ValueError, match=match):
+        config.validate_train(config.compose("train", [override]))
+
+
+@pytest.mark.parametrize(
+    "override, match",
+    [
+        ("mpc.M=30", r"mpc.M=30: must satisfy 1 <= M <= P \(P=20\)"),
+        ("mpc.P=0", r"mpc.P=0"),
+        ("closed_loop.setpoint_values=[0.265,0.3,1.2,0.265]", r"1.2 lies outside the bounds"),
+        ("mpc.solver=ipopt", r"mpc.solver='ipopt'"),
+        ("model=linear", r"model='linear'"),
+        ("mpc.beta=[1.0]", r"mpc.beta=\[1.0\]: needs 2 weights"),
+        ("mpc.polish=9", r"mpc.polish=9"),
+    ],
+)
+def test_bad_closed_loop_values(override, match):
+    with pytest.raises(ValueError, match=match):
+        config.validate_closed_loop(config.compose("mpc", [override]))
