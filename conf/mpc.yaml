@@ -10,7 +10,7 @@ model: pinn
 model_dir: models/${system}
 
 mpc:
-  solver: lbfgsb          # lbfgsb | pgd | gn
+  solver: gn              # gn (projected Gauss-Newton, fastest here) | lbfgsb | pgd (jaxopt)
   maxiter: 100
   tol: 1.0e-3            # projected-gradient tolerance on J (decisions scaled to [-1, 1])
   starts: 6               # starts screened: shifted plan, hold, ramps up/down, mixed ramps

@@ -9,9 +9,11 @@ from ``np.random.default_rng(seed).normal(0, sys.noise_std, (N, nx))``.  Writes
 ``summary.json``, ``closed_loop.npz`` and figures into the output directory (Hydra's run
 directory; ``hydra.run.dir=DIR`` places it).
 
-A step whose measurement is not finite, whose solve returns a non-finite or infeasible move, or
-whose predictions diverge falls back to the previous plan shifted by one step (or, without one,
-holds the last input); it is flagged in the records and counted in ``fallbacks``.
+A step whose measurement is not finite, whose solve returns a non-finite or infeasible move,
+whose predictions diverge, or whose solve hit its iteration cap with a worse objective than the
+previous plan shifted by one step falls back to that shifted plan (or, at the first step, holds
+the last input); it is flagged in the records and counted in ``fallbacks``.  Steps stopped by
+the iteration cap are counted in ``not_converged`` either way.
 """
 
 from __future__ import annotations
@@ -153,6 +155,9 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
             b, m = mpc.feasibility(u_new, u_last, sys)
             ok = (bool(np.all(np.isfinite(u_new))) and b <= 1e-9 and m <= 1e-9
                   and bool(np.isfinite(out.value)) and bool(np.all(np.isfinite(out.x_pred))))
+            # a solve stopped by its iteration cap is used only if it beats the shifted plan
+            if ok and not bool(out.converged) and k > 0 and float(out.value) > float(out.warm_value):
+                ok = False
         if ok:
             u_apply = u_new
             new_plan = np.asarray(out.plan)
@@ -239,12 +244,14 @@ def save(result: dict[str, Any], out_dir: str, extra: dict[str, Any] | None = No
 
 
 def controller_from_config(sys: System, cfg: Any) -> Controller:
-    if cfg.model == "pinn":
+    from pinn_jax.config import model_name
+
+    if model_name(cfg) == "pinn":
         from pinn_jax.model import load_pinn
 
         dtype = jnp.float32 if cfg.mpc.pinn_dtype == "float32" else jnp.float64
         return pinn_controller(load_pinn(cfg.model_dir, system=sys.name, dtype=dtype))
-    if cfg.model == "true":
+    if model_name(cfg) == "true":
         return true_controller(sys, str(cfg.mpc.true_integrator))
     raise ValueError(f"config model={cfg.model!r}: must be 'pinn' or 'true'")
 

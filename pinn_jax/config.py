@@ -100,7 +100,7 @@ class MPCConfig:
     M: int = 6
     alpha: list[float] = field(default_factory=lambda: [1.0e4, 0.0])
     beta: list[float] = field(default_factory=lambda: [1.0, 1.0])
-    solver: str = "lbfgsb"
+    solver: str = "gn"
     maxiter: int = 100
     tol: float = 1.0e-3  # on the projected gradient of J (max abs), decisions scaled to [-1, 1]
     starts: int = 4
@@ -189,6 +189,11 @@ def structured(overrides: dict | None = None) -> DictConfig:
     return base
 
 
+def model_name(cfg: Any) -> str:
+    """``cfg.model`` normalised: a command-line ``model=true`` arrives as the YAML boolean."""
+    return str(cfg.model).lower()
+
+
 def validate_closed_loop(cfg: Any) -> None:
     """Reject meaningless MPC / closed-loop settings before any work starts."""
     m, cl = cfg.mpc, cfg.closed_loop
@@ -218,7 +223,7 @@ def validate_closed_loop(cfg: Any) -> None:
         _fail("mpc.trust_region", m.trust_region, "must be >= 0")
     if cl.steps < 1:
         _fail("closed_loop.steps", cl.steps, "must be > 0")
-    if cfg.model not in ("pinn", "true"):
+    if model_name(cfg) not in ("pinn", "true"):
         _fail("model", cfg.model, "must be 'pinn' or 'true'")
     if len(cl.setpoint_steps) != len(cl.setpoint_values) or not cl.setpoint_steps:
         _fail("closed_loop.setpoint_steps", list(cl.setpoint_steps),

@@ -183,6 +183,7 @@ def write_json(path: str, obj: Any) -> None:
             json.dump(obj, fh, indent=1, default=_json_default)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -206,6 +207,7 @@ def save_model(path: str, system: System, net: nn.Module, params: Any, scaling: 
     parent = os.path.dirname(path)
     os.makedirs(parent, exist_ok=True)
     tmp = tempfile.mkdtemp(dir=parent, prefix=f".{os.path.basename(path)}.tmp-")
+    os.chmod(tmp, 0o755)
     try:
         leaves = jax.tree_util.tree_leaves(params)
         meta = {

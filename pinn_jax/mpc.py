@@ -280,6 +280,7 @@ class StepOutput(NamedTuple):
     iters: Array
     converged: Array
     domain_excess: Array
+    warm_value: Array
 
 
 def make_step(predictor: Predictor, s: MPCSettings,
@@ -291,6 +292,7 @@ def make_step(predictor: Predictor, s: MPCSettings,
     (M, nu) warm start (the previous plan shifted by one step).  ``domain_fn(xs, us)`` gives how
     far each (state, input) pair lies outside the predictor's trained domain (0 inside); with
     ``s.trust_region > 0`` its square, weighted by that factor, is added to J.
+    ``StepOutput.warm_value`` is J at the warm start, the plan the controller falls back to.
     """
 
     def res_fn(d, x0, u_prev, x_ref, dist):
@@ -316,11 +318,11 @@ def make_step(predictor: Predictor, s: MPCSettings,
     def step(x, u_prev, x_ref, dist, U_warm):
         lo, hi, du = jnp.asarray(s.u_lo), jnp.asarray(s.u_hi), jnp.asarray(s.du_max)
         d0s = start_guesses(U_warm, u_prev, s)
+        # screen every start by its objective (one rollout each); then optimise the warm
+        # start and the best of the others
+        J0 = jax.vmap(lambda d0: jnp.sum(res_fn(d0, x, u_prev, x_ref, dist) ** 2))(d0s)
+        J0 = jnp.where(jnp.isfinite(J0), J0, jnp.inf)
         if s.polish < d0s.shape[0]:
-            # screen every start by its objective (one rollout each), then optimise the warm
-            # start and the best of the others
-            J0 = jax.vmap(lambda d0: jnp.sum(res_fn(d0, x, u_prev, x_ref, dist) ** 2))(d0s)
-            J0 = jnp.where(jnp.isfinite(J0), J0, jnp.inf)
             order = jnp.argsort(J0[1:]) + 1
             d0s = jnp.concatenate([d0s[:1], d0s[order[: s.polish - 1]]], axis=0)
         ds, infos = jax.vmap(lambda d0: solve_one(d0, x, u_prev, x_ref, dist))(d0s)
@@ -336,7 +338,7 @@ def make_step(predictor: Predictor, s: MPCSettings,
         else:
             excess = jnp.asarray(0.0)
         return StepOutput(U[0], U, xs, vals[best], jnp.sum(infos.iters), infos.converged[best],
-                          excess)
+                          excess, J0[0])
 
     return step
 

@@ -225,10 +225,13 @@ def _integrate(sys: System, x: Array, u: Array, t: Array, p: dict[str, Array],
     term = diffrax.ODETerm(
         lambda s, y, args: scale * vector_field(sys, y, args[0], args[1])
     )
+    # fixed steps: DirectAdjoint supports forward mode too (the Gauss-Newton MPC uses jvp)
+    adjoint = (diffrax.DirectAdjoint() if integrator.fixed_steps > 0
+               else diffrax.RecursiveCheckpointAdjoint())
     sol = diffrax.diffeqsolve(
         term, solver, t0=0.0, t1=t_eff, dt0=dt0, y0=x, args=(u, p),
         stepsize_controller=controller, max_steps=max_steps,
-        saveat=diffrax.SaveAt(t1=True),
+        saveat=diffrax.SaveAt(t1=True), adjoint=adjoint,
     )
     return sol.ys[-1]
 

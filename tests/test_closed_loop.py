@@ -106,3 +106,38 @@ def test_setpoint_outside_bounds_is_rejected(tiny_models):
     with pytest.raises(ValueError, match=r"setpoint 1.5 of CA lies outside"):
         CL.run(CSTR, CL.pinn_controller(tiny_models["cstr"]), _settings(CSTR), steps=3,
                setpoint=np.full(3, 1.5), tracked=0, seed=0, x0=x0, u_prev=u0, progress=False)
+
+
+def test_closed_loop_is_reproducible(tiny_models):
+    n = 4
+    x0, u0 = CL.initial_state(CSTR, None, None)
+    runs = [CL.run(CSTR, CL.pinn_controller(tiny_models["cstr"]), _settings(CSTR), steps=n,
+                   setpoint=np.full(n, 0.28), tracked=0, seed=1, x0=x0, u_prev=u0,
+                   progress=False)["records"] for _ in range(2)]
+    for key in ("x_plant", "u", "x_measured"):
+        np.testing.assert_array_equal(runs[0][key], runs[1][key])
+
+
+def test_iteration_cap_never_gives_a_worse_or_infeasible_move(tiny_models):
+    n = 5
+    x0, u0 = CL.initial_state(CSTR, None, None)
+    res = CL.run(CSTR, CL.pinn_controller(tiny_models["cstr"]), _settings(CSTR, maxiter=1),
+                 steps=n, setpoint=np.full(n, 0.3), tracked=0, seed=0, x0=x0, u_prev=u0,
+                 progress=False)
+    s, rec = res["summary"], res["records"]
+    assert s["max_bound_violation"] <= 1e-9 and s["max_move_violation"] <= 1e-9
+    assert np.all(np.isfinite(rec["u"]))
+    assert s["not_converged"] + s["fallbacks"] >= 1
+
+
+def test_trust_region_keeps_predictions_in_the_trained_domain(tiny_models):
+    # a setpoint that pulls the inputs to their bounds; the penalty keeps the predicted states
+    # inside the box the PINN knows
+    m = tiny_models["cstr"]
+    x0, u0 = CL.initial_state(CSTR, None, None)
+    n = 3
+    free = CL.run(CSTR, CL.pinn_controller(m), _settings(CSTR), steps=n,
+                  setpoint=np.full(n, 0.85), tracked=0, seed=0, x0=x0, u_prev=u0, progress=False)
+    kept = CL.run(CSTR, CL.pinn_controller(m), _settings(CSTR, trust_region=1e8), steps=n,
+                  setpoint=np.full(n, 0.85), tracked=0, seed=0, x0=x0, u_prev=u0, progress=False)
+    assert kept["summary"]["max_domain_excess"] <= free["summary"]["max_domain_excess"]

@@ -1,5 +1,8 @@
 import pytest
-from omegaconf.errors import ConfigKeyError, ValidationError
+from hydra.errors import ConfigCompositionException
+from omegaconf.errors import ConfigAttributeError, ConfigKeyError, ValidationError
+
+BAD = (ConfigAttributeError, ConfigKeyError, ValidationError, ConfigCompositionException)
 
 from pinn_jax import config
 
@@ -12,15 +15,15 @@ def test_compose_train_and_mpc_configs():
     assert p.train.lbfgs.steps == 0 and p.train.sampling.operating_fraction == 0.0
     assert p.train.sampling.points == 12800 and p.train.net.width == 64
     m = config.compose("mpc", ["case=cstr", "model=true"])
-    assert m.model == "true" and m.mpc.P == 20 and list(m.mpc.alpha) == [1e4, 0.0]
+    assert config.model_name(m) == "true" and m.mpc.P == 20 and list(m.mpc.alpha) == [1e4, 0.0]
     config.validate_train(c)
     config.validate_closed_loop(m)
 
 
 def test_unknown_keys_and_wrong_types_are_rejected():
-    with pytest.raises(ConfigKeyError):
+    with pytest.raises(BAD, match="stepz"):
         config.compose("train", ["train.adam.stepz=3"])
-    with pytest.raises(ValidationError):
+    with pytest.raises(BAD, match="many"):
         config.compose("train", ["train.adam.steps=many"])
 
 

@@ -171,3 +171,17 @@ def test_shape_errors_raise_under_jit_and_vmap():
     g = jax.vmap(lambda x: pj.reference.simulate(CSTR, x, CSTR.u_nominal, 0.6))
     with pytest.raises(ValueError, match="x0 must have shape"):
         g(jnp.zeros((4, 3)))
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@given(y1=st.floats(0.01, 1.0), temp=st.floats(273.0, 343.0), y2=st.floats(-1.0, 2.0))
+@settings(max_examples=100, deadline=None)
+def test_consistent_initialisation_solves_the_charge_balance(y1, temp, y2):
+    x = pj.reference.consistent(DAE, np.array([y1, y2]), np.array([temp]))
+    p = {k: jnp.float64(v) for k, v in DAE.params.items()}
+    assert float(x[0]) == y1
+    assert abs(float(DAE.g(x[:1], x[1:], jnp.array([temp]), p)[0])) < 1e-9
+    assert DAE.x_lo[1] - 0.05 < float(x[1]) < DAE.x_hi[1] + 0.05

@@ -1,0 +1,88 @@
+"""Closed loops over several noise seeds: PINN-MPC (plain and offset-free) against true-model
+MPC, same plant and seeds.  ``python scripts/seeds.py --cases cstr electrochem --seeds 0 1 2 3 4``
+writes ``results/seeds/seeds.json`` and ``results/seeds/seeds.md``."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+from pinn_jax import closed_loop as CL
+from pinn_jax import config, mpc, systems
+from pinn_jax.model import load_pinn, write_json
+
+
+def reached(rec: dict, steps: list[int], values: list[float], tol: float) -> list[bool]:
+    """Whether the tracked state came within ``tol`` of each setpoint before its segment ended."""
+    x = rec["x_plant"][1:, 0]
+    out = []
+    for i, (s0, v) in enumerate(zip(steps, values, strict=True)):
+        s1 = steps[i + 1] if i + 1 < len(steps) else len(x)
+        out.append(bool(np.any(np.abs(x[s0:s1] - v) <= tol)))
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", nargs="+", default=["cstr", "electrochem"])
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    ap.add_argument("--out", default="results/seeds")
+    ap.add_argument("--tol", type=float, default=None,
+                    help="setpoint reached when within tol (default: 3 noise std of the state)")
+    args = ap.parse_args(argv)
+    os.makedirs(args.out, exist_ok=True)
+    t0 = time.perf_counter()
+    rows, results = [], {}
+    for case in args.cases:
+        sys = systems.get(case)
+        cfg = config.compose("mpc", [f"case={case}"])
+        st = mpc.settings_from_config(sys, cfg.mpc)
+        n = int(cfg.closed_loop.steps)
+        sps, spv = list(cfg.closed_loop.setpoint_steps), list(cfg.closed_loop.setpoint_values)
+        sp = CL.setpoint_schedule(sps, spv, n)
+        x0, u0 = CL.initial_state(sys, None, None)
+        tol = args.tol if args.tol is not None else 3.0 * float(sys.noise_std[0])
+        model = load_pinn(os.path.join("models", case), system=case)
+        ctrls = [("pinn", CL.pinn_controller(model), st),
+                 ("pinn-offset-free", CL.pinn_controller(model), st._replace(offset_free=True)),
+                 ("true", CL.true_controller(sys, str(cfg.mpc.true_integrator)), st),
+                 ("true-offset-free", CL.true_controller(sys, str(cfg.mpc.true_integrator)),
+                  st._replace(offset_free=True))]
+        results[case] = {}
+        for label, ctrl, s in ctrls:
+            for seed in args.seeds:
+                r = CL.run(sys, ctrl, s, steps=n, setpoint=sp, tracked=0, seed=seed, x0=x0,
+                           u_prev=u0, progress=False)
+                sm = r["summary"]
+                hit = reached(r["records"], sps, spv, tol)
+                results[case].setdefault(label, {})[seed] = dict(sm, reached=hit)
+                rows.append((case, label, seed, sm["ise"], sm["solve_time_ms"]["median"],
+                             sm["max_bound_violation"], sm["max_move_violation"],
+                             sm["solver_failures"], all(hit)))
+                print(rows[-1], flush=True)
+        for label in ("pinn", "pinn-offset-free"):
+            ref = "true" if label == "pinn" else "true-offset-free"
+            ratios = [results[case][label][s]["ise"] / results[case][ref][s]["ise"]
+                      for s in args.seeds]
+            results[case][f"ise_ratio_{label}_vs_{ref}"] = ratios
+    results["wall_time_s"] = time.perf_counter() - t0
+    write_json(os.path.join(args.out, "seeds.json"), results)
+    lines = ["| case | MPC on | seed | ISE | median ms | bound viol. | move viol. | failures | "
+             "all setpoints reached |", "|" + "---|" * 9]
+    lines += [f"| {c} | {lab} | {sd} | {ise:.5g} | {ms:.3g} | {b:.1e} | {m:.1e} | {f} | {ok} |"
+              for c, lab, sd, ise, ms, b, m, f, ok in rows]
+    for case in args.cases:
+        for k, v in results[case].items():
+            if k.startswith("ise_ratio"):
+                lines.append(f"\n{case} {k}: " + ", ".join(f"{x:.4f}" for x in v))
+    with open(os.path.join(args.out, "seeds.md"), "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
