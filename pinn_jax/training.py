@@ -72,11 +72,12 @@ def operating_bank(sys: System, key: Array, n_traj: int, n_steps: int, hold: int
     and u (n, nu), the state at the start of each step and the input applied over it.  No labels
     are taken from them: they only place collocation points where the plant operates."""
     n_lev = int(round(level_fraction * n_traj))
-    k_walk, k_lev = jax.random.split(key)
-    us = random_input_sequences(sys, k_walk, n_traj - n_lev, n_steps, hold)
-    if n_lev > 0:
-        us = jnp.concatenate([us, random_level_sequences(sys, k_lev, n_lev, n_steps,
-                                                         level_hold)])
+    if n_lev == 0:
+        us = random_input_sequences(sys, key, n_traj, n_steps, hold)
+    else:
+        k_walk, k_lev = jax.random.split(key)
+        us = jnp.concatenate([random_input_sequences(sys, k_walk, n_traj - n_lev, n_steps, hold),
+                              random_level_sequences(sys, k_lev, n_lev, n_steps, level_hold)])
     loose = reference.Integrator(rtol=1e-6, atol=1e-9)
     x0 = reference.consistent(sys, sys.x_nominal, sys.u_nominal)
     xs = jax.jit(jax.vmap(lambda u: reference.rollout(sys, x0, u, integrator=loose)))(us)

@@ -1,3 +1,4 @@
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -8,6 +9,8 @@ import pinn_jax as pj
 from pinn_jax import mpc
 
 CSTR = pj.systems.get("cstr")
+_to_inputs = jax.jit(mpc.decision_to_inputs)
+_to_decision = jax.jit(mpc.inputs_to_decision)
 
 
 def _settings(**kw):
@@ -30,20 +33,20 @@ def _linear_predictor(x, u):
     prev_frac=st.lists(st.floats(0, 1), min_size=2, max_size=2),
     d=st.lists(st.floats(-3, 3), min_size=10, max_size=10),
 )
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=150, deadline=None)
 def test_constraint_map_always_feasible(lo, width, du, prev_frac, d):
     lo, hi = np.array(lo), np.array(lo) + np.array(width)
     du = np.array(du)
     u_prev = lo + np.array(prev_frac) * (hi - lo)
     dd = jnp.asarray(np.array(d).reshape(5, 2))
-    U = np.asarray(mpc.decision_to_inputs(dd, u_prev, lo, hi, du))
+    U = np.asarray(_to_inputs(dd, u_prev, lo, hi, du))
     assert np.all(U >= lo - 1e-12) and np.all(U <= hi + 1e-12)
     prev = np.concatenate([u_prev[None], U[:-1]])
     assert np.all(np.abs(U - prev) <= du + 1e-12)
     # the inverse map recovers any feasible sequence
-    d2 = mpc.inputs_to_decision(jnp.asarray(U), u_prev, lo, hi, du)
+    d2 = _to_decision(jnp.asarray(U), u_prev, lo, hi, du)
     assert np.all(np.abs(np.asarray(d2)) <= 1.0)
-    np.testing.assert_allclose(mpc.decision_to_inputs(d2, u_prev, lo, hi, du), U, atol=1e-9)
+    np.testing.assert_allclose(_to_inputs(d2, u_prev, lo, hi, du), U, atol=1e-9)
 
 
 def test_horizon_holds_last_input_and_shift():

@@ -61,6 +61,7 @@ def test_dae_algebraic_residual_is_zero_on_the_true_manifold():
     # a network output equal to the consistent y2 gives alg residual ~0
     net, sc, params, b = _setup(DAE)
     X, _ = residuals.predict_with_rate(net, params, sc, b, DAE)
+    X = X.at[:, 0].set(jnp.clip(X[:, 0], DAE.x_lo[0], DAE.x_hi[0]))  # the box the DAE is posed on
     z = jax.vmap(lambda x, u: pj.reference.consistent(DAE, jnp.array([x[0], 0.4]), u))(X[:, :1],
                                                                                         b.u)[:, 1]
     p = {k: jnp.float64(v) for k, v in DAE.params.items()}

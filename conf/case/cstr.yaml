@@ -14,7 +14,7 @@ train:
     points: 12800
     t0_fraction: 0.0
     operating_fraction: 0.8
-    operating_level_fraction: 0.5
+    operating_level_fraction: 0.0
     resample_every: 1000
   adam:
     steps: 220000
