@@ -13,8 +13,8 @@ mpc:
   solver: gn              # gn (projected Gauss-Newton, fastest here) | lbfgsb | pgd (jaxopt)
   maxiter: 100
   tol: 1.0e-3            # projected-gradient tolerance on J (decisions scaled to [-1, 1])
-  starts: 6               # starts screened: shifted plan, hold, ramps up/down, mixed ramps
-  polish: 2               # optimised in parallel: the shifted plan and the best other start
+  starts: 7               # screened: shifted plan, hold, ramp to the box centre, ramps up/down, mixed ramps
+  polish: 3               # optimised in parallel: shifted plan, hold, centre ramp (escapes corner optima)
   offset_free: false
   true_integrator: fast   # model=true: fast = Kvaerno5 with 5 fixed steps per sampling step
   pinn_dtype: float64     # float32 halves the PINN's cost inside the MPC

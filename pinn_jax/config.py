@@ -104,7 +104,7 @@ class MPCConfig:
     maxiter: int = 100
     tol: float = 1.0e-3  # on the projected gradient of J (max abs), decisions scaled to [-1, 1]
     starts: int = 4
-    polish: int = 2
+    polish: int = 3
     offset_free: bool = False
     true_integrator: str = "fast"
     pinn_dtype: str = "float64"  # dtype of the PINN predictor inside the MPC

@@ -18,10 +18,11 @@ Any predictor ``(x, u) -> x_next`` plugs in (the PINN's ``model.step`` or the re
 integration).  Gradients are exact (``jax.grad`` / ``jax.jacfwd`` through the jitted rollout).
 Solvers: jaxopt's L-BFGS-B (``"lbfgsb"``), jaxopt's projected gradient (``"pgd"``), and a
 projected Gauss-Newton / Levenberg-Marquardt method on the least-squares form of J (``"gn"``).
-Several starts (the shifted previous plan, hold, ramps to the limits) are screened by their
-objective in parallel with ``vmap``; the warm start and the best ``polish - 1`` others are then
-optimised in parallel and the best result is kept: the CSTR problem has local optima at input
-corners.
+Several starts (the shifted previous plan, hold, a ramp toward the centre of the input box,
+ramps to the limits) are screened by their objective in parallel with ``vmap``; the first
+``min(polish, 3)`` and the best of the others, ``polish`` in all, are then optimised in parallel
+and the best result is kept: the CSTR problem has local optima at input corners, where a
+warm-started local solver stays once it has arrived.
 """
 
 from __future__ import annotations
@@ -55,7 +56,7 @@ class MPCSettings(NamedTuple):
     maxiter: int = 100
     tol: float = 1e-3
     starts: int = 4
-    polish: int = 2
+    polish: int = 3
     offset_free: bool = False
     trust_region: float = 0.0
 
@@ -253,14 +254,18 @@ def _solve_gn(res_fn, d0, s: MPCSettings, exact_hessian: bool = False):
 
 
 def start_guesses(U_warm: Array, u_prev: Array, s: MPCSettings) -> Array:
-    """(starts, M, nu) initial decisions: the shifted previous plan, hold, ramps up and down,
-    then ramps with mixed signs (for nu = 2)."""
+    """(starts, M, nu) initial decisions: the shifted previous plan, hold, a ramp toward the
+    centre of the input box, ramps up and down, then ramps with mixed signs (nu >= 2)."""
     lo, hi, du = jnp.asarray(s.u_lo), jnp.asarray(s.u_hi), jnp.asarray(s.du_max)
     nu = len(s.u_lo)
     warm = inputs_to_decision(U_warm, u_prev, lo, hi, du)
     hold = inputs_to_decision(jnp.broadcast_to(u_prev, U_warm.shape), u_prev, lo, hi, du)
+    # a ramp at the move limits toward the centre of the input box: a start in the interior
+    # basin when the plan sits in a corner
+    centre = inputs_to_decision(jnp.broadcast_to(0.5 * (lo + hi), U_warm.shape), u_prev, lo, hi,
+                                du)
     ones = jnp.ones_like(warm)
-    cands = [warm, hold, ones, -ones]
+    cands = [warm, hold, centre, ones, -ones]
     if nu >= 2:
         sign = jnp.where(jnp.arange(nu) % 2 == 0, 1.0, -1.0)
         cands += [ones * sign, -ones * sign]
@@ -318,13 +323,14 @@ def make_step(predictor: Predictor, s: MPCSettings,
     def step(x, u_prev, x_ref, dist, U_warm):
         lo, hi, du = jnp.asarray(s.u_lo), jnp.asarray(s.u_hi), jnp.asarray(s.du_max)
         d0s = start_guesses(U_warm, u_prev, s)
-        # screen every start by its objective (one rollout each); then optimise the warm
-        # start and the best of the others
+        # screen every start by its objective (one rollout each); then optimise the first
+        # three (warm start, hold, centre ramp) and the best of the others
         J0 = jax.vmap(lambda d0: jnp.sum(res_fn(d0, x, u_prev, x_ref, dist) ** 2))(d0s)
         J0 = jnp.where(jnp.isfinite(J0), J0, jnp.inf)
+        k_fixed = min(s.polish, 3, d0s.shape[0])  # warm, hold, centre ramp: always polished
         if s.polish < d0s.shape[0]:
-            order = jnp.argsort(J0[1:]) + 1
-            d0s = jnp.concatenate([d0s[:1], d0s[order[: s.polish - 1]]], axis=0)
+            order = jnp.argsort(J0[k_fixed:]) + k_fixed
+            d0s = jnp.concatenate([d0s[:k_fixed], d0s[order[: s.polish - k_fixed]]], axis=0)
         ds, infos = jax.vmap(lambda d0: solve_one(d0, x, u_prev, x_ref, dist))(d0s)
         vals = jnp.where(jnp.isfinite(infos.value), infos.value, jnp.inf)
         best = jnp.argmin(vals)
