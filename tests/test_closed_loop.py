@@ -25,7 +25,7 @@ def tiny_models():
 
 
 def _settings(sys, **kw):
-    cfg = config.compose("mpc", [f"case={sys.name}", "mpc.maxiter=10", "mpc.starts=2"])
+    cfg = config.compose("mpc", [f"case={sys.name}", "mpc.maxiter=10", "mpc.starts=3"])
     s = mpc.settings_from_config(sys, cfg.mpc)
     return s._replace(**kw)
 
