@@ -196,31 +196,15 @@ def model_name(cfg: Any) -> str:
 
 def validate_closed_loop(cfg: Any) -> None:
     """Reject meaningless MPC / closed-loop settings before any work starts."""
+    from pinn_jax import mpc, systems
+
     m, cl = cfg.mpc, cfg.closed_loop
-    if m.P < 1:
-        _fail("mpc.P", m.P, "must be >= 1")
-    if not 1 <= m.M <= m.P:
-        _fail("mpc.M", m.M, f"must satisfy 1 <= M <= P (P={m.P})")
-    if m.maxiter < 1:
-        _fail("mpc.maxiter", m.maxiter, "must be >= 1")
-    if m.starts < 1:
-        _fail("mpc.starts", m.starts, "must be >= 1")
-    if not 1 <= m.polish <= m.starts:
-        _fail("mpc.polish", m.polish, f"must satisfy 1 <= polish <= starts (starts={m.starts})")
-    if not m.tol > 0:
-        _fail("mpc.tol", m.tol, "must be > 0")
-    if m.solver not in ("lbfgsb", "pgd", "gn"):
-        _fail("mpc.solver", m.solver, "must be lbfgsb, pgd or gn")
+    sys = systems.get(cfg.system)
+    mpc.settings_from_config(sys, m)  # P, M, weights, solver, tolerances, starts
     if m.pinn_dtype not in ("float32", "float64"):
         _fail("mpc.pinn_dtype", m.pinn_dtype, "must be float32 or float64")
     if m.true_integrator not in ("accurate", "fast"):
         _fail("mpc.true_integrator", m.true_integrator, "must be 'accurate' or 'fast'")
-    if any(a < 0 for a in m.alpha):
-        _fail("mpc.alpha", list(m.alpha), "weights must be >= 0")
-    if any(b < 0 for b in m.beta):
-        _fail("mpc.beta", list(m.beta), "weights must be >= 0")
-    if m.trust_region < 0:
-        _fail("mpc.trust_region", m.trust_region, "must be >= 0")
     if cl.steps < 1:
         _fail("closed_loop.steps", cl.steps, "must be > 0")
     if model_name(cfg) not in ("pinn", "true"):
@@ -228,9 +212,6 @@ def validate_closed_loop(cfg: Any) -> None:
     if len(cl.setpoint_steps) != len(cl.setpoint_values) or not cl.setpoint_steps:
         _fail("closed_loop.setpoint_steps", list(cl.setpoint_steps),
               f"needs one entry per setpoint value {list(cl.setpoint_values)}")
-    from pinn_jax import systems
-
-    sys = systems.get(cfg.system)
     if not 0 <= cl.tracked < sys.nx:
         _fail("closed_loop.tracked", cl.tracked, f"must index a state (0..{sys.nx - 1})")
     lo, hi = sys.x_lo[cl.tracked], sys.x_hi[cl.tracked]
@@ -238,10 +219,6 @@ def validate_closed_loop(cfg: Any) -> None:
         if not lo <= v <= hi:
             _fail("closed_loop.setpoint_values", list(cl.setpoint_values),
                   f"{v} lies outside the bounds [{lo}, {hi}] of {sys.state_names[cl.tracked]}")
-    if len(m.alpha) != sys.nx:
-        _fail("mpc.alpha", list(m.alpha), f"needs {sys.nx} weights")
-    if len(m.beta) != sys.nu:
-        _fail("mpc.beta", list(m.beta), f"needs {sys.nu} weights")
 
 
 CONF_DIR = os.path.join(os.path.dirname(__file__), "..", "conf")
