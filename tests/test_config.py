@@ -2,9 +2,9 @@ import pytest
 from hydra.errors import ConfigCompositionException
 from omegaconf.errors import ConfigAttributeError, ConfigKeyError, ValidationError
 
-BAD = (ConfigAttributeError, ConfigKeyError, ValidationError, ConfigCompositionException)
-
 from pinn_jax import config
+
+BAD = (ConfigAttributeError, ConfigKeyError, ValidationError, ConfigCompositionException)
 
 
 def test_compose_train_and_mpc_configs():
