@@ -8,7 +8,6 @@ naming the key and the value, before any work starts.
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from dataclasses import dataclass, field
 from typing import Any
@@ -172,13 +171,6 @@ def validate_train(cfg: Any) -> None:
         _fail("train.net.activation", t.net.activation, "must be tanh, sin, gelu or swish")
     if t.sampling.operating_jitter < 0 or t.sampling.operating_u_spread < 0:
         _fail("train.sampling.operating_jitter", t.sampling.operating_jitter, "must be >= 0")
-
-
-def to_dict(cfg: Any) -> dict:
-    """A plain, resolved dict of the config (for saving)."""
-    if isinstance(cfg, DictConfig):
-        return OmegaConf.to_container(cfg, resolve=True)
-    return dataclasses.asdict(cfg)
 
 
 def structured(overrides: dict | None = None) -> DictConfig:

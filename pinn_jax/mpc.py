@@ -200,12 +200,11 @@ def _solve_pgd(fun, d0, s: MPCSettings):
     return d, SolveInfo(fun(d), res.state.iter_num, res.state.error <= s.tol)
 
 
-def _solve_gn(res_fn, d0, s: MPCSettings, exact_hessian: bool = False):
-    """Projected Newton / Levenberg-Marquardt on J = ||r(d)||^2 with d in [-1, 1]: exact
-    Jacobian by forward mode; ``exact_hessian`` uses the Hessian of J (forward over reverse,
-    made positive definite) in place of the Gauss-Newton J^T J.  A step is accepted only when J
-    decreases (else the damping grows); variables at a bound with the gradient pushing
-    outwards are held."""
+def _solve_gn(res_fn, d0, s: MPCSettings):
+    """Projected Gauss-Newton / Levenberg-Marquardt on J = ||r(d)||^2 with d in [-1, 1]: exact
+    Jacobian by forward mode (``jax.linearize`` and a vmap over the unit tangents).  A step is
+    accepted only when J decreases (else the damping grows); variables at a bound with the
+    gradient pushing outwards are held."""
     shape = d0.shape
     flat = lambda v: res_fn(v.reshape(shape))  # noqa: E731
     n = d0.size
@@ -216,17 +215,10 @@ def _solve_gn(res_fn, d0, s: MPCSettings, exact_hessian: bool = False):
 
     def body(state):
         d, J, lam, it, _ = state
-        if exact_hessian:
-            half = lambda v: 0.5 * jnp.sum(flat(v) ** 2)  # noqa: E731
-            g = jax.grad(half)(d)
-            H = jax.hessian(half)(d)
-            # keep the model convex: damp by the most negative eigenvalue if any
-            H = H + jnp.maximum(-jnp.linalg.eigvalsh(H)[0], 0.0) * 1.01 * jnp.eye(n, dtype=d.dtype)
-        else:
-            r, lin = jax.linearize(flat, d)
-            jac = jax.vmap(lin, out_axes=1)(jnp.eye(n, dtype=d.dtype))
-            g = jac.T @ r
-            H = jac.T @ jac
+        r, lin = jax.linearize(flat, d)
+        jac = jax.vmap(lin, out_axes=1)(jnp.eye(n, dtype=d.dtype))
+        g = jac.T @ r
+        H = jac.T @ jac
         # free variables: not at a bound with the gradient pushing outwards
         at_lo, at_hi = (d <= -1.0) & (g > 0), (d >= 1.0) & (g < 0)
         free = ~(at_lo | at_hi)

@@ -11,9 +11,9 @@ DAE = pj.systems.get("electrochem")
 
 
 def _tiny(sys, ansatz="plain"):
-    net = nets.ResMLP(width=8, depth=3, out=sys.nx, dtype=jnp.float64)
+    net = nets.make_module(sys.n_diff, sys.n_alg, ansatz, 8, 3, "tanh", jnp.float64)
     sc = nets.make_scaling(sys, None, ansatz)
-    params = net.init(jax.random.PRNGKey(0), jnp.zeros((1, len(sc.in_lo))))
+    params = nets.init_module(net, sc, jax.random.PRNGKey(0))
     return net, sc, params
 
 
@@ -45,7 +45,8 @@ def test_input_scaling_maps_box_to_unit_cube():
     assert nets.make_scaling(DAE).in_lo.shape == (3,)
 
 
-@pytest.mark.parametrize("sys,ansatz", [(CSTR, "plain"), (CSTR, "exponential"), (DAE, "plain")])
+@pytest.mark.parametrize("sys,ansatz", [(CSTR, "plain"), (CSTR, "exponential"), (DAE, "plain"),
+                                        (DAE, "guided"), (DAE, "manifold")])
 def test_hard_initial_condition(sys, ansatz):
     net, sc, params = _tiny(sys, ansatz)
     rng = np.random.default_rng(0)
@@ -81,6 +82,25 @@ def test_exponential_prior_is_finite_over_the_box():
     t = jnp.asarray(rng.uniform(0, CSTR.t_max, 2000), jnp.float32)
     v, dv = jax.jvp(lambda t: nets.exponential_euler(CSTR, sc, x, u, t), (t,), (jnp.ones_like(t),))
     assert np.all(np.isfinite(v)) and np.all(np.isfinite(dv))
+
+
+def test_guided_and_manifold_algebraic_states():
+    rng = np.random.default_rng(2)
+    x = jnp.asarray(rng.uniform(0.05, 0.95, (4, 1)))
+    u = jnp.asarray(rng.uniform(280, 340, (4, 1)))
+    p = {k: jnp.float64(v) for k, v in DAE.params.items()}
+    # guided: with a zero correction the algebraic state is the closed-form guess at x(t)
+    net, sc, params = _tiny(DAE, "guided")
+    zero = jax.tree_util.tree_map(jnp.zeros_like, params)
+    out = nets.apply_pinn(net, zero, sc, x, u, jnp.full(4, 250.0), DAE)
+    guess = jax.vmap(lambda a, b: DAE.z_guess(a, None, b, p))(out[:, :1], u)
+    np.testing.assert_allclose(out[:, 1:], guess, rtol=1e-12)
+    # manifold: the algebraic head depends on t only through x(t)
+    net, sc, params = _tiny(DAE, "manifold")
+    a = nets.apply_pinn(net, params, sc, x, u, jnp.full(4, 100.0), DAE)
+    z_head = net.apply(params, 2.0 * (jnp.concatenate([a[:, :1], u], -1) - sc.in_lo[:-1])
+                       / (sc.in_hi[:-1] - sc.in_lo[:-1]) - 1.0, method=nets.SplitNet.alg)
+    np.testing.assert_allclose(a[:, 1:], sc.out_center[1] + sc.out_scale[1] * z_head, rtol=1e-12)
 
 
 def test_bad_scaling_settings():
