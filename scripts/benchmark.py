@@ -194,27 +194,20 @@ def scaling_section(sys, model: PINNModel, horizons: list[int], widths: list[int
 
 
 def training_section(sys, cfg, steps: int) -> dict:
+    """Adam throughput at the case's default batch: steps/s from the chunk timestamps of one
+    run, the first chunk (compilation) excluded."""
     out = {}
+    chunk = max(steps // 5, 1)
     for prec in ("float32", "float64"):
         c = config.compose("train", [f"case={sys.name}", f"train.precision={prec}",
-                                     f"train.adam.steps={steps}", "train.lbfgs.steps=0",
-                                     f"train.chunk={steps // 2}", "train.ntk.every=100000",
+                                     f"train.adam.steps={5 * chunk}", "train.lbfgs.steps=0",
+                                     f"train.chunk={chunk}", "train.ntk.every=100000",
                                      "train.sampling.operating_fraction=0.0"])
-        t0 = time.perf_counter()
-        training.train(sys, c.train, seed=0, progress=False)
-        total = time.perf_counter() - t0
-        # the second half of the run is compiled: time it by subtraction of a half run
-        c2 = config.compose("train", [f"case={sys.name}", f"train.precision={prec}",
-                                      f"train.adam.steps={steps // 2}", "train.lbfgs.steps=0",
-                                      f"train.chunk={steps // 2}", "train.ntk.every=100000",
-                                      "train.sampling.operating_fraction=0.0"])
-        t0 = time.perf_counter()
-        training.train(sys, c2.train, seed=0, progress=False)
-        half = time.perf_counter() - t0
-        per = max(total - half, 1e-9) / (steps - steps // 2)
+        h = training.train(sys, c.train, seed=0, progress=False).history["adam"]
+        per = (h["time_s"][-1] - h["time_s"][0]) / (h["step"][-1] - h["step"][0])
         out[prec] = {"adam_steps_per_s": 1.0 / per,
                      "points_per_s": int(c.train.adam.batch) / per,
-                     "batch": int(c.train.adam.batch)}
+                     "batch": int(c.train.adam.batch), "steps_timed": h["step"][-1] - h["step"][0]}
     return out
 
 
