@@ -59,7 +59,7 @@ mpc: install
 	$(BIN)/python -m pinn_jax.mpc case=$(CASE) model=$(MODEL) seed=$(SEED)
 
 bench: install
-	$(BIN)/python scripts/benchmark.py --out results
+	$(BIN)/python scripts/benchmark.py --out results --quick --mpc-steps 20 --train-steps 500
 
 lint: install
 	$(BIN)/ruff check pinn_jax tests scripts

@@ -279,7 +279,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cases", nargs="+", default=["cstr", "electrochem"])
     ap.add_argument("--mpc-steps", type=int, default=30)
     ap.add_argument("--train-steps", type=int, default=200)
-    ap.add_argument("--quick", action="store_true", help="skip the slowest reference rows")
+    ap.add_argument("--quick", action="store_true",
+                    help="skip the accurate (adaptive) reference at batch 4096, the slowest row")
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     t0 = time.perf_counter()
