@@ -17,7 +17,7 @@ mpc:
   polish: 3               # optimised in parallel: shifted plan, hold, centre ramp (escapes corner optima)
   offset_free: false
   true_integrator: fast   # model=true: fast = Kvaerno5 with 5 fixed steps per sampling step
-  pinn_dtype: float64     # float32 halves the PINN's cost inside the MPC
+  pinn_dtype: float64     # float32 cuts the PINN's cost inside the MPC by about a third
   trust_region: 0.0
 
 hydra:
