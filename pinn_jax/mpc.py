@@ -103,14 +103,18 @@ def validate(s: MPCSettings, sys: System) -> None:
 # ----------------------------------------------------------------------------- constraint map
 
 
+def _feasible_interval(u: Array, u_lo: Array, u_hi: Array, du_max: Array) -> tuple[Array, Array]:
+    """[lo, hi] reachable from the previous input u: within the bounds and one max move."""
+    return jnp.maximum(u_lo, u - du_max), jnp.minimum(u_hi, u + du_max)
+
+
 def decision_to_inputs(d: Array, u_prev: Array, u_lo: Array, u_hi: Array, du_max: Array
                        ) -> Array:
     """Feasible inputs U (M, nu) from decisions d (M, nu) in [-1, 1] and the applied u_prev."""
     u_lo, u_hi, du_max = (jnp.asarray(a, d.dtype) for a in (u_lo, u_hi, du_max))
 
     def body(u, di):
-        lo = jnp.maximum(u_lo, u - du_max)
-        hi = jnp.minimum(u_hi, u + du_max)
+        lo, hi = _feasible_interval(u, u_lo, u_hi, du_max)
         un = lo + (hi - lo) * (jnp.clip(di, -1.0, 1.0) + 1.0) * 0.5
         return un, un
 
@@ -124,8 +128,7 @@ def inputs_to_decision(U: Array, u_prev: Array, u_lo: Array, u_hi: Array, du_max
     u_lo, u_hi, du_max = (jnp.asarray(a, U.dtype) for a in (u_lo, u_hi, du_max))
 
     def body(u, ui):
-        lo = jnp.maximum(u_lo, u - du_max)
-        hi = jnp.minimum(u_hi, u + du_max)
+        lo, hi = _feasible_interval(u, u_lo, u_hi, du_max)
         width = hi - lo
         di = jnp.where(width > 0, 2.0 * (ui - lo) / jnp.where(width > 0, width, 1.0) - 1.0, 0.0)
         di = jnp.clip(di, -1.0, 1.0)
