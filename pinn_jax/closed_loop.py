@@ -137,7 +137,6 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         if measurement_hook is not None:
             xm = np.asarray(measurement_hook(k, xm.copy()), np.float64)
         x_meas[k] = xm
-        x_ref = np.array(x_ref)
         x_ref[tracked] = setpoint[k]
         meas_ok = bool(np.all(np.isfinite(xm)))
         if settings.offset_free and last_meas is not None and meas_ok:
@@ -160,24 +159,21 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
                 ok = False
         if ok:
             u_apply = u_new
-            new_plan = np.asarray(out.plan)
+            plan = np.asarray(mpc.shift_plan(out.plan))
             iters[k], values[k] = int(out.iters), float(out.value)
             converged[k], excess[k] = bool(out.converged), float(out.domain_excess)
         else:
             fallback[k] = True
-            new_plan = np.asarray(mpc.shift_plan(jnp.asarray(plan)))
-            u_apply = new_plan[0] if k > 0 else u_last
+            u_apply = np.asarray(mpc.shift_plan(jnp.asarray(plan)))[0] if k > 0 else u_last
             b, m = mpc.feasibility(u_apply, u_last, sys)
             if b > 1e-9 or m > 1e-9:
                 u_apply = u_last
+            plan = np.tile(u_apply, (settings.M, 1))
             values[k] = np.nan
         u_rec[k] = u_apply
         x_plant[k + 1] = np.asarray(plant(x_plant[k], u_apply))
         if meas_ok:
             last_meas, last_u = xm, u_apply
-        plan = np.asarray(mpc.shift_plan(jnp.asarray(new_plan)))
-        if not ok:
-            plan = np.tile(u_apply, (settings.M, 1))
         u_last = u_apply
         bar.set_postfix_str(f"{sys.state_names[tracked]}={x_plant[k + 1, tracked]:.4g} "
                             f"sp={setpoint[k]:.4g} {1e3 * t_solve[k]:.2f} ms")
@@ -186,8 +182,7 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
     err = x_plant[1:, tracked] - setpoint
     u_full = np.concatenate([u_prev[None], u_rec])
     du = np.diff(u_full, axis=0)
-    b_viol = float(np.max(np.maximum(np.maximum(sys.u_lo - u_rec, u_rec - sys.u_hi), 0.0)))
-    m_viol = float(np.max(np.maximum(np.abs(du) - sys.du_max, 0.0)))
+    b_viol, m_viol = mpc.feasibility(u_rec, u_full[:-1], sys)
     timed = t_solve[~fallback] if np.any(~fallback) else t_solve
     summary = {
         "case": sys.name,

@@ -25,7 +25,7 @@ import numpy as np
 from pinn_jax import reference
 from pinn_jax.model import PINNModel, load_pinn, write_json
 from pinn_jax.systems.base import System
-from pinn_jax.training import random_input_sequences
+from pinn_jax.training import random_input_sequences, random_level_sequences
 
 Array = Any
 
@@ -78,10 +78,9 @@ def near_set(sys: System, key: Array, n_traj: int, steps: int, n: int, hold: int
 def rollout_inputs(sys: System, key: Array, n: int, steps: int, hold: int) -> np.ndarray:
     """(n, steps, nu) random input levels uniform in the bounds, each held ``hold`` steps; the
     first level is the nominal input."""
-    n_lev = -(-steps // hold)
-    lev = np.array(jax.random.uniform(key, (n, n_lev, sys.nu), jnp.float64, sys.u_lo, sys.u_hi))
-    lev[:, 0] = sys.u_nominal
-    return np.repeat(lev, hold, axis=1)[:, :steps]
+    us = np.array(random_level_sequences(sys, key, n, steps, hold))
+    us[:, :hold] = sys.u_nominal
+    return us
 
 
 def extrapolation_inputs(sys: System, steps: int) -> tuple[np.ndarray, np.ndarray]:

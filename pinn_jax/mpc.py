@@ -159,16 +159,34 @@ def predict_horizon(predictor: Predictor, x0: Array, Up: Array) -> Array:
     return xs
 
 
-def residual_vector(d: Array, x0: Array, u_prev: Array, x_ref: Array, dist: Array,
-                    predictor: Predictor, s: MPCSettings) -> Array:
-    """The least-squares form of J: r with J = ||r||^2 (tracking, then move terms)."""
+def plan_horizon(d: Array, x0: Array, u_prev: Array, predictor: Predictor, s: MPCSettings
+                 ) -> tuple[Array, Array, Array]:
+    """The plan for decisions d (M, nu): inputs U (M, nu), horizon inputs Up (P, nu) and the
+    predicted states xs (P, nx) from x0."""
     U = decision_to_inputs(d, u_prev, jnp.asarray(s.u_lo), jnp.asarray(s.u_hi),
                            jnp.asarray(s.du_max))
-    xs = predict_horizon(predictor, x0, horizon_inputs(U, s.P))
+    Up = horizon_inputs(U, s.P)
+    return U, Up, predict_horizon(predictor, x0, Up)
+
+
+def _step_starts(x0: Array, xs: Array) -> Array:
+    """(P, nx) state at the start of each horizon step."""
+    return jnp.concatenate([x0[None], xs[:-1]], axis=0)
+
+
+def _residual(U: Array, xs: Array, u_prev: Array, x_ref: Array, dist: Array, s: MPCSettings
+              ) -> Array:
     err = (x_ref[None, :] - (xs + dist[None, :])) * jnp.sqrt(jnp.asarray(s.alpha))[None, :]
     du = jnp.diff(jnp.concatenate([u_prev[None, :], U], axis=0), axis=0)
     mv = du * jnp.sqrt(jnp.asarray(s.beta))[None, :]
     return jnp.concatenate([err.reshape(-1), mv.reshape(-1)])
+
+
+def residual_vector(d: Array, x0: Array, u_prev: Array, x_ref: Array, dist: Array,
+                    predictor: Predictor, s: MPCSettings) -> Array:
+    """The least-squares form of J: r with J = ||r||^2 (tracking, then move terms)."""
+    U, _, xs = plan_horizon(d, x0, u_prev, predictor, s)
+    return _residual(U, xs, u_prev, x_ref, dist, s)
 
 
 def objective(d: Array, x0: Array, u_prev: Array, x_ref: Array, dist: Array,
@@ -296,14 +314,11 @@ def make_step(predictor: Predictor, s: MPCSettings,
     """
 
     def res_fn(d, x0, u_prev, x_ref, dist):
-        r = residual_vector(d, x0, u_prev, x_ref, dist, predictor, s)
+        U, Up, xs = plan_horizon(d, x0, u_prev, predictor, s)
+        r = _residual(U, xs, u_prev, x_ref, dist, s)
         if domain_fn is not None and s.trust_region > 0:
-            U = decision_to_inputs(d, u_prev, jnp.asarray(s.u_lo), jnp.asarray(s.u_hi),
-                                   jnp.asarray(s.du_max))
-            Up = horizon_inputs(U, s.P)
-            xs = predict_horizon(predictor, x0, Up)
-            starts = jnp.concatenate([x0[None], xs[:-1]], axis=0)
-            r = jnp.concatenate([r, jnp.sqrt(s.trust_region) * domain_fn(starts, Up)])
+            r = jnp.concatenate([r, jnp.sqrt(s.trust_region)
+                                 * domain_fn(_step_starts(x0, xs), Up)])
         return r
 
     def solve_one(d0, x0, u_prev, x_ref, dist):
@@ -316,7 +331,6 @@ def make_step(predictor: Predictor, s: MPCSettings,
 
     @jax.jit
     def step(x, u_prev, x_ref, dist, U_warm):
-        lo, hi, du = jnp.asarray(s.u_lo), jnp.asarray(s.u_hi), jnp.asarray(s.du_max)
         d0s = start_guesses(U_warm, u_prev, s)
         # screen every start by its objective (one rollout each); then optimise the first
         # three (warm start, hold, centre ramp) and the best of the others
@@ -329,13 +343,9 @@ def make_step(predictor: Predictor, s: MPCSettings,
         ds, infos = jax.vmap(lambda d0: solve_one(d0, x, u_prev, x_ref, dist))(d0s)
         vals = jnp.where(jnp.isfinite(infos.value), infos.value, jnp.inf)
         best = jnp.argmin(vals)
-        d = ds[best]
-        U = decision_to_inputs(d, u_prev, lo, hi, du)
-        Up = horizon_inputs(U, s.P)
-        xs = predict_horizon(predictor, x, Up)
+        U, Up, xs = plan_horizon(ds[best], x, u_prev, predictor, s)
         if domain_fn is not None:
-            starts = jnp.concatenate([x[None], xs[:-1]], axis=0)
-            excess = jnp.max(domain_fn(starts, Up))
+            excess = jnp.max(domain_fn(_step_starts(x, xs), Up))
         else:
             excess = jnp.asarray(0.0)
         return StepOutput(U[0], U, xs, vals[best], jnp.sum(infos.iters), infos.converged[best],
@@ -366,6 +376,7 @@ __all__ = [
     "inputs_to_decision",
     "make_step",
     "objective",
+    "plan_horizon",
     "predict_horizon",
     "residual_vector",
     "settings_from_config",

@@ -54,56 +54,46 @@ def training_history(history: Mapping[str, Any], sys, path: str) -> str:
     return _save(fig, path)
 
 
-def extrapolation_figure(model, res: Mapping[str, Any], path: str) -> str:
-    """Fig. 3: recursive PINN vs reference under MV changes, trained bounds dashed green, steps
-    with inputs beyond them shaded orange."""
-    sys = model.system
-    arr = res["_arrays"]
-    us, outside = arr["extrap_us"], arr["extrap_outside"]
+def _prediction_axes(sys, true: np.ndarray, pinn: np.ndarray, us: np.ndarray):
+    """States (reference vs PINN self-loop) over the steps, then every input with its trained
+    bounds; returns (fig, axes)."""
     k = np.arange(1, us.shape[0] + 1)
     n = sys.nx + sys.nu
     fig, axes = plt.subplots(n, 1, figsize=(8, 2.1 * n), sharex=True)
     for i in range(sys.nx):
-        ax = axes[i]
-        ax.plot(k, arr["extrap_true"][:, i], color="tab:purple", label="reference (diffrax)")
-        ax.plot(k, arr["extrap_pinn"][:, i], "r--", label="PINN (self-loop)")
-        ax.set_ylabel(_label(sys, i))
+        axes[i].plot(k, true[:, i], color="tab:purple", label="reference (diffrax)")
+        axes[i].plot(k, pinn[:, i], "r--", label="PINN (self-loop)")
+        axes[i].set_ylabel(_label(sys, i))
     for j in range(sys.nu):
         ax = axes[sys.nx + j]
         ax.step(np.arange(us.shape[0]), us[:, j], where="post", color="k")
         ax.axhline(sys.u_lo[j], color="g", ls="--", lw=1)
         ax.axhline(sys.u_hi[j], color="g", ls="--", lw=1, label="trained bounds")
         ax.set_ylabel(_label(sys, j, "input"))
-    for ax in axes:
-        for s in np.flatnonzero(outside):
-            ax.axvspan(s, s + 1, color="orange", alpha=0.15, lw=0)
     axes[0].legend(loc="best", fontsize=8)
-    axes[sys.nx].legend(loc="best", fontsize=8)
     axes[-1].set_xlabel(f"step (dt = {sys.dt} {sys.time_unit})")
+    return fig, axes
+
+
+def extrapolation_figure(model, res: Mapping[str, Any], path: str) -> str:
+    """Fig. 3: recursive PINN vs reference under MV changes, trained bounds dashed green, steps
+    with inputs beyond them shaded orange."""
+    sys = model.system
+    arr = res["_arrays"]
+    fig, axes = _prediction_axes(sys, arr["extrap_true"], arr["extrap_pinn"], arr["extrap_us"])
+    for ax in axes:
+        for s in np.flatnonzero(arr["extrap_outside"]):
+            ax.axvspan(s, s + 1, color="orange", alpha=0.15, lw=0)
+    axes[sys.nx].legend(loc="best", fontsize=8)
     fig.suptitle(f"{sys.name}: recursive PINN prediction; orange = inputs beyond trained bounds")
     return _save(fig, path)
 
 
 def rollout_figure(model, res: Mapping[str, Any], path: str, which: int = 0) -> str:
     """One 90-step random-input rollout: PINN self-loop vs reference."""
-    sys = model.system
     arr = res["_arrays"]
-    us = arr["rollout_us"][which]
-    k = np.arange(1, us.shape[0] + 1)
-    n = sys.nx + sys.nu
-    fig, axes = plt.subplots(n, 1, figsize=(8, 2.0 * n), sharex=True)
-    for i in range(sys.nx):
-        axes[i].plot(k, arr["rollout_true"][which, :, i], color="tab:purple", label="reference")
-        axes[i].plot(k, arr["rollout_pinn"][which, :, i], "r--", label="PINN (self-loop)")
-        axes[i].set_ylabel(_label(sys, i))
-    for j in range(sys.nu):
-        ax = axes[sys.nx + j]
-        ax.step(np.arange(us.shape[0]), us[:, j], where="post", color="k")
-        ax.axhline(sys.u_lo[j], color="g", ls="--", lw=1)
-        ax.axhline(sys.u_hi[j], color="g", ls="--", lw=1)
-        ax.set_ylabel(_label(sys, j, "input"))
-    axes[0].legend(fontsize=8)
-    axes[-1].set_xlabel("step")
+    fig, _ = _prediction_axes(model.system, arr["rollout_true"][which],
+                              arr["rollout_pinn"][which], arr["rollout_us"][which])
     return _save(fig, path)
 
 

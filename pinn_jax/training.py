@@ -324,7 +324,8 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
     lbfgs_hist: dict[str, list] = {"iter": [], "loss": []}
     n_lbfgs = int(cfg.lbfgs.steps)
     if n_lbfgs > 0:
-        params, lbfgs_hist = _lbfgs(net, scaling, sys, cfg, params, state.weights, (stiff, dae_res),
+        params, lbfgs_hist = _lbfgs(net, scaling, sys, cfg, params, state.weights,
+                                    (stiff, dae_res),
                                     jax.random.fold_in(k_pool, 10**9), bank, dtype, progress)
     t_lbfgs = time.perf_counter() - t1
     info = {
@@ -341,7 +342,7 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
     return TrainResult(params, net, scaling, hist_all, info)
 
 
-def _lbfgs(net, scaling, sys, cfg, params, weights, stiff, key, bank, dtype, progress):
+def _lbfgs(net, scaling, sys, cfg, params, weights, residual_opts, key, bank, dtype, progress):
     """L-BFGS (optax, zoom line search) with frozen weights; a fresh pool every round."""
     n_pts = int(cfg.lbfgs.points)
     total = int(cfg.lbfgs.steps)
@@ -352,7 +353,8 @@ def _lbfgs(net, scaling, sys, cfg, params, weights, stiff, key, bank, dtype, pro
     hist: dict[str, list] = {"iter": [], "loss": []}
 
     def make_value(batch):
-        return lambda p: total_loss(loss_terms(net, p, scaling, sys, batch, *stiff), weights)
+        return lambda p: total_loss(loss_terms(net, p, scaling, sys, batch, *residual_opts),
+                                    weights)
 
     @jax.jit
     def run_round(params, batch):
