@@ -16,7 +16,7 @@ install: $(STAMP)
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e ".[dev]"
+	$(BIN)/pip install --quiet -e ".[dev,peers]"
 	touch $(STAMP)
 
 test: install
@@ -59,7 +59,7 @@ mpc: install
 	$(BIN)/python -m pinn_jax.mpc case=$(CASE) model=$(MODEL) seed=$(SEED)
 
 bench: install
-	$(BIN)/python scripts/benchmark.py --out results --quick --mpc-steps 20 --train-steps 500
+	$(BIN)/python scripts/benchmark.py --out results --quick --train-steps 500
 
 lint: install
 	$(BIN)/ruff check pinn_jax tests scripts

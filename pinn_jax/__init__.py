@@ -9,6 +9,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 from pinn_jax import (  # noqa: E402
+    casadi_nmpc,
     config,
     mpc,  # noqa: E402
     nets,
@@ -27,6 +28,7 @@ __all__ = [
     "ModelFileError",
     "PINNModel",
     "System",
+    "casadi_nmpc",
     "config",
     "load_pinn",
     "mpc",

@@ -2,6 +2,7 @@
 
     python -m pinn_jax.mpc case=cstr model=pinn seed=0        # MPC on the shipped PINN
     python -m pinn_jax.mpc case=cstr model=true seed=0        # the same MPC on the true model
+    python -m pinn_jax.mpc case=cstr model=casadi seed=0      # peer: CasADi + IPOPT (extra "peers")
 
 The plant is the reference integration (``pj.reference.simulate``, accurate settings).  The
 controller sees ``x_measured[k] = x_plant[k] + noise[k]`` with the noise drawn once, up front,
@@ -42,11 +43,13 @@ TRUE_INTEGRATORS = {
 
 class Controller(NamedTuple):
     """A model to control with: its one-step predictor, its trained-domain measure (or None),
-    and its name."""
+    and its name; ``make_step(settings)`` builds its MPC step when it is not
+    ``mpc.make_step`` on the predictor (the CasADi peer)."""
 
     predictor: Callable[[Array, Array], Array]
     domain_fn: Callable[[Array, Array], Array] | None
     name: str
+    make_step: Callable[[mpc.MPCSettings], Callable] | None = None
 
 
 def pinn_controller(model) -> Controller:
@@ -62,6 +65,20 @@ def true_controller(sys: System, integrator: str = "fast") -> Controller:
     integ = TRUE_INTEGRATORS[integrator]
     return Controller(lambda x, u: reference.simulate(sys, x, u, sys.dt, integrator=integ), None,
                       f"true[{integrator}]")
+
+
+def casadi_controller(sys: System, elements: int = 2, degree: int = 3) -> Controller:
+    """The peer NMPC: CasADi + IPOPT on the nonlinear model by Radau collocation
+    (``pinn_jax.casadi_nmpc``); its one-step predictor (for offset-free estimates) is the fast
+    reference integration."""
+    from pinn_jax import casadi_nmpc
+
+    if not casadi_nmpc.available():
+        raise ImportError(f"model=casadi needs CasADi with IPOPT: {casadi_nmpc.INSTALL_HINT}")
+    fast = TRUE_INTEGRATORS["fast"]
+    return Controller(lambda x, u: reference.simulate(sys, x, u, sys.dt, integrator=fast), None,
+                      f"casadi[radau{degree}x{elements}]",
+                      lambda s: casadi_nmpc.make_step(sys, s, elements=elements, degree=degree))
 
 
 def setpoint_schedule(steps: list[int], values: list[float], n: int) -> np.ndarray:
@@ -104,7 +121,10 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         raise ValueError(f"setpoint {bad} of {sys.state_names[tracked]} lies outside the state "
                          f"bounds [{lo}, {hi}]")
     noise = np.random.default_rng(seed).normal(0.0, sys.noise_std, size=(steps, nx))
-    step_fn = mpc.make_step(controller.predictor, settings, controller.domain_fn)
+    if controller.make_step is not None:
+        step_fn = controller.make_step(settings)
+    else:
+        step_fn = mpc.make_step(controller.predictor, settings, controller.domain_fn)
     plant = jax.jit(lambda x, u: reference.simulate(sys, x, u, sys.dt))
     predict1 = jax.jit(controller.predictor)
 
@@ -129,6 +149,8 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
     t_c = time.perf_counter()
     jax.block_until_ready(step_fn(x0, u_last, x_ref, dist, plan))
     compile_s = time.perf_counter() - t_c
+    if hasattr(step_fn, "reset"):  # a stateful (warm-starting) peer starts cold in the loop
+        step_fn.reset()
 
     bar = tqdm(range(steps), desc=f"closed loop {sys.name} [{controller.name}]",
                disable=not progress, mininterval=1.0, dynamic_ncols=True)
@@ -238,17 +260,23 @@ def save(result: dict[str, Any], out_dir: str, extra: dict[str, Any] | None = No
     write_json(os.path.join(out_dir, "summary.json"), summary)
 
 
+def pinn_dtype(cfg: Any) -> Any:
+    """The dtype of the PINN predictor inside the MPC (``mpc.pinn_dtype``)."""
+    return jnp.float32 if cfg.mpc.pinn_dtype == "float32" else jnp.float64
+
+
 def controller_from_config(sys: System, cfg: Any) -> Controller:
     from pinn_jax.config import model_name
 
     if model_name(cfg) == "pinn":
         from pinn_jax.model import load_pinn
 
-        dtype = jnp.float32 if cfg.mpc.pinn_dtype == "float32" else jnp.float64
-        return pinn_controller(load_pinn(cfg.model_dir, system=sys.name, dtype=dtype))
+        return pinn_controller(load_pinn(cfg.model_dir, system=sys.name, dtype=pinn_dtype(cfg)))
     if model_name(cfg) == "true":
         return true_controller(sys, str(cfg.mpc.true_integrator))
-    raise ValueError(f"config model={cfg.model!r}: must be 'pinn' or 'true'")
+    if model_name(cfg) == "casadi":
+        return casadi_controller(sys, int(cfg.mpc.peer_elements), int(cfg.mpc.peer_degree))
+    raise ValueError(f"config model={cfg.model!r}: must be 'pinn', 'true' or 'casadi'")
 
 
 def run_from_config(cfg: Any, out_dir: str, progress: bool = True) -> dict[str, Any]:
@@ -289,7 +317,7 @@ def main() -> None:
         out_dir = HydraConfig.get().runtime.output_dir
         try:
             res = run_from_config(cfg, out_dir)
-        except ValueError as err:
+        except (ValueError, ImportError) as err:
             print(f"error: {err}", file=_sys.stderr)
             raise SystemExit(2) from err
         if cfg.eval.figures:

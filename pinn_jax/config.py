@@ -108,6 +108,9 @@ class MPCConfig:
     true_integrator: str = "fast"
     pinn_dtype: str = "float64"  # dtype of the PINN predictor inside the MPC
     trust_region: float = 0.0
+    multistart: str = "always"  # or "on_bounds": other starts only when the warm solution hits a bound
+    peer_elements: int = 2  # model=casadi: Radau finite elements per sampling step
+    peer_degree: int = 3  # model=casadi: collocation points per element
 
 
 @dataclass
@@ -199,8 +202,10 @@ def validate_closed_loop(cfg: Any) -> None:
         _fail("mpc.true_integrator", m.true_integrator, "must be 'accurate' or 'fast'")
     if cl.steps < 1:
         _fail("closed_loop.steps", cl.steps, "must be > 0")
-    if model_name(cfg) not in ("pinn", "true"):
-        _fail("model", cfg.model, "must be 'pinn' or 'true'")
+    if model_name(cfg) not in ("pinn", "true", "casadi"):
+        _fail("model", cfg.model, "must be 'pinn', 'true' or 'casadi'")
+    if int(m.peer_elements) < 1 or int(m.peer_degree) < 1:
+        _fail("mpc.peer_elements/peer_degree", [m.peer_elements, m.peer_degree], "must be >= 1")
     if len(cl.setpoint_steps) != len(cl.setpoint_values) or not cl.setpoint_steps:
         _fail("closed_loop.setpoint_steps", list(cl.setpoint_steps),
               f"needs one entry per setpoint value {list(cl.setpoint_values)}")

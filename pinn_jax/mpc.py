@@ -59,6 +59,10 @@ class MPCSettings(NamedTuple):
     polish: int = 3
     offset_free: bool = False
     trust_region: float = 0.0
+    multistart: str = "always"
+
+
+MULTISTART = ("always", "on_bounds")
 
 
 def settings_from_config(sys: System, cfg: Any) -> MPCSettings:
@@ -69,7 +73,8 @@ def settings_from_config(sys: System, cfg: Any) -> MPCSettings:
         u_hi=tuple(sys.u_hi.tolist()), du_max=tuple(sys.du_max.tolist()), solver=str(cfg.solver),
         maxiter=int(cfg.maxiter), tol=float(cfg.tol), starts=int(cfg.starts),
         polish=int(cfg.polish),
-        offset_free=bool(cfg.offset_free), trust_region=float(cfg.trust_region))
+        offset_free=bool(cfg.offset_free), trust_region=float(cfg.trust_region),
+        multistart=str(cfg.multistart))
     validate(s, sys)
     return s
 
@@ -98,6 +103,8 @@ def validate(s: MPCSettings, sys: System) -> None:
         fail("polish", s.polish, f"must satisfy 1 <= polish <= starts (starts={s.starts})")
     if s.trust_region < 0:
         fail("trust_region", s.trust_region, "must be >= 0")
+    if s.multistart not in MULTISTART:
+        fail("multistart", s.multistart, f"must be one of {MULTISTART}")
 
 
 # ----------------------------------------------------------------------------- constraint map
@@ -203,6 +210,7 @@ class SolveInfo(NamedTuple):
     value: Array
     iters: Array
     converged: Array
+    start: Array  # J at the start
 
 
 def _solve_lbfgsb(fun, d0, s: MPCSettings):
@@ -210,7 +218,7 @@ def _solve_lbfgsb(fun, d0, s: MPCSettings):
     lo, hi = -jnp.ones_like(d0), jnp.ones_like(d0)
     res = solver.run(d0, bounds=(lo, hi))
     d = jnp.clip(res.params, -1.0, 1.0)
-    return d, SolveInfo(fun(d), res.state.iter_num, res.state.error <= s.tol)
+    return d, SolveInfo(fun(d), res.state.iter_num, res.state.error <= s.tol, fun(d0))
 
 
 def _solve_pgd(fun, d0, s: MPCSettings):
@@ -218,26 +226,37 @@ def _solve_pgd(fun, d0, s: MPCSettings):
                                       maxiter=s.maxiter, tol=s.tol, jit=True)
     res = solver.run(d0, hyperparams_proj=(-1.0, 1.0))
     d = jnp.clip(res.params, -1.0, 1.0)
-    return d, SolveInfo(fun(d), res.state.iter_num, res.state.error <= s.tol)
+    return d, SolveInfo(fun(d), res.state.iter_num, res.state.error <= s.tol, fun(d0))
 
 
 def _solve_gn(res_fn, d0, s: MPCSettings):
     """Projected Gauss-Newton / Levenberg-Marquardt on J = ||r(d)||^2 with d in [-1, 1]: exact
-    Jacobian by forward mode (``jax.linearize`` and a vmap over the unit tangents).  A step is
-    accepted only when J decreases (else the damping grows); variables at a bound with the
-    gradient pushing outwards are held."""
+    Jacobian by forward mode (``jax.jacfwd``, the residual comes with it).  A step is accepted
+    only when J decreases (else the damping grows); variables at a bound with the gradient
+    pushing outwards are held.  It stops when the projected gradient of J is below ``s.tol``, or
+    when an accepted, barely damped step moves no decision by more than ``s.tol`` (then without
+    a new Jacobian).
+    ``iters`` counts the steps tried; a start that already meets the tolerance costs one
+    Jacobian and zero iterations."""
     shape = d0.shape
-    flat = lambda v: res_fn(v.reshape(shape))  # noqa: E731
     n = d0.size
+    flat = lambda v: res_fn(v.reshape(shape))  # noqa: E731
+
+    def r_and_jac(v):
+        jac, r = jax.jacfwd(lambda w: (flat(w), flat(w)), has_aux=True)(v)
+        return r, jac
+
+    def converged(d, r, jac):
+        g = jac.T @ r
+        pg = jnp.clip(d - 2.0 * g, -1.0, 1.0) - d  # projected gradient of J = ||r||^2
+        return jnp.max(jnp.abs(pg)) <= s.tol
 
     def cond(state):
-        _, _, _, it, done = state
+        *_, it, done = state
         return (it < s.maxiter) & ~done
 
     def body(state):
-        d, J, lam, it, _ = state
-        r, lin = jax.linearize(flat, d)
-        jac = jax.vmap(lin, out_axes=1)(jnp.eye(n, dtype=d.dtype))
+        d, r, jac, J, lam, it, _ = state
         g = jac.T @ r
         H = jac.T @ jac
         # free variables: not at a bound with the gradient pushing outwards
@@ -247,23 +266,30 @@ def _solve_gn(res_fn, d0, s: MPCSettings):
         step = jnp.linalg.solve(Hf + lam * (jnp.diag(jnp.diag(H)) + 1e-9 * jnp.eye(n)),
                                 -jnp.where(free, g, 0.0))
         d_new = jnp.clip(d + step, -1.0, 1.0)
-        J_new = jnp.sum(flat(d_new) ** 2)
-        better = J_new < J
-        d_out = jnp.where(better, d_new, d)
-        J_out = jnp.where(better, J_new, J)
-        lam_out = jnp.where(better, jnp.maximum(lam * 0.3, 1e-7), lam * 10.0)
-        # stop: projected gradient of J below tol at the current point, or no progress left
-        pg = jnp.clip(d - 2.0 * g, -1.0, 1.0) - d
-        tiny_step = jnp.max(jnp.abs(d_new - d)) <= 1e-9
+        r_new = flat(d_new)
+        J_new = jnp.sum(r_new**2)
+        better = J_new < J  # False for a non-finite J_new
+        moved = jnp.max(jnp.abs(d_new - d))
+        small = better & (moved <= s.tol) & (lam <= 1e-2)  # an undamped step
         stalled = better & (J - J_new <= 1e-12 * (1.0 + J))
-        done = (jnp.max(jnp.abs(pg)) <= s.tol) | tiny_step | stalled | (lam_out > 1e6)
-        return d_out, J_out, lam_out, it + 1, done
+        lam_out = jnp.where(better, jnp.maximum(lam * 0.3, 1e-7), lam * 10.0)
+        # a new Jacobian only when the accepted point is not final
+        go_on = better & ~small & ~stalled
+        jac_out = jax.lax.cond(go_on, lambda: r_and_jac(d_new)[1], lambda: jac)
+        d_out = jnp.where(better, d_new, d)
+        r_out = jnp.where(better, r_new, r)
+        J_out = jnp.where(better, J_new, J)
+        done = (small | stalled | (moved <= 1e-9) | (lam_out > 1e6)
+                | (go_on & converged(d_out, r_out, jac_out)))
+        return d_out, r_out, jac_out, J_out, lam_out, it + 1, done
 
     d0f = d0.reshape(-1)
-    J0 = jnp.sum(flat(d0f) ** 2)
-    init = (d0f, J0, jnp.asarray(1e-3, d0.dtype), jnp.asarray(0), jnp.asarray(False))
-    d, J, _, it, done = jax.lax.while_loop(cond, body, init)
-    return d.reshape(shape), SolveInfo(J, it, done)
+    r0, jac0 = r_and_jac(d0f)
+    J0 = jnp.sum(r0**2)
+    init = (d0f, r0, jac0, J0, jnp.asarray(1e-3, d0.dtype), jnp.asarray(0),
+            converged(d0f, r0, jac0) | ~jnp.isfinite(J0))
+    d, _, _, J, _, it, done = jax.lax.while_loop(cond, body, init)
+    return d.reshape(shape), SolveInfo(J, it, done & jnp.isfinite(J), J0)
 
 
 def start_guesses(U_warm: Array, u_prev: Array, s: MPCSettings) -> Array:
@@ -329,18 +355,55 @@ def make_step(predictor: Predictor, s: MPCSettings,
             return _solve_lbfgsb(fun, d0, s)
         return _solve_pgd(fun, d0, s)
 
+    def at_box_bound(d, u_prev):
+        """True when any planned input sits on an input bound (not just on a move limit)."""
+        U = decision_to_inputs(d, u_prev, jnp.asarray(s.u_lo), jnp.asarray(s.u_hi),
+                               jnp.asarray(s.du_max))
+        tol = 1e-6 * (jnp.asarray(s.u_hi) - jnp.asarray(s.u_lo))
+        return jnp.any((U <= jnp.asarray(s.u_lo) + tol) | (U >= jnp.asarray(s.u_hi) - tol))
+
+    def polish_starts(d0s, x, u_prev, x_ref, dist, n_fixed):
+        """Screen the starts d0s by J, optimise the first ``n_fixed`` and the best of the others,
+        ``polish`` - (starts not in d0s) in all."""
+        n_keep = min(s.polish - (s.starts - d0s.shape[0]), d0s.shape[0])
+        if n_keep <= n_fixed:
+            d0s = d0s[:n_keep]
+        else:
+            J0 = jax.vmap(lambda d0: jnp.sum(res_fn(d0, x, u_prev, x_ref, dist) ** 2))(d0s)
+            J0 = jnp.where(jnp.isfinite(J0), J0, jnp.inf)
+            order = jnp.argsort(J0[n_fixed:]) + n_fixed
+            d0s = jnp.concatenate([d0s[:n_fixed], d0s[order[: n_keep - n_fixed]]], axis=0)
+        return jax.vmap(lambda d0: solve_one(d0, x, u_prev, x_ref, dist))(d0s)
+
     @jax.jit
     def step(x, u_prev, x_ref, dist, U_warm):
         d0s = start_guesses(U_warm, u_prev, s)
-        # screen every start by its objective (one rollout each); then optimise the first
-        # three (warm start, hold, centre ramp) and the best of the others
-        J0 = jax.vmap(lambda d0: jnp.sum(res_fn(d0, x, u_prev, x_ref, dist) ** 2))(d0s)
-        J0 = jnp.where(jnp.isfinite(J0), J0, jnp.inf)
-        k_fixed = min(s.polish, 3, d0s.shape[0])  # warm, hold, centre ramp: always polished
-        if s.polish < d0s.shape[0]:
-            order = jnp.argsort(J0[k_fixed:]) + k_fixed
-            d0s = jnp.concatenate([d0s[:k_fixed], d0s[order[: s.polish - k_fixed]]], axis=0)
-        ds, infos = jax.vmap(lambda d0: solve_one(d0, x, u_prev, x_ref, dist))(d0s)
+        n_fixed = min(s.polish, 3, d0s.shape[0])  # warm, hold, centre ramp: always polished
+        if s.multistart == "on_bounds" and s.polish > 1:
+            # the warm start alone; the others (screened as below) only when its solution
+            # touches an input bound, where the corner optima lie, or the solve failed
+            d_w, info_w = solve_one(d0s[0], x, u_prev, x_ref, dist)
+            need = at_box_bound(d_w, u_prev) | ~info_w.converged
+
+            def others(_):
+                return polish_starts(d0s[1:], x, u_prev, x_ref, dist, n_fixed - 1)
+
+            def skip(_):
+                n_o = s.polish - 1
+                return (jnp.broadcast_to(d_w, (n_o,) + d_w.shape),
+                        SolveInfo(jnp.full((n_o,), jnp.inf, info_w.value.dtype),
+                                  jnp.zeros((n_o,), info_w.iters.dtype),
+                                  jnp.zeros((n_o,), bool),
+                                  jnp.full((n_o,), jnp.inf, info_w.value.dtype)))
+
+            ds_o, inf_o = jax.lax.cond(need, others, skip, None)
+            ds = jnp.concatenate([d_w[None], ds_o])
+            infos = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), info_w,
+                                           inf_o)
+        else:
+            # screen every start by its objective (one rollout each); then optimise the first
+            # three (warm start, hold, centre ramp) and the best of the others
+            ds, infos = polish_starts(d0s, x, u_prev, x_ref, dist, n_fixed)
         vals = jnp.where(jnp.isfinite(infos.value), infos.value, jnp.inf)
         best = jnp.argmin(vals)
         U, Up, xs = plan_horizon(ds[best], x, u_prev, predictor, s)
@@ -349,7 +412,7 @@ def make_step(predictor: Predictor, s: MPCSettings,
         else:
             excess = jnp.asarray(0.0)
         return StepOutput(U[0], U, xs, vals[best], jnp.sum(infos.iters), infos.converged[best],
-                          excess, J0[0])
+                          excess, infos.start[0])
 
     return step
 

@@ -123,40 +123,62 @@ def gradient_section(sys, model: PINNModel, settings: mpc.MPCSettings) -> dict:
     return out
 
 
-def mpc_section(sys, model: PINNModel, cfg, steps: int) -> dict:
-    settings = mpc.settings_from_config(sys, cfg.mpc)
+def mpc_section(sys, model: PINNModel, cfg, steps: int | None) -> dict:
+    """Closed loops on noise seed 0 (the full schedule unless ``steps``): the shipped MPC
+    configuration (``conf/mpc.yaml``) and variants of it on the PINN, the same MPC on the true
+    model, and the CasADi + IPOPT peer when CasADi is installed."""
+    default = mpc.settings_from_config(sys, cfg.mpc)
+    n = int(cfg.closed_loop.steps) if steps is None else min(steps, int(cfg.closed_loop.steps))
     sp = CL.setpoint_schedule(list(cfg.closed_loop.setpoint_steps),
                               list(cfg.closed_loop.setpoint_values), int(cfg.closed_loop.steps))
-    sp = sp[:steps]
+    sp = sp[:n]
     x0, u_prev = CL.initial_state(sys, None, None)
     m32 = pj.load_pinn(model.path, dtype=jnp.float32)
-    runs = {}
-    for label, ctrl, st in (
-        ("pinn_gn_float64", CL.pinn_controller(model), settings._replace(solver="gn")),
-        ("pinn_gn_float32", CL.pinn_controller(m32), settings._replace(solver="gn")),
-        ("pinn_lbfgsb_float64", CL.pinn_controller(model), settings._replace(solver="lbfgsb")),
-        ("true_fast_gn", CL.true_controller(sys, "fast"), settings._replace(solver="gn")),
-        ("true_fast_lbfgsb", CL.true_controller(sys, "fast"), settings._replace(solver="lbfgsb")),
-    ):
-        res = CL.run(sys, ctrl, st, steps=steps, setpoint=sp, tracked=0, seed=0, x0=x0,
+    pinn = {"float32": CL.pinn_controller(m32), "float64": CL.pinn_controller(model)}
+    shipped = str(cfg.mpc.pinn_dtype)
+    true_fast = CL.true_controller(sys, "fast")
+    other = "always" if default.multistart == "on_bounds" else "on_bounds"
+    cases = [
+        ("pinn_default", pinn[shipped], default),
+        (f"pinn_gn_{'float64' if shipped == 'float32' else 'float32'}",
+         pinn["float64" if shipped == "float32" else "float32"], default),
+        (f"pinn_gn_multistart_{other}", pinn[shipped], default._replace(multistart=other)),
+        ("pinn_lbfgsb", pinn[shipped], default._replace(solver="lbfgsb")),
+        ("true_fast_default", true_fast, default),
+        ("true_fast_lbfgsb", true_fast, default._replace(solver="lbfgsb")),
+    ]
+    from pinn_jax import casadi_nmpc
+
+    if casadi_nmpc.available():
+        cases.append(("casadi_ipopt", CL.casadi_controller(
+            sys, int(cfg.mpc.peer_elements), int(cfg.mpc.peer_degree)), default))
+    runs: dict[str, Any] = {"steps": n, "seed": 0, "default_settings": default._asdict(),
+                            "pinn_dtype_default": shipped}
+    for label, ctrl, st in cases:
+        res = CL.run(sys, ctrl, st, steps=n, setpoint=sp, tracked=0, seed=0, x0=x0,
                      u_prev=u_prev, progress=False)
         s = res["summary"]
-        runs[label] = {k: s[k] for k in ("ise", "iae", "solve_time_ms", "compile_time_s",
-                                         "solver_failures", "not_converged", "iterations",
-                                         "max_bound_violation", "max_move_violation")}
-    for solver in ("gn", "lbfgsb"):
-        runs[f"speedup_median_{solver}"] = (runs[f"true_fast_{solver}"]["solve_time_ms"]["median"]
-                                           / runs[f"pinn_{solver}_float64"]["solve_time_ms"]["median"])
-        runs[f"ise_ratio_{solver}"] = (runs[f"pinn_{solver}_float64"]["ise"]
-                                       / runs[f"true_fast_{solver}"]["ise"])
-    runs["steps"] = steps
-    try:
-        import casadi  # noqa: F401
+        runs[label] = {k: s[k] for k in ("predictor", "ise", "iae", "solve_time_ms",
+                                         "compile_time_s", "fallbacks", "not_converged",
+                                         "iterations", "max_bound_violation",
+                                         "max_move_violation")}
+        runs[label]["solver"] = st.solver
+        runs[label]["multistart"] = st.multistart
 
-        runs["casadi_ipopt"] = "casadi is installed but the peer NMPC is not implemented here"
-    except ImportError:
-        runs["casadi_ipopt"] = ("skipped: CasADi is not installed "
-                                "(pip install -e .[peers] to add the peer NMPC row)")
+    def ratio(a: str, b: str, key: str) -> float:
+        if key == "ise":
+            return runs[a]["ise"] / runs[b]["ise"]
+        return runs[b]["solve_time_ms"]["median"] / runs[a]["solve_time_ms"]["median"]
+
+    runs["speedup_median_default_vs_true"] = ratio("pinn_default", "true_fast_default", "t")
+    runs["ise_ratio_default_vs_true"] = ratio("pinn_default", "true_fast_default", "ise")
+    runs["speedup_median_lbfgsb_vs_true"] = ratio("pinn_lbfgsb", "true_fast_lbfgsb", "t")
+    runs["ise_ratio_lbfgsb_vs_true"] = ratio("pinn_lbfgsb", "true_fast_lbfgsb", "ise")
+    if "casadi_ipopt" in runs:
+        runs["speedup_median_default_vs_casadi"] = ratio("pinn_default", "casadi_ipopt", "t")
+        runs["ise_ratio_default_vs_casadi"] = ratio("pinn_default", "casadi_ipopt", "ise")
+    else:
+        runs["casadi_ipopt"] = f"skipped: CasADi is not installed ({casadi_nmpc.INSTALL_HINT})"
     return runs
 
 
@@ -260,12 +282,19 @@ def markdown(results: dict) -> str:
                          f"{g['pinn_float64']['median_ms']:.4g} | {g[ref]['median_ms']:.4g} "
                          f"({ref}) | {g['speedup_vs_' + ref]:.0f}x |")
         m = r["mpc"]
-        for solver in ("gn", "lbfgsb"):
-            lines.append(f"| {case} | MPC step median, {solver} (ms) | "
-                         f"{m[f'pinn_{solver}_float64']['solve_time_ms']['median']:.4g} | "
-                         f"{m[f'true_fast_{solver}']['solve_time_ms']['median']:.4g} (true, fast) | "
-                         f"{m[f'speedup_median_{solver}']:.1f}x (ISE ratio "
-                         f"{m[f'ise_ratio_{solver}']:.3f}) |")
+        for label, ref, key in (("default", "true_fast_default", "default_vs_true"),
+                                ("lbfgsb", "true_fast_lbfgsb", "lbfgsb_vs_true"),
+                                ("default", "casadi_ipopt", "default_vs_casadi")):
+            pinn_row = m["pinn_default" if label == "default" else "pinn_lbfgsb"]
+            if not isinstance(m.get(ref), dict):
+                lines.append(f"| {case} | MPC step median (ms) vs {ref} | "
+                             f"{pinn_row['solve_time_ms']['median']:.3g} | {m.get(ref)} | |")
+                continue
+            lines.append(f"| {case} | MPC step median, {pinn_row['solver']} (ms), {m['steps']} "
+                         f"steps | {pinn_row['solve_time_ms']['median']:.3g} | "
+                         f"{m[ref]['solve_time_ms']['median']:.3g} ({ref}) | "
+                         f"{m['speedup_median_' + key]:.1f}x (ISE ratio "
+                         f"{m['ise_ratio_' + key]:.3f}) |")
         t = r["training"]
         lines.append(f"| {case} | Adam steps/s (float32 / float64) | "
                      f"{t['float32']['adam_steps_per_s']:.0f} / "
@@ -277,7 +306,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="results")
     ap.add_argument("--cases", nargs="+", default=["cstr", "electrochem"])
-    ap.add_argument("--mpc-steps", type=int, default=30)
+    ap.add_argument("--mpc-steps", type=int, default=None,
+                    help="closed-loop steps per MPC row (default: the case's full schedule)")
     ap.add_argument("--train-steps", type=int, default=200)
     ap.add_argument("--quick", action="store_true",
                     help="skip the accurate (adaptive) reference at batch 4096, the slowest row")
@@ -285,7 +315,8 @@ def main(argv: list[str] | None = None) -> int:
     os.makedirs(args.out, exist_ok=True)
     t0 = time.perf_counter()
     results: dict[str, Any] = {
-        "float": "float64 (reference, MPC, PINN predictor) unless a row says float32",
+        "float": "float64 (reference, true-model MPC, PINN rows of prediction/gradient/scaling) "
+                 "unless a row says float32; the PINN-MPC rows use mpc.pinn_dtype",
         "platform": platform.platform(), "devices": [str(d) for d in jax.devices()],
         "xla_flags": os.environ.get("XLA_FLAGS", ""), "jax": jax.__version__, "cases": {}}
     for name in args.cases:

@@ -1,10 +1,11 @@
 """The main job (``make demo``): closed-loop MPC with the shipped PINNs and with the true model,
 for both cases, on the shipped defaults.
 
-For each case it runs MPC on the PINN (plain and offset-free) and on the nonlinear model, on the
-same noisy plant and noise seed, writes every run's ``summary.json`` / ``closed_loop.npz``, the
-figures (closed loops overlaid, time per MPC step) and a comparison table
-(``results/demo/summary.md``, ``results/demo/demo.json``), and prints the table.
+For each case it runs MPC on the PINN (plain and offset-free), on the nonlinear model and, when
+CasADi is installed, the CasADi + IPOPT peer NMPC, on the same noisy plant and noise seed; it
+writes every run's ``summary.json`` / ``closed_loop.npz``, the figures (closed loops overlaid,
+time per MPC step) and a comparison table (``results/demo/summary.md``,
+``results/demo/demo.json``), and prints the table.
 """
 
 from __future__ import annotations
@@ -16,8 +17,8 @@ import time
 
 import numpy as np
 
+from pinn_jax import casadi_nmpc, config, mpc, plots, systems
 from pinn_jax import closed_loop as CL
-from pinn_jax import config, mpc, plots, systems
 from pinn_jax.model import ModelFileError, load_pinn, write_json
 
 
@@ -31,12 +32,17 @@ def run_case(case: str, seed: int, out: str, models_dir: str, steps: int | None,
     sp = CL.setpoint_schedule(list(cfg.closed_loop.setpoint_steps),
                               list(cfg.closed_loop.setpoint_values), n)
     x0, u_prev = CL.initial_state(sys_, cfg.closed_loop.x0, cfg.closed_loop.u_prev)
-    model = load_pinn(os.path.join(models_dir, case), system=case)
+    model = load_pinn(os.path.join(models_dir, case), system=case, dtype=CL.pinn_dtype(cfg))
     runs = [
         ("pinn", CL.pinn_controller(model), settings),
         ("pinn-offset-free", CL.pinn_controller(model), settings._replace(offset_free=True)),
         ("true", CL.true_controller(sys_, str(cfg.mpc.true_integrator)), settings),
     ]
+    if casadi_nmpc.available():
+        runs.append(("casadi-ipopt", CL.casadi_controller(sys_, int(cfg.mpc.peer_elements),
+                                                          int(cfg.mpc.peer_degree)), settings))
+    else:
+        print(f"note: the CasADi + IPOPT peer row is skipped ({casadi_nmpc.INSTALL_HINT})")
     results = []
     for label, ctrl, st in runs:
         res = CL.run(sys_, ctrl, st, steps=n, setpoint=sp, tracked=int(cfg.closed_loop.tracked),
@@ -47,17 +53,24 @@ def run_case(case: str, seed: int, out: str, models_dir: str, steps: int | None,
     plots.closed_loop_figure([results[0], results[2]],
                              os.path.join(out, f"fig_closed_loop_{case}.png"),
                              labels=["PINN", f"nonlinear model ({results[2]['summary']['predictor']})"])
-    plots.solve_time_figure([results[0], results[2]], os.path.join(out, f"fig_solve_time_{case}.png"),
-                            labels=["PINN-MPC", "true-model MPC"])
+    timed, names = [results[0], results[2]], ["PINN-MPC", "true-model MPC"]
+    if len(results) > 3:
+        timed.append(results[3])
+        names.append("CasADi + IPOPT (collocation)")
+    plots.solve_time_figure(timed, os.path.join(out, f"fig_solve_time_{case}.png"), labels=names)
     return results
+
+
+def by_label(results: list[dict], label: str) -> dict | None:
+    return next((r for r in results if r["label"] == label), None)
 
 
 def table(all_results: dict[str, list[dict]]) -> str:
     head = ("| case | MPC on | ISE | IAE | sum abs dU | bound viol. | move viol. | failures | "
-            "median ms | p95 ms | speed-up vs true |")
+            "median ms | p95 ms | PINN-MPC speed-up |")
     lines = [head, "|" + "---|" * 11]
     for case, results in all_results.items():
-        true_med = results[-1]["summary"]["solve_time_ms"]["median"]
+        pinn_med = by_label(results, "pinn")["summary"]["solve_time_ms"]["median"]
         for r in results:
             s = r["summary"]
             med = s["solve_time_ms"]["median"]
@@ -66,7 +79,7 @@ def table(all_results: dict[str, list[dict]]) -> str:
                 f"| {case} | {r['label']} | {s['ise']:.4g} | {s['iae']:.4g} | {du} | "
                 f"{s['max_bound_violation']:.1e} | {s['max_move_violation']:.1e} | "
                 f"{s['solver_failures']} | {med:.3g} | {s['solve_time_ms']['p95']:.3g} | "
-                f"{true_med / med:.1f}x |")
+                f"{med / pinn_med:.1f}x |")
     return "\n".join(lines)
 
 
@@ -95,16 +108,21 @@ def main(argv: list[str] | None = None) -> int:
     summary = {case: [dict(r["summary"], label=r["label"]) for r in res]
                for case, res in all_results.items()}
     for case, res in all_results.items():
-        ise_p, ise_t = res[0]["summary"]["ise"], res[-1]["summary"]["ise"]
-        ise_o = res[1]["summary"]["ise"]
+        pinn, true = by_label(res, "pinn")["summary"], by_label(res, "true")["summary"]
+        med = pinn["solve_time_ms"]["median"]
         summary[case + "_comparison"] = {
-            "ise_ratio_pinn_vs_true": ise_p / ise_t,
-            "ise_ratio_offset_free_vs_true": ise_o / ise_t,
-            "speedup_median": res[-1]["summary"]["solve_time_ms"]["median"]
-            / res[0]["summary"]["solve_time_ms"]["median"],
+            "ise_ratio_pinn_vs_true": pinn["ise"] / true["ise"],
+            "ise_ratio_offset_free_vs_true": by_label(res, "pinn-offset-free")["summary"]["ise"]
+            / true["ise"],
+            "speedup_median": true["solve_time_ms"]["median"] / med,
             "final_tracking_error": float(np.abs(res[0]["records"]["x_plant"][-1, 0]
                                                  - res[0]["records"]["setpoint"][-1])),
         }
+        peer = by_label(res, "casadi-ipopt")
+        if peer is not None:
+            summary[case + "_comparison"].update(
+                ise_ratio_pinn_vs_casadi=pinn["ise"] / peer["summary"]["ise"],
+                speedup_median_vs_casadi=peer["summary"]["solve_time_ms"]["median"] / med)
     summary["wall_time_s"] = time.perf_counter() - t0
     write_json(os.path.join(args.out, "demo.json"), summary)
     with open(os.path.join(args.out, "summary.md"), "w") as fh:
@@ -112,9 +130,12 @@ def main(argv: list[str] | None = None) -> int:
     print(md)
     for case in all_results:
         c = summary[case + "_comparison"]
+        peer = (f"; vs CasADi + IPOPT: ISE ratio {c['ise_ratio_pinn_vs_casadi']:.3f}, "
+                f"{c['speedup_median_vs_casadi']:.1f}x faster" if "ise_ratio_pinn_vs_casadi" in c
+                else "")
         print(f"{case}: PINN-MPC ISE / true-model ISE = {c['ise_ratio_pinn_vs_true']:.3f} "
               f"(offset-free {c['ise_ratio_offset_free_vs_true']:.3f}), median speed-up "
-              f"{c['speedup_median']:.1f}x")
+              f"{c['speedup_median']:.1f}x{peer}")
     print(f"figures and records in {args.out}/ ({summary['wall_time_s']:.0f} s)")
     return 0
 

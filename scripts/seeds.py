@@ -1,6 +1,7 @@
 """Closed loops over several noise seeds: PINN-MPC (plain and offset-free) against true-model
-MPC, same plant and seeds.  ``python scripts/seeds.py --cases cstr electrochem --seeds 0 1 2 3 4``
-writes ``results/seeds/seeds.json`` and ``results/seeds/seeds.md``."""
+MPC and (when CasADi is installed) the CasADi + IPOPT peer, same plant and seeds.
+``python scripts/seeds.py --cases cstr electrochem --seeds 0 1 2 3 4`` writes
+``results/seeds/seeds.json`` and ``results/seeds/seeds.md``."""
 
 from __future__ import annotations
 
@@ -10,8 +11,8 @@ import time
 
 import numpy as np
 
+from pinn_jax import casadi_nmpc, config, mpc, systems
 from pinn_jax import closed_loop as CL
-from pinn_jax import config, mpc, systems
 from pinn_jax.model import load_pinn, write_json
 
 
@@ -45,12 +46,15 @@ def main(argv=None) -> int:
         sp = CL.setpoint_schedule(sps, spv, n)
         x0, u0 = CL.initial_state(sys, None, None)
         tol = args.tol if args.tol is not None else 3.0 * float(sys.noise_std[0])
-        model = load_pinn(os.path.join("models", case), system=case)
+        model = load_pinn(os.path.join("models", case), system=case, dtype=CL.pinn_dtype(cfg))
         ctrls = [("pinn", CL.pinn_controller(model), st),
                  ("pinn-offset-free", CL.pinn_controller(model), st._replace(offset_free=True)),
                  ("true", CL.true_controller(sys, str(cfg.mpc.true_integrator)), st),
                  ("true-offset-free", CL.true_controller(sys, str(cfg.mpc.true_integrator)),
                   st._replace(offset_free=True))]
+        if casadi_nmpc.available():
+            ctrls.append(("casadi-ipopt", CL.casadi_controller(
+                sys, int(cfg.mpc.peer_elements), int(cfg.mpc.peer_degree)), st))
         results[case] = {}
         for label, ctrl, s in ctrls:
             for seed in args.seeds:
@@ -63,11 +67,17 @@ def main(argv=None) -> int:
                              sm["max_bound_violation"], sm["max_move_violation"],
                              sm["solver_failures"], all(hit)))
                 print(rows[-1], flush=True)
-        for label in ("pinn", "pinn-offset-free"):
-            ref = "true" if label == "pinn" else "true-offset-free"
+        pairs = [("pinn", "true"), ("pinn-offset-free", "true-offset-free")]
+        if "casadi-ipopt" in results[case]:
+            pairs.append(("pinn", "casadi-ipopt"))
+        for label, ref in pairs:
             ratios = [results[case][label][s]["ise"] / results[case][ref][s]["ise"]
                       for s in args.seeds]
             results[case][f"ise_ratio_{label}_vs_{ref}"] = ratios
+        if "casadi-ipopt" in results[case]:
+            results[case]["speedup_median_pinn_vs_casadi-ipopt"] = [
+                results[case]["casadi-ipopt"][s]["solve_time_ms"]["median"]
+                / results[case]["pinn"][s]["solve_time_ms"]["median"] for s in args.seeds]
     results["wall_time_s"] = time.perf_counter() - t0
     write_json(os.path.join(args.out, "seeds.json"), results)
     lines = ["| case | MPC on | seed | ISE | median ms | bound viol. | move viol. | failures | "
@@ -76,7 +86,7 @@ def main(argv=None) -> int:
               for c, lab, sd, ise, ms, b, m, f, ok in rows]
     for case in args.cases:
         for k, v in results[case].items():
-            if k.startswith("ise_ratio"):
+            if k.startswith(("ise_ratio", "speedup")):
                 lines.append(f"\n{case} {k}: " + ", ".join(f"{x:.4f}" for x in v))
     with open(os.path.join(args.out, "seeds.md"), "w") as fh:
         fh.write("\n".join(lines) + "\n")

@@ -113,6 +113,51 @@ def test_multistart_escapes_a_trapped_warm_start():
     assert float(four.value) <= float(one.value) + 1e-12
 
 
+def _wavy_predictor(x, u):
+    # CA settles at 0.3 + 0.1 cos(2 pi (F - 0.6) / 0.8): a local optimum of the CA = 0.2
+    # setpoint at the bound F = 0.5, the global one inside the box at F = 1.0
+    h = 0.3 + 0.1 * jnp.cos(2 * jnp.pi * (u[1] - 0.6) / 0.8)
+    a = jnp.array([0.5, 0.9])
+    return a * x + (1 - a) * jnp.array([h, 390.0 + 0.5 * (u[0] - 15.0)])
+
+
+def test_on_bounds_multistart_escapes_a_bound_optimum_and_skips_interior_ones():
+    kw = dict(solver="gn", starts=4, polish=3)
+    x0 = jnp.array([0.37, 390.0])
+    u_prev = jnp.array([15.0, 0.5])  # at the trapping bound
+    ref = jnp.array([0.2, 0.0])
+    warm = jnp.tile(u_prev, (3, 1))
+    one = mpc.make_step(_wavy_predictor, _settings(solver="gn", starts=1, polish=1))(
+        x0, u_prev, ref, jnp.zeros(2), warm)
+    lazy = mpc.make_step(_wavy_predictor, _settings(multistart="on_bounds", **kw))(
+        x0, u_prev, ref, jnp.zeros(2), warm)
+    full = mpc.make_step(_wavy_predictor, _settings(**kw))(x0, u_prev, ref, jnp.zeros(2), warm)
+    assert float(np.asarray(one.plan)[:, 1].min()) <= 0.5 + 1e-6  # the warm start is trapped
+    assert float(lazy.value) < 0.5 * float(one.value)
+    np.testing.assert_allclose(float(lazy.value), float(full.value), rtol=1e-6)
+    # an interior optimum: only the warm start is solved
+    u_mid = jnp.array([15.0, 1.0])
+    warm = jnp.tile(u_mid, (3, 1))
+    one = mpc.make_step(_wavy_predictor, _settings(solver="gn", starts=1, polish=1))(
+        x0, u_mid, ref, jnp.zeros(2), warm)
+    lazy = mpc.make_step(_wavy_predictor, _settings(multistart="on_bounds", **kw))(
+        x0, u_mid, ref, jnp.zeros(2), warm)
+    assert int(lazy.iters) == int(one.iters)
+    np.testing.assert_allclose(np.asarray(lazy.u), np.asarray(one.u), rtol=1e-12)
+
+
+def test_gn_start_at_the_optimum_costs_no_iteration():
+    s = _settings(solver="gn", starts=1, polish=1)
+    step = mpc.make_step(_linear_predictor, s)
+    x0, u_prev = jnp.asarray(CSTR.x_nominal), jnp.asarray(CSTR.u_nominal)
+    ref = jnp.array([0.31, 0.0])
+    first = step(x0, u_prev, ref, jnp.zeros(2), jnp.tile(u_prev, (3, 1)))
+    assert bool(first.converged) and int(first.iters) > 0
+    again = step(x0, u_prev, ref, jnp.zeros(2), first.plan)
+    assert int(again.iters) == 0
+    np.testing.assert_allclose(float(again.value), float(first.value), rtol=1e-12)
+
+
 def test_settings_validation():
     with pytest.raises(ValueError, match=r"mpc.M=8: must satisfy 1 <= M <= P \(P=6\)"):
         mpc.validate(_settings(M=8), CSTR)
@@ -122,6 +167,8 @@ def test_settings_validation():
         mpc.validate(_settings(solver="newton"), CSTR)
     with pytest.raises(ValueError, match="mpc.beta"):
         mpc.validate(_settings(beta=(-1.0, 1.0)), CSTR)
+    with pytest.raises(ValueError, match="mpc.multistart='sometimes'"):
+        mpc.validate(_settings(multistart="sometimes"), CSTR)
 
 
 def test_step_is_compiled_once():

@@ -1,0 +1,118 @@
+"""The CasADi + IPOPT peer NMPC (optional dependency group ``peers``)."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pinn_jax as pj
+from pinn_jax import closed_loop as CL
+from pinn_jax import config, mpc
+
+casadi = pytest.importorskip("casadi")
+from pinn_jax import casadi_nmpc  # noqa: E402
+
+CSTR = pj.systems.get("cstr")
+DAE = pj.systems.get("electrochem")
+
+
+def _settings(sys, **kw):
+    cfg = config.compose("mpc", [f"case={sys.name}"])
+    return mpc.settings_from_config(sys, cfg.mpc)._replace(**kw)
+
+
+@pytest.mark.parametrize("sys", [CSTR, DAE], ids=lambda s: s.name)
+def test_casadi_model_matches_jax_model(sys):
+    f, g = casadi_nmpc.model_functions(sys)
+    p = {k: jnp.float64(v) for k, v in sys.params.items()}
+    rng = np.random.default_rng(1)
+    for _ in range(25):
+        x = rng.uniform(sys.x_lo, sys.x_hi)
+        u = rng.uniform(sys.u_lo, sys.u_hi)
+        xd, z = x[: sys.n_diff], x[sys.n_diff:]
+        want = np.asarray(sys.f(jnp.asarray(xd), jnp.asarray(z), jnp.asarray(u), p))
+        got = np.asarray(f(xd, z, u)).ravel()
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-300)
+        if sys.is_dae:
+            want_g = np.asarray(sys.g(jnp.asarray(xd), jnp.asarray(z), jnp.asarray(u), p))
+            np.testing.assert_allclose(np.asarray(g(xd, z, u)).ravel(), want_g, rtol=1e-10,
+                                       atol=1e-12)
+        else:
+            assert g is None
+
+
+@pytest.mark.parametrize("sys,ref_value", [(CSTR, 0.30), (DAE, 0.30)], ids=["cstr", "dae"])
+def test_peer_step_is_feasible_and_predicts_like_the_reference(sys, ref_value):
+    s = _settings(sys)
+    step = casadi_nmpc.make_step(sys, s)
+    x0, u_prev = CL.initial_state(sys, None, None)
+    x_ref = x0.copy()
+    x_ref[0] = ref_value
+    out = step(x0, u_prev, x_ref, np.zeros(sys.nx), np.tile(u_prev, (s.M, 1)))
+    assert bool(out.converged)
+    assert out.plan.shape == (s.M, sys.nu) and out.x_pred.shape == (s.P, sys.nx)
+    b, m = mpc.feasibility(out.u, u_prev, sys)
+    assert b == 0.0 and m == 0.0
+    # the collocation prediction of the returned plan agrees with the accurate integration,
+    # and the peer's J is the objective of eq. 7 for that plan
+    acc = lambda x, u: pj.reference.simulate(sys, x, u, sys.dt)  # noqa: E731
+    Up = mpc.horizon_inputs(jnp.asarray(out.plan), s.P)
+    xs = np.asarray(mpc.predict_horizon(acc, jnp.asarray(x0), Up))
+    np.testing.assert_allclose(out.x_pred, xs, rtol=1e-3)
+    du = np.diff(np.concatenate([u_prev[None], out.plan]), axis=0)
+    J = float(np.sum(np.asarray(s.alpha) * (x_ref - xs) ** 2) + np.sum(np.asarray(s.beta) * du**2))
+    assert abs(float(out.value) - J) <= 1e-2 * J
+    # the move toward the setpoint is made: the input is not simply held
+    assert np.max(np.abs(out.u - u_prev)) > 1e-3
+
+
+def test_peer_warm_start_and_reset():
+    s = _settings(CSTR)
+    step = casadi_nmpc.make_step(CSTR, s)
+    x0, u_prev = CL.initial_state(CSTR, None, None)
+    x_ref = x0.copy()
+    x_ref[0] = 0.30
+    plan = np.tile(u_prev, (s.M, 1))
+    cold = step(x0, u_prev, x_ref, np.zeros(2), plan)
+    warm = step(x0, u_prev, x_ref, np.zeros(2), plan)
+    assert int(warm.iters) <= int(cold.iters)
+    np.testing.assert_allclose(warm.u, cold.u, rtol=1e-6)
+    step.reset()
+    again = step(x0, u_prev, x_ref, np.zeros(2), plan)
+    assert int(again.iters) == int(cold.iters)
+
+
+def test_peer_closed_loop_runs_through_the_cli_config(tmp_path):
+    cfg = config.compose("mpc", ["case=cstr", "model=casadi", "closed_loop.steps=6",
+                                 "eval.figures=false"])
+    res = CL.run_from_config(cfg, str(tmp_path), progress=False)
+    s = res["summary"]
+    assert s["predictor"].startswith("casadi")
+    assert s["max_bound_violation"] == 0.0 and s["max_move_violation"] <= 1e-12
+    assert s["fallbacks"] == 0 and s["iterations"]["median"] > 0
+    assert (tmp_path / "summary.json").exists() and (tmp_path / "closed_loop.npz").exists()
+
+
+def test_peer_bad_input_and_missing_dependency(monkeypatch):
+    s = _settings(CSTR)
+    with pytest.raises(ValueError, match="elements=0"):
+        casadi_nmpc.make_step(CSTR, s, elements=0)
+    bad = pj.systems.base.System.__new__(pj.systems.base.System)
+    object.__setattr__(bad, "name", "nosuch")
+    object.__setattr__(bad, "params", {})
+    with pytest.raises(ValueError, match="no CasADi model for system 'nosuch'"):
+        casadi_nmpc.model_functions(bad)
+    import builtins
+
+    real_import = builtins.__import__
+
+    def fake_import(name, *a, **kw):
+        if name == "casadi":
+            raise ImportError("No module named 'casadi'")
+        return real_import(name, *a, **kw)
+
+    monkeypatch.setattr(builtins, "__import__", fake_import)
+    assert not casadi_nmpc.available()
+    with pytest.raises(ImportError, match=r"pip install -e \.\[peers\]"):
+        casadi_nmpc.make_step(CSTR, s)
+    with pytest.raises(ImportError, match="peers"):
+        CL.casadi_controller(CSTR)
