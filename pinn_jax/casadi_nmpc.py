@@ -24,7 +24,7 @@ import numpy as np
 from pinn_jax.mpc import MPCSettings, StepOutput
 from pinn_jax.systems.base import System
 
-INSTALL_HINT = "pip install -e .[peers]  (CasADi >= 3.7 with IPOPT)"
+INSTALL_HINT = "pip install -e .[peers]  (CasADi 3.8 with IPOPT)"
 
 
 def available() -> bool:

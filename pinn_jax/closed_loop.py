@@ -13,8 +13,9 @@ directory; ``hydra.run.dir=DIR`` places it).
 A step whose measurement is not finite, whose solve returns a non-finite or infeasible move,
 whose predictions diverge, or whose solve hit its iteration cap with a worse objective than the
 previous plan shifted by one step falls back to that shifted plan (or, at the first step, holds
-the last input); it is flagged in the records and counted in ``fallbacks``.  Steps stopped by
-the iteration cap are counted in ``not_converged`` either way.
+the last input); it is flagged in the records and counted in ``fallbacks`` (``solver_failures``
+counts those of them with a finite measurement).  Steps stopped by the iteration cap are
+counted in ``not_converged`` either way.
 """
 
 from __future__ import annotations
@@ -136,6 +137,7 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
     values = np.zeros(steps)
     converged = np.zeros(steps, bool)
     fallback = np.zeros(steps, bool)
+    solver_failed = np.zeros(steps, bool)
     excess = np.zeros(steps)
     dist_rec = np.zeros((steps, nx))
     x_plant[0] = x0
@@ -186,6 +188,7 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
             converged[k], excess[k] = bool(out.converged), float(out.domain_excess)
         else:
             fallback[k] = True
+            solver_failed[k] = meas_ok
             u_apply = np.asarray(mpc.shift_plan(jnp.asarray(plan)))[0] if k > 0 else u_last
             b, m = mpc.feasibility(u_apply, u_last, sys)
             if b > 1e-9 or m > 1e-9:
@@ -222,7 +225,7 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
                           "p95": 1e3 * float(np.percentile(timed, 95)),
                           "max": 1e3 * float(np.max(timed))},
         "compile_time_s": compile_s,
-        "solver_failures": int(np.sum(fallback)),
+        "solver_failures": int(np.sum(solver_failed)),
         "fallbacks": int(np.sum(fallback)),
         "not_converged": int(np.sum(~converged & ~fallback)),
         "steps_outside_domain": int(np.sum(excess > 1e-9)),
@@ -241,6 +244,7 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         "objective": values,
         "converged": converged,
         "fallback": fallback,
+        "solver_failed": solver_failed,
         "domain_excess": excess,
         "disturbance": dist_rec,
         "u_prev": u_prev,

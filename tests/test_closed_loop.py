@@ -89,6 +89,8 @@ def test_nan_measurement_falls_back_and_stays_feasible(tiny_models):
     assert np.all(np.isfinite(rec["u"]))
     assert s["max_bound_violation"] <= 1e-9 and s["max_move_violation"] <= 1e-9
     assert s["fallbacks"] == 2
+    assert s["solver_failures"] == 0  # measurement faults are not solver failures
+    assert not rec["solver_failed"].any()
 
 
 def test_diverging_predictor_never_gives_a_nan_move():
@@ -98,6 +100,7 @@ def test_diverging_predictor_never_gives_a_nan_move():
     res = CL.run(CSTR, bad, _settings(CSTR), steps=n, setpoint=np.full(n, 0.3), tracked=0,
                  seed=0, x0=x0, u_prev=u0, progress=False)
     assert np.all(res["records"]["fallback"])
+    assert res["summary"]["solver_failures"] == n
     np.testing.assert_array_equal(res["records"]["u"], np.tile(u0, (n, 1)))
 
 
