@@ -26,17 +26,25 @@ test-all: install
 	$(BIN)/python -m pytest -q --runslow
 
 # Retrain both shipped models from the committed config: two single-threaded jobs, one per core.
+# The CSTR model is trained in two stages: the case recipe (models/cstr-base), then a short
+# low-learning-rate fine-tuning run from it (preset=finetune).
+CSTR_FINETUNE := preset=finetune train.init_from=models/cstr-base
 train: install
 	@mkdir -p models
-	taskset -c 0 $(BIN)/python -m pinn_jax.train case=cstr out_dir=models/cstr \
-		hydra.run.dir=outputs/train/cstr > models/train_cstr.log 2>&1 & \
+	(taskset -c 0 $(BIN)/python -m pinn_jax.train case=cstr out_dir=models/cstr-base \
+		hydra.run.dir=outputs/train/cstr-base && \
+	 taskset -c 0 $(BIN)/python -m pinn_jax.train case=cstr $(CSTR_FINETUNE) out_dir=models/cstr \
+		hydra.run.dir=outputs/train/cstr) > models/train_cstr.log 2>&1 & \
 	taskset -c 1 $(BIN)/python -m pinn_jax.train case=electrochem out_dir=models/electrochem \
 		hydra.run.dir=outputs/train/electrochem > models/train_electrochem.log 2>&1 & \
 	wait; tail -n 14 models/train_cstr.log models/train_electrochem.log; \
 	test -f models/cstr/model.json && test -f models/electrochem/model.json
 
 train-cstr: install
-	$(BIN)/python -m pinn_jax.train case=cstr out_dir=models/cstr hydra.run.dir=outputs/train/cstr
+	$(BIN)/python -m pinn_jax.train case=cstr out_dir=models/cstr-base \
+		hydra.run.dir=outputs/train/cstr-base
+	$(BIN)/python -m pinn_jax.train case=cstr $(CSTR_FINETUNE) out_dir=models/cstr \
+		hydra.run.dir=outputs/train/cstr
 
 train-electrochem: install
 	$(BIN)/python -m pinn_jax.train case=electrochem out_dir=models/electrochem \

@@ -71,6 +71,8 @@ class TrainConfig:
     chunk: int = 100  # steps per jitted call (progress and NaN checks between chunks)
     checkpoint_every: int = 5000
     resume: bool = False
+    init_from: str | None = None  # a model directory whose parameters start the training
+    fine_tune: bool = False  # a fine-tuning recipe (preset=finetune): init_from is required
     net: NetConfig = field(default_factory=NetConfig)
     sampling: SamplingConfig = field(default_factory=SamplingConfig)
     adam: AdamConfig = field(default_factory=AdamConfig)
@@ -174,6 +176,10 @@ def validate_train(cfg: Any) -> None:
         _fail("train.net.activation", t.net.activation, "must be tanh, sin, gelu or swish")
     if t.sampling.operating_jitter < 0 or t.sampling.operating_u_spread < 0:
         _fail("train.sampling.operating_jitter", t.sampling.operating_jitter, "must be >= 0")
+    if t.fine_tune and t.init_from is None:
+        _fail("train.init_from", None, "preset=finetune needs train.init_from=<model directory>")
+    if t.init_from is not None and not os.path.isfile(os.path.join(str(t.init_from), "model.json")):
+        _fail("train.init_from", t.init_from, "is not a model directory (no model.json)")
 
 
 def structured(overrides: dict | None = None) -> DictConfig:

@@ -49,14 +49,30 @@ def train_and_evaluate(cfg: Any, out_dir: str, progress: bool = True,
     sys = systems.get(cfg.system)
     os.makedirs(out_dir, exist_ok=True)
     ckpt = os.path.join(out_dir, "checkpoint.msgpack")
+    init, base = None, None
+    if cfg.train.init_from:
+        base_model = M.load_pinn(str(cfg.train.init_from), system=sys.name,
+                                 net={k: cfg.train.net[k] for k in ("width", "depth", "activation")})
+        if base_model.scaling.ansatz != str(cfg.train.net.ansatz):
+            raise ValueError(f"config train.init_from={cfg.train.init_from!r}: that model uses "
+                             f"ansatz {base_model.scaling.ansatz!r}, the config "
+                             f"{cfg.train.net.ansatz!r}")
+        init = base_model.params
+        base = {"path": os.path.abspath(str(cfg.train.init_from))}
+        base_metrics = os.path.join(str(cfg.train.init_from), "metrics.json")
+        if os.path.exists(base_metrics):
+            with open(base_metrics) as fh:
+                base["accuracy"] = json.load(fh).get("accuracy")
     t0 = time.perf_counter()
     result = training.train(sys, cfg.train, seed=int(cfg.seed), checkpoint_path=ckpt,
-                            progress=progress)
+                            progress=progress, init=init)
     t_train = time.perf_counter() - t0
     model = M.from_training(result, sys)
     metrics: dict[str, Any] = {"system": sys.name, "train_time_s": t_train, **result.info,
                                "history": result.history, "versions": versions(),
                                "devices": [str(d) for d in jax.devices()]}
+    if base is not None:
+        metrics["init_from"] = base
     res = None
     if evaluate_model:
         t1 = time.perf_counter()

@@ -177,7 +177,8 @@ def load_checkpoint(path: str, template: TrainState) -> TrainState:
 
 def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None = None,
           progress: bool = True,
-          callback: Callable[[int, dict[str, list]], None] | None = None) -> TrainResult:
+          callback: Callable[[int, dict[str, list]], None] | None = None,
+          init: Any | None = None) -> TrainResult:
     """Train a PINN for ``sys`` with the ``train`` section ``cfg`` of the config.
 
     Adam (warm-up + cosine schedule) on minibatches of a collocation pool, NTK weights updated
@@ -185,7 +186,9 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
     freshly drawn pool.  A non-finite loss or weight raises ``TrainingDiverged`` naming the step
     and the term; the last checkpoint (if any) stays as it was.  With ``cfg.resume`` and an
     existing ``checkpoint_path`` training continues from the checkpoint and reproduces the
-    uninterrupted run.  ``callback(step, adam_history)`` runs after every chunk.
+    uninterrupted run.  ``callback(step, adam_history)`` runs after every chunk.  ``init``
+    (parameters of the same network, e.g. a trained model's) replaces the random
+    initialisation: a fine-tuning run with its own schedule, pools and NTK weights.
     """
     dtype = jnp.float32 if cfg.precision == "float32" else jnp.float64
     scaling = make_scaling(sys, cfg.net.out_scale, str(cfg.net.ansatz))
@@ -196,6 +199,14 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
     key = jax.random.PRNGKey(seed)
     k_init, k_bank, k_pool, k_run = jax.random.split(key, 4)
     params = init_params(net, scaling, k_init)
+    if init is not None:
+        want = jax.tree_util.tree_structure(params)
+        if jax.tree_util.tree_structure(init) != want or any(
+                a.shape != b.shape for a, b in zip(jax.tree_util.tree_leaves(init),
+                                                   jax.tree_util.tree_leaves(params), strict=True)):
+            raise ValueError("train: init parameters do not match the configured network "
+                             f"({cfg.net.depth} x {cfg.net.width})")
+        params = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), init)
     n_params = sum(int(np.prod(p.shape)) for p in jax.tree_util.tree_leaves(params))
 
     sampling = cfg.sampling

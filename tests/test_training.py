@@ -109,3 +109,44 @@ def test_from_training_predictor():
     m = M.from_training(res, DAE)
     out = m.predict(jnp.asarray(DAE.x_nominal), jnp.asarray(DAE.u_nominal), 0.0)
     assert out.dtype == jnp.float64 and float(out[0]) == DAE.x_nominal[0]
+
+
+def test_fine_tuning_starts_from_a_saved_model(tmp_path):
+    import json
+
+    from pinn_jax import config
+    from pinn_jax import train as T
+
+    base_dir, tuned_dir = str(tmp_path / "base"), str(tmp_path / "tuned")
+    cfg = tiny_cfg("cstr", **{"adam.steps": 30})
+    T.train_and_evaluate(cfg, base_dir, progress=False)
+    base = M.load_pinn(base_dir, dtype=jnp.float32)
+    # one Adam step at a tiny learning rate: the parameters stay next to the base model's
+    tuned_cfg = tiny_cfg("cstr", **{"adam.steps": 1, "adam.warmup": 0, "adam.lr": 1e-9,
+                                    "adam.lr_final": 1e-9, "init_from": base_dir})
+    metrics = T.train_and_evaluate(tuned_cfg, tuned_dir, progress=False)
+    tuned = M.load_pinn(tuned_dir, dtype=jnp.float32)
+    for a, b in zip(jax.tree_util.tree_leaves(base.params), jax.tree_util.tree_leaves(tuned.params),
+                    strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
+    assert metrics["init_from"]["path"] == os.path.abspath(base_dir)
+    with open(os.path.join(tuned_dir, "metrics.json")) as fh:
+        assert json.load(fh)["init_from"]["accuracy"]["box"]["CA"]["median"] > 0
+    # a fresh start from the same config differs from the base model
+    fresh = training.train(CSTR, tiny_cfg("cstr", **{"adam.steps": 1}).train, seed=5,
+                           progress=False)
+    assert not np.allclose(np.asarray(jax.tree_util.tree_leaves(fresh.params)[0]),
+                           np.asarray(jax.tree_util.tree_leaves(base.params)[0]))
+    # another network shape, a missing directory, and the finetune preset without a base
+    with pytest.raises(ValueError, match="width"):
+        T.train_and_evaluate(tiny_cfg("cstr", **{"net.width": 16, "init_from": base_dir}),
+                             str(tmp_path / "bad"), progress=False)
+    with pytest.raises(ValueError, match=r"train.init_from=.*nowhere.*not a model directory"):
+        config.validate_train(tiny_cfg("cstr", init_from=str(tmp_path / "nowhere")))
+    ft = config.compose("train", ["case=cstr", "preset=finetune"])
+    with pytest.raises(ValueError, match="preset=finetune needs train.init_from"):
+        config.validate_train(ft)
+    assert not os.path.exists(str(tmp_path / "bad" / "model.json"))
+    with pytest.raises(ValueError, match="do not match the configured network"):
+        training.train(CSTR, tiny_cfg("cstr", **{"net.width": 16}).train, progress=False,
+                       init=base.params)

@@ -1,6 +1,6 @@
 system: cstr
 seed: 0
-out_dir: models/cstr
+out_dir: /work/train_v2/cstr-ft
 model: pinn
 model_dir: models/cstr
 train:
@@ -10,6 +10,8 @@ train:
   chunk: 100
   checkpoint_every: 5000
   resume: false
+  init_from: models/cstr-base
+  fine_tune: true
   net:
     width: 64
     depth: 4
@@ -23,17 +25,19 @@ train:
     operating_trajectories: 64
     operating_steps: 100
     operating_hold: 3
+    operating_level_fraction: 0.0
+    operating_level_hold: 10
     operating_jitter: 0.02
     operating_u_spread: 1.5
     resample_every: 1000
   adam:
-    steps: 220000
+    steps: 30000
     batch: 1024
-    lr: 0.001
+    lr: 0.0001
     lr_final: 1.0e-06
-    warmup: 1000
+    warmup: 100
   lbfgs:
-    steps: 1000
+    steps: 0
     points: 8192
     memory: 20
   ntk:
@@ -62,13 +66,18 @@ mpc:
   beta:
   - 1.0
   - 1.0
-  solver: lbfgsb
+  solver: gn
   maxiter: 100
-  tol: 1.0e-08
+  tol: 0.001
   starts: 4
+  polish: 3
   offset_free: false
-  true_integrator: accurate
+  true_integrator: fast
+  pinn_dtype: float64
   trust_region: 0.0
+  multistart: always
+  peer_elements: 2
+  peer_degree: 3
 closed_loop:
   steps: 130
   setpoint_steps:
