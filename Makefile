@@ -9,6 +9,10 @@ export OMP_NUM_THREADS ?= 1
 export JAX_PLATFORMS ?= cpu
 export TF_CPP_MIN_LOG_LEVEL ?= 2
 
+# timed jobs run pinned to one core (no thread migration between the JAX dispatch and compute
+# threads: a real-time controller is pinned too); without taskset they run unpinned
+PIN     := $(shell command -v taskset >/dev/null 2>&1 && echo taskset -c 0)
+
 .PHONY: install test test-all lint demo train train-cstr train-electrochem evaluate mpc bench clean
 
 install: $(STAMP)
@@ -52,7 +56,7 @@ train-electrochem: install
 
 # The main job: closed-loop MPC with the shipped PINNs and with the true model, both cases.
 demo: install
-	$(BIN)/python scripts/demo.py --out results/demo
+	$(PIN) $(BIN)/python scripts/demo.py --out results/demo
 
 # Accuracy of the shipped models against the reference (JSON and figures into results/eval/).
 evaluate: install
@@ -67,7 +71,7 @@ mpc: install
 	$(BIN)/python -m pinn_jax.mpc case=$(CASE) model=$(MODEL) seed=$(SEED)
 
 bench: install
-	$(BIN)/python scripts/benchmark.py --out results --quick --train-steps 500
+	$(PIN) $(BIN)/python scripts/benchmark.py --out results --quick --train-steps 500
 
 lint: install
 	$(BIN)/ruff check pinn_jax tests scripts

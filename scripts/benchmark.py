@@ -318,7 +318,9 @@ def main(argv: list[str] | None = None) -> int:
         "float": "float64 (reference, true-model MPC, PINN rows of prediction/gradient/scaling) "
                  "unless a row says float32; the PINN-MPC rows use mpc.pinn_dtype",
         "platform": platform.platform(), "devices": [str(d) for d in jax.devices()],
-        "xla_flags": os.environ.get("XLA_FLAGS", ""), "jax": jax.__version__, "cases": {}}
+        "xla_flags": os.environ.get("XLA_FLAGS", ""), "jax": jax.__version__,
+        "cpu_affinity": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+        else "unknown", "cases": {}}
     for name in args.cases:
         sys = pj.systems.get(name)
         model = pj.load_pinn(os.path.join("models", name), system=name)
