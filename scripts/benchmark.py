@@ -123,10 +123,14 @@ def gradient_section(sys, model: PINNModel, settings: mpc.MPCSettings) -> dict:
     return out
 
 
+LBFGSB_STEPS = 40
+
+
 def mpc_section(sys, model: PINNModel, cfg, steps: int | None) -> dict:
     """Closed loops on noise seed 0 (the full schedule unless ``steps``): the shipped MPC
     configuration (``conf/mpc.yaml``) and variants of it on the PINN, the same MPC on the true
-    model, and the CasADi + IPOPT peer when CasADi is installed."""
+    model, and the CasADi + IPOPT peer when CasADi is installed.  The L-BFGS-B pair runs the
+    first ``LBFGSB_STEPS`` steps only (its true-model row is the slowest of the benchmark)."""
     default = mpc.settings_from_config(sys, cfg.mpc)
     n = int(cfg.closed_loop.steps) if steps is None else min(steps, int(cfg.closed_loop.steps))
     sp = CL.setpoint_schedule(list(cfg.closed_loop.setpoint_steps),
@@ -155,7 +159,8 @@ def mpc_section(sys, model: PINNModel, cfg, steps: int | None) -> dict:
     runs: dict[str, Any] = {"steps": n, "seed": 0, "default_settings": default._asdict(),
                             "pinn_dtype_default": shipped}
     for label, ctrl, st in cases:
-        res = CL.run(sys, ctrl, st, steps=n, setpoint=sp, tracked=0, seed=0, x0=x0,
+        n_run = min(n, LBFGSB_STEPS) if st.solver == "lbfgsb" else n
+        res = CL.run(sys, ctrl, st, steps=n_run, setpoint=sp[:n_run], tracked=0, seed=0, x0=x0,
                      u_prev=u_prev, progress=False)
         s = res["summary"]
         runs[label] = {k: s[k] for k in ("predictor", "ise", "iae", "solve_time_ms",
@@ -163,6 +168,7 @@ def mpc_section(sys, model: PINNModel, cfg, steps: int | None) -> dict:
                                          "iterations", "max_bound_violation",
                                          "max_move_violation")}
         runs[label]["solver"] = st.solver
+        runs[label]["steps"] = n_run
         runs[label]["multistart"] = st.multistart
 
     def ratio(a: str, b: str, key: str) -> float:
@@ -290,7 +296,7 @@ def markdown(results: dict) -> str:
                 lines.append(f"| {case} | MPC step median (ms) vs {ref} | "
                              f"{pinn_row['solve_time_ms']['median']:.3g} | {m.get(ref)} | |")
                 continue
-            lines.append(f"| {case} | MPC step median, {pinn_row['solver']} (ms), {m['steps']} "
+            lines.append(f"| {case} | MPC step median, {pinn_row['solver']} (ms), {pinn_row['steps']} "
                          f"steps | {pinn_row['solve_time_ms']['median']:.3g} | "
                          f"{m[ref]['solve_time_ms']['median']:.3g} ({ref}) | "
                          f"{m['speedup_median_' + key]:.1f}x (ISE ratio "
