@@ -76,10 +76,14 @@ def casadi_controller(sys: System, elements: int = 2, degree: int = 3) -> Contro
 
     if not casadi_nmpc.available():
         raise ImportError(f"model=casadi needs CasADi with IPOPT: {casadi_nmpc.INSTALL_HINT}")
-    fast = TRUE_INTEGRATORS["fast"]
-    return Controller(lambda x, u: reference.simulate(sys, x, u, sys.dt, integrator=fast), None,
+    return Controller(true_controller(sys, "fast").predictor, None,
                       f"casadi[radau{degree}x{elements}]",
                       lambda s: casadi_nmpc.make_step(sys, s, elements=elements, degree=degree))
+
+
+def casadi_controller_from_config(sys: System, cfg: Any) -> Controller:
+    """The peer NMPC with the collocation of ``mpc.peer_elements`` / ``mpc.peer_degree``."""
+    return casadi_controller(sys, int(cfg.mpc.peer_elements), int(cfg.mpc.peer_degree))
 
 
 def setpoint_schedule(steps: list[int], values: list[float], n: int) -> np.ndarray:
@@ -279,7 +283,7 @@ def controller_from_config(sys: System, cfg: Any) -> Controller:
     if model_name(cfg) == "true":
         return true_controller(sys, str(cfg.mpc.true_integrator))
     if model_name(cfg) == "casadi":
-        return casadi_controller(sys, int(cfg.mpc.peer_elements), int(cfg.mpc.peer_degree))
+        return casadi_controller_from_config(sys, cfg)
     raise ValueError(f"config model={cfg.model!r}: must be 'pinn', 'true' or 'casadi'")
 
 

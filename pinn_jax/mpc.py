@@ -243,7 +243,11 @@ def _solve_gn(res_fn, d0, s: MPCSettings):
     flat = lambda v: res_fn(v.reshape(shape))  # noqa: E731
 
     def r_and_jac(v):
-        jac, r = jax.jacfwd(lambda w: (flat(w), flat(w)), has_aux=True)(v)
+        def with_aux(w):
+            r = flat(w)
+            return r, r
+
+        jac, r = jax.jacfwd(with_aux, has_aux=True)(v)
         return r, jac
 
     def converged(d, r, jac):

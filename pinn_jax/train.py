@@ -47,8 +47,6 @@ def train_and_evaluate(cfg: Any, out_dir: str, progress: bool = True,
 
     C.validate_train(cfg)
     sys = systems.get(cfg.system)
-    os.makedirs(out_dir, exist_ok=True)
-    ckpt = os.path.join(out_dir, "checkpoint.msgpack")
     init, base = None, None
     if cfg.train.init_from:
         base_model = M.load_pinn(str(cfg.train.init_from), system=sys.name,
@@ -63,6 +61,8 @@ def train_and_evaluate(cfg: Any, out_dir: str, progress: bool = True,
         if os.path.exists(base_metrics):
             with open(base_metrics) as fh:
                 base["accuracy"] = json.load(fh).get("accuracy")
+    os.makedirs(out_dir, exist_ok=True)
+    ckpt = os.path.join(out_dir, "checkpoint.msgpack")
     t0 = time.perf_counter()
     result = training.train(sys, cfg.train, seed=int(cfg.seed), checkpoint_path=ckpt,
                             progress=progress, init=init)

@@ -124,6 +124,10 @@ def gradient_section(sys, model: PINNModel, settings: mpc.MPCSettings) -> dict:
 
 
 LBFGSB_STEPS = 40
+# (name, PINN-MPC row, reference row) of the side-by-side MPC ratios
+MPC_COMPARISONS = (("default_vs_true", "pinn_default", "true_fast_default"),
+                   ("lbfgsb_vs_true", "pinn_lbfgsb", "true_fast_lbfgsb"),
+                   ("default_vs_casadi", "pinn_default", "casadi_ipopt"))
 
 
 def mpc_section(sys, model: PINNModel, cfg, steps: int | None) -> dict:
@@ -154,8 +158,7 @@ def mpc_section(sys, model: PINNModel, cfg, steps: int | None) -> dict:
     from pinn_jax import casadi_nmpc
 
     if casadi_nmpc.available():
-        cases.append(("casadi_ipopt", CL.casadi_controller(
-            sys, int(cfg.mpc.peer_elements), int(cfg.mpc.peer_degree)), default))
+        cases.append(("casadi_ipopt", CL.casadi_controller_from_config(sys, cfg), default))
     runs: dict[str, Any] = {"steps": n, "seed": 0, "default_settings": default._asdict(),
                             "pinn_dtype_default": shipped}
     for label, ctrl, st in cases:
@@ -171,19 +174,12 @@ def mpc_section(sys, model: PINNModel, cfg, steps: int | None) -> dict:
         runs[label]["steps"] = n_run
         runs[label]["multistart"] = st.multistart
 
-    def ratio(a: str, b: str, key: str) -> float:
-        if key == "ise":
-            return runs[a]["ise"] / runs[b]["ise"]
-        return runs[b]["solve_time_ms"]["median"] / runs[a]["solve_time_ms"]["median"]
-
-    runs["speedup_median_default_vs_true"] = ratio("pinn_default", "true_fast_default", "t")
-    runs["ise_ratio_default_vs_true"] = ratio("pinn_default", "true_fast_default", "ise")
-    runs["speedup_median_lbfgsb_vs_true"] = ratio("pinn_lbfgsb", "true_fast_lbfgsb", "t")
-    runs["ise_ratio_lbfgsb_vs_true"] = ratio("pinn_lbfgsb", "true_fast_lbfgsb", "ise")
-    if "casadi_ipopt" in runs:
-        runs["speedup_median_default_vs_casadi"] = ratio("pinn_default", "casadi_ipopt", "t")
-        runs["ise_ratio_default_vs_casadi"] = ratio("pinn_default", "casadi_ipopt", "ise")
-    else:
+    for name, a, b in MPC_COMPARISONS:
+        if b in runs:
+            runs[f"speedup_median_{name}"] = (runs[b]["solve_time_ms"]["median"]
+                                              / runs[a]["solve_time_ms"]["median"])
+            runs[f"ise_ratio_{name}"] = runs[a]["ise"] / runs[b]["ise"]
+    if "casadi_ipopt" not in runs:
         runs["casadi_ipopt"] = f"skipped: CasADi is not installed ({casadi_nmpc.INSTALL_HINT})"
     return runs
 
@@ -288,10 +284,8 @@ def markdown(results: dict) -> str:
                          f"{g['pinn_float64']['median_ms']:.4g} | {g[ref]['median_ms']:.4g} "
                          f"({ref}) | {g['speedup_vs_' + ref]:.0f}x |")
         m = r["mpc"]
-        for label, ref, key in (("default", "true_fast_default", "default_vs_true"),
-                                ("lbfgsb", "true_fast_lbfgsb", "lbfgsb_vs_true"),
-                                ("default", "casadi_ipopt", "default_vs_casadi")):
-            pinn_row = m["pinn_default" if label == "default" else "pinn_lbfgsb"]
+        for key, pinn_label, ref in MPC_COMPARISONS:
+            pinn_row = m[pinn_label]
             if not isinstance(m.get(ref), dict):
                 lines.append(f"| {case} | MPC step median (ms) vs {ref} | "
                              f"{pinn_row['solve_time_ms']['median']:.3g} | {m.get(ref)} | |")

@@ -39,8 +39,7 @@ def run_case(case: str, seed: int, out: str, models_dir: str, steps: int | None,
         ("true", CL.true_controller(sys_, str(cfg.mpc.true_integrator)), settings),
     ]
     if casadi_nmpc.available():
-        runs.append(("casadi-ipopt", CL.casadi_controller(sys_, int(cfg.mpc.peer_elements),
-                                                          int(cfg.mpc.peer_degree)), settings))
+        runs.append(("casadi-ipopt", CL.casadi_controller_from_config(sys_, cfg), settings))
     else:
         print(f"note: the CasADi + IPOPT peer row is skipped ({casadi_nmpc.INSTALL_HINT})")
     results = []

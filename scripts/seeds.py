@@ -53,8 +53,7 @@ def main(argv=None) -> int:
                  ("true-offset-free", CL.true_controller(sys, str(cfg.mpc.true_integrator)),
                   st._replace(offset_free=True))]
         if casadi_nmpc.available():
-            ctrls.append(("casadi-ipopt", CL.casadi_controller(
-                sys, int(cfg.mpc.peer_elements), int(cfg.mpc.peer_degree)), st))
+            ctrls.append(("casadi-ipopt", CL.casadi_controller_from_config(sys, cfg), st))
         results[case] = {}
         for label, ctrl, s in ctrls:
             for seed in args.seeds:

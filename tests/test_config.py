@@ -53,6 +53,8 @@ def test_bad_training_values(override, match):
         ("model=linear", r"model='linear'"),
         ("mpc.beta=[1.0]", r"mpc.beta=\[1.0\]: needs 2 weights"),
         ("mpc.polish=9", r"mpc.polish=9"),
+        ("mpc.multistart=sometimes", r"mpc.multistart='sometimes'"),
+        ("mpc.peer_elements=0", r"mpc.peer_elements/peer_degree=\[0, 3\]"),
     ],
 )
 def test_bad_closed_loop_values(override, match):

@@ -124,24 +124,23 @@ def _wavy_predictor(x, u):
 def test_on_bounds_multistart_escapes_a_bound_optimum_and_skips_interior_ones():
     kw = dict(solver="gn", starts=4, polish=3)
     x0 = jnp.array([0.37, 390.0])
-    u_prev = jnp.array([15.0, 0.5])  # at the trapping bound
     ref = jnp.array([0.2, 0.0])
-    warm = jnp.tile(u_prev, (3, 1))
-    one = mpc.make_step(_wavy_predictor, _settings(solver="gn", starts=1, polish=1))(
-        x0, u_prev, ref, jnp.zeros(2), warm)
-    lazy = mpc.make_step(_wavy_predictor, _settings(multistart="on_bounds", **kw))(
-        x0, u_prev, ref, jnp.zeros(2), warm)
-    full = mpc.make_step(_wavy_predictor, _settings(**kw))(x0, u_prev, ref, jnp.zeros(2), warm)
+
+    def solve(u_prev, **settings):
+        step = mpc.make_step(_wavy_predictor, _settings(**settings))
+        return step(x0, u_prev, ref, jnp.zeros(2), jnp.tile(u_prev, (3, 1)))
+
+    u_prev = jnp.array([15.0, 0.5])  # at the trapping bound
+    one = solve(u_prev, solver="gn", starts=1, polish=1)
+    lazy = solve(u_prev, multistart="on_bounds", **kw)
+    full = solve(u_prev, **kw)
     assert float(np.asarray(one.plan)[:, 1].min()) <= 0.5 + 1e-6  # the warm start is trapped
     assert float(lazy.value) < 0.5 * float(one.value)
     np.testing.assert_allclose(float(lazy.value), float(full.value), rtol=1e-6)
     # an interior optimum: only the warm start is solved
     u_mid = jnp.array([15.0, 1.0])
-    warm = jnp.tile(u_mid, (3, 1))
-    one = mpc.make_step(_wavy_predictor, _settings(solver="gn", starts=1, polish=1))(
-        x0, u_mid, ref, jnp.zeros(2), warm)
-    lazy = mpc.make_step(_wavy_predictor, _settings(multistart="on_bounds", **kw))(
-        x0, u_mid, ref, jnp.zeros(2), warm)
+    one = solve(u_mid, solver="gn", starts=1, polish=1)
+    lazy = solve(u_mid, multistart="on_bounds", **kw)
     assert int(lazy.iters) == int(one.iters)
     np.testing.assert_allclose(np.asarray(lazy.u), np.asarray(one.u), rtol=1e-12)
 

@@ -146,7 +146,7 @@ def test_fine_tuning_starts_from_a_saved_model(tmp_path):
     ft = config.compose("train", ["case=cstr", "preset=finetune"])
     with pytest.raises(ValueError, match="preset=finetune needs train.init_from"):
         config.validate_train(ft)
-    assert not os.path.exists(str(tmp_path / "bad" / "model.json"))
+    assert not os.path.exists(str(tmp_path / "bad"))  # nothing written for a bad base
     with pytest.raises(ValueError, match="do not match the configured network"):
         training.train(CSTR, tiny_cfg("cstr", **{"net.width": 16}).train, progress=False,
                        init=base.params)
