@@ -318,7 +318,9 @@ def main() -> None:
 
     C.register()
 
-    @hydra.main(version_base="1.3", config_path="../conf", config_name="mpc")
+    # an absolute path: under ``python -m pinn_jax.mpc`` Hydra would resolve a relative one
+    # against the package of the module run, not against this file
+    @hydra.main(version_base="1.3", config_path=os.path.abspath(C.CONF_DIR), config_name="mpc")
     def _main(cfg: DictConfig) -> None:
         from hydra.core.hydra_config import HydraConfig
 

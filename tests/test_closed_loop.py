@@ -144,3 +144,25 @@ def test_trust_region_keeps_predictions_in_the_trained_domain(tiny_models):
     kept = CL.run(CSTR, CL.pinn_controller(m), _settings(CSTR, trust_region=1e8), steps=n,
                   setpoint=np.full(n, 0.85), tracked=0, seed=0, x0=x0, u_prev=u0, progress=False)
     assert kept["summary"]["max_domain_excess"] <= free["summary"]["max_domain_excess"]
+
+
+def test_mpc_cli_runs_and_rejects_bad_values(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    root = os.path.join(os.path.dirname(__file__), "..")
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    bad = subprocess.run([sys.executable, "-m", "pinn_jax.mpc", "case=cstr", "mpc.M=30",
+                          f"hydra.run.dir={tmp_path / 'bad'}"], cwd=root, env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2, bad.stderr[-2000:]
+    assert "mpc.M=30: must satisfy 1 <= M <= P (P=20)" in bad.stderr
+    assert not (tmp_path / "bad" / "summary.json").exists()
+    out = tmp_path / "run"
+    ok = subprocess.run([sys.executable, "-m", "pinn_jax.mpc", "case=electrochem", "model=pinn",
+                         "closed_loop.steps=2", "eval.figures=false", f"hydra.run.dir={out}"],
+                        cwd=root, env=env, capture_output=True, text=True, timeout=300)
+    assert ok.returncode == 0, ok.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["steps"] == 2 and summary["case"] == "electrochem"
