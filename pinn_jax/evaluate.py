@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys as _sys
 from typing import Any
 
 import jax
@@ -23,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pinn_jax import reference
-from pinn_jax.model import PINNModel, load_pinn, write_json
+from pinn_jax.model import ModelFileError, PINNModel, load_pinn, write_json
 from pinn_jax.systems.base import System
 from pinn_jax.training import random_input_sequences, random_level_sequences
 
@@ -158,7 +159,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-figures", action="store_true")
     ap.add_argument("--seed", type=int, default=EvalConfig.seed)
     args = ap.parse_args(argv)
-    model = load_pinn(args.model_dir)
+    try:
+        model = load_pinn(args.model_dir)
+    except ModelFileError as err:
+        print(f"error: {err}", file=_sys.stderr)
+        return 2
     cfg = EvalConfig(seed=args.seed)
     res = evaluate(model, cfg)
     out = args.out or args.model_dir

@@ -136,3 +136,13 @@ def test_save_is_atomic_on_failure(saved, tmp_path, monkeypatch):
     assert json.loads((target / "metrics.json").read_text()) == {"run": 1}
     assert pj.load_pinn(str(target)).system is CSTR
     assert [p for p in os.listdir(tmp_path) if p.startswith(".")] == []
+
+
+def test_evaluate_cli_reports_a_bad_model_directory(tmp_path, capsys):
+    from pinn_jax import evaluate
+
+    out = tmp_path / "eval"
+    assert evaluate.main([str(tmp_path / "nowhere"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "nowhere" in err and "does not exist" in err
+    assert not out.exists()
