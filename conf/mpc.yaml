@@ -20,7 +20,7 @@ mpc:
                           # bound or fails (where the corner optima lie); always: every step
   offset_free: false
   true_integrator: fast   # model=true: fast = Kvaerno5 with 5 fixed steps per sampling step
-  pinn_dtype: float32     # PINN predictor dtype inside the MPC (float64: ~1.4x slower, same ISE)
+  pinn_dtype: float32     # PINN predictor dtype inside the MPC (float64: 1.2-1.5x slower, same ISE to 4 digits)
   trust_region: 0.0
   peer_elements: 2        # model=casadi: Radau IIA finite elements per sampling step
   peer_degree: 3          # model=casadi: collocation points per element

@@ -22,7 +22,9 @@ Several starts (the shifted previous plan, hold, a ramp toward the centre of the
 ramps to the limits) are screened by their objective in parallel with ``vmap``; the first
 ``min(polish, 3)`` and the best of the others, ``polish`` in all, are then optimised in parallel
 and the best result is kept: the CSTR problem has local optima at input corners, where a
-warm-started local solver stays once it has arrived.
+warm-started local solver stays once it has arrived.  With ``multistart="on_bounds"`` the warm
+start is solved alone first, and the other starts only when its solution touches an input
+bound or its solve fails (``"always"``: every step).
 """
 
 from __future__ import annotations
