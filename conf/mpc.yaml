@@ -18,7 +18,8 @@ mpc:
   polish: 3               # optimised in parallel: shifted plan, hold, centre ramp (escapes corner optima)
   multistart: on_bounds   # on_bounds: the other starts only when the warm solution touches an input
                           # bound or fails (where the corner optima lie); always: every step
-  offset_free: false
+  offset_free: true       # output-disturbance estimate (measured - predicted) carried over the horizon
+  offset_filter: 0.1      # its first-order filter gain per step (1: the last innovation, unfiltered)
   true_integrator: fast   # model=true: fast = Kvaerno5 with 5 fixed steps per sampling step
   pinn_dtype: float32     # PINN predictor dtype inside the MPC (float64: 1.2-1.5x slower, same ISE to 4 digits)
   trust_region: 0.0

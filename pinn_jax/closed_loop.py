@@ -115,7 +115,11 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         = None) -> dict[str, Any]:
     """Run the closed loop; returns the records (arrays) and the summary (dict).
 
-    ``measurement_hook(k, x_measured) -> x_measured`` lets tests inject faults.
+    With ``settings.offset_free`` the output-disturbance estimate d (nx,) follows the
+    innovation e = x_measured - predictor(last measurement, last input) through a first-order
+    filter, d <- d + g (e - d) with g = ``settings.offset_filter`` (g = 1: d = e), and enters
+    J as an offset on every predicted state.  ``measurement_hook(k, x_measured) -> x_measured``
+    lets tests inject faults.
     """
     nx, nu = sys.nx, sys.nu
     if setpoint.shape != (steps,):
@@ -168,9 +172,9 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         x_ref[tracked] = setpoint[k]
         meas_ok = bool(np.all(np.isfinite(xm)))
         if settings.offset_free and last_meas is not None and meas_ok:
-            dist = np.asarray(xm - np.asarray(predict1(last_meas, last_u)))
-            if not np.all(np.isfinite(dist)):
-                dist = np.zeros(nx)
+            innov = np.asarray(xm - np.asarray(predict1(last_meas, last_u)))
+            if np.all(np.isfinite(innov)):
+                dist = dist + settings.offset_filter * (innov - dist)
         dist_rec[k] = dist
         ok = meas_ok
         out = None
@@ -254,6 +258,14 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         "u_prev": u_prev,
     }
     return {"summary": summary, "records": records}
+
+
+def other_offset_mode(settings: mpc.MPCSettings) -> tuple[str, mpc.MPCSettings]:
+    """``settings`` with offset-free correction switched, and a label for it ("plain" when the
+    given settings are offset-free, else "offset-free")."""
+    if settings.offset_free:
+        return "plain", settings._replace(offset_free=False)
+    return "offset-free", settings._replace(offset_free=True)
 
 
 def save(result: dict[str, Any], out_dir: str, extra: dict[str, Any] | None = None) -> None:

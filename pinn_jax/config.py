@@ -36,6 +36,7 @@ class SamplingConfig:
     operating_level_hold: int = 10  # steps each random level is held
     operating_jitter: float = 0.02  # Gaussian jitter, fraction of each state range
     operating_u_spread: float = 1.5  # inputs drawn within this many max moves of the trajectory's
+    operating_jump_fraction: float = 0.0  # share of operating points with inputs uniform in the bounds
     resample_every: int = 0  # Adam steps between pool resamples; 0 keeps one pool
 
 
@@ -104,13 +105,15 @@ class MPCConfig:
     solver: str = "gn"
     maxiter: int = 100
     tol: float = 1.0e-3  # on the projected gradient of J (max abs), decisions scaled to [-1, 1]
-    starts: int = 4
+    starts: int = 7
     polish: int = 3
-    offset_free: bool = False
+    offset_free: bool = True
+    offset_filter: float = 0.1  # gain of the first-order filter on the disturbance estimate
     true_integrator: str = "fast"
-    pinn_dtype: str = "float64"  # dtype of the PINN predictor inside the MPC
+    pinn_dtype: str = "float32"  # dtype of the PINN predictor inside the MPC
     trust_region: float = 0.0
-    multistart: str = "always"  # or "on_bounds": other starts only when the warm solution hits a bound
+    multistart: str = "on_bounds"  # or "always"; on_bounds: other starts only when the warm
+    # solution touches an input bound or fails
     peer_elements: int = 2  # model=casadi: Radau finite elements per sampling step
     peer_degree: int = 3  # model=casadi: collocation points per element
 
@@ -160,7 +163,8 @@ def validate_train(cfg: Any) -> None:
         _fail("train.adam.steps", t.adam.steps, "adam.steps + lbfgs.steps must be > 0")
     if t.adam.batch > t.sampling.points:
         _fail("train.adam.batch", t.adam.batch, f"exceeds sampling.points={t.sampling.points}")
-    for key in ("sampling.t0_fraction", "sampling.operating_fraction"):
+    for key in ("sampling.t0_fraction", "sampling.operating_fraction",
+                "sampling.operating_level_fraction", "sampling.operating_jump_fraction"):
         v = OmegaConf.select(t, key)
         if not 0.0 <= v <= 1.0:
             _fail(f"train.{key}", v, "must be in [0, 1]")

@@ -62,6 +62,7 @@ class MPCSettings(NamedTuple):
     offset_free: bool = False
     trust_region: float = 0.0
     multistart: str = "always"
+    offset_filter: float = 1.0
 
 
 MULTISTART = ("always", "on_bounds")
@@ -76,7 +77,7 @@ def settings_from_config(sys: System, cfg: Any) -> MPCSettings:
         maxiter=int(cfg.maxiter), tol=float(cfg.tol), starts=int(cfg.starts),
         polish=int(cfg.polish),
         offset_free=bool(cfg.offset_free), trust_region=float(cfg.trust_region),
-        multistart=str(cfg.multistart))
+        multistart=str(cfg.multistart), offset_filter=float(cfg.offset_filter))
     validate(s, sys)
     return s
 
@@ -107,6 +108,8 @@ def validate(s: MPCSettings, sys: System) -> None:
         fail("trust_region", s.trust_region, "must be >= 0")
     if s.multistart not in MULTISTART:
         fail("multistart", s.multistart, f"must be one of {MULTISTART}")
+    if not 0.0 < s.offset_filter <= 1.0:
+        fail("offset_filter", s.offset_filter, "must be in (0, 1]")
 
 
 # ----------------------------------------------------------------------------- constraint map

@@ -117,7 +117,9 @@ def random_level_sequences(sys: System, key: Array, n: int, steps: int, hold: in
 def sample_pool(key: Array, sys: System, scaling: Scaling, n: int, sampling: Any,
                 bank: tuple[Array, Array] | None, dtype: Any) -> Batch:
     """``n`` collocation points: a share uniform over the table-S3 box, a share near the
-    operating bank (jittered), t uniform in [0, t_max] with a share at t = 0."""
+    operating bank (jittered states; inputs within ``operating_u_spread`` max moves of the
+    bank's, or, for a share ``operating_jump_fraction``, uniform in the bounds: the jumps of
+    input levels), t uniform in [0, t_max] with a share at t = 0."""
     k_box_x, k_box_u, k_t, k_t0, k_idx, k_jit, k_du, k_mix = jax.random.split(key, 8)
     nd = sys.n_diff
     x_lo, x_hi = jnp.asarray(sys.x_lo[:nd]), jnp.asarray(sys.x_hi[:nd])
@@ -133,6 +135,10 @@ def sample_pool(key: Array, sys: System, scaling: Scaling, n: int, sampling: Any
         du = jax.random.uniform(k_du, (n, sys.nu), jnp.float64, -1.0, 1.0)
         ou = jnp.clip(bu[idx] + du * float(sampling.operating_u_spread) * jnp.asarray(sys.du_max),
                       u_lo, u_hi)
+        jump = float(sampling.operating_jump_fraction)
+        if jump > 0:
+            k_jump = jax.random.fold_in(key, 1)
+            ou = jnp.where((jax.random.uniform(k_jump, (n,)) < jump)[:, None], u, ou)
         use = (jax.random.uniform(k_mix, (n,)) < frac)[:, None]
         x = jnp.where(use, ox, x)
         u = jnp.where(use, ou, u)

@@ -1,8 +1,9 @@
 """The main job (``make demo``): closed-loop MPC with the shipped PINNs and with the true model,
 for both cases, on the shipped defaults.
 
-For each case it runs MPC on the PINN (plain and offset-free), on the nonlinear model and, when
-CasADi is installed, the CasADi + IPOPT peer NMPC, on the same noisy plant and noise seed; it
+For each case it runs MPC on the PINN and on the nonlinear model, each with the shipped settings
+and with offset-free correction switched the other way (``-plain`` / ``-offset-free`` rows), and,
+when CasADi is installed, the CasADi + IPOPT peer NMPC, on the same noisy plant and seed; it
 writes every run's ``summary.json`` / ``closed_loop.npz``, the figures (closed loops overlaid,
 time per MPC step) and a comparison table (``results/demo/summary.md``,
 ``results/demo/demo.json``), and prints the table.
@@ -33,10 +34,13 @@ def run_case(case: str, seed: int, out: str, models_dir: str, steps: int | None,
                               list(cfg.closed_loop.setpoint_values), n)
     x0, u_prev = CL.initial_state(sys_, cfg.closed_loop.x0, cfg.closed_loop.u_prev)
     model = load_pinn(os.path.join(models_dir, case), system=case, dtype=CL.pinn_dtype(cfg))
+    alt, alt_settings = CL.other_offset_mode(settings)
+    true_ctrl = CL.true_controller(sys_, str(cfg.mpc.true_integrator))
     runs = [
         ("pinn", CL.pinn_controller(model), settings),
-        ("pinn-offset-free", CL.pinn_controller(model), settings._replace(offset_free=True)),
-        ("true", CL.true_controller(sys_, str(cfg.mpc.true_integrator)), settings),
+        (f"pinn-{alt}", CL.pinn_controller(model), alt_settings),
+        ("true", true_ctrl, settings),
+        (f"true-{alt}", true_ctrl, alt_settings),
     ]
     if casadi_nmpc.available():
         runs.append(("casadi-ipopt", CL.casadi_controller_from_config(sys_, cfg), settings))
@@ -49,12 +53,13 @@ def run_case(case: str, seed: int, out: str, models_dir: str, steps: int | None,
         res["label"] = label
         CL.save(res, os.path.join(out, f"{case}-{label}"))
         results.append(res)
-    plots.closed_loop_figure([results[0], results[2]],
-                             os.path.join(out, f"fig_closed_loop_{case}.png"),
-                             labels=["PINN", f"nonlinear model ({results[2]['summary']['predictor']})"])
-    timed, names = [results[0], results[2]], ["PINN-MPC", "true-model MPC"]
-    if len(results) > 3:
-        timed.append(results[3])
+    pinn, true = by_label(results, "pinn"), by_label(results, "true")
+    plots.closed_loop_figure([pinn, true], os.path.join(out, f"fig_closed_loop_{case}.png"),
+                             labels=["PINN", f"nonlinear model ({true['summary']['predictor']})"])
+    timed, names = [pinn, true], ["PINN-MPC", "true-model MPC"]
+    peer = by_label(results, "casadi-ipopt")
+    if peer is not None:
+        timed.append(peer)
         names.append("CasADi + IPOPT (collocation)")
     plots.solve_time_figure(timed, os.path.join(out, f"fig_solve_time_{case}.png"), labels=names)
     return results
@@ -108,11 +113,13 @@ def main(argv: list[str] | None = None) -> int:
                for case, res in all_results.items()}
     for case, res in all_results.items():
         pinn, true = by_label(res, "pinn")["summary"], by_label(res, "true")["summary"]
+        alt = res[1]["label"].split("-", 1)[1]
         med = pinn["solve_time_ms"]["median"]
         summary[case + "_comparison"] = {
+            "offset_free": bool(pinn["mpc"]["offset_free"]),
             "ise_ratio_pinn_vs_true": pinn["ise"] / true["ise"],
-            "ise_ratio_offset_free_vs_true": by_label(res, "pinn-offset-free")["summary"]["ise"]
-            / true["ise"],
+            f"ise_ratio_{alt}_pinn_vs_true": by_label(res, f"pinn-{alt}")["summary"]["ise"]
+            / by_label(res, f"true-{alt}")["summary"]["ise"],
             "speedup_median": true["solve_time_ms"]["median"] / med,
             "final_tracking_error": float(np.abs(res[0]["records"]["x_plant"][-1, 0]
                                                  - res[0]["records"]["setpoint"][-1])),
@@ -132,9 +139,10 @@ def main(argv: list[str] | None = None) -> int:
         peer = (f"; vs CasADi + IPOPT: ISE ratio {c['ise_ratio_pinn_vs_casadi']:.3f}, "
                 f"{c['speedup_median_vs_casadi']:.1f}x faster" if "ise_ratio_pinn_vs_casadi" in c
                 else "")
+        alt = next(k for k in c if k.startswith("ise_ratio_") and k.endswith("_pinn_vs_true"))
+        alt_name = alt[len("ise_ratio_"):-len("_pinn_vs_true")].replace("_", "-")
         print(f"{case}: PINN-MPC ISE / true-model ISE = {c['ise_ratio_pinn_vs_true']:.3f} "
-              f"(offset-free {c['ise_ratio_offset_free_vs_true']:.3f}), median speed-up "
-              f"{c['speedup_median']:.1f}x{peer}")
+              f"({alt_name}: {c[alt]:.3f}), median speed-up {c['speedup_median']:.1f}x{peer}")
     print(f"figures and records in {args.out}/ ({summary['wall_time_s']:.0f} s)")
     return 0
 

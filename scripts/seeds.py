@@ -1,5 +1,6 @@
-"""Closed loops over several noise seeds: PINN-MPC (plain and offset-free) against true-model
-MPC and (when CasADi is installed) the CasADi + IPOPT peer, same plant and seeds.
+"""Closed loops over several noise seeds: PINN-MPC against true-model MPC, each with the shipped
+settings and with offset-free correction switched the other way, and (when CasADi is installed)
+the CasADi + IPOPT peer, same plant and seeds.
 ``python scripts/seeds.py --cases cstr electrochem --seeds 0 1 2 3 4`` writes
 ``results/seeds/seeds.json`` and ``results/seeds/seeds.md``."""
 
@@ -31,6 +32,7 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", nargs="+", default=["cstr", "electrochem"])
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     ap.add_argument("--out", default="results/seeds")
+    ap.add_argument("--models", default="models", help="directory holding <case>/ model dirs")
     ap.add_argument("--tol", type=float, default=None,
                     help="setpoint reached when within tol (default: 3 noise std of the state)")
     args = ap.parse_args(argv)
@@ -46,12 +48,14 @@ def main(argv=None) -> int:
         sp = CL.setpoint_schedule(sps, spv, n)
         x0, u0 = CL.initial_state(sys, None, None)
         tol = args.tol if args.tol is not None else 3.0 * float(sys.noise_std[0])
-        model = load_pinn(os.path.join("models", case), system=case, dtype=CL.pinn_dtype(cfg))
+        model = load_pinn(os.path.join(args.models, case), system=case,
+                          dtype=CL.pinn_dtype(cfg))
+        alt, st_alt = CL.other_offset_mode(st)
+        true_ctrl = CL.true_controller(sys, str(cfg.mpc.true_integrator))
         ctrls = [("pinn", CL.pinn_controller(model), st),
-                 ("pinn-offset-free", CL.pinn_controller(model), st._replace(offset_free=True)),
-                 ("true", CL.true_controller(sys, str(cfg.mpc.true_integrator)), st),
-                 ("true-offset-free", CL.true_controller(sys, str(cfg.mpc.true_integrator)),
-                  st._replace(offset_free=True))]
+                 (f"pinn-{alt}", CL.pinn_controller(model), st_alt),
+                 ("true", true_ctrl, st),
+                 (f"true-{alt}", true_ctrl, st_alt)]
         if casadi_nmpc.available():
             ctrls.append(("casadi-ipopt", CL.casadi_controller_from_config(sys, cfg), st))
         results[case] = {}
@@ -66,7 +70,8 @@ def main(argv=None) -> int:
                              sm["max_bound_violation"], sm["max_move_violation"],
                              sm["solver_failures"], all(hit)))
                 print(rows[-1], flush=True)
-        pairs = [("pinn", "true"), ("pinn-offset-free", "true-offset-free")]
+        results[case]["offset_free"] = bool(st.offset_free)
+        pairs = [("pinn", "true"), (f"pinn-{alt}", f"true-{alt}")]
         if "casadi-ipopt" in results[case]:
             pairs.append(("pinn", "casadi-ipopt"))
         for label, ref in pairs:

@@ -166,3 +166,56 @@ def test_mpc_cli_runs_and_rejects_bad_values(tmp_path):
     assert ok.returncode == 0, ok.stderr[-2000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["steps"] == 2 and summary["case"] == "electrochem"
+
+
+def _biased_true_controller(bias):
+    """The fast nonlinear model with a constant one-step error ``bias`` (nx,)."""
+    true = CL.true_controller(CSTR, "fast")
+    return CL.Controller(lambda x, u: true.predictor(x, u) + jnp.asarray(bias), None, "biased")
+
+
+@pytest.mark.parametrize("gain", [1.0, 0.3])
+def test_offset_free_estimate_is_the_filtered_innovation(gain):
+    n = 5
+    x0, u0 = CL.initial_state(CSTR, None, None)
+    ctrl = _biased_true_controller([0.004, 0.0])
+    res = CL.run(CSTR, ctrl, _settings(CSTR, P=4, M=2, offset_free=True, offset_filter=gain),
+                 steps=n, setpoint=np.full(n, 0.27), tracked=0, seed=2, x0=x0, u_prev=u0,
+                 progress=False)
+    rec = res["records"]
+    d = np.zeros(CSTR.nx)
+    np.testing.assert_array_equal(rec["disturbance"][0], d)
+    for k in range(1, n):
+        innov = rec["x_measured"][k] - np.asarray(ctrl.predictor(rec["x_measured"][k - 1],
+                                                                 rec["u"][k - 1]))
+        d = d + gain * (innov - d)
+        np.testing.assert_allclose(rec["disturbance"][k], d, rtol=1e-9, atol=1e-12)
+
+
+def test_offset_free_removes_the_offset_of_a_biased_model():
+    # a model whose one-step CA prediction is 0.002 too high settles the plant below the
+    # setpoint; the filtered offset-free estimate removes most of that offset
+    n = 40
+    x0, u0 = CL.initial_state(CSTR, None, None)
+    ctrl = _biased_true_controller([0.002, 0.0])
+    sp = np.full(n, 0.265)
+    off = {}
+    for free in (False, True):
+        res = CL.run(CSTR, ctrl, _settings(CSTR, P=6, M=2, offset_free=free),
+                     steps=n, setpoint=sp, tracked=0, seed=0, x0=x0, u_prev=u0, progress=False)
+        off[free] = abs(np.mean(res["records"]["x_plant"][-10:, 0]) - 0.265)
+    assert off[True] < 0.3 * off[False]
+
+
+@pytest.mark.parametrize("gain", [0.0, 1.5])
+def test_bad_offset_filter_is_rejected(gain):
+    cfg = config.compose("mpc", ["case=cstr", f"mpc.offset_filter={gain}"])
+    with pytest.raises(ValueError, match=rf"mpc.offset_filter={gain}"):
+        mpc.settings_from_config(CSTR, cfg.mpc)
+
+
+def test_other_offset_mode_switches_only_offset_free():
+    s = _settings(CSTR)
+    label, alt = CL.other_offset_mode(s)
+    assert (label, alt.offset_free) == (("plain", False) if s.offset_free else ("offset-free", True))
+    assert alt._replace(offset_free=s.offset_free) == s

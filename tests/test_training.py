@@ -41,6 +41,33 @@ def test_sample_pool_box_operating_and_t0():
     assert 0.45 < near.mean() < 0.6
 
 
+def test_sample_pool_jump_share_draws_operating_inputs_over_the_bounds():
+    from pinn_jax.nets import make_scaling
+
+    sc = make_scaling(CSTR)
+    bank = (np.tile(CSTR.x_nominal, (10, 1)), np.tile(CSTR.u_nominal, (10, 1)))
+    pools = {}
+    for jump in (0.0, 0.5):
+        cfg = tiny_cfg(**{"sampling.operating_fraction": 1.0,
+                          "sampling.operating_jump_fraction": jump})
+        pools[jump] = [np.asarray(a) for a in training.sample_pool(
+            jax.random.PRNGKey(0), CSTR, sc, 4000, cfg.train.sampling, bank, jnp.float64)]
+    # without jumps every input lies within operating_u_spread max moves of the bank's
+    spread = 1.5 * CSTR.du_max
+    close = lambda u: np.all(np.abs(u - CSTR.u_nominal) <= spread + 1e-12, axis=1)  # noqa: E731
+    assert close(pools[0.0][1]).all()
+    # with a share 0.5 about half are uniform over the bounds (a few land close by chance)
+    frac_close = np.mean(close(pools[0.5][1]))
+    p_uniform_close = np.prod(np.minimum(2 * spread, CSTR.u_hi - CSTR.u_lo)
+                              / (CSTR.u_hi - CSTR.u_lo))
+    assert abs(frac_close - (0.5 + 0.5 * p_uniform_close)) < 0.04
+    # states, times and the other inputs are the same draws
+    np.testing.assert_array_equal(pools[0.0][0], pools[0.5][0])
+    np.testing.assert_array_equal(pools[0.0][2], pools[0.5][2])
+    kept = np.all(pools[0.5][1] == pools[0.0][1], axis=1)
+    assert abs(np.mean(kept) - 0.5) < 0.03
+
+
 @pytest.mark.parametrize("name", ["cstr", "electrochem"])
 def test_tiny_training_reduces_loss_and_records_weights(name, tmp_path):
     cfg = tiny_cfg(name, **{"adam.steps": 60})
