@@ -118,7 +118,8 @@ def main(argv: list[str] | None = None) -> int:
         summary[case + "_comparison"] = {
             "offset_free": bool(pinn["mpc"]["offset_free"]),
             "ise_ratio_pinn_vs_true": pinn["ise"] / true["ise"],
-            f"ise_ratio_{alt}_pinn_vs_true": by_label(res, f"pinn-{alt}")["summary"]["ise"]
+            "other_mode": alt,
+            "ise_ratio_other_mode_pinn_vs_true": by_label(res, f"pinn-{alt}")["summary"]["ise"]
             / by_label(res, f"true-{alt}")["summary"]["ise"],
             "speedup_median": true["solve_time_ms"]["median"] / med,
             "final_tracking_error": float(np.abs(res[0]["records"]["x_plant"][-1, 0]
@@ -139,10 +140,9 @@ def main(argv: list[str] | None = None) -> int:
         peer = (f"; vs CasADi + IPOPT: ISE ratio {c['ise_ratio_pinn_vs_casadi']:.3f}, "
                 f"{c['speedup_median_vs_casadi']:.1f}x faster" if "ise_ratio_pinn_vs_casadi" in c
                 else "")
-        alt = next(k for k in c if k.startswith("ise_ratio_") and k.endswith("_pinn_vs_true"))
-        alt_name = alt[len("ise_ratio_"):-len("_pinn_vs_true")].replace("_", "-")
         print(f"{case}: PINN-MPC ISE / true-model ISE = {c['ise_ratio_pinn_vs_true']:.3f} "
-              f"({alt_name}: {c[alt]:.3f}), median speed-up {c['speedup_median']:.1f}x{peer}")
+              f"({c['other_mode']}: {c['ise_ratio_other_mode_pinn_vs_true']:.3f}), median "
+              f"speed-up {c['speedup_median']:.1f}x{peer}")
     print(f"figures and records in {args.out}/ ({summary['wall_time_s']:.0f} s)")
     return 0
 
