@@ -1,6 +1,6 @@
 system: cstr
 seed: 0
-out_dir: /work/train_v2/cstr-ft
+out_dir: /work/exp/cstr-ship
 model: pinn
 model_dir: models/cstr
 train:
@@ -21,7 +21,7 @@ train:
   sampling:
     points: 12800
     t0_fraction: 0.0
-    operating_fraction: 0.8
+    operating_fraction: 0.9
     operating_trajectories: 64
     operating_steps: 100
     operating_hold: 3
@@ -29,6 +29,7 @@ train:
     operating_level_hold: 10
     operating_jitter: 0.02
     operating_u_spread: 1.5
+    operating_jump_fraction: 0.15
     resample_every: 1000
   adam:
     steps: 30000
@@ -69,13 +70,14 @@ mpc:
   solver: gn
   maxiter: 100
   tol: 0.001
-  starts: 4
+  starts: 7
   polish: 3
-  offset_free: false
+  offset_free: true
+  offset_filter: 0.1
   true_integrator: fast
-  pinn_dtype: float64
+  pinn_dtype: float32
   trust_region: 0.0
-  multistart: always
+  multistart: on_bounds
   peer_elements: 2
   peer_degree: 3
 closed_loop:
