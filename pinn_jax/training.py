@@ -137,7 +137,7 @@ def sample_pool(key: Array, sys: System, scaling: Scaling, n: int, sampling: Any
                       u_lo, u_hi)
         jump = float(sampling.operating_jump_fraction)
         if jump > 0:
-            k_jump = jax.random.fold_in(key, 1)
+            k_jump = jax.random.fold_in(key, 1)  # not in the split: pools without jumps keep their draws
             ou = jnp.where((jax.random.uniform(k_jump, (n,)) < jump)[:, None], u, ou)
         use = (jax.random.uniform(k_mix, (n,)) < frac)[:, None]
         x = jnp.where(use, ox, x)

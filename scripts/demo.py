@@ -113,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
                for case, res in all_results.items()}
     for case, res in all_results.items():
         pinn, true = by_label(res, "pinn")["summary"], by_label(res, "true")["summary"]
-        alt = res[1]["label"].split("-", 1)[1]
+        alt = CL.other_offset_mode(mpc.MPCSettings(**pinn["mpc"]))[0]
         med = pinn["solve_time_ms"]["median"]
         summary[case + "_comparison"] = {
             "offset_free": bool(pinn["mpc"]["offset_free"]),
