@@ -243,7 +243,9 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
     def adam_step(carry, _):
         st, pool = carry
         key, k_b = jax.random.split(st.key)
-        idx = jax.random.choice(k_b, n_pool, (batch_size,), replace=False)
+        # with replacement: a draw without replacement shuffles the whole pool, which cost
+        # about twice the gradient step itself (12 800 points, batch 1024, one core)
+        idx = jax.random.randint(k_b, (batch_size,), 0, n_pool)
         batch = jax.tree_util.tree_map(lambda a: a[idx], pool)
         (loss, terms), grads = jax.value_and_grad(loss_fn, has_aux=True)(
             st.params, batch, st.weights)

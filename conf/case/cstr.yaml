@@ -17,7 +17,7 @@ train:
     operating_level_fraction: 0.0
     resample_every: 1000
   adam:
-    steps: 330000
+    steps: 500000
     batch: 1024
     lr: 1.0e-3
     lr_final: 1.0e-6

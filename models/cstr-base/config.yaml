@@ -1,6 +1,6 @@
 system: cstr
 seed: 0
-out_dir: /work/train_v2/cstr
+out_dir: models/cstr-base
 model: pinn
 model_dir: models/cstr
 train:
@@ -10,6 +10,8 @@ train:
   chunk: 100
   checkpoint_every: 5000
   resume: false
+  init_from: null
+  fine_tune: false
   net:
     width: 64
     depth: 4
@@ -27,9 +29,10 @@ train:
     operating_level_hold: 10
     operating_jitter: 0.02
     operating_u_spread: 1.5
+    operating_jump_fraction: 0.0
     resample_every: 1000
   adam:
-    steps: 330000
+    steps: 500000
     batch: 1024
     lr: 0.001
     lr_final: 1.0e-06
@@ -67,12 +70,14 @@ mpc:
   solver: gn
   maxiter: 100
   tol: 0.001
-  starts: 4
+  starts: 7
   polish: 3
-  offset_free: false
+  offset_free: true
+  offset_filter: 0.1
   true_integrator: fast
-  pinn_dtype: float64
+  pinn_dtype: float32
   trust_region: 0.0
+  multistart: on_bounds
   peer_elements: 2
   peer_degree: 3
 closed_loop:

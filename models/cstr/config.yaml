@@ -1,6 +1,6 @@
 system: cstr
 seed: 0
-out_dir: /work/exp/cstr-ship
+out_dir: models/cstr
 model: pinn
 model_dir: models/cstr
 train:

@@ -10,6 +10,8 @@ train:
   chunk: 100
   checkpoint_every: 5000
   resume: false
+  init_from: null
+  fine_tune: false
   net:
     width: 64
     depth: 4
@@ -27,6 +29,7 @@ train:
     operating_level_hold: 10
     operating_jitter: 0.02
     operating_u_spread: 1.5
+    operating_jump_fraction: 0.0
     resample_every: 1000
   adam:
     steps: 150000
@@ -63,13 +66,19 @@ mpc:
   - 0.0
   beta:
   - 0.05
-  solver: lbfgsb
+  solver: gn
   maxiter: 100
-  tol: 1.0e-08
-  starts: 4
-  offset_free: false
-  true_integrator: accurate
+  tol: 0.001
+  starts: 7
+  polish: 3
+  offset_free: true
+  offset_filter: 0.1
+  true_integrator: fast
+  pinn_dtype: float32
   trust_region: 0.0
+  multistart: on_bounds
+  peer_elements: 2
+  peer_degree: 3
 closed_loop:
   steps: 50
   setpoint_steps:
