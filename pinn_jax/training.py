@@ -187,14 +187,14 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
           init: Any | None = None) -> TrainResult:
     """Train a PINN for ``sys`` with the ``train`` section ``cfg`` of the config.
 
-    Adam (warm-up + cosine schedule) on minibatches of a collocation pool, NTK weights updated
-    every ``ntk.every`` steps, then ``lbfgs.steps`` L-BFGS iterations with frozen weights on a
-    freshly drawn pool.  A non-finite loss or weight raises ``TrainingDiverged`` naming the step
-    and the term; the last checkpoint (if any) stays as it was.  With ``cfg.resume`` and an
-    existing ``checkpoint_path`` training continues from the checkpoint and reproduces the
-    uninterrupted run.  ``callback(step, adam_history)`` runs after every chunk.  ``init``
-    (parameters of the same network, e.g. a trained model's) replaces the random
-    initialisation: a fine-tuning run with its own schedule, pools and NTK weights.
+    Adam (warm-up + cosine schedule) on minibatches drawn with replacement from a collocation
+    pool, NTK weights updated every ``ntk.every`` steps, then ``lbfgs.steps`` L-BFGS iterations
+    with frozen weights on a freshly drawn pool.  A non-finite loss or weight raises
+    ``TrainingDiverged`` naming the step and the term; the last checkpoint (if any) stays as it
+    was.  With ``cfg.resume`` and an existing ``checkpoint_path`` training continues from the
+    checkpoint and reproduces the uninterrupted run.  ``callback(step, adam_history)`` runs after
+    every chunk.  ``init`` (parameters of the same network, e.g. a trained model's) replaces the
+    random initialisation: a fine-tuning run with its own schedule, pools and NTK weights.
     """
     dtype = jnp.float32 if cfg.precision == "float32" else jnp.float64
     scaling = make_scaling(sys, cfg.net.out_scale, str(cfg.net.ansatz))
