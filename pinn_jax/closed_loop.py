@@ -268,6 +268,24 @@ def other_offset_mode(settings: mpc.MPCSettings) -> tuple[str, mpc.MPCSettings]:
     return "offset-free", settings._replace(offset_free=True)
 
 
+def comparison_runs(sys: System, cfg: Any, model, settings: mpc.MPCSettings
+                    ) -> list[tuple[str, Controller, mpc.MPCSettings]]:
+    """The labelled runs that the demo and the seed sweep compare on one plant: MPC on the PINN
+    ``model`` and on the nonlinear model (``mpc.true_integrator``), each with ``settings`` and
+    with offset-free correction switched (``"pinn-<mode>"``, ``"true-<mode>"``), and the
+    CasADi + IPOPT peer with ``settings`` when CasADi is installed."""
+    from pinn_jax import casadi_nmpc
+
+    alt, alt_settings = other_offset_mode(settings)
+    pinn_ctrl = pinn_controller(model)
+    true_ctrl = true_controller(sys, str(cfg.mpc.true_integrator))
+    runs = [("pinn", pinn_ctrl, settings), (f"pinn-{alt}", pinn_ctrl, alt_settings),
+            ("true", true_ctrl, settings), (f"true-{alt}", true_ctrl, alt_settings)]
+    if casadi_nmpc.available():
+        runs.append(("casadi-ipopt", casadi_controller_from_config(sys, cfg), settings))
+    return runs
+
+
 def save(result: dict[str, Any], out_dir: str, extra: dict[str, Any] | None = None) -> None:
     """``summary.json`` and ``closed_loop.npz`` into ``out_dir``, each written atomically."""
     from pinn_jax.model import write_json

@@ -34,17 +34,8 @@ def run_case(case: str, seed: int, out: str, models_dir: str, steps: int | None,
                               list(cfg.closed_loop.setpoint_values), n)
     x0, u_prev = CL.initial_state(sys_, cfg.closed_loop.x0, cfg.closed_loop.u_prev)
     model = load_pinn(os.path.join(models_dir, case), system=case, dtype=CL.pinn_dtype(cfg))
-    alt, alt_settings = CL.other_offset_mode(settings)
-    true_ctrl = CL.true_controller(sys_, str(cfg.mpc.true_integrator))
-    runs = [
-        ("pinn", CL.pinn_controller(model), settings),
-        (f"pinn-{alt}", CL.pinn_controller(model), alt_settings),
-        ("true", true_ctrl, settings),
-        (f"true-{alt}", true_ctrl, alt_settings),
-    ]
-    if casadi_nmpc.available():
-        runs.append(("casadi-ipopt", CL.casadi_controller_from_config(sys_, cfg), settings))
-    else:
+    runs = CL.comparison_runs(sys_, cfg, model, settings)
+    if not casadi_nmpc.available():
         print(f"note: the CasADi + IPOPT peer row is skipped ({casadi_nmpc.INSTALL_HINT})")
     results = []
     for label, ctrl, st in runs:

@@ -12,8 +12,8 @@ import time
 
 import numpy as np
 
-from pinn_jax import casadi_nmpc, config, mpc, systems
 from pinn_jax import closed_loop as CL
+from pinn_jax import config, mpc, systems
 from pinn_jax.model import load_pinn, write_json
 
 
@@ -50,14 +50,8 @@ def main(argv=None) -> int:
         tol = args.tol if args.tol is not None else 3.0 * float(sys.noise_std[0])
         model = load_pinn(os.path.join(args.models, case), system=case,
                           dtype=CL.pinn_dtype(cfg))
-        alt, st_alt = CL.other_offset_mode(st)
-        true_ctrl = CL.true_controller(sys, str(cfg.mpc.true_integrator))
-        ctrls = [("pinn", CL.pinn_controller(model), st),
-                 (f"pinn-{alt}", CL.pinn_controller(model), st_alt),
-                 ("true", true_ctrl, st),
-                 (f"true-{alt}", true_ctrl, st_alt)]
-        if casadi_nmpc.available():
-            ctrls.append(("casadi-ipopt", CL.casadi_controller_from_config(sys, cfg), st))
+        ctrls = CL.comparison_runs(sys, cfg, model, st)
+        alt = CL.other_offset_mode(st)[0]
         results[case] = {}
         for label, ctrl, s in ctrls:
             for seed in args.seeds:

@@ -219,3 +219,22 @@ def test_other_offset_mode_switches_only_offset_free():
     label, alt = CL.other_offset_mode(s)
     assert (label, alt.offset_free) == (("plain", False) if s.offset_free else ("offset-free", True))
     assert alt._replace(offset_free=s.offset_free) == s
+
+
+def test_comparison_runs_pair_each_model_with_both_offset_modes():
+    from types import SimpleNamespace
+
+    from pinn_jax import casadi_nmpc
+
+    cfg = config.compose("mpc", ["case=cstr"])
+    s = mpc.settings_from_config(CSTR, cfg.mpc)
+    model = SimpleNamespace(step=lambda x, u: x, domain_excess=lambda xs, us: 0.0)
+    runs = CL.comparison_runs(CSTR, cfg, model, s)
+    alt, alt_s = CL.other_offset_mode(s)
+    want = ["pinn", f"pinn-{alt}", "true", f"true-{alt}"]
+    if casadi_nmpc.available():
+        want.append("casadi-ipopt")
+    assert [r[0] for r in runs] == want
+    assert [r[2] for r in runs] == [s, alt_s, s, alt_s] + [s] * (len(want) - 4)
+    assert [r[1].name for r in runs[:4]] == ["pinn", "pinn", "true[fast]", "true[fast]"]
+    assert runs[0][1].predictor is model.step
