@@ -8,12 +8,16 @@ export XLA_FLAGS ?= --xla_cpu_multi_thread_eigen=false intra_op_parallelism_thre
 export OMP_NUM_THREADS ?= 1
 export JAX_PLATFORMS ?= cpu
 export TF_CPP_MIN_LOG_LEVEL ?= 2
+# the four-tank example is a user plant outside the package: its module is found on PYTHONPATH
+# and its case file through Hydra's --config-dir
+FOURTANK := examples/fourtank
+export PYTHONPATH := $(FOURTANK)$(if $(PYTHONPATH),:$(PYTHONPATH))
 
 # timed jobs run pinned to one core (no thread migration between the JAX dispatch and compute
 # threads: a real-time controller is pinned too); without taskset they run unpinned
 PIN     := $(shell command -v taskset >/dev/null 2>&1 && echo taskset -c 0)
 
-.PHONY: install test test-all lint demo train train-cstr train-electrochem evaluate mpc bench clean
+.PHONY: install test test-all lint demo train train-cstr train-electrochem train-fourtank evaluate mpc bench clean
 
 install: $(STAMP)
 
@@ -29,7 +33,8 @@ test: install
 test-all: install
 	$(BIN)/python -m pytest -q --runslow
 
-# Retrain both shipped models from the committed config: two single-threaded jobs, one per core.
+# Retrain the shipped models from the committed config: two single-threaded job chains, one per
+# core (the CSTR chain on one; the electrode, then the four-tank user plant, on the other).
 # The CSTR model is trained in two stages: the case recipe (models/cstr-base), then a short
 # low-learning-rate fine-tuning run from it (preset=finetune).
 CSTR_FINETUNE := preset=finetune train.init_from=models/cstr-base
@@ -39,10 +44,14 @@ train: install
 		hydra.run.dir=outputs/train/cstr-base && \
 	 taskset -c 0 $(BIN)/python -m pinn_jax.train case=cstr $(CSTR_FINETUNE) out_dir=models/cstr \
 		hydra.run.dir=outputs/train/cstr) > models/train_cstr.log 2>&1 & \
-	taskset -c 1 $(BIN)/python -m pinn_jax.train case=electrochem out_dir=models/electrochem \
-		hydra.run.dir=outputs/train/electrochem > models/train_electrochem.log 2>&1 & \
+	(taskset -c 1 $(BIN)/python -m pinn_jax.train case=electrochem out_dir=models/electrochem \
+		hydra.run.dir=outputs/train/electrochem && \
+	 taskset -c 1 $(BIN)/python -m pinn_jax.train --config-dir $(FOURTANK) case=fourtank \
+		out_dir=models/fourtank hydra.run.dir=outputs/train/fourtank) \
+		> models/train_electrochem.log 2>&1 & \
 	wait; tail -n 14 models/train_cstr.log models/train_electrochem.log; \
-	test -f models/cstr/model.json && test -f models/electrochem/model.json
+	test -f models/cstr/model.json && test -f models/electrochem/model.json && \
+	test -f models/fourtank/model.json
 
 train-cstr: install
 	$(BIN)/python -m pinn_jax.train case=cstr out_dir=models/cstr-base \
@@ -54,6 +63,10 @@ train-electrochem: install
 	$(BIN)/python -m pinn_jax.train case=electrochem out_dir=models/electrochem \
 		hydra.run.dir=outputs/train/electrochem
 
+train-fourtank: install
+	$(BIN)/python -m pinn_jax.train --config-dir $(FOURTANK) case=fourtank out_dir=models/fourtank \
+		hydra.run.dir=outputs/train/fourtank
+
 # The main job: closed-loop MPC with the shipped PINNs and with the true model, both cases.
 demo: install
 	$(PIN) $(BIN)/python scripts/demo.py --out results/demo
@@ -62,19 +75,20 @@ demo: install
 evaluate: install
 	$(BIN)/python -m pinn_jax.evaluate models/cstr --out results/eval/cstr
 	$(BIN)/python -m pinn_jax.evaluate models/electrochem --out results/eval/electrochem
+	$(BIN)/python -m pinn_jax.evaluate models/fourtank --out results/eval/fourtank
 
-# One closed loop: make mpc CASE=cstr MODEL=pinn SEED=0
+# One closed loop: make mpc CASE=cstr MODEL=pinn SEED=0  (CASE=fourtank: the example plant)
 CASE  ?= cstr
 MODEL ?= pinn
 SEED  ?= 0
 mpc: install
-	$(BIN)/python -m pinn_jax.mpc case=$(CASE) model=$(MODEL) seed=$(SEED)
+	$(BIN)/python -m pinn_jax.mpc --config-dir $(FOURTANK) case=$(CASE) model=$(MODEL) seed=$(SEED)
 
 bench: install
 	$(PIN) $(BIN)/python scripts/benchmark.py --out results --quick --train-steps 500
 
 lint: install
-	$(BIN)/ruff check pinn_jax tests scripts
+	$(BIN)/ruff check pinn_jax tests scripts examples
 
 clean:
 	rm -rf $(VENV) outputs multirun results .pytest_cache

@@ -1,7 +1,9 @@
 """pinn_jax: model predictive control of process systems with physics-informed neural networks.
 
 Importing the package enables float64 in JAX (``jax_enable_x64``): the reference integration
-and the MPC run in float64; PINN training may run in float32 by configuration.
+and the MPC run in float64; PINN training may run in float32 by configuration.  The
+command-line layer (configs, Hydra entry points) lives in ``pinn_jax.cli`` and is not imported
+here.
 """
 
 import jax
@@ -10,17 +12,18 @@ jax.config.update("jax_enable_x64", True)
 
 from pinn_jax import (  # noqa: E402
     casadi_nmpc,
-    config,
-    mpc,  # noqa: E402
+    closed_loop,
+    mpc,
     nets,
     ntk,
     reference,
     residuals,
+    symbolic,
     systems,
     training,
 )
 from pinn_jax.model import ModelFileError, PINNModel, load_pinn  # noqa: E402
-from pinn_jax.systems import System  # noqa: E402
+from pinn_jax.systems import System, register  # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -29,13 +32,15 @@ __all__ = [
     "PINNModel",
     "System",
     "casadi_nmpc",
-    "config",
+    "closed_loop",
     "load_pinn",
     "mpc",
     "nets",
     "ntk",
     "reference",
+    "register",
     "residuals",
+    "symbolic",
     "systems",
     "training",
     "__version__",

@@ -1,14 +1,12 @@
-"""Closed-loop MPC on a noisy plant; Hydra entry point ``python -m pinn_jax.mpc``.
-
-    python -m pinn_jax.mpc case=cstr model=pinn seed=0        # MPC on the shipped PINN
-    python -m pinn_jax.mpc case=cstr model=true seed=0        # the same MPC on the true model
-    python -m pinn_jax.mpc case=cstr model=casadi seed=0      # peer: CasADi + IPOPT (extra "peers")
+"""Closed-loop MPC on a noisy plant, on any controller (``python -m pinn_jax.mpc`` runs it from
+a config: ``pinn_jax.cli.mpc``).
 
 The plant is the reference integration (``pj.reference.simulate``, accurate settings).  The
 controller sees ``x_measured[k] = x_plant[k] + noise[k]`` with the noise drawn once, up front,
 from ``np.random.default_rng(seed).normal(0, sys.noise_std, (N, nx))``.  Writes
-``summary.json``, ``closed_loop.npz`` and figures into the output directory (Hydra's run
-directory; ``hydra.run.dir=DIR`` places it).
+``summary.json`` and ``closed_loop.npz`` (``save``).  Several states may be tracked at once:
+``setpoint`` holds one column per tracked state, and the ISE / IAE are summed over them
+(``ise_per_output`` / ``iae_per_output`` give each).
 
 A step whose measurement is not finite, whose solve returns a non-finite or infeasible move,
 whose predictions diverge, or whose solve hit its iteration cap with a worse objective than the
@@ -20,9 +18,7 @@ counted in ``not_converged`` either way.
 
 from __future__ import annotations
 
-import json
 import os
-import sys as _sys
 import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -33,12 +29,14 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from pinn_jax import mpc, reference
+from pinn_jax._types import Array
 from pinn_jax.systems.base import System
 
-Array = Any
+# inside the MPC a failed integration gives NaN states (a plan the solver rejects), not an error
 TRUE_INTEGRATORS = {
-    "accurate": reference.ACCURATE,
-    "fast": reference.Integrator(solver="kvaerno5", fixed_steps=5, rtol=1e-10, atol=1e-10),
+    "accurate": reference.ACCURATE._replace(throw=False),
+    "fast": reference.Integrator(solver="kvaerno5", fixed_steps=5, rtol=1e-10, atol=1e-10,
+                                 throw=False),
 }
 
 
@@ -81,20 +79,21 @@ def casadi_controller(sys: System, elements: int = 2, degree: int = 3) -> Contro
                       lambda s: casadi_nmpc.make_step(sys, s, elements=elements, degree=degree))
 
 
-def casadi_controller_from_config(sys: System, cfg: Any) -> Controller:
-    """The peer NMPC with the collocation of ``mpc.peer_elements`` / ``mpc.peer_degree``."""
-    return casadi_controller(sys, int(cfg.mpc.peer_elements), int(cfg.mpc.peer_degree))
-
-
-def setpoint_schedule(steps: list[int], values: list[float], n: int) -> np.ndarray:
-    """(n,) setpoint in force at each step from segment starts ``steps`` and ``values``."""
-    if len(steps) != len(values) or not steps or steps[0] != 0 or list(steps) != sorted(steps):
-        raise ValueError(f"config closed_loop.setpoint_steps={list(steps)}: must start at 0, "
-                         f"increase, and match setpoint_values={list(values)}")
-    sp = np.empty(n)
-    for i, (s0, v) in enumerate(zip(steps, values, strict=True)):
+def setpoint_schedule(steps: list[int], values: Any, n: int) -> np.ndarray:
+    """(n, n_tracked) setpoints in force at each step, from segment starts ``steps`` and
+    ``values`` (n_tracked, n_segments); a flat list of values is one tracked state."""
+    table = np.asarray(values, np.float64)
+    if table.ndim == 1:
+        table = table[None, :]
+    steps = list(steps)
+    if (table.ndim != 2 or table.shape[1] != len(steps) or not steps or steps[0] != 0
+            or steps != sorted(set(steps))):
+        raise ValueError(f"config closed_loop.setpoint_steps={steps}: must start at 0, "
+                         f"increase, and match every row of setpoint_values={table.tolist()}")
+    sp = np.empty((n, table.shape[0]))
+    for i, s0 in enumerate(steps):
         s1 = steps[i + 1] if i + 1 < len(steps) else n
-        sp[s0:s1] = v
+        sp[s0:s1] = table[:, i]
     return sp
 
 
@@ -109,11 +108,36 @@ def initial_state(sys: System, cfg_x0: Any, cfg_u_prev: Any) -> tuple[np.ndarray
     return np.asarray(reference.consistent(sys, x0, u_prev)), u_prev
 
 
+def _check_tracking(sys: System, settings: mpc.MPCSettings, setpoint: np.ndarray,
+                    tracked: tuple[int, ...], steps: int) -> None:
+    if not tracked or any(not 0 <= i < sys.nx for i in tracked) or len(set(tracked)) != len(tracked):
+        raise ValueError(f"tracked={list(tracked)}: needs distinct state indices in 0..{sys.nx - 1}")
+    if setpoint.shape != (steps, len(tracked)):
+        raise ValueError(f"setpoint must have shape ({steps}, {len(tracked)}) (steps, tracked "
+                         f"states), got {setpoint.shape}")
+    for j, i in enumerate(tracked):
+        lo, hi = sys.x_lo[i], sys.x_hi[i]
+        col = setpoint[:, j]
+        if np.any(~np.isfinite(col)) or np.any(col < lo) or np.any(col > hi):
+            bad = col[~((col >= lo) & (col <= hi))][0]
+            raise ValueError(f"setpoint {bad} of {sys.state_names[i]} lies outside the state "
+                             f"bounds [{lo}, {hi}]")
+    untracked = [sys.state_names[i] for i, a in enumerate(settings.alpha)
+                 if a > 0 and i not in tracked]
+    if untracked:
+        raise ValueError(f"mpc.alpha={list(settings.alpha)}: weights state(s) {untracked} that "
+                         f"are not tracked (tracked={list(tracked)}); a weight needs a setpoint")
+
+
 def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps: int,
-        setpoint: np.ndarray, tracked: int, seed: int, x0: np.ndarray, u_prev: np.ndarray,
-        progress: bool = True, measurement_hook: Callable[[int, np.ndarray], np.ndarray] | None
-        = None) -> dict[str, Any]:
+        setpoint: np.ndarray, tracked: int | tuple[int, ...], seed: int, x0: np.ndarray,
+        u_prev: np.ndarray, progress: bool = True,
+        measurement_hook: Callable[[int, np.ndarray], np.ndarray] | None = None) -> dict[str, Any]:
     """Run the closed loop; returns the records (arrays) and the summary (dict).
+
+    ``tracked`` are the indices of the tracked states (an int: one), ``setpoint`` (steps,
+    n_tracked) their setpoints ((steps,) for one tracked state); a nonzero ``settings.alpha``
+    on a state that is not tracked raises ``ValueError``.
 
     With ``settings.offset_free`` the output-disturbance estimate d (nx,) follows the
     innovation e = x_measured - predictor(last measurement, last input) through a first-order
@@ -122,13 +146,12 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
     lets tests inject faults.
     """
     nx, nu = sys.nx, sys.nu
-    if setpoint.shape != (steps,):
-        raise ValueError(f"setpoint must have shape ({steps},), got {setpoint.shape}")
-    lo, hi = sys.x_lo[tracked], sys.x_hi[tracked]
-    if np.any(setpoint < lo) or np.any(setpoint > hi):
-        bad = setpoint[(setpoint < lo) | (setpoint > hi)][0]
-        raise ValueError(f"setpoint {bad} of {sys.state_names[tracked]} lies outside the state "
-                         f"bounds [{lo}, {hi}]")
+    tracked = (int(tracked),) if np.ndim(tracked) == 0 else tuple(int(i) for i in tracked)
+    setpoint = np.asarray(setpoint, np.float64)
+    if setpoint.ndim == 1 and len(tracked) == 1:
+        setpoint = setpoint[:, None]
+    _check_tracking(sys, settings, setpoint, tracked, steps)
+    tr = np.asarray(tracked)
     noise = np.random.default_rng(seed).normal(0.0, sys.noise_std, size=(steps, nx))
     if controller.make_step is not None:
         step_fn = controller.make_step(settings)
@@ -169,7 +192,7 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         if measurement_hook is not None:
             xm = np.asarray(measurement_hook(k, xm.copy()), np.float64)
         x_meas[k] = xm
-        x_ref[tracked] = setpoint[k]
+        x_ref[tr] = setpoint[k]
         meas_ok = bool(np.all(np.isfinite(xm)))
         if settings.offset_free and last_meas is not None and meas_ok:
             innov = np.asarray(xm - np.asarray(predict1(last_meas, last_u)))
@@ -208,24 +231,29 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         if meas_ok:
             last_meas, last_u = xm, u_apply
         u_last = u_apply
-        bar.set_postfix_str(f"{sys.state_names[tracked]}={x_plant[k + 1, tracked]:.4g} "
-                            f"sp={setpoint[k]:.4g} {1e3 * t_solve[k]:.2f} ms")
+        bar.set_postfix_str(" ".join(f"{sys.state_names[i]}={x_plant[k + 1, i]:.4g}"
+                                     f"(sp {setpoint[k, j]:.4g})" for j, i in enumerate(tracked))
+                            + f" {1e3 * t_solve[k]:.2f} ms")
     bar.close()
 
-    err = x_plant[1:, tracked] - setpoint
+    err = x_plant[1:, tr] - setpoint  # (steps, n_tracked)
     u_full = np.concatenate([u_prev[None], u_rec])
     du = np.diff(u_full, axis=0)
     b_viol, m_viol = mpc.feasibility(u_rec, u_full[:-1], sys)
     timed = t_solve[~fallback] if np.any(~fallback) else t_solve
     summary = {
         "case": sys.name,
+        "system": sys.source or sys.name,
         "model": controller.name.split("[")[0],
         "predictor": controller.name,
         "steps": steps,
         "seed": seed,
-        "tracked": tracked,
+        "tracked": list(tracked),
+        "tracked_names": [sys.state_names[i] for i in tracked],
         "ise": float(np.sum(err**2)),
         "iae": float(np.sum(np.abs(err))),
+        "ise_per_output": np.sum(err**2, axis=0).tolist(),
+        "iae_per_output": np.sum(np.abs(err), axis=0).tolist(),
         "du_abs_sum": np.sum(np.abs(du), axis=0).tolist(),
         "max_bound_violation": b_viol,
         "max_move_violation": m_viol,
@@ -268,24 +296,6 @@ def other_offset_mode(settings: mpc.MPCSettings) -> tuple[str, mpc.MPCSettings]:
     return "offset-free", settings._replace(offset_free=True)
 
 
-def comparison_runs(sys: System, cfg: Any, model, settings: mpc.MPCSettings
-                    ) -> list[tuple[str, Controller, mpc.MPCSettings]]:
-    """The labelled runs that the demo and the seed sweep compare on one plant: MPC on the PINN
-    ``model`` and on the nonlinear model (``mpc.true_integrator``), each with ``settings`` and
-    with offset-free correction switched (``"pinn-<mode>"``, ``"true-<mode>"``), and the
-    CasADi + IPOPT peer with ``settings`` when CasADi is installed."""
-    from pinn_jax import casadi_nmpc
-
-    alt, alt_settings = other_offset_mode(settings)
-    pinn_ctrl = pinn_controller(model)
-    true_ctrl = true_controller(sys, str(cfg.mpc.true_integrator))
-    runs = [("pinn", pinn_ctrl, settings), (f"pinn-{alt}", pinn_ctrl, alt_settings),
-            ("true", true_ctrl, settings), (f"true-{alt}", true_ctrl, alt_settings)]
-    if casadi_nmpc.available():
-        runs.append(("casadi-ipopt", casadi_controller_from_config(sys, cfg), settings))
-    return runs
-
-
 def save(result: dict[str, Any], out_dir: str, extra: dict[str, Any] | None = None) -> None:
     """``summary.json`` and ``closed_loop.npz`` into ``out_dir``, each written atomically."""
     from pinn_jax.model import write_json
@@ -296,78 +306,3 @@ def save(result: dict[str, Any], out_dir: str, extra: dict[str, Any] | None = No
     np.savez(tmp, **result["records"])
     os.replace(tmp, os.path.join(out_dir, "closed_loop.npz"))
     write_json(os.path.join(out_dir, "summary.json"), summary)
-
-
-def pinn_dtype(cfg: Any) -> Any:
-    """The dtype of the PINN predictor inside the MPC (``mpc.pinn_dtype``)."""
-    return jnp.float32 if cfg.mpc.pinn_dtype == "float32" else jnp.float64
-
-
-def controller_from_config(sys: System, cfg: Any) -> Controller:
-    from pinn_jax.config import model_name
-
-    if model_name(cfg) == "pinn":
-        from pinn_jax.model import load_pinn
-
-        return pinn_controller(load_pinn(cfg.model_dir, system=sys.name, dtype=pinn_dtype(cfg)))
-    if model_name(cfg) == "true":
-        return true_controller(sys, str(cfg.mpc.true_integrator))
-    if model_name(cfg) == "casadi":
-        return casadi_controller_from_config(sys, cfg)
-    raise ValueError(f"config model={cfg.model!r}: must be 'pinn', 'true' or 'casadi'")
-
-
-def run_from_config(cfg: Any, out_dir: str, progress: bool = True) -> dict[str, Any]:
-    """Validate ``cfg`` (AppConfig), run the closed loop, save results and figures."""
-    from omegaconf import OmegaConf
-
-    from pinn_jax import config as C
-    from pinn_jax import systems
-    from pinn_jax.train import versions
-
-    C.validate_closed_loop(cfg)
-    sys = systems.get(cfg.system)
-    settings = mpc.settings_from_config(sys, cfg.mpc)
-    n = int(cfg.closed_loop.steps)
-    sp = setpoint_schedule(list(cfg.closed_loop.setpoint_steps),
-                           list(cfg.closed_loop.setpoint_values), n)
-    x0, u_prev = initial_state(sys, cfg.closed_loop.x0, cfg.closed_loop.u_prev)
-    controller = controller_from_config(sys, cfg)
-    res = run(sys, controller, settings, steps=n, setpoint=sp, tracked=int(cfg.closed_loop.tracked),
-              seed=int(cfg.seed), x0=x0, u_prev=u_prev, progress=progress)
-    save(res, out_dir, {"versions": versions(), "config": OmegaConf.to_container(cfg,
-                                                                                resolve=True)})
-    return res
-
-
-def main() -> None:
-    import hydra
-    from omegaconf import DictConfig
-
-    from pinn_jax import config as C
-
-    C.register()
-
-    # an absolute path: under ``python -m pinn_jax.mpc`` Hydra would resolve a relative one
-    # against the package of the module run, not against this file
-    @hydra.main(version_base="1.3", config_path=os.path.abspath(C.CONF_DIR), config_name="mpc")
-    def _main(cfg: DictConfig) -> None:
-        from hydra.core.hydra_config import HydraConfig
-
-        out_dir = HydraConfig.get().runtime.output_dir
-        try:
-            res = run_from_config(cfg, out_dir)
-        except (ValueError, ImportError) as err:
-            print(f"error: {err}", file=_sys.stderr)
-            raise SystemExit(2) from err
-        if cfg.eval.figures:
-            from pinn_jax import plots
-
-            plots.closed_loop_figure([res], os.path.join(out_dir, "fig_closed_loop.png"))
-        print(json.dumps(res["summary"], indent=1, default=str))
-
-    _main()
-
-
-if __name__ == "__main__":
-    main()

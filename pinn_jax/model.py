@@ -2,7 +2,8 @@
 
 A model directory holds
 
-    model.json      format version, system name, network shape, scaling, precision
+    model.json      format version, system (name, and the spec that finds it again:
+                    a registered name or ``module:function``), network shape, scaling, precision
     params.msgpack  network parameters (flax serialisation)
     config.yaml     the resolved configuration that produced it
     metrics.json    loss and NTK-weight histories, accuracy figures
@@ -28,10 +29,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from pinn_jax import systems
+from pinn_jax._types import Array
 from pinn_jax.nets import Scaling, apply_pinn, init_module, make_module
 from pinn_jax.systems.base import System
 
-Array = Any
 FORMAT_VERSION = 1
 _FILES = ("model.json", "params.msgpack")
 
@@ -213,6 +214,7 @@ def save_model(path: str, system: System, net: nn.Module, params: Any, scaling: 
         meta = {
             "format": FORMAT_VERSION,
             "system": system.name,
+            "system_spec": system.source or system.name,
             "net": {"width": net.width, "depth": net.depth, "out": net.out,
                     "activation": net.activation},
             "dtype": str(leaves[0].dtype),
@@ -240,13 +242,16 @@ def save_model(path: str, system: System, net: nn.Module, params: Any, scaling: 
     return path
 
 
-def load_pinn(path: str, *, system: str | None = None, net: Mapping[str, Any] | None = None,
-              dtype: Any = jnp.float64) -> PINNModel:
+def load_pinn(path: str, *, system: str | System | None = None,
+              net: Mapping[str, Any] | None = None, dtype: Any = jnp.float64) -> PINNModel:
     """Load a model directory written by the train CLI.
 
     Args:
         path: the directory.
-        system: when given, the system name the model must have been trained for.
+        system: the system to load it for: a ``System``, or a spec for
+            ``pinn_jax.systems.get`` (registered name or ``module:function``); its name must be
+            the one the model was trained for.  ``None``: the spec recorded in ``model.json``
+            (a user's plant module must then be importable).
         net: when given, the network shape ({width, depth, activation}) it must have.
         dtype: dtype of the predictor's parameters (float64 by default).
 
@@ -261,6 +266,7 @@ def load_pinn(path: str, *, system: str | None = None, net: Mapping[str, Any] | 
         with open(os.path.join(path, "model.json")) as fh:
             meta = json.load(fh)
         name = meta["system"]
+        spec = meta.get("system_spec", name)
         net_meta = meta["net"]
         scaling = _scaling_from_json(meta["scaling"])
         fmt = meta["format"]
@@ -268,17 +274,27 @@ def load_pinn(path: str, *, system: str | None = None, net: Mapping[str, Any] | 
         raise ModelFileError(f"model.json in {path!r} is corrupt: {err}") from err
     if fmt != FORMAT_VERSION:
         raise ModelFileError(f"model in {path!r} has format {fmt}, expected {FORMAT_VERSION}")
-    if system is not None and name != system:
-        raise ModelFileError(f"model in {path!r} was trained for system {name!r}, not {system!r}")
+    if system is not None and not isinstance(system, (str, System)):
+        raise ModelFileError(f"load_pinn: system must be a System or a system spec (str), got "
+                             f"{type(system).__name__}")
+    try:
+        sys = system if isinstance(system, System) else systems.get(
+            spec if system is None else system)
+    except ValueError as err:
+        hint = (" (pass system=<System or spec>, or make its module importable)"
+                if system is None else "")
+        raise ModelFileError(f"model in {path!r} (system {spec!r}): {err}{hint}") from err
+    if sys.name != name:
+        raise ModelFileError(f"model in {path!r} was trained for system {name!r}, not "
+                             f"{sys.name!r}")
     if net is not None:
         for k in ("width", "depth", "activation"):
             if k in net and net[k] != net_meta[k]:
                 raise ModelFileError(
                     f"model in {path!r} has network {k}={net_meta[k]!r}, expected {net[k]!r}")
-    try:
-        sys = systems.get(name)
-    except ValueError as err:
-        raise ModelFileError(f"model in {path!r}: {err}") from err
+    if sys.n_diff != scaling.n_diff:
+        raise ModelFileError(f"model in {path!r} has {scaling.n_diff} differential states, system "
+                             f"{name!r} has {sys.n_diff}")
     stored = jnp.float32 if meta.get("dtype") == "float32" else jnp.float64
     if int(net_meta["out"]) != sys.nx:
         raise ModelFileError(f"model in {path!r} has {net_meta['out']} outputs, system {name!r} "

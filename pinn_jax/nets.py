@@ -41,9 +41,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.linalg import expm
 
+from pinn_jax._types import Array
 from pinn_jax.systems.base import System
-
-Array = Any
 
 _ACTIVATIONS = {"tanh": jnp.tanh, "sin": jnp.sin, "gelu": nn.gelu, "swish": nn.swish}
 

@@ -18,7 +18,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-Array = Any
+from pinn_jax._types import Array
+
 ResidualFn = Callable[[Any, Any], Mapping[str, Array]]
 
 

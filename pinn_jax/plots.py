@@ -18,8 +18,6 @@ import numpy as np  # noqa: E402
 
 from pinn_jax import reference  # noqa: E402
 
-Array = Any
-
 
 def _label(sys, i: int, kind: str = "state") -> str:
     if kind == "state":
@@ -97,57 +95,81 @@ def rollout_figure(model, res: Mapping[str, Any], path: str, which: int = 0) -> 
     return _save(fig, path)
 
 
-def dae_initial_conditions_figure(model, path: str,
-                                  y1s: Sequence[float] = (0.05, 0.3, 0.6, 0.85),
-                                  temps: Sequence[float] = (278.15, 298.15, 318.15, 338.15)
-                                  ) -> str:
-    """Fig. 5: PINN vs reference within one step, for several initial y1 and temperatures."""
+def _dae_hints(sys) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+    """(differential-state starts, inputs, input step) for the DAE figures: the system's
+    ``plot_hints`` or, where it gives none, points spread over its box and twice its max move."""
+    h = sys.plot_hints
+    fr = (0.05, 0.3, 0.6, 0.85)
+    lo_x, hi_x = sys.x_lo[: sys.n_diff], sys.x_hi[: sys.n_diff]
+    starts = h.get("dae_starts") or [lo_x + f * (hi_x - lo_x) for f in fr]
+    inputs = h.get("dae_inputs") or [sys.u_lo + f * (sys.u_hi - sys.u_lo) for f in fr]
+    step = h.get("dae_step") or 2.0 * sys.du_max
+    return ([np.asarray(v, float) for v in starts], [np.asarray(v, float) for v in inputs],
+            np.asarray(step, float))
+
+
+def _fmt(v: np.ndarray) -> str:
+    return "(" + ", ".join(f"{x:.4g}" for x in np.atleast_1d(v)) + ")"
+
+
+def dae_initial_conditions_figure(model, path: str) -> str:
+    """Fig. 5: PINN vs reference within one step, for several initial differential states and
+    inputs (``_dae_hints``)."""
     sys = model.system
+    starts, inputs, _ = _dae_hints(sys)
     ts = np.linspace(0.0, sys.t_max, 26)
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
-    colors = plt.cm.viridis(np.linspace(0, 1, len(y1s) * len(temps)))
+    fig, axes = plt.subplots(1, sys.nx, figsize=(5 * sys.nx, 3.8), squeeze=False)
+    axes = axes[0]
+    colors = plt.cm.viridis(np.linspace(0, 1, len(starts) * len(inputs)))
+    z_mid = 0.5 * (sys.x_lo[sys.n_diff:] + sys.x_hi[sys.n_diff:])
     c = 0
-    for y1 in y1s:
-        for temp in temps:
-            x0 = reference.consistent(sys, jnp.array([y1, 0.4]), jnp.array([temp]))
-            u = jnp.array([temp])
+    for xd in starts:
+        for uv in inputs:
+            u = jnp.asarray(uv)
+            x0 = reference.consistent(sys, jnp.concatenate([jnp.asarray(xd), jnp.asarray(z_mid)]), u)
             ref = np.asarray(jax.vmap(lambda t, x0=x0, u=u: reference.simulate(sys, x0, u, t))(ts))
             pin = np.asarray(model.predict(x0, u, ts))
-            for i in range(2):
+            for i in range(sys.nx):
                 axes[i].plot(ts, ref[:, i], color=colors[c], lw=1.5)
                 axes[i].plot(ts, pin[:, i], "--", color="r", lw=0.8)
             c += 1
-    for i in range(2):
-        axes[i].set_xlabel("t [s]")
+    for i in range(sys.nx):
+        axes[i].set_xlabel(f"t [{sys.time_unit}]")
         axes[i].set_ylabel(_label(sys, i))
-    axes[0].plot([], [], color="k", label="reference (coloured by y1(0), T)")
+    axes[0].plot([], [], color="k", label="reference (coloured by start and input)")
     axes[0].plot([], [], "r--", label="PINN")
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"electrochem: y1(0) in {list(y1s)}, T in {list(temps)} K")
+    names = ", ".join(sys.state_names[: sys.n_diff])
+    fig.suptitle(f"{sys.name}: ({names})(0) in {', '.join(_fmt(v) for v in starts)}; "
+                 f"{', '.join(sys.input_names)} in {', '.join(_fmt(v) for v in inputs)}",
+                 fontsize=9)
     return _save(fig, path)
 
 
 def dae_step_figure(model, path: str, steps: int = 40) -> str:
-    """Fig. 6: +-20 K steps in T; PINN fed with plant states, PINN in self-loop, reference."""
+    """Fig. 6: input steps of +-``dae_step`` around the nominal input; PINN fed with plant
+    states, PINN in self-loop, reference."""
     sys = model.system
-    nom = float(sys.u_nominal[0])
-    seq = [nom] * 5 + [nom + 20] * 10 + [nom - 20] * 10 + [nom + 20] * 10 + [nom] * steps
-    us = np.asarray(seq[:steps], float)[:, None]
+    nom = np.asarray(sys.u_nominal, float)
+    _, _, du = _dae_hints(sys)
+    seq = [nom] * 5 + [nom + du] * 10 + [nom - du] * 10 + [nom + du] * 10 + [nom] * steps
+    us = np.clip(np.asarray(seq[:steps], float), sys.u_lo, sys.u_hi)
     x0 = reference.consistent(sys, sys.x_nominal, sys.u_nominal)
     true = np.asarray(reference.rollout(sys, x0, us))
     starts = np.concatenate([np.asarray(x0)[None], true[:-1]])
     fed = np.asarray(model.step(starts, us))
     loop = np.asarray(model.rollout(x0, us))
     k = np.arange(1, steps + 1)
-    fig, axes = plt.subplots(3, 1, figsize=(8, 6.5), sharex=True)
-    for i in range(2):
+    fig, axes = plt.subplots(sys.nx + sys.nu, 1, figsize=(8, 2.2 * (sys.nx + sys.nu)), sharex=True)
+    for i in range(sys.nx):
         axes[i].plot(k, true[:, i], color="tab:purple", label="DAE model (reference)")
         axes[i].plot(k, fed[:, i], "bo", ms=3, label="PINN (plant state at k)")
         axes[i].plot(k, loop[:, i], "r--", label="PINN (self-loop)")
         axes[i].set_ylabel(_label(sys, i))
-    axes[2].step(np.arange(steps), us[:, 0], where="post", color="k")
-    axes[2].set_ylabel(_label(sys, 0, "input"))
-    axes[2].set_xlabel("step (500 s)")
+    for j in range(sys.nu):
+        axes[sys.nx + j].step(np.arange(steps), us[:, j], where="post", color="k")
+        axes[sys.nx + j].set_ylabel(_label(sys, j, "input"))
+    axes[-1].set_xlabel(f"step (dt = {sys.dt:g} {sys.time_unit})")
     axes[0].legend(fontsize=8)
     return _save(fig, path)
 
@@ -169,13 +191,10 @@ def model_figures(model, res: Mapping[str, Any], out_dir: str,
 _STYLES = [("r", "--"), ("tab:purple", "-"), ("tab:blue", ":"), ("tab:green", "-.")]
 
 
-def closed_loop_figure(results: Sequence[Mapping[str, Any]], path: str,
+def closed_loop_figure(sys, results: Sequence[Mapping[str, Any]], path: str,
                        labels: Sequence[str] | None = None) -> str:
-    """Figs. 4 / 7: closed loops overlaid: tracked state and setpoint, the other states, every
-    MV with its bounds."""
-    from pinn_jax import systems
-
-    sys = systems.get(results[0]["summary"]["case"])
+    """Figs. 4 / 7: closed loops of ``sys`` overlaid: every state (the tracked ones with their
+    setpoints), every MV with its bounds."""
     labels = labels or [r["summary"]["predictor"] for r in results]
     n = sys.nx + sys.nu
     fig, axes = plt.subplots(n, 1, figsize=(8, 2.0 * n), sharex=True)
@@ -188,9 +207,10 @@ def closed_loop_figure(results: Sequence[Mapping[str, Any]], path: str,
             axes[sys.nx + j].step(np.arange(rec["u"].shape[0]), rec["u"][:, j], where="post",
                                   color=c, ls=ls)
     rec = results[0]["records"]
-    tr = int(results[0]["summary"]["tracked"])
-    axes[tr].step(np.arange(1, rec["setpoint"].shape[0] + 1), rec["setpoint"], where="pre",
-                  color="grey", ls="--", label="setpoint")
+    sp = np.asarray(rec["setpoint"]).reshape(rec["setpoint"].shape[0], -1)
+    for j, i in enumerate(results[0]["summary"]["tracked"]):
+        axes[i].step(np.arange(1, sp.shape[0] + 1), sp[:, j], where="pre", color="grey",
+                     ls="--", label="setpoint")
     for i in range(sys.nx):
         axes[i].set_ylabel(_label(sys, i))
     for j in range(sys.nu):
@@ -198,19 +218,16 @@ def closed_loop_figure(results: Sequence[Mapping[str, Any]], path: str,
         ax.axhline(sys.u_lo[j], color="g", ls="--", lw=0.8)
         ax.axhline(sys.u_hi[j], color="g", ls="--", lw=0.8)
         ax.set_ylabel(_label(sys, j, "input"))
-    axes[0].legend(fontsize=8)
-    axes[-1].set_xlabel(f"step (dt = {sys.dt} {sys.time_unit})")
+    axes[results[0]["summary"]["tracked"][0]].legend(fontsize=8)
+    axes[-1].set_xlabel(f"step (dt = {sys.dt:g} {sys.time_unit})")
     fig.suptitle(f"{sys.name}: closed-loop setpoint tracking")
     return _save(fig, path)
 
 
-def solve_time_figure(results: Sequence[Mapping[str, Any]], path: str,
+def solve_time_figure(sys, results: Sequence[Mapping[str, Any]], path: str,
                       labels: Sequence[str] | None = None) -> str:
     """Fig. 8: time per MPC step for several configurations (log scale), with the sampling
     time for reference."""
-    from pinn_jax import systems
-
-    sys = systems.get(results[0]["summary"]["case"])
     labels = labels or [r["summary"]["predictor"] for r in results]
     fig, ax = plt.subplots(figsize=(8, 3.6))
     for r, lab, (c, ls) in zip(results, labels, _STYLES, strict=False):
@@ -218,8 +235,8 @@ def solve_time_figure(results: Sequence[Mapping[str, Any]], path: str,
         med = np.median(t)
         ax.semilogy(np.arange(t.size), t, color=c, ls=ls, marker=".", ms=3,
                     label=f"{lab} (median {med:.3g} ms)")
-    dt_ms = sys.dt * (60e3 if sys.time_unit == "min" else 1e3)
-    ax.axhline(dt_ms, color="k", lw=0.8, ls="--", label=f"sampling time {sys.dt} {sys.time_unit}")
+    dt_ms = sys.dt * sys.seconds_per_time_unit * 1e3
+    ax.axhline(dt_ms, color="k", lw=0.8, ls="--", label=f"sampling time {sys.dt:g} {sys.time_unit}")
     ax.set_xlabel("closed-loop step")
     ax.set_ylabel("time per MPC step [ms]")
     ax.legend(fontsize=8)

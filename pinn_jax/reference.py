@@ -22,9 +22,8 @@ import numpy as np
 import optimistix as optx
 from jax import lax
 
+from pinn_jax._types import Array
 from pinn_jax.systems.base import System
-
-Array = Any
 
 
 class Integrator(NamedTuple):
@@ -40,6 +39,8 @@ class Integrator(NamedTuple):
         max_step_fraction: largest adaptive step as a fraction of the interval; a cap keeps the
             step sequence fine enough that gradients of the discrete solution match the true
             sensitivities (without it a start at a steady state is covered in a few huge steps).
+        throw: a failed solve raises (``True``) or returns NaN states (``False``: for batches
+            whose failures are located and reported afterwards).
     """
 
     solver: str = "kvaerno5"
@@ -48,6 +49,7 @@ class Integrator(NamedTuple):
     fixed_steps: int = 0
     max_steps: int = 20_000
     max_step_fraction: float = 0.1
+    throw: bool = True
 
 
 ACCURATE = Integrator()
@@ -231,9 +233,11 @@ def _integrate(sys: System, x: Array, u: Array, t: Array, p: dict[str, Array],
     sol = diffrax.diffeqsolve(
         term, solver, t0=0.0, t1=t_eff, dt0=dt0, y0=x, args=(u, p),
         stepsize_controller=controller, max_steps=max_steps,
-        saveat=diffrax.SaveAt(t1=True), adjoint=adjoint,
+        saveat=diffrax.SaveAt(t1=True), adjoint=adjoint, throw=integrator.throw,
     )
-    return sol.ys[-1]
+    if integrator.throw:
+        return sol.ys[-1]
+    return jnp.where(sol.result == diffrax.RESULTS.successful, sol.ys[-1], jnp.nan)
 
 
 def simulate(sys: System, x0: Array, u: Array, t: Array, *,

@@ -29,11 +29,10 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from pinn_jax._types import Array
 from pinn_jax.nets import Scaling, apply_pinn
 from pinn_jax.reference import solve_algebraic
 from pinn_jax.systems.base import System
-
-Array = Any
 
 
 class Batch(NamedTuple):

@@ -22,11 +22,10 @@ import optax
 from tqdm.auto import tqdm
 
 from pinn_jax import ntk, reference
+from pinn_jax._types import Array
 from pinn_jax.nets import Scaling, init_module, make_module, make_scaling
 from pinn_jax.residuals import Batch, loss_terms, residuals, term_names, total_loss
 from pinn_jax.systems.base import System
-
-Array = Any
 
 
 class TrainingDiverged(RuntimeError):
@@ -70,7 +69,9 @@ def operating_bank(sys: System, key: Array, n_traj: int, n_steps: int, hold: int
     moves each input every ``hold`` steps by up to its max move (within bounds), the rest holds
     random levels anywhere in the bounds for ``level_hold`` steps each.  Returns x (n, n_diff)
     and u (n, nu), the state at the start of each step and the input applied over it.  No labels
-    are taken from them: they only place collocation points where the plant operates."""
+    are taken from them: they only place collocation points where the plant operates.  Each
+    step's end state is clipped to the box (``box_walk``); a failed or non-finite integration
+    raises ``ValueError`` naming the system, the state and the input."""
     n_lev = int(round(level_fraction * n_traj))
     if n_lev == 0:
         us = random_input_sequences(sys, key, n_traj, n_steps, hold)
@@ -78,23 +79,52 @@ def operating_bank(sys: System, key: Array, n_traj: int, n_steps: int, hold: int
         k_walk, k_lev = jax.random.split(key)
         us = jnp.concatenate([random_input_sequences(sys, k_walk, n_traj - n_lev, n_steps, hold),
                               random_level_sequences(sys, k_lev, n_lev, n_steps, level_hold)])
-    loose = reference.Integrator(rtol=1e-6, atol=1e-9)
+    loose = reference.Integrator(rtol=1e-6, atol=1e-9, max_steps=2000, throw=False)
     x0 = reference.consistent(sys, sys.x_nominal, sys.u_nominal)
-    xs = jax.jit(jax.vmap(lambda u: reference.rollout(sys, x0, u, integrator=loose)))(us)
-    starts = jnp.concatenate([jnp.broadcast_to(x0, (n_traj, 1, sys.nx)), xs[:, :-1]], axis=1)
+    starts = np.asarray(jax.jit(jax.vmap(lambda u: box_walk(sys, x0, u, loose)))(us))
+    us = np.asarray(us)
+    bad = ~np.all(np.isfinite(starts), axis=-1)
+    if np.any(bad):
+        i, k = np.argwhere(bad)[0]
+        x_bad = starts[i, k - 1] if k > 0 else np.asarray(x0)
+        raise ValueError(
+            f"operating bank of system {sys.name!r}: the integration failed or left the finite "
+            f"numbers in trajectory {i}, step {k - 1}, from the state "
+            f"{dict(zip(sys.state_names, x_bad.tolist(), strict=True))} under the input "
+            f"{dict(zip(sys.input_names, us[i, k - 1].tolist(), strict=True))}")
     x = np.asarray(starts[..., : sys.n_diff]).reshape(-1, sys.n_diff)
-    u = np.asarray(us).reshape(-1, sys.nu)
+    u = us.reshape(-1, sys.nu)
     return x, u
 
 
+def box_walk(sys: System, x0: Array, us: Array, integrator: Any) -> Array:
+    """(N, nx) states at the start of each of N steps under ``us`` (N, nu) from ``x0``, each
+    step's end state clipped to the box (``simulate`` re-solves a DAE's algebraic states), so
+    that a walk stays where the model and the PINN are defined.  After a failed or non-finite
+    step the walk is NaN (and integrates the nominal point, cheaply, to its end)."""
+    lo, hi = jnp.asarray(sys.x_lo), jnp.asarray(sys.x_hi)
+    x_nom, u_nom = jnp.asarray(x0, jnp.float64), jnp.asarray(sys.u_nominal, jnp.float64)
+
+    def body(carry, u):
+        x, ok = carry
+        xn = reference.simulate(sys, jnp.where(ok, x, x_nom), jnp.where(ok, u, u_nom), sys.dt,
+                                integrator=integrator)
+        ok_n = ok & jnp.all(jnp.isfinite(xn))
+        return (jnp.where(ok_n, jnp.clip(xn, lo, hi), jnp.nan), ok_n), jnp.where(ok, x, jnp.nan)
+
+    _, starts = jax.lax.scan(body, (x_nom, jnp.asarray(True)), jnp.asarray(us, jnp.float64))
+    return starts
+
+
 def random_input_sequences(sys: System, key: Array, n: int, steps: int, hold: int,
-                           u0: Array | None = None) -> Array:
+                           u0: Array | None = None, du_scale: float = 1.0) -> Array:
     """(n, steps, nu) piecewise-constant inputs from ``u0`` (default nominal): every ``hold``
-    steps each input moves by a uniform amount in [-du_max, du_max], clipped to the bounds."""
+    steps each input moves by a uniform amount in [-du_scale du_max, du_scale du_max], clipped
+    to the bounds."""
     u0 = jnp.asarray(sys.u_nominal if u0 is None else u0, jnp.float64)
     n_moves = -(-steps // hold)
     moves = jax.random.uniform(key, (n, n_moves, sys.nu), jnp.float64, -1.0, 1.0)
-    moves = moves * jnp.asarray(sys.du_max)
+    moves = moves * (du_scale * jnp.asarray(sys.du_max))
     lo, hi = jnp.asarray(sys.u_lo), jnp.asarray(sys.u_hi)
 
     def body(u, m):
@@ -159,9 +189,11 @@ def adam_schedule(adam: Any) -> Callable[[Array], Array]:
 
 
 def _first_bad(history_chunk: dict[str, np.ndarray], start_step: int) -> tuple[int, str] | None:
+    """(step, name) of the first non-finite entry, naming a loss term rather than the total."""
+    names = [k for k in history_chunk if k != "loss"] + ["loss"]
     for i in range(len(history_chunk["loss"])):
-        for k, v in history_chunk.items():
-            if not np.all(np.isfinite(v[i])):
+        for k in names:
+            if not np.all(np.isfinite(history_chunk[k][i])):
                 return start_step + i + 1, k
     return None
 
@@ -314,7 +346,9 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
         bad = _first_bad(hist, step)
         if bad is not None:
             raise TrainingDiverged(
-                f"step {bad[0]}: loss term {bad[1]!r} is not finite; training stopped"
+                f"step {bad[0]}: loss term {bad[1]!r} is not finite; training stopped (is the "
+                f"model of system {sys.name!r} finite, with finite derivatives, for every state "
+                "the network may predict, inside the box and around it?)"
                 + (f", last good checkpoint kept at {checkpoint_path}" if checkpoint_path else ""))
         state = state_new
         step = int(state.step)

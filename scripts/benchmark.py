@@ -22,7 +22,8 @@ import numpy as np
 
 import pinn_jax as pj
 from pinn_jax import closed_loop as CL
-from pinn_jax import config, mpc, nets, training
+from pinn_jax import mpc, nets, training
+from pinn_jax.cli import setup as S
 from pinn_jax.model import PINNModel, write_json
 
 
@@ -130,18 +131,15 @@ MPC_COMPARISONS = (("default_vs_true", "pinn_default", "true_fast_default"),
                    ("default_vs_casadi", "pinn_default", "casadi_ipopt"))
 
 
-def mpc_section(sys, model: PINNModel, cfg, steps: int | None) -> dict:
+def mpc_section(exp: S.Experiment, model: PINNModel, steps: int | None) -> dict:
     """Closed loops on noise seed 0 (the full schedule unless ``steps``): the shipped MPC
     configuration (``conf/mpc.yaml``) and variants of it on the PINN, the same MPC on the true
-    model, and the CasADi + IPOPT peer when CasADi is installed.  The L-BFGS-B pair runs the
-    first ``LBFGSB_STEPS`` steps only (its true-model row is the slowest of the benchmark)."""
-    default = mpc.settings_from_config(sys, cfg.mpc)
-    n = int(cfg.closed_loop.steps) if steps is None else min(steps, int(cfg.closed_loop.steps))
-    sp = CL.setpoint_schedule(list(cfg.closed_loop.setpoint_steps),
-                              list(cfg.closed_loop.setpoint_values), int(cfg.closed_loop.steps))
-    sp = sp[:n]
-    x0, u_prev = CL.initial_state(sys, None, None)
-    m32 = pj.load_pinn(model.path, dtype=jnp.float32)
+    model, and the CasADi + IPOPT peer when it can run.  The L-BFGS-B pair runs the first
+    ``LBFGSB_STEPS`` steps only (its true-model row is the slowest of the benchmark)."""
+    cfg, sys = exp.cfg, exp.system
+    default = exp.settings
+    n = exp.steps if steps is None else min(steps, exp.steps)
+    m32 = S.load_model(exp, model.path, dtype=jnp.float32)
     pinn = {"float32": CL.pinn_controller(m32), "float64": CL.pinn_controller(model)}
     shipped = str(cfg.mpc.pinn_dtype)
     true_fast = CL.true_controller(sys, "fast")
@@ -155,16 +153,14 @@ def mpc_section(sys, model: PINNModel, cfg, steps: int | None) -> dict:
         ("true_fast_default", true_fast, default),
         ("true_fast_lbfgsb", true_fast, default._replace(solver="lbfgsb")),
     ]
-    from pinn_jax import casadi_nmpc
-
-    if casadi_nmpc.available():
-        cases.append(("casadi_ipopt", CL.casadi_controller_from_config(sys, cfg), default))
+    why_no_peer = S.peer_unavailable(exp)
+    if why_no_peer is None:
+        cases.append(("casadi_ipopt", S.casadi_controller(exp), default))
     runs: dict[str, Any] = {"steps": n, "seed": 0, "default_settings": default._asdict(),
                             "pinn_dtype_default": shipped}
     for label, ctrl, st in cases:
         n_run = min(n, LBFGSB_STEPS) if st.solver == "lbfgsb" else n
-        res = CL.run(sys, ctrl, st, steps=n_run, setpoint=sp[:n_run], tracked=0, seed=0, x0=x0,
-                     u_prev=u_prev, progress=False)
+        res = exp.run(ctrl, st, seed=0, steps=n_run, progress=False)
         s = res["summary"]
         runs[label] = {k: s[k] for k in ("predictor", "ise", "iae", "solve_time_ms",
                                          "compile_time_s", "fallbacks", "not_converged",
@@ -180,7 +176,7 @@ def mpc_section(sys, model: PINNModel, cfg, steps: int | None) -> dict:
                                               / runs[a]["solve_time_ms"]["median"])
             runs[f"ise_ratio_{name}"] = runs[a]["ise"] / runs[b]["ise"]
     if "casadi_ipopt" not in runs:
-        runs["casadi_ipopt"] = f"skipped: CasADi is not installed ({casadi_nmpc.INSTALL_HINT})"
+        runs["casadi_ipopt"] = f"skipped: {why_no_peer}"
     return runs
 
 
@@ -217,16 +213,16 @@ def scaling_section(sys, model: PINNModel, horizons: list[int], widths: list[int
     return out
 
 
-def training_section(sys, cfg, steps: int) -> dict:
+def training_section(sys, case: str, steps: int, config_dir: str | None) -> dict:
     """Adam throughput at the case's default batch: steps/s from the chunk timestamps of one
     run, the first chunk (compilation) excluded."""
     out = {}
     chunk = max(steps // 5, 1)
     for prec in ("float32", "float64"):
-        c = config.compose("train", [f"case={sys.name}", f"train.precision={prec}",
-                                     f"train.adam.steps={5 * chunk}", "train.lbfgs.steps=0",
-                                     f"train.chunk={chunk}", "train.ntk.every=100000",
-                                     "train.sampling.operating_fraction=0.0"])
+        c = S.compose_case(case, [f"train.precision={prec}", f"train.adam.steps={5 * chunk}",
+                                  "train.lbfgs.steps=0", f"train.chunk={chunk}",
+                                  "train.ntk.every=100000", "train.sampling.operating_fraction=0.0"],
+                           config_name="train", config_dir=config_dir)
         h = training.train(sys, c.train, seed=0, progress=False).history["adam"]
         per = (h["time_s"][-1] - h["time_s"][0]) / (h["step"][-1] - h["step"][0])
         out[prec] = {"adam_steps_per_s": 1.0 / per,
@@ -305,7 +301,9 @@ def markdown(results: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="results")
-    ap.add_argument("--cases", nargs="+", default=["cstr", "electrochem"])
+    ap.add_argument("--cases", nargs="+", default=["cstr", "electrochem", "fourtank"])
+    ap.add_argument("--config-dir", default="examples/fourtank",
+                    help="a directory with more case/<name>.yaml files")
     ap.add_argument("--mpc-steps", type=int, default=None,
                     help="closed-loop steps per MPC row (default: the case's full schedule)")
     ap.add_argument("--train-steps", type=int, default=200)
@@ -322,17 +320,16 @@ def main(argv: list[str] | None = None) -> int:
         "cpu_affinity": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
         else "unknown", "cases": {}}
     for name in args.cases:
-        sys = pj.systems.get(name)
-        model = pj.load_pinn(os.path.join("models", name), system=name)
-        cfg = config.compose("mpc", [f"case={name}"])
-        settings = mpc.settings_from_config(sys, cfg.mpc)
+        exp = S.experiment(S.compose_case(name, config_dir=args.config_dir))
+        sys, settings = exp.system, exp.settings
+        model = S.load_model(exp, os.path.join("models", name), dtype=jnp.float64)
         r = {"P": settings.P}
         r["prediction"] = prediction_section(sys, model, settings.P, [1, 64, 4096], args.quick)
         r["gradient"] = gradient_section(sys, model, settings)
-        r["mpc"] = mpc_section(sys, model, cfg, args.mpc_steps)
+        r["mpc"] = mpc_section(exp, model, args.mpc_steps)
         r["scaling"] = scaling_section(sys, model, [5, 10, 20, 40, 80], [32, 64, 128],
                                        [1, 16, 256, 4096])
-        r["training"] = training_section(sys, cfg, args.train_steps)
+        r["training"] = training_section(sys, name, args.train_steps, args.config_dir)
         r["accuracy"] = accuracy_section(name)
         results["cases"][name] = r
         print(f"{name}: done ({time.perf_counter() - t0:.0f} s)")

@@ -1,12 +1,13 @@
 """The main job (``make demo``): closed-loop MPC with the shipped PINNs and with the true model,
-for both cases, on the shipped defaults.
+for every shipped case (CSTR, electrode, and the four-tank user plant of ``examples/fourtank``),
+on the shipped defaults.
 
 For each case it runs MPC on the PINN and on the nonlinear model, each with the shipped settings
 and with offset-free correction switched the other way (``-plain`` / ``-offset-free`` rows), and,
-when CasADi is installed, the CasADi + IPOPT peer NMPC, on the same noisy plant and seed; it
-writes every run's ``summary.json`` / ``closed_loop.npz``, the figures (closed loops overlaid,
-time per MPC step) and a comparison table (``results/demo/summary.md``,
-``results/demo/demo.json``), and prints the table.
+when it can run, the CasADi + IPOPT peer NMPC, on the same noisy plant and seed (else a
+one-line reason why not); it writes every run's ``summary.json`` / ``closed_loop.npz``, the
+figures (closed loops overlaid, time per MPC step) and a comparison table
+(``results/demo/summary.md``, ``results/demo/demo.json``), and prints the table.
 """
 
 from __future__ import annotations
@@ -18,41 +19,39 @@ import time
 
 import numpy as np
 
-from pinn_jax import casadi_nmpc, config, mpc, plots, systems
 from pinn_jax import closed_loop as CL
-from pinn_jax.model import ModelFileError, load_pinn, write_json
+from pinn_jax import mpc, plots
+from pinn_jax.cli import setup as S
+from pinn_jax.model import ModelFileError, write_json
+
+CASES = ("cstr", "electrochem", "fourtank")
 
 
 def run_case(case: str, seed: int, out: str, models_dir: str, steps: int | None,
-             progress: bool) -> list[dict]:
-    sys_ = systems.get(case)
-    cfg = config.compose("mpc", [f"case={case}", f"seed={seed}"])
-    config.validate_closed_loop(cfg)
-    settings = mpc.settings_from_config(sys_, cfg.mpc)
-    n = int(steps or cfg.closed_loop.steps)
-    sp = CL.setpoint_schedule(list(cfg.closed_loop.setpoint_steps),
-                              list(cfg.closed_loop.setpoint_values), n)
-    x0, u_prev = CL.initial_state(sys_, cfg.closed_loop.x0, cfg.closed_loop.u_prev)
-    model = load_pinn(os.path.join(models_dir, case), system=case, dtype=CL.pinn_dtype(cfg))
-    runs = CL.comparison_runs(sys_, cfg, model, settings)
-    if not casadi_nmpc.available():
-        print(f"note: the CasADi + IPOPT peer row is skipped ({casadi_nmpc.INSTALL_HINT})")
+             progress: bool, config_dir: str | None = None) -> list[dict]:
+    exp = S.experiment(S.compose_case(case, [f"seed={seed}"], config_dir=config_dir), steps)
+    model = S.load_model(exp, os.path.join(models_dir, case))
+    runs = S.comparison_runs(exp, model)
+    why = S.peer_unavailable(exp)
+    if why is not None:
+        print(f"note: {case}: the CasADi + IPOPT peer row is skipped: {why}")
     results = []
     for label, ctrl, st in runs:
-        res = CL.run(sys_, ctrl, st, steps=n, setpoint=sp, tracked=int(cfg.closed_loop.tracked),
-                     seed=seed, x0=x0, u_prev=u_prev, progress=progress)
+        res = exp.run(ctrl, st, progress=progress)
         res["label"] = label
         CL.save(res, os.path.join(out, f"{case}-{label}"))
         results.append(res)
     pinn, true = by_label(results, "pinn"), by_label(results, "true")
-    plots.closed_loop_figure([pinn, true], os.path.join(out, f"fig_closed_loop_{case}.png"),
+    plots.closed_loop_figure(exp.system, [pinn, true],
+                             os.path.join(out, f"fig_closed_loop_{case}.png"),
                              labels=["PINN", f"nonlinear model ({true['summary']['predictor']})"])
     timed, names = [pinn, true], ["PINN-MPC", "true-model MPC"]
     peer = by_label(results, "casadi-ipopt")
     if peer is not None:
         timed.append(peer)
         names.append("CasADi + IPOPT (collocation)")
-    plots.solve_time_figure(timed, os.path.join(out, f"fig_solve_time_{case}.png"), labels=names)
+    plots.solve_time_figure(exp.system, timed, os.path.join(out, f"fig_solve_time_{case}.png"),
+                            labels=names)
     return results
 
 
@@ -80,8 +79,11 @@ def table(all_results: dict[str, list[dict]]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cases", nargs="+", default=["cstr", "electrochem"],
-                    choices=list(systems.names()))
+    ap.add_argument("--cases", nargs="+", default=list(CASES),
+                    help="case names: case/<name>.yaml in pinn_jax/conf or --config-dir")
+    ap.add_argument("--config-dir", default="examples/fourtank",
+                    help="a directory with more case/<name>.yaml files (the plant modules they "
+                    "name must be on PYTHONPATH)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="results/demo")
     ap.add_argument("--models", default="models")
@@ -94,10 +96,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for case in args.cases:
             all_results[case] = run_case(case, args.seed, args.out, args.models, args.steps,
-                                         not args.no_progress)
+                                         not args.no_progress, args.config_dir)
     except ModelFileError as err:
         print(f"error: {err}\n(the shipped models live in models/; `make train` rebuilds them)",
               file=sys.stderr)
+        return 2
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
         return 2
     md = table(all_results)
     summary = {case: [dict(r["summary"], label=r["label"]) for r in res]
@@ -113,8 +118,9 @@ def main(argv: list[str] | None = None) -> int:
             "ise_ratio_other_mode_pinn_vs_true": by_label(res, f"pinn-{alt}")["summary"]["ise"]
             / by_label(res, f"true-{alt}")["summary"]["ise"],
             "speedup_median": true["solve_time_ms"]["median"] / med,
-            "final_tracking_error": float(np.abs(res[0]["records"]["x_plant"][-1, 0]
-                                                 - res[0]["records"]["setpoint"][-1])),
+            "final_tracking_error": np.abs(
+                res[0]["records"]["x_plant"][-1, res[0]["summary"]["tracked"]]
+                - res[0]["records"]["setpoint"][-1]).tolist(),
         }
         peer = by_label(res, "casadi-ipopt")
         if peer is not None:

@@ -13,17 +13,19 @@ import time
 import numpy as np
 
 from pinn_jax import closed_loop as CL
-from pinn_jax import config, mpc, systems
-from pinn_jax.model import load_pinn, write_json
+from pinn_jax.cli import setup as S
+from pinn_jax.model import write_json
 
 
-def reached(rec: dict, steps: list[int], values: list[float], tol: float) -> list[bool]:
-    """Whether the tracked state came within ``tol`` of each setpoint before its segment ended."""
-    x = rec["x_plant"][1:, 0]
+def reached(rec: dict, tracked: list[int], steps: list[int], tol: np.ndarray) -> list[bool]:
+    """Whether every tracked state came within ``tol`` (per tracked state) of its setpoint
+    before each segment ended (one entry per segment)."""
+    x = rec["x_plant"][1:, tracked]
+    sp = rec["setpoint"].reshape(x.shape)
     out = []
-    for i, (s0, v) in enumerate(zip(steps, values, strict=True)):
+    for i, s0 in enumerate(steps):
         s1 = steps[i + 1] if i + 1 < len(steps) else len(x)
-        out.append(bool(np.any(np.abs(x[s0:s1] - v) <= tol)))
+        out.append(bool(np.all(np.any(np.abs(x[s0:s1] - sp[s0:s1]) <= tol, axis=0))))
     return out
 
 
@@ -33,32 +35,32 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     ap.add_argument("--out", default="results/seeds")
     ap.add_argument("--models", default="models", help="directory holding <case>/ model dirs")
+    ap.add_argument("--config-dir", default="examples/fourtank",
+                    help="a directory with more case/<name>.yaml files")
     ap.add_argument("--tol", type=float, default=None,
-                    help="setpoint reached when within tol (default: 3 noise std of the state)")
+                    help="setpoint reached when within tol (default: 3 noise std of each "
+                    "tracked state)")
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     t0 = time.perf_counter()
     rows, results = [], {}
     for case in args.cases:
-        sys = systems.get(case)
-        cfg = config.compose("mpc", [f"case={case}"])
-        st = mpc.settings_from_config(sys, cfg.mpc)
-        n = int(cfg.closed_loop.steps)
-        sps, spv = list(cfg.closed_loop.setpoint_steps), list(cfg.closed_loop.setpoint_values)
-        sp = CL.setpoint_schedule(sps, spv, n)
-        x0, u0 = CL.initial_state(sys, None, None)
-        tol = args.tol if args.tol is not None else 3.0 * float(sys.noise_std[0])
-        model = load_pinn(os.path.join(args.models, case), system=case,
-                          dtype=CL.pinn_dtype(cfg))
-        ctrls = CL.comparison_runs(sys, cfg, model, st)
+        exp = S.experiment(S.compose_case(case, config_dir=args.config_dir))
+        sys, st = exp.system, exp.settings
+        sps = list(exp.cfg.closed_loop.setpoint_steps)
+        tr = list(exp.tracked)
+        tol = (np.full(len(tr), args.tol) if args.tol is not None
+               else 3.0 * np.asarray(sys.noise_std)[tr])
+        model = S.load_model(exp, os.path.join(args.models, case))
+        ctrls = S.comparison_runs(exp, model)
         alt = CL.other_offset_mode(st)[0]
-        results[case] = {}
+        results[case] = {"tracked": [sys.state_names[i] for i in tr],
+                         "reached_tolerance": tol.tolist()}
         for label, ctrl, s in ctrls:
             for seed in args.seeds:
-                r = CL.run(sys, ctrl, s, steps=n, setpoint=sp, tracked=0, seed=seed, x0=x0,
-                           u_prev=u0, progress=False)
+                r = exp.run(ctrl, s, seed=seed, progress=False)
                 sm = r["summary"]
-                hit = reached(r["records"], sps, spv, tol)
+                hit = reached(r["records"], tr, sps, tol)
                 results[case].setdefault(label, {})[seed] = dict(sm, reached=hit)
                 rows.append((case, label, seed, sm["ise"], sm["solve_time_ms"]["median"],
                              sm["max_bound_violation"], sm["max_move_violation"],
@@ -72,13 +74,16 @@ def main(argv=None) -> int:
             ratios = [results[case][label][s]["ise"] / results[case][ref][s]["ise"]
                       for s in args.seeds]
             results[case][f"ise_ratio_{label}_vs_{ref}"] = ratios
+        results[case]["speedup_median_pinn_vs_true"] = [
+            results[case]["true"][s]["solve_time_ms"]["median"]
+            / results[case]["pinn"][s]["solve_time_ms"]["median"] for s in args.seeds]
         if "casadi-ipopt" in results[case]:
             results[case]["speedup_median_pinn_vs_casadi-ipopt"] = [
                 results[case]["casadi-ipopt"][s]["solve_time_ms"]["median"]
                 / results[case]["pinn"][s]["solve_time_ms"]["median"] for s in args.seeds]
     results["wall_time_s"] = time.perf_counter() - t0
     write_json(os.path.join(args.out, "seeds.json"), results)
-    lines = ["| case | MPC on | seed | ISE | median ms | bound viol. | move viol. | failures | "
+    lines = ["| case | MPC on | seed | ISE (all tracked) | median ms | bound viol. | move viol. | failures | "
              "all setpoints reached |", "|" + "---|" * 9]
     lines += [f"| {c} | {lab} | {sd} | {ise:.5g} | {ms:.3g} | {b:.1e} | {m:.1e} | {f} | {ok} |"
               for c, lab, sd, ise, ms, b, m, f, ok in rows]

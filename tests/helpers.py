@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from pinn_jax import config
+from pinn_jax.cli import config
 
 
 def tiny_cfg(system: str = "cstr", **train_overrides):

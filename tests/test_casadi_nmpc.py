@@ -6,7 +6,10 @@ import pytest
 
 import pinn_jax as pj
 from pinn_jax import closed_loop as CL
-from pinn_jax import config, mpc
+from pinn_jax import mpc
+from pinn_jax.cli import config
+from pinn_jax.cli import mpc as cli_mpc
+from pinn_jax.cli.setup import mpc_settings
 
 casadi = pytest.importorskip("casadi")
 from pinn_jax import casadi_nmpc  # noqa: E402
@@ -17,7 +20,7 @@ DAE = pj.systems.get("electrochem")
 
 def _settings(sys, **kw):
     cfg = config.compose("mpc", [f"case={sys.name}"])
-    return mpc.settings_from_config(sys, cfg.mpc)._replace(**kw)
+    return mpc_settings(sys, cfg.mpc)._replace(**kw)
 
 
 @pytest.mark.parametrize("sys", [CSTR, DAE], ids=lambda s: s.name)
@@ -84,7 +87,7 @@ def test_peer_warm_start_and_reset():
 def test_peer_closed_loop_runs_through_the_cli_config(tmp_path):
     cfg = config.compose("mpc", ["case=cstr", "model=casadi", "closed_loop.steps=6",
                                  "eval.figures=false"])
-    res = CL.run_from_config(cfg, str(tmp_path), progress=False)
+    res = cli_mpc.run_from_config(cfg, str(tmp_path), progress=False)
     s = res["summary"]
     assert s["predictor"].startswith("casadi")
     assert s["max_bound_violation"] == 0.0 and s["max_move_violation"] <= 1e-12
@@ -96,11 +99,14 @@ def test_peer_bad_input_and_missing_dependency(monkeypatch):
     s = _settings(CSTR)
     with pytest.raises(ValueError, match="elements=0"):
         casadi_nmpc.make_step(CSTR, s, elements=0)
-    bad = pj.systems.base.System.__new__(pj.systems.base.System)
-    object.__setattr__(bad, "name", "nosuch")
-    object.__setattr__(bad, "params", {})
-    with pytest.raises(ValueError, match="no CasADi model for system 'nosuch'"):
+    import dataclasses
+
+    bad = dataclasses.replace(CSTR, name="sorted", f=lambda x, z, u, p: jnp.sort(x * u))
+    with pytest.raises(pj.symbolic.UnsupportedOperation, match="sort"):
         casadi_nmpc.model_functions(bad)
+    why = casadi_nmpc.unavailable_reason(bad)
+    assert "'sorted' cannot be expressed in CasADi" in why and "sort" in why and "\n" not in why
+    assert casadi_nmpc.unavailable_reason(CSTR) is None
     import builtins
 
     real_import = builtins.__import__

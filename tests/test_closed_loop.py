@@ -6,8 +6,10 @@ import pytest
 
 import pinn_jax as pj
 from pinn_jax import closed_loop as CL
-from pinn_jax import config, mpc, training
 from pinn_jax import model as M
+from pinn_jax import training
+from pinn_jax.cli import config
+from pinn_jax.cli import setup as S
 from tests.helpers import tiny_cfg
 
 CSTR = pj.systems.get("cstr")
@@ -26,7 +28,7 @@ def tiny_models():
 
 def _settings(sys, **kw):
     cfg = config.compose("mpc", [f"case={sys.name}", "mpc.maxiter=10", "mpc.starts=3"])
-    s = mpc.settings_from_config(sys, cfg.mpc)
+    s = S.mpc_settings(sys, cfg.mpc)
     return s._replace(**kw)
 
 
@@ -211,7 +213,7 @@ def test_offset_free_removes_the_offset_of_a_biased_model():
 def test_bad_offset_filter_is_rejected(gain):
     cfg = config.compose("mpc", ["case=cstr", f"mpc.offset_filter={gain}"])
     with pytest.raises(ValueError, match=rf"mpc.offset_filter={gain}"):
-        mpc.settings_from_config(CSTR, cfg.mpc)
+        S.mpc_settings(CSTR, cfg.mpc)
 
 
 def test_other_offset_mode_switches_only_offset_free():
@@ -226,10 +228,10 @@ def test_comparison_runs_pair_each_model_with_both_offset_modes():
 
     from pinn_jax import casadi_nmpc
 
-    cfg = config.compose("mpc", ["case=cstr"])
-    s = mpc.settings_from_config(CSTR, cfg.mpc)
+    exp = S.experiment(config.compose("mpc", ["case=cstr"]))
+    s = exp.settings
     model = SimpleNamespace(step=lambda x, u: x, domain_excess=lambda xs, us: 0.0)
-    runs = CL.comparison_runs(CSTR, cfg, model, s)
+    runs = S.comparison_runs(exp, model)
     alt, alt_s = CL.other_offset_mode(s)
     want = ["pinn", f"pinn-{alt}", "true", f"true-{alt}"]
     if casadi_nmpc.available():

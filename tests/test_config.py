@@ -2,7 +2,7 @@ import pytest
 from hydra.errors import ConfigCompositionException
 from omegaconf.errors import ConfigAttributeError, ConfigKeyError, ValidationError
 
-from pinn_jax import config
+from pinn_jax.cli import config
 
 BAD = (ConfigAttributeError, ConfigKeyError, ValidationError, ConfigCompositionException)
 

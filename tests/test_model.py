@@ -139,7 +139,7 @@ def test_save_is_atomic_on_failure(saved, tmp_path, monkeypatch):
 
 
 def test_evaluate_cli_reports_a_bad_model_directory(tmp_path, capsys):
-    from pinn_jax import evaluate
+    from pinn_jax.cli import evaluate
 
     out = tmp_path / "eval"
     assert evaluate.main([str(tmp_path / "nowhere"), "--out", str(out)]) == 2

@@ -9,7 +9,9 @@ import pytest
 
 import pinn_jax as pj
 from pinn_jax import closed_loop as CL
-from pinn_jax import config, evaluate, mpc
+from pinn_jax import evaluate
+from pinn_jax.cli import config
+from pinn_jax.cli.setup import mpc_settings
 
 ROOT = os.path.join(os.path.dirname(__file__), "..", "models")
 
@@ -44,7 +46,7 @@ def test_cstr_pinn_mpc_reaches_the_first_setpoint():
     m = _model("cstr")
     sys = m.system
     cfg = config.compose("mpc", ["case=cstr"])
-    s = mpc.settings_from_config(sys, cfg.mpc)
+    s = mpc_settings(sys, cfg.mpc)
     n = 40
     sp = CL.setpoint_schedule([0, 10], [0.265, 0.30], n)
     x0, u0 = CL.initial_state(sys, None, None)

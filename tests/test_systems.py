@@ -9,7 +9,7 @@ from pinn_jax.systems import cstr, electrochem
 
 def test_get_returns_same_object_and_lists_names():
     assert pj.systems.get("cstr") is pj.systems.get("cstr")
-    assert set(pj.systems.names()) == {"cstr", "electrochem"}
+    assert {"cstr", "electrochem"} <= set(pj.systems.names())
     with pytest.raises(ValueError, match=r"'reactor'.*cstr, electrochem"):
         pj.systems.get("reactor")
     with pytest.raises(ValueError, match="unknown system"):

@@ -141,8 +141,8 @@ def test_from_training_predictor():
 def test_fine_tuning_starts_from_a_saved_model(tmp_path):
     import json
 
-    from pinn_jax import config
-    from pinn_jax import train as T
+    from pinn_jax.cli import config
+    from pinn_jax.cli import train as T
 
     base_dir, tuned_dir = str(tmp_path / "base"), str(tmp_path / "tuned")
     cfg = tiny_cfg("cstr", **{"adam.steps": 30})

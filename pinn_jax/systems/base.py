@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-Array = Any
+from pinn_jax._types import Array
+
 RHS = Callable[[Array, Array, Array, Mapping[str, Array]], Array]
 
 
@@ -37,7 +38,7 @@ class System:
     static argument of ``jax.jit``).
 
     Attributes:
-        name: registry name.
+        name: short name (used in file names and figure titles).
         state_names, state_units: per state of ``X = concat(x, z)``, shape (nx,).
         input_names, input_units: per input, shape (nu,).
         n_diff: number of differential states (they come first in ``X``).
@@ -54,6 +55,16 @@ class System:
         z_guess: optional ``z_guess(x, None, u, p) -> z0`` (n_alg,), a cheap starting point for the
             Newton solve of ``g = 0`` (DAE only).
         time_unit: "min" or "s".
+        description: one line on the plant.
+        error_scale: per-state divisor of the accuracy figures (nx,); ``None``: the box range
+            ``x_hi - x_lo``.
+        u_phys_lo, u_phys_hi: the physical range of the inputs (nu,), which the extrapolation
+            tests stay within (``None``: a quarter of the input range beyond each bound).
+        plot_hints: optional figure settings; for a DAE ``dae_starts`` (differential-state
+            starts, each (n_diff,)), ``dae_inputs`` (inputs, each (nu,)) and ``dae_step`` (the
+            input step of the step-response figure, (nu,)).
+        source: how ``pinn_jax.systems.get`` finds the system again (a registered name or
+            ``module:function``); set by ``get``, empty for a System built by hand.
     """
 
     name: str
@@ -79,6 +90,11 @@ class System:
     z_guess: RHS | None = None
     time_unit: str = "s"
     description: str = ""
+    error_scale: np.ndarray | None = None
+    u_phys_lo: np.ndarray | None = None
+    u_phys_hi: np.ndarray | None = None
+    plot_hints: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    source: str = ""
 
     def __post_init__(self) -> None:
         nx, nu = len(self.state_names), len(self.input_names)
@@ -107,7 +123,23 @@ class System:
             raise ValueError(f"System {self.name!r}: noise_std={self.noise_std.tolist()} must be >= 0")
         if not (self.dt > 0 and self.t_max >= self.dt):
             raise ValueError(f"System {self.name!r}: need 0 < dt={self.dt} <= t_max={self.t_max}")
+        for fld, n in (("error_scale", nx), ("u_phys_lo", nu), ("u_phys_hi", nu)):
+            if getattr(self, fld) is not None:
+                object.__setattr__(self, fld, _frozen(getattr(self, fld), fld, n))
+        if self.error_scale is not None and np.any(self.error_scale <= 0):
+            raise ValueError(f"System {self.name!r}: error_scale={self.error_scale.tolist()} must "
+                             "be > 0")
+        if (self.u_phys_lo is None) != (self.u_phys_hi is None):
+            raise ValueError(f"System {self.name!r}: give both u_phys_lo and u_phys_hi, or neither")
+        if self.u_phys_lo is not None and (np.any(self.u_phys_lo > self.u_lo)
+                                           or np.any(self.u_phys_hi < self.u_hi)):
+            raise ValueError(f"System {self.name!r}: the physical input range [{self.u_phys_lo.tolist()}, "
+                             f"{self.u_phys_hi.tolist()}] must contain the bounds [{self.u_lo.tolist()}, "
+                             f"{self.u_hi.tolist()}]")
+        if self.time_unit not in ("s", "min", "h"):
+            raise ValueError(f"System {self.name!r}: time_unit={self.time_unit!r} must be s, min or h")
         object.__setattr__(self, "params", dict(self.params))
+        object.__setattr__(self, "plot_hints", dict(self.plot_hints))
 
     @property
     def nx(self) -> int:
@@ -127,6 +159,23 @@ class System:
     @property
     def is_dae(self) -> bool:
         return self.n_alg > 0
+
+    @property
+    def accuracy_scale(self) -> np.ndarray:
+        """Per-state divisor of accuracy figures (nx,): ``error_scale`` or the box range."""
+        return self.x_hi - self.x_lo if self.error_scale is None else self.error_scale
+
+    @property
+    def physical_input_range(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) (nu,) the inputs can physically take (``u_phys_*`` or a quarter range out)."""
+        if self.u_phys_lo is not None:
+            return self.u_phys_lo, self.u_phys_hi
+        span = self.u_hi - self.u_lo
+        return self.u_lo - 0.25 * span, self.u_hi + 0.25 * span
+
+    @property
+    def seconds_per_time_unit(self) -> float:
+        return {"s": 1.0, "min": 60.0, "h": 3600.0}[self.time_unit]
 
     def split(self, X: Array) -> tuple[Array, Array]:
         """Split ``X`` (..., nx) into differential (..., n_diff) and algebraic (..., n_alg) parts."""

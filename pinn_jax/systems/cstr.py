@@ -101,4 +101,5 @@ def make() -> System:
         u_nominal=U_NOMINAL,
         noise_std=(2.64e-4, 3.93e-1),
         time_unit="min",
+        error_scale=np.abs(x_ss),  # accuracy figures relative to the nominal state
     )

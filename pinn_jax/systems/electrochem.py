@@ -114,4 +114,8 @@ def make() -> System:
         z_bracket=((0.0, 1.2),),
         z_guess=y2_guess,
         time_unit="s",
+        error_scale=(1.0, 1.0),  # accuracy figures absolute: y1 as a fraction, y2 in V
+        plot_hints={"dae_starts": [(0.05,), (0.3,), (0.6,), (0.85,)],
+                    "dae_inputs": [(278.15,), (298.15,), (318.15,), (338.15,)],
+                    "dae_step": (20.0,)},
     )

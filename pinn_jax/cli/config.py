@@ -1,9 +1,11 @@
 """Structured configuration (Hydra/OmegaConf dataclasses) and its validation.
 
-One schema serves both entry points (``pinn_jax.train`` and ``pinn_jax.mpc``); the YAML files in
-``conf/`` fill it in, a ``case`` file per system.  OmegaConf rejects unknown keys and wrong types
-when the config is composed; ``validate`` rejects values that are well typed but meaningless,
-naming the key and the value, before any work starts.
+One schema serves every entry point (``pinn_jax.train``, ``pinn_jax.mpc``, the scripts); the
+YAML files in the packaged ``pinn_jax/conf/`` fill it in, a ``case`` file per system (a user's
+own ``case/NAME.yaml`` joins through Hydra's ``--config-dir DIR``).  OmegaConf rejects unknown
+keys and wrong types when the config is composed; ``validate_train`` / ``validate_closed_loop``
+reject values that are well typed but meaningless, naming the key and the value, before any
+work starts.
 """
 
 from __future__ import annotations
@@ -12,7 +14,11 @@ import os
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 from omegaconf import DictConfig, OmegaConf
+
+from pinn_jax import mpc, systems
+from pinn_jax.systems.base import System
 
 
 @dataclass
@@ -92,6 +98,8 @@ class EvalConfig:
     rollouts: int = 20
     rollout_steps: int = 90
     rollout_hold: int = 10
+    rollout_inputs: str = "levels"  # "levels": uniform in the bounds; "walk": moves from the last
+    rollout_walk_moves: float = 2.0  # walk: each level change up to this many max moves
     extrapolation_steps: int = 90
     figures: bool = True
 
@@ -122,8 +130,9 @@ class MPCConfig:
 class ClosedLoopConfig:
     steps: int = 130
     setpoint_steps: list[int] = field(default_factory=lambda: [0])  # first step of each segment
-    setpoint_values: list[float] = field(default_factory=lambda: [0.265])
-    tracked: int = 0
+    # one list per tracked state (a flat list for one tracked state), sharing setpoint_steps
+    setpoint_values: list[Any] = field(default_factory=lambda: [0.265])
+    tracked: Any = field(default_factory=lambda: [0])  # state indices (an int: one state)
     x0: list[float] | None = None
     u_prev: list[float] | None = None
 
@@ -141,12 +150,26 @@ class AppConfig:
     closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
 
 
+def mpc_settings(sys: System, m: Any) -> mpc.MPCSettings:
+    """``MPCSettings`` from the ``mpc`` config section, validated against the system."""
+    s = mpc.MPCSettings(
+        P=int(m.P), M=int(m.M), alpha=tuple(float(a) for a in m.alpha),
+        beta=tuple(float(b) for b in m.beta), u_lo=tuple(sys.u_lo.tolist()),
+        u_hi=tuple(sys.u_hi.tolist()), du_max=tuple(sys.du_max.tolist()), solver=str(m.solver),
+        maxiter=int(m.maxiter), tol=float(m.tol), starts=int(m.starts), polish=int(m.polish),
+        offset_free=bool(m.offset_free), trust_region=float(m.trust_region),
+        multistart=str(m.multistart), offset_filter=float(m.offset_filter))
+    mpc.validate(s, sys)
+    return s
+
+
 def _fail(key: str, value: Any, why: str) -> None:
     raise ValueError(f"config {key}={value!r}: {why}")
 
 
 def validate_train(cfg: Any) -> None:
     """Reject meaningless training settings (``cfg`` is an AppConfig-shaped DictConfig)."""
+    system(cfg)
     t = cfg.train
     if t.precision not in ("float32", "float64"):
         _fail("train.precision", t.precision, "must be float32 or float64")
@@ -180,6 +203,15 @@ def validate_train(cfg: Any) -> None:
         _fail("train.net.activation", t.net.activation, "must be tanh, sin, gelu or swish")
     if t.sampling.operating_jitter < 0 or t.sampling.operating_u_spread < 0:
         _fail("train.sampling.operating_jitter", t.sampling.operating_jitter, "must be >= 0")
+    ev = cfg.eval
+    if ev.rollout_inputs not in ("levels", "walk"):
+        _fail("eval.rollout_inputs", ev.rollout_inputs, "must be 'levels' or 'walk'")
+    if not ev.rollout_walk_moves > 0:
+        _fail("eval.rollout_walk_moves", ev.rollout_walk_moves, "must be > 0")
+    for key in ("box_samples", "near_trajectories", "near_steps", "near_samples", "near_hold",
+                "rollouts", "rollout_steps", "rollout_hold", "extrapolation_steps"):
+        if int(ev[key]) < 1:
+            _fail(f"eval.{key}", ev[key], "must be >= 1")
     if t.fine_tune and t.init_from is None:
         _fail("train.init_from", None, "preset=finetune needs train.init_from=<model directory>")
     if t.init_from is not None and not os.path.isfile(os.path.join(str(t.init_from), "model.json")):
@@ -199,13 +231,71 @@ def model_name(cfg: Any) -> str:
     return str(cfg.model).lower()
 
 
+def system(cfg: Any) -> System:
+    """The system of ``cfg.system`` (a registered name or ``module:function``); a bad spec
+    raises ``ValueError`` naming the key and the value."""
+    try:
+        return systems.get(cfg.system)
+    except ValueError as err:
+        why = str(err).removeprefix(f"system {cfg.system!r}: ")
+        raise ValueError(f"config system={cfg.system!r}: {why}") from err
+
+
+def tracked(cfg: Any, sys: System) -> tuple[int, ...]:
+    """``closed_loop.tracked`` as a tuple of distinct state indices (an int is one state)."""
+    raw = cfg.closed_loop.tracked
+    items = [raw] if isinstance(raw, int) else list(raw) if OmegaConf.is_list(raw) or isinstance(
+        raw, (list, tuple)) else None
+    if not items or not all(isinstance(i, int) and not isinstance(i, bool) for i in items):
+        _fail("closed_loop.tracked", _plain(raw), "must be a state index or a list of them")
+    if any(not 0 <= i < sys.nx for i in items) or len(set(items)) != len(items):
+        _fail("closed_loop.tracked", items, f"needs distinct state indices in 0..{sys.nx - 1} "
+              f"({', '.join(f'{i}: {n}' for i, n in enumerate(sys.state_names))})")
+    return tuple(items)
+
+
+def setpoint_table(cfg: Any, sys: System) -> np.ndarray:
+    """``closed_loop.setpoint_values`` as (n_tracked, n_segments) floats, validated against
+    ``setpoint_steps``, ``tracked`` and the state bounds."""
+    cl = cfg.closed_loop
+    tr = tracked(cfg, sys)
+    raw = _plain(cl.setpoint_values)
+    steps = _plain(cl.setpoint_steps)
+    nested = bool(raw) and all(isinstance(v, (list, tuple)) for v in raw)
+    if not raw or (not nested and any(isinstance(v, (list, tuple)) for v in raw)):
+        _fail("closed_loop.setpoint_values", raw, "must be a list of numbers (one tracked state) "
+              "or one such list per tracked state")
+    rows = raw if nested else [raw]
+    if len(rows) != len(tr):
+        _fail("closed_loop.setpoint_values", raw, f"needs one list per tracked state: "
+              f"closed_loop.tracked={list(tr)} has {len(tr)}, setpoint_values {len(rows)}")
+    for row in rows:
+        if len(row) != len(steps):
+            _fail("closed_loop.setpoint_values", raw, f"each list needs one value per segment of "
+                  f"closed_loop.setpoint_steps={steps}")
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in row):
+            _fail("closed_loop.setpoint_values", raw, "values must be numbers")
+    if not steps or steps[0] != 0 or steps != sorted(set(steps)):
+        _fail("closed_loop.setpoint_steps", steps, "must start at 0 and increase")
+    table = np.asarray(rows, np.float64)
+    for i, row in zip(tr, table, strict=True):
+        lo, hi = sys.x_lo[i], sys.x_hi[i]
+        for v in row:
+            if not lo <= v <= hi:
+                _fail("closed_loop.setpoint_values", raw, f"{v} lies outside the bounds "
+                      f"[{lo}, {hi}] of {sys.state_names[i]}")
+    return table
+
+
+def _plain(v: Any) -> Any:
+    return OmegaConf.to_container(v) if OmegaConf.is_config(v) else v
+
+
 def validate_closed_loop(cfg: Any) -> None:
     """Reject meaningless MPC / closed-loop settings before any work starts."""
-    from pinn_jax import mpc, systems
-
     m, cl = cfg.mpc, cfg.closed_loop
-    sys = systems.get(cfg.system)
-    mpc.settings_from_config(sys, m)  # P, M, weights, solver, tolerances, starts
+    sys = system(cfg)
+    settings = mpc_settings(sys, m)  # P, M, weights, solver, tolerances, starts
     if m.pinn_dtype not in ("float32", "float64"):
         _fail("mpc.pinn_dtype", m.pinn_dtype, "must be float32 or float64")
     if m.true_integrator not in ("accurate", "fast"):
@@ -216,19 +306,18 @@ def validate_closed_loop(cfg: Any) -> None:
         _fail("model", cfg.model, "must be 'pinn', 'true' or 'casadi'")
     if int(m.peer_elements) < 1 or int(m.peer_degree) < 1:
         _fail("mpc.peer_elements/peer_degree", [m.peer_elements, m.peer_degree], "must be >= 1")
-    if len(cl.setpoint_steps) != len(cl.setpoint_values) or not cl.setpoint_steps:
-        _fail("closed_loop.setpoint_steps", list(cl.setpoint_steps),
-              f"needs one entry per setpoint value {list(cl.setpoint_values)}")
-    if not 0 <= cl.tracked < sys.nx:
-        _fail("closed_loop.tracked", cl.tracked, f"must index a state (0..{sys.nx - 1})")
-    lo, hi = sys.x_lo[cl.tracked], sys.x_hi[cl.tracked]
-    for v in cl.setpoint_values:
-        if not lo <= v <= hi:
-            _fail("closed_loop.setpoint_values", list(cl.setpoint_values),
-                  f"{v} lies outside the bounds [{lo}, {hi}] of {sys.state_names[cl.tracked]}")
+    tr = tracked(cfg, sys)
+    setpoint_table(cfg, sys)
+    untracked = [i for i, a in enumerate(settings.alpha) if a > 0 and i not in tr]
+    if untracked:
+        _fail("mpc.alpha", list(settings.alpha), f"weights state(s) "
+              f"{[sys.state_names[i] for i in untracked]} that closed_loop.tracked={list(tr)} does "
+              "not track (they would be driven to a setpoint of 0); set their weight to 0 or "
+              "track them")
 
 
-CONF_DIR = os.path.join(os.path.dirname(__file__), "..", "conf")
+CONF_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "conf")
+"""The packaged Hydra configs (``pinn_jax/conf``), by absolute path."""
 
 
 def register() -> None:
@@ -238,12 +327,20 @@ def register() -> None:
     ConfigStore.instance().store(name="app_schema", node=AppConfig)
 
 
-def compose(config_name: str, overrides: list[str] | None = None) -> DictConfig:
+def compose(config_name: str, overrides: list[str] | None = None,
+            config_dir: str | None = None) -> DictConfig:
     """Compose ``conf/<config_name>.yaml`` with Hydra overrides, outside a Hydra app (for
-    scripts and tests).  Interpolations of ``hydra:`` nodes are left unresolved."""
+    scripts and tests); ``config_dir`` adds a user's config directory (holding
+    ``case/NAME.yaml``), as ``--config-dir`` does on the command line.  Interpolations of
+    ``hydra:`` nodes are left unresolved."""
     from hydra import compose as _compose
     from hydra import initialize_config_dir
 
     register()
-    with initialize_config_dir(version_base="1.3", config_dir=os.path.abspath(CONF_DIR)):
-        return _compose(config_name, overrides=list(overrides or []))
+    extra = list(overrides or [])
+    if config_dir is not None:
+        if not os.path.isdir(config_dir):
+            raise ValueError(f"config directory {config_dir!r} does not exist")
+        extra.append(f"hydra.searchpath=[file://{os.path.abspath(config_dir)}]")
+    with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR):
+        return _compose(config_name, overrides=extra)

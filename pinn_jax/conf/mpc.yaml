@@ -28,6 +28,6 @@ mpc:
 
 hydra:
   run:
-    dir: outputs/mpc/${system}-${model}-seed${seed}
+    dir: outputs/mpc/${hydra:runtime.choices.case}-${model}-seed${seed}
   job:
     chdir: false

@@ -37,9 +37,9 @@ import jax.numpy as jnp
 import jaxopt
 import numpy as np
 
+from pinn_jax._types import Array
 from pinn_jax.systems.base import System
 
-Array = Any
 Predictor = Callable[[Array, Array], Array]
 SOLVERS = ("lbfgsb", "pgd", "gn")
 
@@ -68,21 +68,9 @@ class MPCSettings(NamedTuple):
 MULTISTART = ("always", "on_bounds")
 
 
-def settings_from_config(sys: System, cfg: Any) -> MPCSettings:
-    """MPCSettings from the ``mpc`` config section, validated against the system."""
-    s = MPCSettings(
-        P=int(cfg.P), M=int(cfg.M), alpha=tuple(float(a) for a in cfg.alpha),
-        beta=tuple(float(b) for b in cfg.beta), u_lo=tuple(sys.u_lo.tolist()),
-        u_hi=tuple(sys.u_hi.tolist()), du_max=tuple(sys.du_max.tolist()), solver=str(cfg.solver),
-        maxiter=int(cfg.maxiter), tol=float(cfg.tol), starts=int(cfg.starts),
-        polish=int(cfg.polish),
-        offset_free=bool(cfg.offset_free), trust_region=float(cfg.trust_region),
-        multistart=str(cfg.multistart), offset_filter=float(cfg.offset_filter))
-    validate(s, sys)
-    return s
-
-
 def validate(s: MPCSettings, sys: System) -> None:
+    """Reject meaningless settings for ``sys`` with a ``ValueError`` naming the ``mpc.`` key."""
+
     def fail(key, value, why):
         raise ValueError(f"config mpc.{key}={value!r}: {why}")
 
@@ -451,12 +439,7 @@ __all__ = [
     "plan_horizon",
     "predict_horizon",
     "residual_vector",
-    "settings_from_config",
+    "validate",
     "shift_plan",
     "start_guesses",
 ]
-
-if __name__ == "__main__":
-    from pinn_jax.closed_loop import main
-
-    main()

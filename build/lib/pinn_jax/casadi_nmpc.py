@@ -1,0 +1,234 @@
+"""Peer NMPC: the same setpoint-tracking problem (paper eq. 7) in CasADi, solved by IPOPT.
+
+The way a process-control engineer writes it (do-mpc style): the nonlinear model in CasADi
+symbols (traced from the system's own JAX functions by ``pinn_jax.symbolic``), direct
+collocation on Radau IIA points (``degree`` points in each of ``elements`` finite elements per
+sampling step; the last point is the step's end, so algebraic states are
+consistent there), the same horizons P and M, input bounds, move limits and objective as
+``pinn_jax.mpc``, one ``nlpsol`` built once with the measured state, the previous input, the
+setpoint and the output-disturbance estimate as parameters, and every solve warm-started from
+the previous solution shifted by one step (primal and dual).
+
+Optional dependency: ``pip install -e .[peers]``.  ``available()`` says whether CasADi (with
+IPOPT) can be imported; ``make_step`` raises ``ImportError`` with the install command otherwise.
+The returned ``CasadiStep`` is called like the step of ``pinn_jax.mpc.make_step``, so the closed
+loop runs it unchanged (``python -m pinn_jax.mpc case=cstr model=casadi``); it keeps the last
+solution for the next warm start, and ``reset()`` forgets it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from pinn_jax import symbolic
+from pinn_jax.mpc import MPCSettings, StepOutput
+from pinn_jax.systems.base import System
+
+INSTALL_HINT = "pip install -e .[peers]  (CasADi 3.8 with IPOPT)"
+
+
+def available() -> bool:
+    """True when CasADi with the IPOPT plugin can be imported."""
+    try:
+        import casadi
+    except ImportError:
+        return False
+    return bool(casadi.has_nlpsol("ipopt"))
+
+
+def _casadi():
+    try:
+        import casadi
+    except ImportError as e:
+        raise ImportError(f"the CasADi peer NMPC needs CasADi: {INSTALL_HINT}") from e
+    if not casadi.has_nlpsol("ipopt"):
+        raise ImportError(f"this CasADi build has no IPOPT plugin: {INSTALL_HINT}")
+    return casadi
+
+
+# ----------------------------------------------------------------------------- models
+
+
+def model_functions(sys: System) -> tuple[Any, Any | None]:
+    """CasADi Functions ``f(x, z, u)`` and ``g(x, z, u)`` (None for an ODE) of ``sys``, traced
+    from its JAX physics (``pinn_jax.symbolic``: one definition serves JAX and the peer).
+
+    Raises ``UnsupportedOperation`` (a ``ValueError``) naming the JAX operation the CasADi
+    shim cannot express."""
+    _casadi()
+    p = {k: float(v) for k, v in sys.params.items()}
+    shapes = (sys.n_diff, sys.n_alg, sys.nu)
+    f = symbolic.to_casadi(lambda x, z, u: sys.f(x, z, u, p), shapes, "f")
+    g = None if sys.g is None else symbolic.to_casadi(lambda x, z, u: sys.g(x, z, u, p), shapes, "g")
+    return f, g
+
+
+def unavailable_reason(sys: System) -> str | None:
+    """One line on why the peer cannot run on ``sys`` (CasADi missing, or physics the CasADi
+    shim cannot express), or None when it can."""
+    if not available():
+        return f"CasADi with IPOPT is not installed ({INSTALL_HINT})"
+    try:
+        model_functions(sys)
+    except symbolic.UnsupportedOperation as err:
+        return f"the physics of {sys.name!r} cannot be expressed in CasADi: {err}"
+    return None
+
+
+# ----------------------------------------------------------------------------- NLP
+
+
+def _radau(ca, degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """Radau IIA collocation: C (d+1, d) with dX/dtau at point r = sum_j C[j, r] X_j (X_0 the
+    element's start), tau in (0, 1]."""
+    tau = np.concatenate([[0.0], np.asarray(ca.collocation_points(degree, "radau"))])
+    C = np.zeros((degree + 1, degree))
+    for j in range(degree + 1):
+        coeffs = np.poly1d([1.0])
+        for r in range(degree + 1):
+            if r != j:
+                coeffs *= np.poly1d([1.0, -tau[r]]) / (tau[j] - tau[r])
+        dcoeffs = np.polyder(coeffs)
+        for r in range(1, degree + 1):
+            C[j, r - 1] = dcoeffs(tau[r])
+    return tau, C
+
+
+class CasadiStep:
+    """A CasADi + IPOPT NMPC step, ``step(x, u_prev, x_ref, dist, U_warm) -> StepOutput``
+    (NumPy arrays), the interface of ``pinn_jax.mpc.make_step``.
+
+    The step keeps the last solution and warm-starts the next solve from it, shifted by one
+    sampling step (``U_warm`` seeds the inputs only on the first call after construction or
+    ``reset``).  ``StepOutput.iters`` is IPOPT's iteration count, ``converged`` its success flag;
+    the applied input is projected onto the feasible interval (IPOPT meets the move constraints
+    to its tolerance, ~1e-8).  ``warm_value`` is -inf: the closed loop never applies an
+    unsuccessful IPOPT solve and falls back to the previous plan instead.
+    """
+
+    def __init__(self, sys: System, s: MPCSettings, *, elements: int = 2, degree: int = 3,
+                 ipopt: dict[str, Any] | None = None) -> None:
+        ca = _casadi()
+        if elements < 1 or degree < 1:
+            raise ValueError(f"casadi peer: elements={elements} and degree={degree} must be >= 1")
+        f, g = model_functions(sys)
+        nd, na, nu, nx = sys.n_diff, sys.n_alg, sys.nu, sys.nx
+        P, M = s.P, s.M
+        x_scale = np.asarray(sys.x_hi - sys.x_lo, float)
+        u_lo, u_hi, du_max = (np.asarray(v, float) for v in (s.u_lo, s.u_hi, s.du_max))
+        _, C = _radau(ca, degree)
+        h = sys.dt / elements
+        n_pts = elements * degree  # collocation points per sampling step
+        blk = n_pts * nx  # state variables per step (differential and algebraic at every point)
+
+        # parameters: measured state, previous input, setpoint, disturbance
+        x0_p = ca.SX.sym("x0", nx)
+        up_p = ca.SX.sym("u_prev", nu)
+        ref_p = ca.SX.sym("x_ref", nx)
+        dist_p = ca.SX.sym("dist", nx)
+        U = ca.SX.sym("U", M, nu)  # physical inputs (rows: moves)
+        W = ca.SX.sym("W", P * blk)  # scaled states: x = x_lo + x_scale * w at every point
+        lo_x = np.asarray(sys.x_lo, float)
+
+        def state(k, e, r):  # physical (x_diff, z) at point r (1..degree) of element e of step k
+            i = k * blk + (e * degree + r - 1) * nx
+            w = W[i: i + nx]
+            return lo_x[:nd] + x_scale[:nd] * w[:nd], lo_x[nd:] + x_scale[nd:] * w[nd:]
+
+        eqs, x_end = [], []
+        xd_start = x0_p[:nd]
+        for k in range(P):
+            uk = U[min(k, M - 1), :].T
+            for e in range(elements):
+                pts = [state(k, e, r) for r in range(1, degree + 1)]
+                for r in range(degree):
+                    xr, zr = pts[r]
+                    dx = C[0, r] * xd_start + sum(C[j + 1, r] * pts[j][0] for j in range(degree))
+                    eqs.append((dx - h * f(xr, zr, uk)) / (h * x_scale[:nd]) * sys.dt)
+                    if g is not None:
+                        eqs.append(g(xr, zr, uk))
+                xd_start = pts[-1][0]
+            xe, ze = state(k, elements - 1, degree)
+            x_end.append(ca.vertcat(xe, ze))
+        X = ca.horzcat(*x_end).T  # (P, nx) predicted states at the step ends
+        alpha = ca.DM(np.asarray(s.alpha, float)).T
+        beta = ca.DM(np.asarray(s.beta, float)).T
+        err = ca.repmat(ref_p.T, P, 1) - X - ca.repmat(dist_p.T, P, 1)
+        dU = U - ca.vertcat(up_p.T, U[:-1, :])
+        J = ca.sum1(ca.sum2(ca.repmat(alpha, P, 1) * err**2)) + ca.sum1(ca.sum2(
+            ca.repmat(beta, M, 1) * dU**2))
+        moves = ca.reshape(dU.T, -1, 1)  # (M*nu,), step-major
+        w_all = ca.vertcat(ca.reshape(U.T, -1, 1), W)  # inputs step-major, then states
+        g_all = ca.vertcat(moves, *eqs)
+        self._n_eq_blk = n_pts * (nd + (na if g is not None else 0))
+        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                "ipopt.tol": 1e-8, "ipopt.max_iter": int(s.maxiter) * 5,
+                "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-3,
+                "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_mult_bound_push": 1e-9}
+        opts.update(ipopt or {})
+        self._solver = ca.nlpsol("peer", "ipopt",
+                                 {"x": w_all, "p": ca.vertcat(x0_p, up_p, ref_p, dist_p), "f": J,
+                                  "g": g_all}, opts)
+        self._pred = ca.Function("pred", [w_all], [X])
+        self._lbx = np.concatenate([np.tile(u_lo, M), np.full(P * blk, -np.inf)])
+        self._ubx = np.concatenate([np.tile(u_hi, M), np.full(P * blk, np.inf)])
+        self._lbg = np.concatenate([np.tile(-du_max, M), np.zeros(P * self._n_eq_blk)])
+        self._ubg = np.concatenate([np.tile(du_max, M), np.zeros(P * self._n_eq_blk)])
+        self._n_u, self._nu, self._blk, self._P, self._n_pts = M * nu, nu, blk, P, n_pts
+        self._M = M
+        self._u_lo, self._u_hi, self._du_max = u_lo, u_hi, du_max
+        self._lo_x, self._x_scale = lo_x, x_scale
+        self._memory: dict[str, np.ndarray] = {}
+
+    def reset(self) -> None:
+        """Forget the stored solution (the next solve starts cold)."""
+        self._memory.clear()
+
+    def _shift(self, v: np.ndarray, tail_blk: int) -> np.ndarray:
+        head, head_blk = self._n_u, self._nu
+        a, b = v[:head], v[head:]
+        a = np.concatenate([a[head_blk:], a[-head_blk:]])
+        b = np.concatenate([b[tail_blk:], b[-tail_blk:]])
+        return np.concatenate([a, b])
+
+    def __call__(self, x, u_prev, x_ref, dist, U_warm) -> StepOutput:
+        x = np.asarray(x, float)
+        u_prev = np.asarray(u_prev, float)
+        par = np.concatenate([x, u_prev, np.asarray(x_ref, float), np.asarray(dist, float)])
+        args: dict[str, Any] = {"p": par, "lbx": self._lbx, "ubx": self._ubx, "lbg": self._lbg,
+                                "ubg": self._ubg}
+        mem = self._memory
+        if mem:
+            args["x0"] = self._shift(mem["w"], self._blk)
+            args["lam_x0"] = self._shift(mem["lam_x"], self._blk)
+            args["lam_g0"] = self._shift(mem["lam_g"], self._n_eq_blk)
+        else:
+            w_states = np.tile((x - self._lo_x) / self._x_scale, self._P * self._n_pts)
+            U0 = np.clip(np.asarray(U_warm, float), self._u_lo, self._u_hi)
+            args["x0"] = np.concatenate([U0.reshape(-1), w_states])
+        sol = self._solver(**args)
+        stats = self._solver.stats()
+        w = np.asarray(sol["x"]).ravel()
+        mem.update(w=w, lam_x=np.asarray(sol["lam_x"]).ravel(),
+                   lam_g=np.asarray(sol["lam_g"]).ravel())
+        plan = w[: self._n_u].reshape(self._M, self._nu)
+        lo_i = np.maximum(self._u_lo, u_prev - self._du_max)
+        hi_i = np.minimum(self._u_hi, u_prev + self._du_max)
+        u0 = np.clip(plan[0], lo_i, hi_i)
+        xs = np.asarray(self._pred(w))
+        return StepOutput(u0, plan, xs, np.asarray(float(sol["f"])),
+                          np.asarray(int(stats.get("iter_count", -1))),
+                          np.asarray(bool(stats["success"])), np.asarray(0.0),
+                          np.asarray(-np.inf))
+
+
+def make_step(sys: System, s: MPCSettings, *, elements: int = 2, degree: int = 3,
+              ipopt: dict[str, Any] | None = None) -> CasadiStep:
+    """The peer's MPC step for ``sys`` and settings ``s`` (see ``CasadiStep``)."""
+    return CasadiStep(sys, s, elements=elements, degree=degree, ipopt=ipopt)
+
+
+__all__ = ["INSTALL_HINT", "CasadiStep", "available", "make_step", "model_functions",
+           "unavailable_reason"]

@@ -1,0 +1,310 @@
+"""Closed-loop MPC on a noisy plant, on any controller (``python -m pinn_jax.mpc`` runs it from
+a config: ``pinn_jax.cli.mpc``).
+
+The plant is the reference integration (``pj.reference.simulate``, accurate settings).  The
+controller sees ``x_measured[k] = x_plant[k] + noise[k]`` with the noise drawn once, up front,
+from ``np.random.default_rng(seed).normal(0, sys.noise_std, (N, nx))``.  Writes
+``summary.json`` and ``closed_loop.npz`` (``save``).  Several states may be tracked at once:
+``setpoint`` holds one column per tracked state, and the ISE / IAE are summed over them
+(``ise_per_output`` / ``iae_per_output`` give each).
+
+A step whose measurement is not finite, whose solve returns a non-finite or infeasible move,
+whose predictions diverge, or whose solve hit its iteration cap with a worse objective than the
+previous plan shifted by one step falls back to that shifted plan (or, at the first step, holds
+the last input); it is flagged in the records and counted in ``fallbacks`` (``solver_failures``
+counts those of them with a finite measurement).  Steps stopped by the iteration cap are
+counted in ``not_converged`` either way.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys as _sys
+import time
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from pinn_jax import mpc, reference
+from pinn_jax._types import Array
+from pinn_jax.systems.base import System
+
+# inside the MPC a failed integration gives NaN states (a plan the solver rejects), not an error
+TRUE_INTEGRATORS = {
+    "accurate": reference.ACCURATE._replace(throw=False),
+    "fast": reference.Integrator(solver="kvaerno5", fixed_steps=5, rtol=1e-10, atol=1e-10,
+                                 throw=False),
+}
+
+
+class Controller(NamedTuple):
+    """A model to control with: its one-step predictor, its trained-domain measure (or None),
+    and its name; ``make_step(settings)`` builds its MPC step when it is not
+    ``mpc.make_step`` on the predictor (the CasADi peer)."""
+
+    predictor: Callable[[Array, Array], Array]
+    domain_fn: Callable[[Array, Array], Array] | None
+    name: str
+    make_step: Callable[[mpc.MPCSettings], Callable] | None = None
+
+
+def pinn_controller(model) -> Controller:
+    """The PINN as the MPC's predictor (``model.step``: t = dt, recursive)."""
+    return Controller(model.step, lambda xs, us: model.domain_excess(xs, us), "pinn")
+
+
+def true_controller(sys: System, integrator: str = "fast") -> Controller:
+    """The nonlinear model (reference integration) as the MPC's predictor."""
+    if integrator not in TRUE_INTEGRATORS:
+        raise ValueError(f"mpc.true_integrator={integrator!r}: must be one of "
+                         f"{sorted(TRUE_INTEGRATORS)}")
+    integ = TRUE_INTEGRATORS[integrator]
+    return Controller(lambda x, u: reference.simulate(sys, x, u, sys.dt, integrator=integ), None,
+                      f"true[{integrator}]")
+
+
+def casadi_controller(sys: System, elements: int = 2, degree: int = 3) -> Controller:
+    """The peer NMPC: CasADi + IPOPT on the nonlinear model by Radau collocation
+    (``pinn_jax.casadi_nmpc``); its one-step predictor (for offset-free estimates) is the fast
+    reference integration."""
+    from pinn_jax import casadi_nmpc
+
+    if not casadi_nmpc.available():
+        raise ImportError(f"model=casadi needs CasADi with IPOPT: {casadi_nmpc.INSTALL_HINT}")
+    return Controller(true_controller(sys, "fast").predictor, None,
+                      f"casadi[radau{degree}x{elements}]",
+                      lambda s: casadi_nmpc.make_step(sys, s, elements=elements, degree=degree))
+
+
+def setpoint_schedule(steps: list[int], values: Any, n: int) -> np.ndarray:
+    """(n, n_tracked) setpoints in force at each step, from segment starts ``steps`` and
+    ``values`` (n_tracked, n_segments); a flat list of values is one tracked state."""
+    table = np.asarray(values, np.float64)
+    if table.ndim == 1:
+        table = table[None, :]
+    steps = list(steps)
+    if (table.ndim != 2 or table.shape[1] != len(steps) or not steps or steps[0] != 0
+            or steps != sorted(set(steps))):
+        raise ValueError(f"config closed_loop.setpoint_steps={steps}: must start at 0, "
+                         f"increase, and match every row of setpoint_values={table.tolist()}")
+    sp = np.empty((n, table.shape[0]))
+    for i, s0 in enumerate(steps):
+        s1 = steps[i + 1] if i + 1 < len(steps) else n
+        sp[s0:s1] = table[:, i]
+    return sp
+
+
+def initial_state(sys: System, cfg_x0: Any, cfg_u_prev: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Start state and previous input: the design conventions (CSTR: exact steady state at the
+    nominal input; DAE: y1 = 0.05 with consistent y2 at 298.15 K) unless configured."""
+    u_prev = np.asarray(sys.u_nominal if cfg_u_prev is None else cfg_u_prev, np.float64)
+    x0 = np.asarray(sys.x_nominal if cfg_x0 is None else cfg_x0, np.float64)
+    if u_prev.shape != (sys.nu,) or x0.shape != (sys.nx,):
+        raise ValueError(f"config closed_loop.x0={cfg_x0} / u_prev={cfg_u_prev}: need shapes "
+                         f"({sys.nx},) and ({sys.nu},)")
+    return np.asarray(reference.consistent(sys, x0, u_prev)), u_prev
+
+
+def _check_tracking(sys: System, settings: mpc.MPCSettings, setpoint: np.ndarray,
+                    tracked: tuple[int, ...], steps: int) -> None:
+    if not tracked or any(not 0 <= i < sys.nx for i in tracked) or len(set(tracked)) != len(tracked):
+        raise ValueError(f"tracked={list(tracked)}: needs distinct state indices in 0..{sys.nx - 1}")
+    if setpoint.shape != (steps, len(tracked)):
+        raise ValueError(f"setpoint must have shape ({steps}, {len(tracked)}) (steps, tracked "
+                         f"states), got {setpoint.shape}")
+    for j, i in enumerate(tracked):
+        lo, hi = sys.x_lo[i], sys.x_hi[i]
+        col = setpoint[:, j]
+        if np.any(~np.isfinite(col)) or np.any(col < lo) or np.any(col > hi):
+            bad = col[~((col >= lo) & (col <= hi))][0]
+            raise ValueError(f"setpoint {bad} of {sys.state_names[i]} lies outside the state "
+                             f"bounds [{lo}, {hi}]")
+    untracked = [sys.state_names[i] for i, a in enumerate(settings.alpha)
+                 if a > 0 and i not in tracked]
+    if untracked:
+        raise ValueError(f"mpc.alpha={list(settings.alpha)}: weights state(s) {untracked} that "
+                         f"are not tracked (tracked={list(tracked)}); a weight needs a setpoint")
+
+
+def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps: int,
+        setpoint: np.ndarray, tracked: int | tuple[int, ...], seed: int, x0: np.ndarray,
+        u_prev: np.ndarray, progress: bool = True,
+        measurement_hook: Callable[[int, np.ndarray], np.ndarray] | None = None) -> dict[str, Any]:
+    """Run the closed loop; returns the records (arrays) and the summary (dict).
+
+    ``tracked`` are the indices of the tracked states (an int: one), ``setpoint`` (steps,
+    n_tracked) their setpoints ((steps,) for one tracked state); a nonzero ``settings.alpha``
+    on a state that is not tracked raises ``ValueError``.
+
+    With ``settings.offset_free`` the output-disturbance estimate d (nx,) follows the
+    innovation e = x_measured - predictor(last measurement, last input) through a first-order
+    filter, d <- d + g (e - d) with g = ``settings.offset_filter`` (g = 1: d = e), and enters
+    J as an offset on every predicted state.  ``measurement_hook(k, x_measured) -> x_measured``
+    lets tests inject faults.
+    """
+    nx, nu = sys.nx, sys.nu
+    tracked = (int(tracked),) if np.ndim(tracked) == 0 else tuple(int(i) for i in tracked)
+    setpoint = np.asarray(setpoint, np.float64)
+    if setpoint.ndim == 1 and len(tracked) == 1:
+        setpoint = setpoint[:, None]
+    _check_tracking(sys, settings, setpoint, tracked, steps)
+    tr = np.asarray(tracked)
+    noise = np.random.default_rng(seed).normal(0.0, sys.noise_std, size=(steps, nx))
+    if controller.make_step is not None:
+        step_fn = controller.make_step(settings)
+    else:
+        step_fn = mpc.make_step(controller.predictor, settings, controller.domain_fn)
+    plant = jax.jit(lambda x, u: reference.simulate(sys, x, u, sys.dt))
+    predict1 = jax.jit(controller.predictor)
+
+    x_plant = np.zeros((steps + 1, nx))
+    x_meas = np.zeros((steps, nx))
+    u_rec = np.zeros((steps, nu))
+    t_solve = np.zeros(steps)
+    iters = np.zeros(steps, np.int64)
+    values = np.zeros(steps)
+    converged = np.zeros(steps, bool)
+    fallback = np.zeros(steps, bool)
+    solver_failed = np.zeros(steps, bool)
+    excess = np.zeros(steps)
+    dist_rec = np.zeros((steps, nx))
+    x_plant[0] = x0
+    u_last = np.asarray(u_prev, np.float64)
+    plan = np.tile(u_last, (settings.M, 1))
+    x_ref = np.zeros(nx)
+    dist = np.zeros(nx)
+    last_meas, last_u = None, None
+
+    # compile outside the timed loop
+    t_c = time.perf_counter()
+    jax.block_until_ready(step_fn(x0, u_last, x_ref, dist, plan))
+    compile_s = time.perf_counter() - t_c
+    if hasattr(step_fn, "reset"):  # a stateful (warm-starting) peer starts cold in the loop
+        step_fn.reset()
+
+    bar = tqdm(range(steps), desc=f"closed loop {sys.name} [{controller.name}]",
+               disable=not progress, mininterval=1.0, dynamic_ncols=True)
+    for k in bar:
+        xm = x_plant[k] + noise[k]
+        if measurement_hook is not None:
+            xm = np.asarray(measurement_hook(k, xm.copy()), np.float64)
+        x_meas[k] = xm
+        x_ref[tr] = setpoint[k]
+        meas_ok = bool(np.all(np.isfinite(xm)))
+        if settings.offset_free and last_meas is not None and meas_ok:
+            innov = np.asarray(xm - np.asarray(predict1(last_meas, last_u)))
+            if np.all(np.isfinite(innov)):
+                dist = dist + settings.offset_filter * (innov - dist)
+        dist_rec[k] = dist
+        ok = meas_ok
+        out = None
+        if meas_ok:
+            t0 = time.perf_counter()
+            out = jax.block_until_ready(step_fn(xm, u_last, x_ref, dist, plan))
+            t_solve[k] = time.perf_counter() - t0
+            u_new = np.asarray(out.u)
+            b, m = mpc.feasibility(u_new, u_last, sys)
+            ok = (bool(np.all(np.isfinite(u_new))) and b <= 1e-9 and m <= 1e-9
+                  and bool(np.isfinite(out.value)) and bool(np.all(np.isfinite(out.x_pred))))
+            # a solve stopped by its iteration cap is used only if it beats the shifted plan
+            if ok and not bool(out.converged) and k > 0 and float(out.value) > float(out.warm_value):
+                ok = False
+        if ok:
+            u_apply = u_new
+            plan = np.asarray(mpc.shift_plan(out.plan))
+            iters[k], values[k] = int(out.iters), float(out.value)
+            converged[k], excess[k] = bool(out.converged), float(out.domain_excess)
+        else:
+            fallback[k] = True
+            solver_failed[k] = meas_ok
+            u_apply = np.asarray(mpc.shift_plan(jnp.asarray(plan)))[0] if k > 0 else u_last
+            b, m = mpc.feasibility(u_apply, u_last, sys)
+            if b > 1e-9 or m > 1e-9:
+                u_apply = u_last
+            plan = np.tile(u_apply, (settings.M, 1))
+            values[k] = np.nan
+        u_rec[k] = u_apply
+        x_plant[k + 1] = np.asarray(plant(x_plant[k], u_apply))
+        if meas_ok:
+            last_meas, last_u = xm, u_apply
+        u_last = u_apply
+        bar.set_postfix_str(" ".join(f"{sys.state_names[i]}={x_plant[k + 1, i]:.4g}"
+                                     f"(sp {setpoint[k, j]:.4g})" for j, i in enumerate(tracked))
+                            + f" {1e3 * t_solve[k]:.2f} ms")
+    bar.close()
+
+    err = x_plant[1:, tr] - setpoint  # (steps, n_tracked)
+    u_full = np.concatenate([u_prev[None], u_rec])
+    du = np.diff(u_full, axis=0)
+    b_viol, m_viol = mpc.feasibility(u_rec, u_full[:-1], sys)
+    timed = t_solve[~fallback] if np.any(~fallback) else t_solve
+    summary = {
+        "case": sys.name,
+        "system": sys.source or sys.name,
+        "model": controller.name.split("[")[0],
+        "predictor": controller.name,
+        "steps": steps,
+        "seed": seed,
+        "tracked": list(tracked),
+        "tracked_names": [sys.state_names[i] for i in tracked],
+        "ise": float(np.sum(err**2)),
+        "iae": float(np.sum(np.abs(err))),
+        "ise_per_output": np.sum(err**2, axis=0).tolist(),
+        "iae_per_output": np.sum(np.abs(err), axis=0).tolist(),
+        "du_abs_sum": np.sum(np.abs(du), axis=0).tolist(),
+        "max_bound_violation": b_viol,
+        "max_move_violation": m_viol,
+        "solve_time_ms": {"median": 1e3 * float(np.median(timed)),
+                          "p95": 1e3 * float(np.percentile(timed, 95)),
+                          "max": 1e3 * float(np.max(timed))},
+        "compile_time_s": compile_s,
+        "solver_failures": int(np.sum(solver_failed)),
+        "fallbacks": int(np.sum(fallback)),
+        "not_converged": int(np.sum(~converged & ~fallback)),
+        "steps_outside_domain": int(np.sum(excess > 1e-9)),
+        "max_domain_excess": float(np.max(excess)),
+        "iterations": {"median": float(np.median(iters)), "max": int(np.max(iters))},
+        "mpc": settings._asdict(),
+    }
+    records = {
+        "t": np.arange(steps + 1) * sys.dt,
+        "x_plant": x_plant,
+        "x_measured": x_meas,
+        "u": u_rec,
+        "setpoint": setpoint,
+        "solve_time_s": t_solve,
+        "iterations": iters,
+        "objective": values,
+        "converged": converged,
+        "fallback": fallback,
+        "solver_failed": solver_failed,
+        "domain_excess": excess,
+        "disturbance": dist_rec,
+        "u_prev": u_prev,
+    }
+    return {"summary": summary, "records": records}
+
+
+def other_offset_mode(settings: mpc.MPCSettings) -> tuple[str, mpc.MPCSettings]:
+    """``settings`` with offset-free correction switched, and a label for it ("plain" when the
+    given settings are offset-free, else "offset-free")."""
+    if settings.offset_free:
+        return "plain", settings._replace(offset_free=False)
+    return "offset-free", settings._replace(offset_free=True)
+
+
+def save(result: dict[str, Any], out_dir: str, extra: dict[str, Any] | None = None) -> None:
+    """``summary.json`` and ``closed_loop.npz`` into ``out_dir``, each written atomically."""
+    from pinn_jax.model import write_json
+
+    os.makedirs(out_dir, exist_ok=True)
+    summary = dict(result["summary"], **(extra or {}))
+    tmp = os.path.join(out_dir, f".closed_loop.tmp-{os.getpid()}.npz")
+    np.savez(tmp, **result["records"])
+    os.replace(tmp, os.path.join(out_dir, "closed_loop.npz"))
+    write_json(os.path.join(out_dir, "summary.json"), summary)

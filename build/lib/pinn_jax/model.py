@@ -1,0 +1,337 @@
+"""The trained predictor: ``PINNModel.predict`` / ``rollout``, and model directories on disk.
+
+A model directory holds
+
+    model.json      format version, system (name, and the spec that finds it again:
+                    a registered name or ``module:function``), network shape, scaling, precision
+    params.msgpack  network parameters (flax serialisation)
+    config.yaml     the resolved configuration that produced it
+    metrics.json    loss and NTK-weight histories, accuracy figures
+
+Directories are written atomically: everything goes to a temporary sibling directory that is
+renamed into place, so an interrupted save never leaves a model that half-loads.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Mapping
+from typing import Any
+
+import flax.linen as nn
+import flax.serialization
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pinn_jax import systems
+from pinn_jax._types import Array
+from pinn_jax.nets import Scaling, apply_pinn, init_module, make_module
+from pinn_jax.systems.base import System
+
+FORMAT_VERSION = 1
+_FILES = ("model.json", "params.msgpack")
+
+
+class ModelFileError(ValueError):
+    """A model directory is missing, partial, corrupt or does not match what was asked for."""
+
+
+def _is_tracer(a: Any) -> bool:
+    return isinstance(a, jax.core.Tracer)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class PINNModel:
+    """A trained control-oriented PINN for ``system``.
+
+    ``predict`` and ``rollout`` are pure functions of their array arguments (jit-, vmap- and
+    grad-able); the parameters are held in ``dtype`` (float64 by default).
+    """
+
+    system: System
+    net: nn.Module
+    params: Any
+    scaling: Scaling
+    meta: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    path: str | None = None
+
+    @property
+    def dtype(self) -> Any:
+        return jax.tree_util.tree_leaves(self.params)[0].dtype
+
+    # ------------------------------------------------------------------ prediction
+
+    def predict(self, x0: Array, u: Array, t: Array) -> Array:
+        """PINN state X(t) (..., nx) from the state x0 (..., nx) at the start of a step under the
+        input u (..., nu) held for a time t (...) in [0, t_max]; leading axes broadcast.
+
+        For a DAE only the differential part of ``x0`` is used (the algebraic states follow
+        from it and ``u``).
+        """
+        sys = self.system
+        x0, u, t = (a if isinstance(a, jax.Array) else jnp.asarray(a) for a in (x0, u, t))
+        if x0.ndim < 1 or x0.shape[-1] != sys.nx:
+            raise ValueError(f"predict: x0 must have shape (..., {sys.nx}), got {x0.shape}")
+        if u.ndim < 1 or u.shape[-1] != sys.nu:
+            raise ValueError(f"predict: u must have shape (..., {sys.nu}), got {u.shape}")
+        for name, a in (("x0", x0), ("u", u), ("t", t)):
+            if not jnp.issubdtype(a.dtype, jnp.number):
+                raise ValueError(f"predict: {name} must be numeric, got dtype {a.dtype}")
+        try:
+            shape = jnp.broadcast_shapes(x0.shape[:-1], u.shape[:-1], t.shape)
+        except ValueError as err:
+            raise ValueError(
+                f"predict: batch shapes of x0 {x0.shape[:-1]}, u {u.shape[:-1]} and t {t.shape} "
+                "do not broadcast") from err
+        if not _is_tracer(t):
+            tv = np.asarray(t)
+            if np.any(~np.isfinite(tv)) or np.any(tv < 0):
+                raise ValueError(f"predict: t must be finite and >= 0, got {tv.tolist()}")
+        dt = self.dtype
+        x = jnp.broadcast_to(x0[..., : sys.n_diff], shape + (sys.n_diff,)).astype(dt)
+        u = jnp.broadcast_to(u, shape + (sys.nu,)).astype(dt)
+        t = jnp.broadcast_to(t, shape).astype(dt)
+        return apply_pinn(self.net, self.params, self.scaling, x, u, t, sys)
+
+    def step(self, x: Array, u: Array) -> Array:
+        """One sampling step: ``predict(x, u, sys.dt)``."""
+        return self.predict(x, u, jnp.asarray(self.system.dt, self.dtype))
+
+    def rollout(self, x0: Array, us: Array) -> Array:
+        """Recursive (self-loop) prediction (..., N, nx) over N steps of ``sys.dt`` from x0
+        (..., nx) under the inputs us (..., N, nu), each held for one step."""
+        sys = self.system
+        x0 = x0 if isinstance(x0, jax.Array) else jnp.asarray(x0)
+        us = us if isinstance(us, jax.Array) else jnp.asarray(us)
+        if x0.ndim < 1 or x0.shape[-1] != sys.nx:
+            raise ValueError(f"rollout: x0 must have shape (..., {sys.nx}), got {x0.shape}")
+        if us.ndim < 2 or us.shape[-1] != sys.nu or us.shape[-2] < 1:
+            raise ValueError(f"rollout: us must have shape (..., N, {sys.nu}), got {us.shape}")
+        dt = jnp.asarray(sys.dt, self.dtype)
+
+        def body(x, u):
+            x_next = apply_pinn(self.net, self.params, self.scaling, x[..., : sys.n_diff], u,
+                                jnp.broadcast_to(dt, u.shape[:-1]), sys)
+            return x_next, x_next
+
+        shape = jnp.broadcast_shapes(x0.shape[:-1], us.shape[:-2])
+        x0 = jnp.broadcast_to(x0, shape + (sys.nx,)).astype(self.dtype)
+        us = jnp.broadcast_to(us, shape + us.shape[-2:]).astype(self.dtype)
+        _, xs = jax.lax.scan(body, x0, jnp.moveaxis(us, -2, 0))
+        return jnp.moveaxis(xs, 0, -2)
+
+    # ------------------------------------------------------------------ trained domain
+
+    def domain_excess(self, x0: Array, u: Array, t: Array | None = None) -> Array:
+        """How far (x0, u, t) lies outside the trained box, as a fraction of each range
+        (max over variables; 0 inside).  Shapes as in ``predict``; returns (...)."""
+        sys, sc = self.system, self.scaling
+        x0, u = jnp.asarray(x0), jnp.asarray(u)
+        t = jnp.asarray(sys.dt if t is None else t)
+        shape = jnp.broadcast_shapes(x0.shape[:-1], u.shape[:-1], t.shape)
+        v = jnp.concatenate([
+            jnp.broadcast_to(x0[..., : sys.n_diff], shape + (sys.n_diff,)),
+            jnp.broadcast_to(u, shape + (sys.nu,)),
+            jnp.broadcast_to(t, shape)[..., None]], axis=-1)
+        lo, hi = jnp.asarray(sc.in_lo), jnp.asarray(sc.in_hi)
+        excess = jnp.maximum(lo - v, v - hi) / (hi - lo)
+        return jnp.max(jnp.maximum(excess, 0.0), axis=-1)
+
+    def in_domain(self, x0: Array, u: Array, t: Array | None = None, tol: float = 1e-9) -> Array:
+        """True where (x0, u, t) lies inside the box the PINN was trained on."""
+        return self.domain_excess(x0, u, t) <= tol
+
+    def __repr__(self) -> str:
+        w = self.net
+        return (f"PINNModel({self.system.name!r}, {w.depth}x{w.width} {w.activation}, "
+                f"dtype={self.dtype}, path={self.path!r})")
+
+
+# ----------------------------------------------------------------------------- files
+
+
+def _scaling_to_json(sc: Scaling) -> dict:
+    return {"in_lo": sc.in_lo.tolist(), "in_hi": sc.in_hi.tolist(),
+            "out_scale": sc.out_scale.tolist(), "out_center": sc.out_center.tolist(),
+            "t_max": sc.t_max, "n_diff": sc.n_diff, "ansatz": sc.ansatz}
+
+
+def _scaling_from_json(d: Mapping[str, Any]) -> Scaling:
+    return Scaling(np.asarray(d["in_lo"], np.float64), np.asarray(d["in_hi"], np.float64),
+                   np.asarray(d["out_scale"], np.float64), np.asarray(d["out_center"], np.float64),
+                   float(d["t_max"]), int(d["n_diff"]), str(d.get("ansatz", "plain")))
+
+
+def _write_file(path: str, data: bytes) -> None:
+    with open(path, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def write_json(path: str, obj: Any) -> None:
+    """Write JSON atomically (temporary file in the same directory, then rename)."""
+    d = os.path.dirname(os.path.abspath(path))
+    os.makedirs(d, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".json")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(obj, fh, indent=1, default=_json_default)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, (np.ndarray, jax.Array)):
+        return np.asarray(o).tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(f"not JSON serialisable: {type(o)}")
+
+
+def save_model(path: str, system: System, net: nn.Module, params: Any, scaling: Scaling, *,
+               config_yaml: str = "", metrics: Mapping[str, Any] | None = None,
+               extra_files: Mapping[str, bytes] | None = None) -> str:
+    """Write a model directory at ``path`` atomically (replacing any previous one)."""
+    path = os.path.abspath(path)
+    parent = os.path.dirname(path)
+    os.makedirs(parent, exist_ok=True)
+    tmp = tempfile.mkdtemp(dir=parent, prefix=f".{os.path.basename(path)}.tmp-")
+    os.chmod(tmp, 0o755)
+    try:
+        leaves = jax.tree_util.tree_leaves(params)
+        meta = {
+            "format": FORMAT_VERSION,
+            "system": system.name,
+            "system_spec": system.source or system.name,
+            "net": {"width": net.width, "depth": net.depth, "out": net.out,
+                    "activation": net.activation},
+            "dtype": str(leaves[0].dtype),
+            "n_params": int(sum(np.prod(p.shape) for p in leaves)),
+            "scaling": _scaling_to_json(scaling),
+        }
+        _write_file(os.path.join(tmp, "params.msgpack"), flax.serialization.to_bytes(params))
+        _write_file(os.path.join(tmp, "config.yaml"), config_yaml.encode())
+        for name, data in (extra_files or {}).items():
+            _write_file(os.path.join(tmp, name), data)
+        write_json(os.path.join(tmp, "metrics.json"), dict(metrics or {}))
+        # model.json last: a directory without it is recognisably incomplete
+        write_json(os.path.join(tmp, "model.json"), meta)
+        old = None
+        if os.path.exists(path):
+            old = tempfile.mkdtemp(dir=parent, prefix=f".{os.path.basename(path)}.old-")
+            os.rmdir(old)
+            os.replace(path, old)
+        os.replace(tmp, path)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return path
+
+
+def load_pinn(path: str, *, system: str | System | None = None,
+              net: Mapping[str, Any] | None = None, dtype: Any = jnp.float64) -> PINNModel:
+    """Load a model directory written by the train CLI.
+
+    Args:
+        path: the directory.
+        system: the system to load it for: a ``System``, or a spec for
+            ``pinn_jax.systems.get`` (registered name or ``module:function``); its name must be
+            the one the model was trained for.  ``None``: the spec recorded in ``model.json``
+            (a user's plant module must then be importable).
+        net: when given, the network shape ({width, depth, activation}) it must have.
+        dtype: dtype of the predictor's parameters (float64 by default).
+
+    Raises ``ModelFileError`` (a ``ValueError``) saying what is missing, corrupt or mismatched.
+    """
+    if not os.path.isdir(path):
+        raise ModelFileError(f"model directory {path!r} does not exist")
+    missing = [f for f in _FILES if not os.path.isfile(os.path.join(path, f))]
+    if missing:
+        raise ModelFileError(f"model directory {path!r} is incomplete: missing {missing}")
+    try:
+        with open(os.path.join(path, "model.json")) as fh:
+            meta = json.load(fh)
+        name = meta["system"]
+        spec = meta.get("system_spec", name)
+        net_meta = meta["net"]
+        scaling = _scaling_from_json(meta["scaling"])
+        fmt = meta["format"]
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+        raise ModelFileError(f"model.json in {path!r} is corrupt: {err}") from err
+    if fmt != FORMAT_VERSION:
+        raise ModelFileError(f"model in {path!r} has format {fmt}, expected {FORMAT_VERSION}")
+    if system is not None and not isinstance(system, (str, System)):
+        raise ModelFileError(f"load_pinn: system must be a System or a system spec (str), got "
+                             f"{type(system).__name__}")
+    try:
+        sys = system if isinstance(system, System) else systems.get(
+            spec if system is None else system)
+    except ValueError as err:
+        hint = (" (pass system=<System or spec>, or make its module importable)"
+                if system is None else "")
+        raise ModelFileError(f"model in {path!r} (system {spec!r}): {err}{hint}") from err
+    if sys.name != name:
+        raise ModelFileError(f"model in {path!r} was trained for system {name!r}, not "
+                             f"{sys.name!r}")
+    if net is not None:
+        for k in ("width", "depth", "activation"):
+            if k in net and net[k] != net_meta[k]:
+                raise ModelFileError(
+                    f"model in {path!r} has network {k}={net_meta[k]!r}, expected {net[k]!r}")
+    if sys.n_diff != scaling.n_diff:
+        raise ModelFileError(f"model in {path!r} has {scaling.n_diff} differential states, system "
+                             f"{name!r} has {sys.n_diff}")
+    stored = jnp.float32 if meta.get("dtype") == "float32" else jnp.float64
+    if int(net_meta["out"]) != sys.nx:
+        raise ModelFileError(f"model in {path!r} has {net_meta['out']} outputs, system {name!r} "
+                             f"has {sys.nx} states")
+    module = make_module(sys.n_diff, sys.n_alg, scaling.ansatz, int(net_meta["width"]),
+                         int(net_meta["depth"]), str(net_meta["activation"]), stored)
+    template = init_module(module, scaling, jax.random.PRNGKey(0))
+    try:
+        with open(os.path.join(path, "params.msgpack"), "rb") as fh:
+            raw = flax.serialization.msgpack_restore(fh.read())
+    except Exception as err:  # noqa: BLE001 - any decoding failure means a corrupt file
+        raise ModelFileError(f"params.msgpack in {path!r} is corrupt: {err}") from err
+    t_flat = flax.traverse_util.flatten_dict(flax.serialization.to_state_dict(template))
+    try:
+        r_flat = flax.traverse_util.flatten_dict(raw)
+    except Exception as err:  # noqa: BLE001
+        raise ModelFileError(f"params.msgpack in {path!r} is corrupt: {err}") from err
+    if set(t_flat) != set(r_flat):
+        raise ModelFileError(
+            f"params.msgpack in {path!r} does not match the network in model.json "
+            f"({net_meta['depth']}x{net_meta['width']}): layers differ")
+    for k, v in t_flat.items():
+        if np.shape(r_flat[k]) != v.shape:
+            raise ModelFileError(
+                f"params.msgpack in {path!r}: parameter {'/'.join(k)} has shape "
+                f"{np.shape(r_flat[k])}, the network in model.json needs {v.shape}")
+        if not np.all(np.isfinite(r_flat[k])):
+            raise ModelFileError(f"params.msgpack in {path!r}: parameter {'/'.join(k)} is not finite")
+    params = flax.serialization.from_state_dict(template, raw)
+    params = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), params)
+    module = module.clone(dtype=dtype)
+    return PINNModel(system=sys, net=module, params=params, scaling=scaling, meta=meta,
+                     path=os.path.abspath(path))
+
+
+def from_training(result: Any, system: System, dtype: Any = jnp.float64) -> PINNModel:
+    """A predictor straight from a ``TrainResult`` (no files)."""
+    params = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), result.params)
+    module = result.net.clone(dtype=dtype)
+    return PINNModel(system=system, net=module, params=params, scaling=result.scaling)

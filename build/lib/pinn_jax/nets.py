@@ -1,0 +1,272 @@
+"""The control-oriented residual PINN: a ResNet MLP with scaled inputs and a hard initial condition.
+
+Input  (x_k, U, t): the differential part of the state at the start of a step, the input held
+over the step, and the time since its start; each scaled to [-1, 1] from the training box.
+Output X(t), shape (nx,):
+
+    x(t) = x_k + (t / t_max) * S_x * NN_x(z)        differential states: x(0) = x_k exactly
+    z(t) = c_z + S_z * NN_z(z)                      algebraic states (DAE): fixed by (x, U)
+
+With ``ansatz="exponential"`` (ODEs) the differential states carry the exponential-Euler step
+of the model linearised at (x_k, U), exact for linear dynamics, and the network learns the
+remainder (a factor t, not t^2, so that it can carry the fast transients of stiff starts):
+
+    x(t) = x_k + S * sat(phi_1(t J) t f) + (t / t_max) * S * NN(z),
+    phi_1(A) = A^-1 (e^A - I),   J, f in units of S at (x_k, U),
+
+where ``sat`` is a soft clip at 5 state ranges, and growth rates beyond e^8 over the step are
+capped (ignition makes e^{tJ} explode; the network then carries the transient).
+phi_1(tJ) t f is the top-right block of expm([[tJ, tf], [0, 0]]).
+
+With ``ansatz="manifold"`` (DAEs) a second network gives the algebraic states from the
+predicted differential states and the input, z(t) = c_z + S_z * NN_alg(x(t), U): the algebraic
+states depend on t only through x(t), as in the DAE itself.  The head sees x(t) without
+gradient in training, so the two networks are trained by their own residuals.
+
+With ``ansatz="guided"`` (DAEs with a closed-form ``z_guess``) the algebraic states are the
+guess at the predicted differential states plus a learned correction,
+z(t) = z_guess(x(t), U) + S_z * NN_z(z), so the network only learns where the guess is off.
+
+The algebraic states at the start of a step are not an input: they follow from (x_k, U).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.scipy.linalg import expm
+
+from pinn_jax._types import Array
+from pinn_jax.systems.base import System
+
+_ACTIVATIONS = {"tanh": jnp.tanh, "sin": jnp.sin, "gelu": nn.gelu, "swish": nn.swish}
+
+
+class ResMLP(nn.Module):
+    """MLP whose hidden layers after the first are residual: h <- h + act(W h + b).
+
+    Attributes:
+        width: hidden width; depth: number of hidden layers (>= 1); out: output size;
+        activation: one of "tanh", "sin", "gelu", "swish"; dtype: parameter dtype.
+    """
+
+    width: int = 64
+    depth: int = 4
+    out: int = 2
+    activation: str = "tanh"
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, z: Array) -> Array:
+        act = _ACTIVATIONS[self.activation]
+        init = nn.initializers.glorot_normal()
+        h = act(nn.Dense(self.width, kernel_init=init, param_dtype=self.dtype, dtype=self.dtype)(z))
+        for _ in range(self.depth - 1):
+            h = h + act(nn.Dense(self.width, kernel_init=init, param_dtype=self.dtype,
+                                 dtype=self.dtype)(h))
+        return nn.Dense(self.out, kernel_init=init, param_dtype=self.dtype, dtype=self.dtype)(h)
+
+
+class SplitNet(nn.Module):
+    """Two ResMLPs for a DAE: ``diff`` maps the step input (x_k, U, t) to the differential
+    outputs, ``alg`` maps (x(t), U) to the algebraic outputs, so that the algebraic states are a
+    function of the current differential states and the input only (the "manifold" ansatz)."""
+
+    width: int = 64
+    depth: int = 4
+    n_diff: int = 1
+    n_alg: int = 1
+    activation: str = "tanh"
+    dtype: Any = jnp.float32
+
+    def setup(self) -> None:
+        kw = dict(width=self.width, depth=self.depth, activation=self.activation,
+                  dtype=self.dtype)
+        self.diff_net = ResMLP(out=self.n_diff, **kw)
+        self.alg_net = ResMLP(out=self.n_alg, **kw)
+
+    @property
+    def out(self) -> int:
+        return self.n_diff + self.n_alg
+
+    def __call__(self, z: Array, z_alg: Array) -> tuple[Array, Array]:
+        return self.diff_net(z), self.alg_net(z_alg)
+
+    def diff(self, z: Array) -> Array:
+        return self.diff_net(z)
+
+    def alg(self, z_alg: Array) -> Array:
+        return self.alg_net(z_alg)
+
+
+def make_module(n_diff: int, n_alg: int, ansatz: str, width: int, depth: int, activation: str,
+                dtype: Any) -> nn.Module:
+    """The flax module for an ansatz: a SplitNet for "manifold", else one ResMLP."""
+    if ansatz == "manifold":
+        return SplitNet(width=width, depth=depth, n_diff=n_diff, n_alg=n_alg,
+                        activation=activation, dtype=dtype)
+    return ResMLP(width=width, depth=depth, out=n_diff + n_alg, activation=activation,
+                  dtype=dtype)
+
+
+def init_module(net: nn.Module, scaling: Scaling, key: Array) -> Any:
+    n_in = len(scaling.in_lo)
+    z = jnp.zeros((1, n_in), net.dtype)
+    if isinstance(net, SplitNet):
+        return net.init(key, z, z[:, :-1])
+    return net.init(key, z)
+
+
+class Scaling(NamedTuple):
+    """Affine maps between physical and network units (all float64 NumPy arrays).
+
+    Attributes:
+        in_lo, in_hi: (n_in,) box of the network input (x_k differential, U, t).
+        out_scale: (nx,) S: characteristic change over t_max of each differential state, and
+            the half-range of each algebraic state.
+        out_center: (nx,) centre of each algebraic state (unused for differential states).
+        t_max: the time range of one step.
+        n_diff: number of differential states.
+        ansatz: "plain" or "exponential" (see the module docstring).
+    """
+
+    in_lo: np.ndarray
+    in_hi: np.ndarray
+    out_scale: np.ndarray
+    out_center: np.ndarray
+    t_max: float
+    n_diff: int
+    ansatz: str = "plain"
+
+
+ANSATZES = ("plain", "exponential", "guided", "manifold")
+
+
+def make_scaling(sys: System, out_scale: Sequence[float] | None = None, ansatz: str = "plain"
+                 ) -> Scaling:
+    """Scaling from the system's box; ``out_scale`` defaults to the state ranges (full range
+    for differential states, half range for algebraic states)."""
+    if ansatz not in ANSATZES:
+        raise ValueError(f"ansatz must be one of {ANSATZES}, got {ansatz!r}")
+    if ansatz == "exponential" and sys.is_dae:
+        raise ValueError(f"ansatz 'exponential' needs an ODE; system {sys.name!r} is a DAE")
+    if ansatz == "manifold" and not sys.is_dae:
+        raise ValueError(f"ansatz 'manifold' needs a DAE; system {sys.name!r} is an ODE")
+    if ansatz == "guided" and (not sys.is_dae or sys.z_guess is None):
+        raise ValueError(f"ansatz 'guided' needs a DAE with a z_guess; {sys.name!r} has none")
+    rng = sys.x_hi - sys.x_lo
+    default = np.concatenate([rng[: sys.n_diff], 0.5 * rng[sys.n_diff :]])
+    scale = default if out_scale is None else np.asarray(out_scale, np.float64)
+    if scale.shape != (sys.nx,) or np.any(~np.isfinite(scale)) or np.any(scale <= 0):
+        raise ValueError(f"out_scale must be {sys.nx} positive numbers, got {out_scale}")
+    center = 0.5 * (sys.x_lo + sys.x_hi)
+    in_lo = np.concatenate([sys.x_lo[: sys.n_diff], sys.u_lo, [0.0]])
+    in_hi = np.concatenate([sys.x_hi[: sys.n_diff], sys.u_hi, [sys.t_max]])
+    return Scaling(in_lo, in_hi, scale, center, float(sys.t_max), sys.n_diff, ansatz)
+
+
+def network_input(scaling: Scaling, x: Array, u: Array, t: Array) -> Array:
+    """(..., n_in) input in [-1, 1] on the box, from x (..., n_diff), u (..., nu), t (...)."""
+    v = jnp.concatenate([x, u, t[..., None]], axis=-1)
+    lo, hi = jnp.asarray(scaling.in_lo, v.dtype), jnp.asarray(scaling.in_hi, v.dtype)
+    return 2.0 * (v - lo) / (hi - lo) - 1.0
+
+
+def exponential_euler(sys: System, scaling: Scaling, x_k: Array, u: Array, t: Array) -> Array:
+    """S * sat(phi_1(t J) t f) (..., n_diff): the exponential-Euler displacement over t of the
+    model linearised at (x_k, u), in physical units (ODE systems)."""
+    dtype = x_k.dtype
+    p = {k: jnp.asarray(v, dtype) for k, v in sys.params.items()}
+    s = jnp.asarray(scaling.out_scale[: scaling.n_diff], dtype)
+    empty = jnp.zeros((0,), dtype)
+    n = scaling.n_diff
+
+    def one(xk, uk, tk):
+        fs = lambda y: sys.f(xk + s * y, empty, uk, p) / s  # noqa: E731
+        zero = jnp.zeros((n,), dtype)
+        f0, jac = fs(zero), jax.jacfwd(fs)(zero)
+        a = tk * jac
+        # cap the growth rate: the logarithmic norm bounds ||e^A|| <= e^mu; shifting A by
+        # (mu - 8) I where mu > 8 keeps expm finite (displacements that large are clipped anyway)
+        mu = jnp.max(jnp.diagonal(a) + jnp.sum(jnp.abs(a), axis=1) - jnp.abs(jnp.diagonal(a)))
+        a = a - jnp.maximum(mu - 8.0, 0.0) * jnp.eye(n, dtype=dtype)
+        aug = jnp.zeros((n + 1, n + 1), dtype)
+        aug = aug.at[:n, :n].set(a).at[:n, n].set(tk * f0)
+        v = expm(aug)[:n, n]
+        return s * v / jnp.sqrt(1.0 + (v / 5.0) ** 2)
+
+    batch = x_k.shape[:-1]
+    flat = lambda a, k: a.reshape((-1,) + a.shape[len(batch):]) if k else a.reshape(-1)  # noqa: E731
+    out = jax.vmap(one)(flat(x_k, 1), flat(u, 1), flat(t, 0))
+    return out.reshape(batch + (n,))
+
+
+def assemble(scaling: Scaling, x_k: Array, t: Array, out: Array, prior: Array | None = None,
+             z_guess: Callable[[Array], Array] | None = None) -> Array:
+    """Physical state X(t) (..., nx) from the raw network output ``out`` (..., nx);
+    ``z_guess(x)`` (..., n_alg) centres the algebraic states (guided ansatz)."""
+    nd = scaling.n_diff
+    s = jnp.asarray(scaling.out_scale, out.dtype)
+    c = jnp.asarray(scaling.out_center, out.dtype)
+    frac = (t / scaling.t_max)[..., None]
+    if prior is None:
+        diff = x_k + frac * s[:nd] * out[..., :nd]
+    else:
+        diff = x_k + prior + frac * s[:nd] * out[..., :nd]
+    centre = c[nd:] if z_guess is None else z_guess(diff)
+    alg = centre + s[nd:] * out[..., nd:]
+    return jnp.concatenate([diff, alg], axis=-1)
+
+
+def apply_pinn(net: nn.Module, params: Any, scaling: Scaling, x_k: Array, u: Array, t: Array,
+               sys: System | None = None, detach: bool = False) -> Array:
+    """X(t) (..., nx) for the differential start state x_k (..., n_diff), input u (..., nu) and
+    time t (...); all arrays share their leading batch shape.  ``sys`` is needed by the
+    exponential and guided ansatzes; ``detach`` (training, manifold ansatz) stops gradients
+    from the algebraic head into the differential prediction."""
+    if scaling.ansatz == "manifold":
+        nd = scaling.n_diff
+        out_d = net.apply(params, network_input(scaling, x_k, u, t), method=SplitNet.diff)
+        s = jnp.asarray(scaling.out_scale, out_d.dtype)
+        c = jnp.asarray(scaling.out_center, out_d.dtype)
+        x_t = x_k + (t / scaling.t_max)[..., None] * s[:nd] * out_d
+        # in training the algebraic head sees x(t) without gradient: the algebraic residual
+        # trains the head only and cannot pull the differential prediction off its own residual
+        x_in = jax.lax.stop_gradient(x_t) if detach else x_t
+        v = jnp.concatenate([x_in, u], axis=-1)
+        lo = jnp.asarray(scaling.in_lo[:-1], v.dtype)
+        hi = jnp.asarray(scaling.in_hi[:-1], v.dtype)
+        out_a = net.apply(params, 2.0 * (v - lo) / (hi - lo) - 1.0, method=SplitNet.alg)
+        return jnp.concatenate([x_t, c[nd:] + s[nd:] * out_a], axis=-1)
+    out = net.apply(params, network_input(scaling, x_k, u, t))
+    prior = None
+    if scaling.ansatz == "exponential":
+        if sys is None:
+            raise ValueError("the exponential ansatz needs the system")
+        prior = exponential_euler(sys, scaling, x_k, u, t)
+    guess = None
+    if scaling.ansatz == "guided":
+        if sys is None:
+            raise ValueError("the guided ansatz needs the system")
+        guess = _guess_fn(sys, u)
+    return assemble(scaling, x_k, t, out, prior, guess)
+
+
+def _guess_fn(sys: System, u: Array) -> Callable[[Array], Array]:
+    def guess(x: Array) -> Array:
+        p = {k: jnp.asarray(v, x.dtype) for k, v in sys.params.items()}
+        lo = jnp.asarray(sys.x_lo[: sys.n_diff], x.dtype)
+        hi = jnp.asarray(sys.x_hi[: sys.n_diff], x.dtype)
+        xc = jnp.clip(x, lo, hi)
+        batch = x.shape[:-1]
+        fx = xc.reshape((-1, x.shape[-1]))
+        fu = jnp.broadcast_to(u, batch + u.shape[-1:]).reshape((-1, u.shape[-1]))
+        out = jax.vmap(lambda a, b: sys.z_guess(a, None, b, p))(fx, fu)
+        return out.reshape(batch + (sys.n_alg,))
+
+    return guess

@@ -1,0 +1,244 @@
+"""Figures like the paper's: PINN predictions (Figs. 3, 5, 6), closed loops (Figs. 4, 7) and
+time per MPC step (Fig. 8), plus training histories.  Every function writes PNG files and
+returns their paths."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from pinn_jax import reference  # noqa: E402
+
+
+def _label(sys, i: int, kind: str = "state") -> str:
+    if kind == "state":
+        return f"{sys.state_names[i]} [{sys.state_units[i]}]"
+    return f"{sys.input_names[i]} [{sys.input_units[i]}]"
+
+
+def _save(fig, path: str) -> str:
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def training_history(history: Mapping[str, Any], sys, path: str) -> str:
+    """Loss terms and NTK weights against the Adam step."""
+    adam, w = history["adam"], history["ntk_weights"]
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
+    ax[0].semilogy(adam["step"], adam["loss"], "k", label="total (weighted)")
+    for k in w:
+        if k != "step":
+            ax[0].semilogy(adam["step"], adam[k], label=k)
+            ax[1].plot(w["step"], w[k], ".-", label=k)
+    ax[0].set_xlabel("Adam step")
+    ax[0].set_ylabel("mean squared scaled residual")
+    ax[0].legend()
+    ax[1].set_xlabel("Adam step")
+    ax[1].set_ylabel("NTK weight")
+    ax[1].legend()
+    fig.suptitle(f"{sys.name}: training")
+    return _save(fig, path)
+
+
+def _prediction_axes(sys, true: np.ndarray, pinn: np.ndarray, us: np.ndarray):
+    """States (reference vs PINN self-loop) over the steps, then every input with its trained
+    bounds; returns (fig, axes)."""
+    k = np.arange(1, us.shape[0] + 1)
+    n = sys.nx + sys.nu
+    fig, axes = plt.subplots(n, 1, figsize=(8, 2.1 * n), sharex=True)
+    for i in range(sys.nx):
+        axes[i].plot(k, true[:, i], color="tab:purple", label="reference (diffrax)")
+        axes[i].plot(k, pinn[:, i], "r--", label="PINN (self-loop)")
+        axes[i].set_ylabel(_label(sys, i))
+    for j in range(sys.nu):
+        ax = axes[sys.nx + j]
+        ax.step(np.arange(us.shape[0]), us[:, j], where="post", color="k")
+        ax.axhline(sys.u_lo[j], color="g", ls="--", lw=1)
+        ax.axhline(sys.u_hi[j], color="g", ls="--", lw=1, label="trained bounds")
+        ax.set_ylabel(_label(sys, j, "input"))
+    axes[0].legend(loc="best", fontsize=8)
+    axes[-1].set_xlabel(f"step (dt = {sys.dt} {sys.time_unit})")
+    return fig, axes
+
+
+def extrapolation_figure(model, res: Mapping[str, Any], path: str) -> str:
+    """Fig. 3: recursive PINN vs reference under MV changes, trained bounds dashed green, steps
+    with inputs beyond them shaded orange."""
+    sys = model.system
+    arr = res["_arrays"]
+    fig, axes = _prediction_axes(sys, arr["extrap_true"], arr["extrap_pinn"], arr["extrap_us"])
+    for ax in axes:
+        for s in np.flatnonzero(arr["extrap_outside"]):
+            ax.axvspan(s, s + 1, color="orange", alpha=0.15, lw=0)
+    axes[sys.nx].legend(loc="best", fontsize=8)
+    fig.suptitle(f"{sys.name}: recursive PINN prediction; orange = inputs beyond trained bounds")
+    return _save(fig, path)
+
+
+def rollout_figure(model, res: Mapping[str, Any], path: str, which: int = 0) -> str:
+    """One 90-step random-input rollout: PINN self-loop vs reference."""
+    arr = res["_arrays"]
+    fig, _ = _prediction_axes(model.system, arr["rollout_true"][which],
+                              arr["rollout_pinn"][which], arr["rollout_us"][which])
+    return _save(fig, path)
+
+
+def _dae_hints(sys) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+    """(differential-state starts, inputs, input step) for the DAE figures: the system's
+    ``plot_hints`` or, where it gives none, points spread over its box and twice its max move."""
+    h = sys.plot_hints
+    fr = (0.05, 0.3, 0.6, 0.85)
+    lo_x, hi_x = sys.x_lo[: sys.n_diff], sys.x_hi[: sys.n_diff]
+    starts = h.get("dae_starts") or [lo_x + f * (hi_x - lo_x) for f in fr]
+    inputs = h.get("dae_inputs") or [sys.u_lo + f * (sys.u_hi - sys.u_lo) for f in fr]
+    step = h.get("dae_step") or 2.0 * sys.du_max
+    return ([np.asarray(v, float) for v in starts], [np.asarray(v, float) for v in inputs],
+            np.asarray(step, float))
+
+
+def _fmt(v: np.ndarray) -> str:
+    return "(" + ", ".join(f"{x:.4g}" for x in np.atleast_1d(v)) + ")"
+
+
+def dae_initial_conditions_figure(model, path: str) -> str:
+    """Fig. 5: PINN vs reference within one step, for several initial differential states and
+    inputs (``_dae_hints``)."""
+    sys = model.system
+    starts, inputs, _ = _dae_hints(sys)
+    ts = np.linspace(0.0, sys.t_max, 26)
+    fig, axes = plt.subplots(1, sys.nx, figsize=(5 * sys.nx, 3.8), squeeze=False)
+    axes = axes[0]
+    colors = plt.cm.viridis(np.linspace(0, 1, len(starts) * len(inputs)))
+    z_mid = 0.5 * (sys.x_lo[sys.n_diff:] + sys.x_hi[sys.n_diff:])
+    c = 0
+    for xd in starts:
+        for uv in inputs:
+            u = jnp.asarray(uv)
+            x0 = reference.consistent(sys, jnp.concatenate([jnp.asarray(xd), jnp.asarray(z_mid)]), u)
+            ref = np.asarray(jax.vmap(lambda t, x0=x0, u=u: reference.simulate(sys, x0, u, t))(ts))
+            pin = np.asarray(model.predict(x0, u, ts))
+            for i in range(sys.nx):
+                axes[i].plot(ts, ref[:, i], color=colors[c], lw=1.5)
+                axes[i].plot(ts, pin[:, i], "--", color="r", lw=0.8)
+            c += 1
+    for i in range(sys.nx):
+        axes[i].set_xlabel(f"t [{sys.time_unit}]")
+        axes[i].set_ylabel(_label(sys, i))
+    axes[0].plot([], [], color="k", label="reference (coloured by start and input)")
+    axes[0].plot([], [], "r--", label="PINN")
+    axes[0].legend(fontsize=8)
+    names = ", ".join(sys.state_names[: sys.n_diff])
+    fig.suptitle(f"{sys.name}: ({names})(0) in {', '.join(_fmt(v) for v in starts)}; "
+                 f"{', '.join(sys.input_names)} in {', '.join(_fmt(v) for v in inputs)}",
+                 fontsize=9)
+    return _save(fig, path)
+
+
+def dae_step_figure(model, path: str, steps: int = 40) -> str:
+    """Fig. 6: input steps of +-``dae_step`` around the nominal input; PINN fed with plant
+    states, PINN in self-loop, reference."""
+    sys = model.system
+    nom = np.asarray(sys.u_nominal, float)
+    _, _, du = _dae_hints(sys)
+    seq = [nom] * 5 + [nom + du] * 10 + [nom - du] * 10 + [nom + du] * 10 + [nom] * steps
+    us = np.clip(np.asarray(seq[:steps], float), sys.u_lo, sys.u_hi)
+    x0 = reference.consistent(sys, sys.x_nominal, sys.u_nominal)
+    true = np.asarray(reference.rollout(sys, x0, us))
+    starts = np.concatenate([np.asarray(x0)[None], true[:-1]])
+    fed = np.asarray(model.step(starts, us))
+    loop = np.asarray(model.rollout(x0, us))
+    k = np.arange(1, steps + 1)
+    fig, axes = plt.subplots(sys.nx + sys.nu, 1, figsize=(8, 2.2 * (sys.nx + sys.nu)), sharex=True)
+    for i in range(sys.nx):
+        axes[i].plot(k, true[:, i], color="tab:purple", label="DAE model (reference)")
+        axes[i].plot(k, fed[:, i], "bo", ms=3, label="PINN (plant state at k)")
+        axes[i].plot(k, loop[:, i], "r--", label="PINN (self-loop)")
+        axes[i].set_ylabel(_label(sys, i))
+    for j in range(sys.nu):
+        axes[sys.nx + j].step(np.arange(steps), us[:, j], where="post", color="k")
+        axes[sys.nx + j].set_ylabel(_label(sys, j, "input"))
+    axes[-1].set_xlabel(f"step (dt = {sys.dt:g} {sys.time_unit})")
+    axes[0].legend(fontsize=8)
+    return _save(fig, path)
+
+
+def model_figures(model, res: Mapping[str, Any], out_dir: str,
+                  history: Mapping[str, Any] | None = None) -> list[str]:
+    """All prediction figures for a model into ``out_dir``."""
+    sys = model.system
+    paths = [extrapolation_figure(model, res, os.path.join(out_dir, "fig_extrapolation.png")),
+             rollout_figure(model, res, os.path.join(out_dir, "fig_rollout.png"))]
+    if sys.is_dae:
+        paths.append(dae_initial_conditions_figure(model, os.path.join(out_dir, "fig_dae_ics.png")))
+        paths.append(dae_step_figure(model, os.path.join(out_dir, "fig_dae_steps.png")))
+    if history is not None:
+        paths.append(training_history(history, sys, os.path.join(out_dir, "fig_training.png")))
+    return paths
+
+
+_STYLES = [("r", "--"), ("tab:purple", "-"), ("tab:blue", ":"), ("tab:green", "-.")]
+
+
+def closed_loop_figure(sys, results: Sequence[Mapping[str, Any]], path: str,
+                       labels: Sequence[str] | None = None) -> str:
+    """Figs. 4 / 7: closed loops of ``sys`` overlaid: every state (the tracked ones with their
+    setpoints), every MV with its bounds."""
+    labels = labels or [r["summary"]["predictor"] for r in results]
+    n = sys.nx + sys.nu
+    fig, axes = plt.subplots(n, 1, figsize=(8, 2.0 * n), sharex=True)
+    for r, lab, (c, ls) in zip(results, labels, _STYLES, strict=False):
+        rec = r["records"]
+        k = np.arange(rec["x_plant"].shape[0])
+        for i in range(sys.nx):
+            axes[i].plot(k, rec["x_plant"][:, i], color=c, ls=ls, label=f"MPC on {lab}")
+        for j in range(sys.nu):
+            axes[sys.nx + j].step(np.arange(rec["u"].shape[0]), rec["u"][:, j], where="post",
+                                  color=c, ls=ls)
+    rec = results[0]["records"]
+    sp = np.asarray(rec["setpoint"]).reshape(rec["setpoint"].shape[0], -1)
+    for j, i in enumerate(results[0]["summary"]["tracked"]):
+        axes[i].step(np.arange(1, sp.shape[0] + 1), sp[:, j], where="pre", color="grey",
+                     ls="--", label="setpoint")
+    for i in range(sys.nx):
+        axes[i].set_ylabel(_label(sys, i))
+    for j in range(sys.nu):
+        ax = axes[sys.nx + j]
+        ax.axhline(sys.u_lo[j], color="g", ls="--", lw=0.8)
+        ax.axhline(sys.u_hi[j], color="g", ls="--", lw=0.8)
+        ax.set_ylabel(_label(sys, j, "input"))
+    axes[results[0]["summary"]["tracked"][0]].legend(fontsize=8)
+    axes[-1].set_xlabel(f"step (dt = {sys.dt:g} {sys.time_unit})")
+    fig.suptitle(f"{sys.name}: closed-loop setpoint tracking")
+    return _save(fig, path)
+
+
+def solve_time_figure(sys, results: Sequence[Mapping[str, Any]], path: str,
+                      labels: Sequence[str] | None = None) -> str:
+    """Fig. 8: time per MPC step for several configurations (log scale), with the sampling
+    time for reference."""
+    labels = labels or [r["summary"]["predictor"] for r in results]
+    fig, ax = plt.subplots(figsize=(8, 3.6))
+    for r, lab, (c, ls) in zip(results, labels, _STYLES, strict=False):
+        t = 1e3 * np.asarray(r["records"]["solve_time_s"])
+        med = np.median(t)
+        ax.semilogy(np.arange(t.size), t, color=c, ls=ls, marker=".", ms=3,
+                    label=f"{lab} (median {med:.3g} ms)")
+    dt_ms = sys.dt * sys.seconds_per_time_unit * 1e3
+    ax.axhline(dt_ms, color="k", lw=0.8, ls="--", label=f"sampling time {sys.dt:g} {sys.time_unit}")
+    ax.set_xlabel("closed-loop step")
+    ax.set_ylabel("time per MPC step [ms]")
+    ax.legend(fontsize=8)
+    fig.suptitle(f"{sys.name}: computational time per MPC step")
+    return _save(fig, path)

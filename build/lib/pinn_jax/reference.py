@@ -1,0 +1,319 @@
+"""Reference ("true model") integration with diffrax, in float64.
+
+ODEs are integrated directly.  A semi-explicit index-1 DAE is reduced to an ODE in its
+differential states by solving the algebraic equation ``g(x, z, u) = 0`` for ``z`` with a
+safeguarded Newton method inside the vector field; derivatives of ``z`` follow from the implicit
+function theorem (one Newton step with gradients after a converged, gradient-free solve).
+
+Every function here is pure and can be jitted, vmapped and differentiated.  The checks on
+shapes and values run at trace time, on the static shapes (and, when the values are concrete,
+on the values) of the arguments.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, NamedTuple
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jax import lax
+
+from pinn_jax._types import Array
+from pinn_jax.systems.base import System
+
+
+class Integrator(NamedTuple):
+    """Integration settings.
+
+    Attributes:
+        solver: name of a diffrax stiff solver: "kvaerno5", "kvaerno4", "kvaerno3",
+            "implicit_euler".
+        rtol, atol: tolerances of the adaptive step-size controller; with fixed steps, those of
+            the implicit stage solves.
+        fixed_steps: when > 0, integrate with this many equal steps and no error control.
+        max_steps: cap on adaptive steps per call.
+        max_step_fraction: largest adaptive step as a fraction of the interval; a cap keeps the
+            step sequence fine enough that gradients of the discrete solution match the true
+            sensitivities (without it a start at a steady state is covered in a few huge steps).
+        throw: a failed solve raises (``True``) or returns NaN states (``False``: for batches
+            whose failures are located and reported afterwards).
+    """
+
+    solver: str = "kvaerno5"
+    rtol: float = 1e-10
+    atol: float = 1e-12
+    fixed_steps: int = 0
+    max_steps: int = 20_000
+    max_step_fraction: float = 0.1
+    throw: bool = True
+
+
+ACCURATE = Integrator()
+"""Adaptive 5th-order ESDIRK (Kvaerno5), rtol 1e-10, atol 1e-12: the ground truth."""
+
+_SOLVERS = {
+    "kvaerno5": diffrax.Kvaerno5,
+    "kvaerno4": diffrax.Kvaerno4,
+    "kvaerno3": diffrax.Kvaerno3,
+    "implicit_euler": diffrax.ImplicitEuler,
+}
+
+
+def _is_concrete(a: Any) -> bool:
+    return not isinstance(a, jax.core.Tracer)
+
+
+def _check_vector(a: Any, n: int, what: str, fn: str) -> Array:
+    arr = a if isinstance(a, jax.Array) else jnp.asarray(a)
+    if arr.shape != (n,):
+        raise ValueError(f"{fn}: {what} must have shape ({n},), got shape {arr.shape}")
+    if not jnp.issubdtype(arr.dtype, jnp.number) or jnp.issubdtype(arr.dtype, jnp.complexfloating):
+        raise ValueError(f"{fn}: {what} must be real numbers, got dtype {arr.dtype}")
+    if _is_concrete(arr):
+        vals = np.asarray(arr)
+        if not np.all(np.isfinite(vals)):
+            raise ValueError(f"{fn}: {what} must be finite, got {vals.tolist()}")
+    return jnp.asarray(arr, jnp.float64)
+
+
+def _check_time(t: Any, fn: str) -> Array:
+    arr = t if isinstance(t, jax.Array) else jnp.asarray(t)
+    if arr.shape != ():
+        raise ValueError(f"{fn}: t must be a scalar, got shape {arr.shape}")
+    if _is_concrete(arr):
+        val = float(np.asarray(arr))
+        if not (np.isfinite(val) and val >= 0.0):
+            raise ValueError(f"{fn}: t must be finite and >= 0, got t={val}")
+    return jnp.asarray(arr, jnp.float64)
+
+
+def _check_integrator(integrator: Integrator, fn: str) -> None:
+    if integrator.solver not in _SOLVERS:
+        raise ValueError(
+            f"{fn}: unknown solver {integrator.solver!r}; valid: {', '.join(_SOLVERS)}"
+        )
+    if (integrator.fixed_steps < 0 or integrator.max_steps < 1
+            or not 0.0 < integrator.max_step_fraction <= 1.0):
+        raise ValueError(f"{fn}: bad integrator settings {integrator}")
+
+
+def _params(sys: System, params: Mapping[str, Any] | None) -> dict[str, Array]:
+    p = dict(sys.params)
+    if params is not None:
+        unknown = set(params) - set(p)
+        if unknown:
+            raise ValueError(f"unknown parameters {sorted(unknown)} for system {sys.name!r}")
+        p.update(params)
+    return {k: jnp.asarray(v, jnp.float64) for k, v in p.items()}
+
+
+# ----------------------------------------------------------------------------- algebraic states
+
+
+def _newton_z(sys: System, x: Array, u: Array, p: dict[str, Array], tol: float = 1e-14,
+              max_iter: int = 100) -> Array:
+    """Gradient-free safeguarded Newton solve of g(x, z, u) = 0 for z (n_alg,)."""
+    lo = jnp.array([b[0] for b in sys.z_bracket], jnp.float64)
+    hi = jnp.array([b[1] for b in sys.z_bracket], jnp.float64)
+    g = lambda z: sys.g(x, z, u, p)  # noqa: E731
+    if sys.z_guess is not None:
+        z0 = jnp.clip(sys.z_guess(x, None, u, p), lo, hi)
+    else:
+        z0 = 0.5 * (lo + hi)
+    z0 = jnp.where(jnp.isfinite(z0), z0, 0.5 * (lo + hi))
+
+    def body(state):
+        z, lo_b, hi_b, _, it = state
+        r = g(z)
+        jac = jax.jacfwd(g)(z)
+        if sys.n_alg == 1:
+            # Maintain a bracket (g is increasing in z for a well-posed index-1 problem at the
+            # root; the sign of dg/dz decides which side moves) and bisect when Newton leaves it.
+            inc = jac[0, 0] > 0
+            pos = r > 0
+            hi_b = jnp.where(pos == inc, z, hi_b)
+            lo_b = jnp.where(pos == inc, lo_b, z)
+            step = r / jac[0, 0]
+            z_new = z - step
+            outside = (z_new <= lo_b) | (z_new >= hi_b) | ~jnp.isfinite(z_new)
+            z_new = jnp.where(outside, 0.5 * (lo_b + hi_b), z_new)
+        else:
+            step = jnp.linalg.solve(jac, r)
+            z_new = jnp.clip(z - step, lo_b, hi_b)
+        return z_new, lo_b, hi_b, jnp.max(jnp.abs(z_new - z)), it + 1
+
+    def cond(state):
+        _, _, _, delta, it = state
+        return (delta > tol) & (it < max_iter)
+
+    init = (z0, lo, hi, jnp.array(jnp.inf, jnp.float64), jnp.array(0))
+    z, *_ = lax.while_loop(cond, body, init)
+    return z
+
+
+def solve_algebraic(sys: System, x: Array, u: Array, p: dict[str, Array]) -> Array:
+    """The algebraic state z (n_alg,) with g(x, z, u, p) = 0, differentiable in (x, u, p).
+
+    The root is found without gradients, then one Newton step carries the exact first
+    derivatives dz = -(dg/dz)^-1 (dg/dx dx + dg/du du + dg/dp dp).
+    """
+    if not sys.is_dae:
+        return jnp.zeros((0,), jnp.float64)
+    sg = lax.stop_gradient
+    z_star = sg(_newton_z(sys, sg(x), sg(u), jax.tree_util.tree_map(sg, p)))
+    r = sys.g(x, z_star, u, p)
+    jac = sg(jax.jacfwd(lambda z: sys.g(sg(x), z, sg(u), jax.tree_util.tree_map(sg, p)))(z_star))
+    return z_star - jnp.linalg.solve(jac, r)
+
+
+def consistent(sys: System, x0: Array, u: Array, *, params: Mapping[str, Any] | None = None
+               ) -> Array:
+    """``x0`` (nx,) with its algebraic states replaced by the solution of g = 0 at input ``u``.
+
+    The analogue of MATLAB's ``decic``; for an ODE it returns ``x0`` unchanged.
+    """
+    fn = "consistent"
+    x0 = _check_vector(x0, sys.nx, "x0", fn)
+    u = _check_vector(u, sys.nu, "u", fn)
+    if not sys.is_dae:
+        return x0
+    p = _params(sys, params)
+    return _consistent_jit(sys, x0, u, p)
+
+
+def _consistent(sys: System, x0: Array, u: Array, p: dict[str, Array]) -> Array:
+    x, _ = sys.split(x0)
+    return jnp.concatenate([x, solve_algebraic(sys, x, u, p)])
+
+
+_consistent_jit = jax.jit(_consistent, static_argnums=0)
+
+
+def vector_field(sys: System, x: Array, u: Array, p: dict[str, Array]) -> Array:
+    """dx/dt (n_diff,) of the differential states with the algebraic states eliminated."""
+    return sys.f(x, solve_algebraic(sys, x, u, p), u, p)
+
+
+# ----------------------------------------------------------------------------- integration
+
+
+def _integrate(sys: System, x: Array, u: Array, t: Array, p: dict[str, Array],
+               integrator: Integrator) -> Array:
+    if integrator.fixed_steps > 0:
+        root = optx.Newton(rtol=integrator.rtol, atol=integrator.atol)
+        solver = _SOLVERS[integrator.solver](root_finder=root)
+    else:
+        solver = _SOLVERS[integrator.solver]()
+    # t = 0 would give a zero step: integrate over a dummy unit interval with the vector field
+    # scaled by zero instead of branching, so the function stays branch-free under vmap.
+    zero = t <= 0.0
+    t_eff = jnp.where(zero, 1.0, t)
+    if integrator.fixed_steps > 0:
+        controller = diffrax.ConstantStepSize()
+        dt0 = t_eff / integrator.fixed_steps
+        max_steps = integrator.fixed_steps
+    else:
+        controller = diffrax.PIDController(
+            rtol=integrator.rtol, atol=integrator.atol,
+            dtmax=t_eff * integrator.max_step_fraction,
+        )
+        dt0 = None
+        max_steps = integrator.max_steps
+    scale = jnp.where(zero, 0.0, 1.0)
+    term = diffrax.ODETerm(
+        lambda s, y, args: scale * vector_field(sys, y, args[0], args[1])
+    )
+    # fixed steps: DirectAdjoint supports forward mode too (the Gauss-Newton MPC uses jvp)
+    adjoint = (diffrax.DirectAdjoint() if integrator.fixed_steps > 0
+               else diffrax.RecursiveCheckpointAdjoint())
+    sol = diffrax.diffeqsolve(
+        term, solver, t0=0.0, t1=t_eff, dt0=dt0, y0=x, args=(u, p),
+        stepsize_controller=controller, max_steps=max_steps,
+        saveat=diffrax.SaveAt(t1=True), adjoint=adjoint, throw=integrator.throw,
+    )
+    if integrator.throw:
+        return sol.ys[-1]
+    return jnp.where(sol.result == diffrax.RESULTS.successful, sol.ys[-1], jnp.nan)
+
+
+def simulate(sys: System, x0: Array, u: Array, t: Array, *,
+             integrator: Integrator = ACCURATE, params: Mapping[str, Any] | None = None) -> Array:
+    """True state (nx,) at time ``t`` (>= 0, in ``sys.time_unit``) from ``x0`` under constant ``u``.
+
+    For a DAE, the algebraic part of ``x0`` is ignored (the initial state is made consistent
+    with ``u``) and the returned algebraic states are consistent with ``u`` at time ``t``.
+
+    Args:
+        sys: the system.
+        x0: (nx,) initial state.
+        u: (nu,) input held over [0, t].
+        t: scalar time.
+        integrator: solver settings; ``ACCURATE`` by default.
+        params: optional overrides of ``sys.params`` (differentiable).
+    """
+    fn = "simulate"
+    x0 = _check_vector(x0, sys.nx, "x0", fn)
+    u = _check_vector(u, sys.nu, "u", fn)
+    t = _check_time(t, fn)
+    _check_integrator(integrator, fn)
+    p = _params(sys, params)
+    return _step_jit(sys, x0, u, t, p, integrator)
+
+
+def _step(sys: System, x0: Array, u: Array, t: Array, p: dict[str, Array],
+          integrator: Integrator) -> Array:
+    x, _ = sys.split(x0)
+    x_t = _integrate(sys, x, u, t, p, integrator)
+    if not sys.is_dae:
+        return x_t
+    return jnp.concatenate([x_t, solve_algebraic(sys, x_t, u, p)])
+
+
+def rollout(sys: System, x0: Array, us: Array, *, integrator: Integrator = ACCURATE,
+            params: Mapping[str, Any] | None = None) -> Array:
+    """States (N, nx) at the end of each of N sampling steps of length ``sys.dt``.
+
+    ``us`` (N, nu) holds the input applied over each step (piecewise constant).
+    """
+    fn = "rollout"
+    x0 = _check_vector(x0, sys.nx, "x0", fn)
+    us = us if isinstance(us, jax.Array) else jnp.asarray(us)
+    if us.ndim != 2 or us.shape[1] != sys.nu or us.shape[0] < 1:
+        raise ValueError(f"{fn}: us must have shape (N, {sys.nu}) with N >= 1, got {us.shape}")
+    if _is_concrete(us) and not np.all(np.isfinite(np.asarray(us))):
+        raise ValueError(f"{fn}: us must be finite")
+    us = jnp.asarray(us, jnp.float64)
+    _check_integrator(integrator, fn)
+    p = _params(sys, params)
+    return _rollout_jit(sys, x0, us, p, integrator)
+
+
+def _rollout(sys: System, x0: Array, us: Array, p: dict[str, Array], integrator: Integrator
+             ) -> Array:
+    dt = jnp.float64(sys.dt)
+
+    def body(x, u):
+        x_next = _step(sys, x, u, dt, p, integrator)
+        return x_next, x_next
+
+    _, xs = lax.scan(body, x0, us)
+    return xs
+
+
+_step_jit = jax.jit(_step, static_argnums=(0, 5))
+_rollout_jit = jax.jit(_rollout, static_argnums=(0, 4))
+
+
+__all__ = [
+    "ACCURATE",
+    "Integrator",
+    "consistent",
+    "rollout",
+    "simulate",
+    "solve_algebraic",
+    "vector_field",
+]

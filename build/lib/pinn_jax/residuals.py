@@ -1,0 +1,131 @@
+"""Physics loss terms of the PINN, scaled to O(1).
+
+For a batch of collocation points (x_k, U, t) with the PINN prediction X(t) = (x, z):
+
+* differential residual of state i:  r_i = (dx_i/dt - f_i(x, z, U)) * t_max / S_i, with dx/dt by
+  forward-mode AD (``jax.jvp`` in t).  With stiffness weighting, r_i is divided by
+  (1 + t_max * ||J||_F), J = diag(1/S) df/dx diag(S) at the prediction (gradient stopped): a
+  residual r at a point with local rate lambda moves the state by about r / (lambda + 1/t_max),
+  so the weighted residual measures the state error it causes, and the stiff (igniting) part of
+  the box does not drown the slow part.
+* DAE, ``dae_residual="reduced"`` (default): the differential residual uses f(x, z*(x, U), U)
+  with z* the exact root of g = 0 (Newton, float64), not the network's z: the rate dy1/dt of the
+  electrode is so sensitive to y2 (a 1 mV error changes it by ~17 %) that the coupled residual
+  f(x, z_net, U) leaves the loss ill-conditioned.  The network's algebraic output is trained by
+  the algebraic residual alone.  ``"coupled"`` keeps f(x, z_net, U).
+* algebraic residual of state j:  g_j(x, z, U) / (|dg_j/dz_j| * S_j) (gradient stopped in the
+  denominator, x clipped to the box): the error in z_j, in units of its half-range, that the
+  residual implies.
+
+``residuals`` returns per-point residuals (dict of (B,) arrays); ``loss_terms`` their mean squares.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from pinn_jax._types import Array
+from pinn_jax.nets import Scaling, apply_pinn
+from pinn_jax.reference import solve_algebraic
+from pinn_jax.systems.base import System
+
+
+class Batch(NamedTuple):
+    """Collocation points: x (B, n_diff) start states, u (B, nu) inputs, t (B,) times."""
+
+    x: Array
+    u: Array
+    t: Array
+
+
+def term_names(sys: System) -> tuple[str, ...]:
+    """Loss term names: "res_<state>" per differential state, "alg_<state>" per algebraic one."""
+    nd = sys.n_diff
+    return tuple(f"res_{n}" for n in sys.state_names[:nd]) + tuple(
+        f"alg_{n}" for n in sys.state_names[nd:]
+    )
+
+
+def predict_with_rate(net: nn.Module, params: Any, scaling: Scaling, batch: Batch,
+                      sys: System | None = None) -> tuple[Array, Array]:
+    """PINN states X(t) (B, nx) and their time derivatives dX/dt (B, nx) by ``jax.jvp`` in t
+    (as seen by the loss: see ``apply_pinn(detach=True)``)."""
+    fn = lambda t: apply_pinn(net, params, scaling, batch.x, batch.u, t, sys,  # noqa: E731
+                              detach=True)
+    return jax.jvp(fn, (batch.t,), (jnp.ones_like(batch.t),))
+
+
+def _rate_fn(sys: System, dtype: Any, dae_residual: str):
+    """f(x, z, u) for one point, as the differential residual uses it."""
+    p: Mapping[str, Array] = {k: jnp.asarray(v, dtype) for k, v in sys.params.items()}
+    if not sys.is_dae or dae_residual == "coupled":
+        return lambda x, z, u: sys.f(x, z, u, p)
+    if dae_residual != "reduced":
+        raise ValueError(f"dae_residual must be 'reduced' or 'coupled', got {dae_residual!r}")
+    p64 = {k: jnp.asarray(v, jnp.float64) for k, v in sys.params.items()}
+    lo, hi = sys.x_lo[: sys.n_diff], sys.x_hi[: sys.n_diff]
+
+    def reduced(x, z, u):
+        # z* at x clipped to the box: outside it (an untrained network) the root need not exist
+        del z
+        x64, u64 = x.astype(jnp.float64), u.astype(jnp.float64)
+        z_star = solve_algebraic(sys, jnp.clip(x64, lo, hi), u64, p64)
+        return sys.f(x64, z_star, u64, p64).astype(dtype)
+
+    return reduced
+
+
+def residuals(net: nn.Module, params: Any, scaling: Scaling, sys: System, batch: Batch,
+              stiffness_weighting: bool = True, dae_residual: str = "reduced"
+              ) -> dict[str, Array]:
+    """Scaled residuals per point, a dict of (B,) arrays keyed by ``term_names(sys)``."""
+    dtype = batch.t.dtype
+    p: Mapping[str, Array] = {k: jnp.asarray(v, dtype) for k, v in sys.params.items()}
+    X, dX = predict_with_rate(net, params, scaling, batch, sys)
+    nd = sys.n_diff
+    s = jnp.asarray(scaling.out_scale, dtype)
+    x, z = X[:, :nd], X[:, nd:]
+    rate = _rate_fn(sys, dtype, dae_residual)
+    f = jax.vmap(rate)
+    r = (dX[:, :nd] - f(x, z, batch.u)) * (scaling.t_max / s[:nd])
+    if stiffness_weighting:
+        jac = jax.vmap(jax.jacfwd(rate))(
+            jax.lax.stop_gradient(x), jax.lax.stop_gradient(z), batch.u)
+        jac = jac * s[None, None, :nd] / s[None, :nd, None]
+        norm = jnp.sqrt(jnp.sum(jac**2, axis=(1, 2)))
+        r = r / (1.0 + scaling.t_max * norm)[:, None]
+    names = term_names(sys)
+    out = {names[i]: r[:, i] for i in range(nd)}
+    if sys.is_dae:
+        # the algebraic equation is posed on the box: outside it (an untrained network) g(z)
+        # need not be monotone and dg/dz may vanish
+        xc = jnp.clip(x, jnp.asarray(sys.x_lo[:nd], dtype), jnp.asarray(sys.x_hi[:nd], dtype))
+        g = jax.vmap(lambda xi, zi, ui: sys.g(xi, zi, ui, p))
+        res = g(xc, z, batch.u)
+        dgdz = jax.vmap(jax.jacfwd(lambda xi, zi, ui: sys.g(xi, zi, ui, p), argnums=1))(
+            jax.lax.stop_gradient(xc), jax.lax.stop_gradient(z), batch.u)
+        diag = jnp.abs(jnp.diagonal(dgdz, axis1=1, axis2=2))
+        res = res / (jax.lax.stop_gradient(diag) * s[nd:] + jnp.finfo(dtype).tiny)
+        for j in range(sys.n_alg):
+            out[names[nd + j]] = res[:, j]
+    return out
+
+
+def loss_terms(net: nn.Module, params: Any, scaling: Scaling, sys: System, batch: Batch,
+               stiffness_weighting: bool = True, dae_residual: str = "reduced"
+               ) -> dict[str, Array]:
+    """Mean squared scaled residual per term (dict of scalars)."""
+    res = residuals(net, params, scaling, sys, batch, stiffness_weighting, dae_residual)
+    return {k: jnp.mean(v**2) for k, v in res.items()}
+
+
+def total_loss(terms: Mapping[str, Array], weights: Mapping[str, Array]) -> Array:
+    """Sum of ``weights[k] * terms[k]`` over the terms (jaxpi style: same keys in both dicts)."""
+    if set(terms) != set(weights):
+        raise ValueError(f"loss terms {sorted(terms)} and weights {sorted(weights)} differ")
+    return sum(weights[k] * terms[k] for k in terms)

@@ -1,0 +1,36 @@
+"""Hydra run directories: leave nothing behind when a run is rejected before it starts."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+
+PROCESS_START = time.time()
+"""When the CLI layer was imported: before Hydra creates a run directory."""
+
+
+def discard_run_dir(run_dir: str, started: float = PROCESS_START) -> None:
+    """Remove what Hydra wrote into ``run_dir`` since ``started`` (a ``time.time()``): its
+    ``.hydra/`` record and job log; then ``run_dir`` itself when that leaves it empty (a
+    directory that held earlier results keeps them)."""
+    if not os.path.isdir(run_dir):
+        return
+    hydra_dir = os.path.join(run_dir, ".hydra")
+    if os.path.isdir(hydra_dir) and os.path.getmtime(hydra_dir) >= started:
+        shutil.rmtree(hydra_dir, ignore_errors=True)
+    for name in os.listdir(run_dir):
+        path = os.path.join(run_dir, name)
+        if name.endswith(".log") and os.path.isfile(path) and os.path.getmtime(path) >= started:
+            os.unlink(path)
+    try:
+        os.rmdir(run_dir)
+    except OSError:
+        pass
+    parent = os.path.dirname(os.path.abspath(run_dir))
+    for _ in range(3):  # Hydra's default date/time folders, when now empty
+        try:
+            os.rmdir(parent)
+        except OSError:
+            break
+        parent = os.path.dirname(parent)

@@ -1,0 +1,71 @@
+"""Hydra entry point: one closed loop, ``python -m pinn_jax.mpc``.
+
+    python -m pinn_jax.mpc case=cstr model=pinn seed=0        # MPC on the shipped PINN
+    python -m pinn_jax.mpc case=cstr model=true seed=0        # the same MPC on the true model
+    python -m pinn_jax.mpc case=cstr model=casadi seed=0      # peer: CasADi + IPOPT (extra "peers")
+    python -m pinn_jax.mpc --config-dir DIR case=NAME         # a user's case/NAME.yaml
+
+Writes ``summary.json``, ``closed_loop.npz`` and ``fig_closed_loop.png`` into Hydra's run
+directory (``hydra.run.dir=DIR`` places it).  A bad config exits with code 2 and a message
+naming the key and the value, and leaves no run directory behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys as _sys
+from typing import Any
+
+import hydra
+from omegaconf import DictConfig
+
+from pinn_jax import closed_loop as CL
+from pinn_jax.cli import config as C
+from pinn_jax.cli import setup as S
+from pinn_jax.cli._runs import discard_run_dir
+
+C.register()
+
+
+def prepare(cfg: Any) -> tuple[S.Experiment, CL.Controller]:
+    """The validated experiment of ``cfg`` and its controller (the model loaded); raises
+    ``ValueError`` / ``ImportError`` before any work or file."""
+    exp = S.experiment(cfg)
+    return exp, S.controller(exp)
+
+
+def finish(exp: S.Experiment, ctrl: CL.Controller, out_dir: str, progress: bool = True
+           ) -> dict[str, Any]:
+    """Run the closed loop, save ``summary.json`` / ``closed_loop.npz`` (and the figure when
+    ``eval.figures``) into ``out_dir``."""
+    res = exp.run(ctrl, progress=progress)
+    CL.save(res, out_dir, S.provenance(exp.cfg))
+    if exp.cfg.eval.figures:
+        from pinn_jax import plots
+
+        plots.closed_loop_figure(exp.system, [res], os.path.join(out_dir, "fig_closed_loop.png"))
+    return res
+
+
+def run_from_config(cfg: Any, out_dir: str, progress: bool = True) -> dict[str, Any]:
+    """Validate ``cfg`` (AppConfig), run its closed loop, save the results into ``out_dir``."""
+    return finish(*prepare(cfg), out_dir, progress)
+
+
+@hydra.main(version_base="1.3", config_path=C.CONF_DIR, config_name="mpc")
+def main(cfg: DictConfig) -> None:
+    from hydra.core.hydra_config import HydraConfig
+
+    out_dir = HydraConfig.get().runtime.output_dir
+    try:
+        exp, ctrl = prepare(cfg)
+    except (ValueError, ImportError) as err:  # ModelFileError is a ValueError
+        discard_run_dir(out_dir)
+        print(f"error: {err}", file=_sys.stderr)
+        raise SystemExit(2) from err
+    res = finish(exp, ctrl, out_dir)
+    print(json.dumps(res["summary"], indent=1, default=str))
+
+
+__all__ = ["finish", "main", "prepare", "run_from_config"]

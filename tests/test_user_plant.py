@@ -1,0 +1,275 @@
+"""A user's own plant through the public path: registry, import paths, model files, multi-output
+closed loops, the config validation and the CLIs (exit code 2, nothing written)."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pinn_jax as pj
+from pinn_jax import closed_loop as CL
+from pinn_jax import model as M
+from pinn_jax import mpc, training
+from pinn_jax.cli import config
+from pinn_jax.cli import setup as S
+from tests.helpers import tiny_cfg
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SPEC = "tests.userplant:make"
+
+
+@pytest.fixture
+def plant_module(tmp_path, monkeypatch):
+    """A plant module in a folder of its own (as a user writes it), on sys.path."""
+    d = tmp_path / "myplant"
+    d.mkdir()
+    (d / "myreactor.py").write_text(textwrap.dedent("""
+        import jax.numpy as jnp
+        import pinn_jax as pj
+
+        def f(x, z, u, p):
+            return jnp.stack([-p["k"] * x[0] + u[0]])
+
+        def make():
+            return pj.System(name="tank1", state_names=("h",), state_units=("m",),
+                             input_names=("q",), input_units=("m/s",), n_diff=1, f=f, g=None,
+                             params={"k": 0.5}, x_lo=(0.0,), x_hi=(4.0,), u_lo=(0.0,),
+                             u_hi=(1.0,), du_max=(0.2,), dt=1.0, t_max=1.0, x_nominal=(1.0,),
+                             u_nominal=(0.5,), noise_std=(0.01,))
+
+        def broken():
+            return "not a system"
+    """))
+    monkeypatch.syspath_prepend(str(d))
+    return "myreactor"
+
+
+def test_get_by_import_path_and_register(plant_module):
+    s = pj.systems.get(f"{plant_module}:make")
+    assert s.name == "tank1" and s.source == f"{plant_module}:make"
+    assert pj.systems.get(f"{plant_module}:make") is s
+    x1 = pj.reference.simulate(s, s.x_nominal, s.u_nominal, 1.0)
+    np.testing.assert_allclose(float(x1[0]), 1.0, rtol=1e-9)  # 1 is stationary: k h = q
+    import myreactor
+
+    pj.systems.register("tank1_test", myreactor.make, replace=True)
+    r = pj.systems.get("tank1_test")
+    assert r.source == "tank1_test" and "tank1_test" in pj.systems.names()
+    with pytest.raises(ValueError, match="already registered"):
+        pj.systems.register("cstr", myreactor.make)
+    with pytest.raises(ValueError, match="identifier"):
+        pj.systems.register("a:b", myreactor.make)
+
+
+@pytest.mark.parametrize("spec, why", [
+    ("nosuch_module_xyz:make", "cannot import module 'nosuch_module_xyz'"),
+    ("{mod}:nothere", "has no function 'nothere'"),
+    ("{mod}:broken", "returned str, not a pinn_jax System"),
+    ("reactor", "unknown system 'reactor'.*cstr, electrochem"),
+    (":make", "package.module:function"),
+])
+def test_bad_specs_name_the_problem(plant_module, spec, why):
+    with pytest.raises(ValueError, match=why):
+        pj.systems.get(spec.format(mod=plant_module))
+
+
+def test_model_directory_finds_a_user_plant_again(tmp_path, plant_module):
+    sys_ = pj.systems.get(f"{plant_module}:make")
+    cfg = tiny_cfg(f"{plant_module}:make", **{"adam.steps": 20})
+    res = training.train(sys_, cfg.train, progress=False)
+    d = str(tmp_path / "m")
+    M.save_model(d, sys_, res.net, res.params, res.scaling)
+    with open(os.path.join(d, "model.json")) as fh:
+        assert json.load(fh)["system_spec"] == f"{plant_module}:make"
+    a = pj.load_pinn(d)
+    b = pj.load_pinn(d, system=sys_)
+    c = pj.load_pinn(d, system=f"{plant_module}:make")
+    assert a.system is sys_ and b.system is sys_ and c.system is sys_
+    x = jnp.asarray(sys_.x_nominal)
+    np.testing.assert_array_equal(np.asarray(a.step(x, sys_.u_nominal)),
+                                  np.asarray(b.step(x, sys_.u_nominal)))
+    with pytest.raises(M.ModelFileError, match="trained for system 'tank1', not 'cstr'"):
+        pj.load_pinn(d, system="cstr")
+    with pytest.raises(M.ModelFileError, match="trained for system 'tank1', not 'cstr'"):
+        pj.load_pinn(d, system=pj.systems.get("cstr"))
+    with pytest.raises(M.ModelFileError, match="System or a system spec"):
+        pj.load_pinn(d, system=3)
+
+
+def test_model_of_an_unimportable_plant_says_how_to_load_it(tmp_path):
+    sys_ = pj.systems.get(SPEC)
+    res = training.train(sys_, tiny_cfg(SPEC, **{"adam.steps": 10}).train, progress=False)
+    d = str(tmp_path / "m")
+    M.save_model(d, sys_, res.net, res.params, res.scaling)
+    path = os.path.join(d, "model.json")
+    with open(path) as fh:
+        meta = json.load(fh)
+    meta["system_spec"] = "gone_module_xyz:make"
+    with open(path, "w") as fh:
+        json.dump(meta, fh)
+    with pytest.raises(M.ModelFileError, match="gone_module_xyz.*pass system="):
+        pj.load_pinn(d)
+    assert pj.load_pinn(d, system=sys_).system is sys_
+
+
+def _two_output_settings(sys_, **kw):
+    return mpc.MPCSettings(P=8, M=3, alpha=(1.0, 1.0), beta=(0.01, 0.01), u_lo=tuple(sys_.u_lo),
+                           u_hi=tuple(sys_.u_hi), du_max=tuple(sys_.du_max), solver="gn",
+                           starts=3, polish=1, **kw)
+
+
+def test_closed_loop_tracks_two_outputs_and_reports_each():
+    sys_ = pj.systems.get(SPEC)
+    n = 25
+    sp = CL.setpoint_schedule([0, 5], [[0.5, 0.8], [0.5, 0.3]], n)
+    assert sp.shape == (n, 2) and np.all(sp[5:] == [0.8, 0.3]) and np.all(sp[:5] == 0.5)
+    ctrl = CL.true_controller(sys_, "fast")
+    x0, u0 = CL.initial_state(sys_, None, None)
+    res = CL.run(sys_, ctrl, _two_output_settings(sys_), steps=n, setpoint=sp, tracked=(0, 1),
+                 seed=0, x0=x0, u_prev=u0, progress=False)
+    s, rec = res["summary"], res["records"]
+    err = rec["x_plant"][1:] - rec["setpoint"]
+    np.testing.assert_allclose(s["ise_per_output"], np.sum(err**2, axis=0), rtol=1e-12)
+    np.testing.assert_allclose(s["iae_per_output"], np.sum(np.abs(err), axis=0), rtol=1e-12)
+    assert s["ise"] == pytest.approx(sum(s["ise_per_output"]), rel=1e-12)
+    assert s["tracked"] == [0, 1] and s["tracked_names"] == ["y1", "y2"]
+    # both outputs reach their new setpoints, which need the two inputs to move apart
+    np.testing.assert_allclose(rec["x_plant"][-1], [0.8, 0.3], atol=0.02)
+    assert s["max_bound_violation"] == 0.0 and s["max_move_violation"] <= 1e-9
+
+
+def test_alpha_on_an_untracked_state_is_an_error():
+    sys_ = pj.systems.get(SPEC)
+    x0, u0 = CL.initial_state(sys_, None, None)
+    with pytest.raises(ValueError, match=r"mpc.alpha=\[1.0, 1.0\].*\['y2'\].*not tracked"):
+        CL.run(sys_, CL.true_controller(sys_), _two_output_settings(sys_), steps=3,
+               setpoint=np.full(3, 0.5), tracked=0, seed=0, x0=x0, u_prev=u0, progress=False)
+    with pytest.raises(ValueError, match=r"setpoint must have shape \(3, 2\)"):
+        CL.run(sys_, CL.true_controller(sys_), _two_output_settings(sys_), steps=3,
+               setpoint=np.full(3, 0.5), tracked=(0, 1), seed=0, x0=x0, u_prev=u0,
+               progress=False)
+
+
+CASE = """
+# @package _global_
+system: tests.userplant:make
+mpc: {P: 8, M: 3, alpha: [1.0, 1.0], beta: [0.01, 0.01], starts: 3, polish: 1}
+closed_loop:
+  steps: 4
+  tracked: [0, 1]
+  setpoint_steps: [0, 2]
+  setpoint_values:
+    - [0.5, 0.8]
+    - [0.5, 0.3]
+"""
+
+
+@pytest.fixture
+def case_dir(tmp_path):
+    d = tmp_path / "myconf"
+    (d / "case").mkdir(parents=True)
+    (d / "case" / "lags.yaml").write_text(CASE)
+    return str(d)
+
+
+def test_config_dir_composes_a_user_case_and_validates_it(case_dir):
+    cfg = config.compose("mpc", ["case=lags", "model=true"], config_dir=case_dir)
+    exp = S.experiment(cfg)
+    assert exp.tracked == (0, 1) and exp.setpoint.shape == (4, 2)
+    np.testing.assert_array_equal(exp.setpoint[2], [0.8, 0.3])
+    # a flat list stays valid for one tracked state
+    one = config.compose("mpc", ["case=lags", "closed_loop.tracked=[1]", "mpc.alpha=[0.0,1.0]",
+                                 "closed_loop.setpoint_values=[0.5,0.3]"], config_dir=case_dir)
+    assert S.experiment(one).setpoint.shape == (4, 1)
+    bad = {
+        "closed_loop.setpoint_values=[0.5,0.3]": "needs one list per tracked state",
+        "closed_loop.setpoint_values=[[0.5,0.8],[0.5]]": "one value per segment",
+        "closed_loop.tracked=[0] closed_loop.setpoint_values=[0.5,0.8]":
+            r"mpc.alpha=\[1.0, 1.0\]: weights state\(s\) \['y2'\]",
+        "closed_loop.tracked=[0,0]": "distinct state indices",
+        "closed_loop.tracked=[0,5]": "distinct state indices in 0..1",
+        "closed_loop.setpoint_values=[[0.5,0.8],[0.5,3.0]]": r"3.0 lies outside the bounds",
+        "system=tests.userplant:not_a_system": "returned dict, not a pinn_jax System",
+    }
+    for override, why in bad.items():
+        with pytest.raises(ValueError, match=why):
+            config.validate_closed_loop(config.compose("mpc", ["case=lags", *override.split()],
+                                                       config_dir=case_dir))
+    with pytest.raises(ValueError, match="does not exist"):
+        config.compose("mpc", ["case=lags"], config_dir=os.path.join(case_dir, "nowhere"))
+
+
+def _cli(module, args, cwd, env_extra=None):
+    env = dict(os.environ, PYTHONPATH=ROOT, JAX_PLATFORMS="cpu", **(env_extra or {}))
+    return subprocess.run([sys.executable, "-m", module, *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize("override, key", [
+    ("system=nosuch_module_xyz:make", "config system='nosuch_module_xyz:make'"),
+    ("system=tests.userplant:nothere", "config system='tests.userplant:nothere'"),
+    ("system=tests.userplant:not_a_system", "not a pinn_jax System"),
+    ("closed_loop.setpoint_values=[0.5,0.3]", "config closed_loop.setpoint_values=[0.5, 0.3]"),
+    ("closed_loop.tracked=[0] closed_loop.setpoint_values=[0.5,0.8]",
+     "config mpc.alpha=[1.0, 1.0]"),
+])
+def test_mpc_cli_rejects_bad_input_with_exit_2_and_no_run_dir(tmp_path, case_dir, override, key):
+    run_dir = tmp_path / "run"
+    p = _cli("pinn_jax.mpc", ["--config-dir", case_dir, "case=lags", "model=true",
+                              *override.split(), f"hydra.run.dir={run_dir}"], cwd=str(tmp_path))
+    assert p.returncode == 2, p.stderr[-2000:]
+    assert key in p.stderr
+    assert not run_dir.exists()
+
+
+def test_train_cli_rejects_a_bad_system_with_exit_2_and_no_run_dir(tmp_path):
+    run_dir = tmp_path / "run"
+    p = _cli("pinn_jax.train", ["case=cstr", "system=tests.userplant:nothere",
+                                f"hydra.run.dir={run_dir}"], cwd=str(tmp_path))
+    assert p.returncode == 2, p.stderr[-2000:]
+    assert "config system='tests.userplant:nothere'" in p.stderr
+    assert not run_dir.exists()
+
+
+@pytest.mark.slow
+def test_mpc_cli_runs_a_user_case_outside_the_checkout(tmp_path, case_dir):
+    run_dir = tmp_path / "run"
+    p = _cli("pinn_jax.mpc", ["--config-dir", case_dir, "case=lags", "model=true",
+                              f"hydra.run.dir={run_dir}"], cwd=str(tmp_path))
+    assert p.returncode == 0, p.stderr[-3000:]
+    with open(run_dir / "summary.json") as fh:
+        s = json.load(fh)
+    assert s["system"] == "tests.userplant:make" and len(s["ise_per_output"]) == 2
+    assert (run_dir / "fig_closed_loop.png").exists()
+
+
+def test_operating_bank_stays_in_the_box_and_names_a_failure():
+    sys_ = pj.systems.get(SPEC)
+    x, u = training.operating_bank(sys_, __import__("jax").random.PRNGKey(0), 4, 40, 2)
+    assert np.all(x >= sys_.x_lo - 1e-12) and np.all(x <= sys_.x_hi + 1e-12)
+    bad = pj.systems.get("tests.userplant:make_nan_above")
+    with pytest.raises(ValueError, match=r"system 'lags_nan'.*state \{'y1'.*input \{'q1': 3\.\d"):
+        training.operating_bank(bad, __import__("jax").random.PRNGKey(0), 4, 30, 1,
+                                level_fraction=1.0, level_hold=5)
+
+
+def test_generic_evaluation_scales_by_the_box_and_keeps_inputs_physical():
+    from pinn_jax import evaluate as E
+
+    sys_ = pj.systems.get(SPEC)
+    np.testing.assert_array_equal(E.error_scale(sys_), [2.0, 2.0])
+    assert "box range" in E.error_units(sys_)
+    us, outside = E.extrapolation_inputs(sys_, 60)
+    p_lo, p_hi = sys_.physical_input_range
+    assert np.all(us >= p_lo) and np.all(us <= p_hi) and outside.any()
+    ft = pj.System(**{**{f: getattr(sys_, f) for f in sys_.__dataclass_fields__},
+                      "u_phys_lo": (0.0, 0.0), "u_phys_hi": (4.0, 4.0), "source": ""})
+    us, outside = E.extrapolation_inputs(ft, 60)
+    assert np.all(us >= 0.0) and np.all(us <= 4.0) and not outside.any()
+    np.testing.assert_allclose(E.error_scale(pj.systems.get("cstr")),
+                               np.abs(pj.systems.get("cstr").x_nominal))
