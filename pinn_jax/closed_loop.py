@@ -233,7 +233,7 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         u_last = u_apply
         bar.set_postfix_str(" ".join(f"{sys.state_names[i]}={x_plant[k + 1, i]:.4g}"
                                      f"(sp {setpoint[k, j]:.4g})" for j, i in enumerate(tracked))
-                            + f" {1e3 * t_solve[k]:.2f} ms")
+                            + f" {1e3 * t_solve[k]:.2f} ms", refresh=False)
     bar.close()
 
     err = x_plant[1:, tr] - setpoint  # (steps, n_tracked)
