@@ -69,11 +69,13 @@ def true_controller(sys: System, integrator: str = "fast") -> Controller:
 def casadi_controller(sys: System, elements: int = 2, degree: int = 3) -> Controller:
     """The peer NMPC: CasADi + IPOPT on the nonlinear model by Radau collocation
     (``pinn_jax.casadi_nmpc``); its one-step predictor (for offset-free estimates) is the fast
-    reference integration."""
+    reference integration.  Raises ``ImportError`` without CasADi and ``UnsupportedOperation``
+    (a ``ValueError``) when the system's physics cannot be traced to CasADi, before any work."""
     from pinn_jax import casadi_nmpc
 
     if not casadi_nmpc.available():
         raise ImportError(f"model=casadi needs CasADi with IPOPT: {casadi_nmpc.INSTALL_HINT}")
+    casadi_nmpc.model_functions(sys)  # fails here, naming the operation, if it cannot be traced
     return Controller(true_controller(sys, "fast").predictor, None,
                       f"casadi[radau{degree}x{elements}]",
                       lambda s: casadi_nmpc.make_step(sys, s, elements=elements, degree=degree))

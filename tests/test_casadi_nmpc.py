@@ -107,6 +107,8 @@ def test_peer_bad_input_and_missing_dependency(monkeypatch):
     why = casadi_nmpc.unavailable_reason(bad)
     assert "'sorted' cannot be expressed in CasADi" in why and "sort" in why and "\n" not in why
     assert casadi_nmpc.unavailable_reason(CSTR) is None
+    with pytest.raises(pj.symbolic.UnsupportedOperation, match="sort"):
+        CL.casadi_controller(bad)
     import builtins
 
     real_import = builtins.__import__
