@@ -203,6 +203,13 @@ def vector_field(sys: System, x: Array, u: Array, p: dict[str, Array]) -> Array:
 
 def _integrate(sys: System, x: Array, u: Array, t: Array, p: dict[str, Array],
                integrator: Integrator) -> Array:
+    finite = jnp.asarray(True)
+    if not integrator.throw:
+        # a non-finite start (after a failed earlier step) is integrated from the nominal point
+        # and returned as NaN: the implicit stages' linear solver would raise on it
+        finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(u))
+        x = jnp.where(finite, x, jnp.asarray(sys.x_nominal[: sys.n_diff], x.dtype))
+        u = jnp.where(finite, u, jnp.asarray(sys.u_nominal, u.dtype))
     if integrator.fixed_steps > 0:
         root = optx.Newton(rtol=integrator.rtol, atol=integrator.atol)
         solver = _SOLVERS[integrator.solver](root_finder=root)
@@ -237,7 +244,7 @@ def _integrate(sys: System, x: Array, u: Array, t: Array, p: dict[str, Array],
     )
     if integrator.throw:
         return sol.ys[-1]
-    return jnp.where(sol.result == diffrax.RESULTS.successful, sol.ys[-1], jnp.nan)
+    return jnp.where(finite & (sol.result == diffrax.RESULTS.successful), sol.ys[-1], jnp.nan)
 
 
 def simulate(sys: System, x0: Array, u: Array, t: Array, *,
