@@ -273,3 +273,17 @@ def test_generic_evaluation_scales_by_the_box_and_keeps_inputs_physical():
     assert np.all(us >= 0.0) and np.all(us <= 4.0) and not outside.any()
     np.testing.assert_allclose(E.error_scale(pj.systems.get("cstr")),
                                np.abs(pj.systems.get("cstr").x_nominal))
+
+
+def test_mpc_integrator_turns_failures_into_nan_not_errors():
+    sys_ = pj.systems.get(SPEC)
+    integ = CL.TRUE_INTEGRATORS["fast"]
+    assert not integ.throw and not CL.TRUE_INTEGRATORS["accurate"].throw
+    import jax
+
+    step = jax.jit(lambda x, u: pj.reference.simulate(sys_, x, u, sys_.dt, integrator=integ))
+    assert np.all(np.isnan(np.asarray(step(jnp.array([np.nan, 0.5]), jnp.array([1.0, 1.0])))))
+    good = np.asarray(step(jnp.asarray(sys_.x_nominal), jnp.asarray(sys_.u_nominal)))
+    ref = np.asarray(pj.reference.simulate(sys_, sys_.x_nominal, sys_.u_nominal, sys_.dt,
+                                           integrator=integ._replace(throw=True)))
+    np.testing.assert_array_equal(good, ref)
