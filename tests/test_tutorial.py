@@ -23,7 +23,7 @@ def _blocks(lang: str) -> list[str]:
 
 def _write_plant(folder) -> None:
     py = next(b for b in _blocks("python") if b.startswith("# myplant/fourtank.py"))
-    yml = next(b for b in _blocks("yaml") if b.startswith("# myplant/case/fourtank.yaml"))
+    yml = next(b for b in _blocks("yaml") if "# myplant/case/fourtank.yaml" in b)
     (folder / "case").mkdir(parents=True, exist_ok=True)
     (folder / "tutorial_fourtank.py").write_text(py)
     (folder / "case" / "fourtank.yaml").write_text(
