@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from pinn_jax import symbolic
-from pinn_jax.mpc import MPCSettings, StepOutput
+from pinn_jax.mpc import MPCSettings, StepOutput, state_bounds, state_excess
 from pinn_jax.systems.base import System
 
 INSTALL_HINT = "pip install -e .[peers]  (CasADi 3.8 with IPOPT)"
@@ -137,6 +137,14 @@ class CasadiStep:
             w = W[i: i + nx]
             return lo_x[:nd] + x_scale[:nd] * w[:nd], lo_x[nd:] + x_scale[nd:] * w[nd:]
 
+        # state limits: hard on every collocation point, each horizon step with a slack (in
+        # units of the state's range, >= 0) under the exact penalty of pinn_jax.mpc
+        x_lo_b, x_hi_b, _ = state_bounds(s, nx)
+        bounded = [i for i in range(nx) if np.isfinite(x_lo_b[i]) or np.isfinite(x_hi_b[i])]
+        n_b = len(bounded) if s.state_penalty > 0 else 0
+        Sg = ca.SX.sym("slack", P * n_b)
+        cons: list[list[Any]] = [[] for _ in range(P)]
+        eqs_k: list[list[Any]] = [[] for _ in range(P)]
         eqs, x_end = [], []
         xd_start = x0_p[:nd]
         for k in range(P):
@@ -146,9 +154,17 @@ class CasadiStep:
                 for r in range(degree):
                     xr, zr = pts[r]
                     dx = C[0, r] * xd_start + sum(C[j + 1, r] * pts[j][0] for j in range(degree))
-                    eqs.append((dx - h * f(xr, zr, uk)) / (h * x_scale[:nd]) * sys.dt)
+                    eqs_k[k].append((dx - h * f(xr, zr, uk)) / (h * x_scale[:nd]) * sys.dt)
                     if g is not None:
-                        eqs.append(g(xr, zr, uk))
+                        eqs_k[k].append(g(xr, zr, uk))
+                    xfull = ca.vertcat(xr, zr)
+                    for jb, i in enumerate(bounded[:n_b]):
+                        xi = (xfull[i] + dist_p[i]) / x_scale[i]
+                        sl = Sg[k * n_b + jb]
+                        if np.isfinite(x_hi_b[i]):
+                            cons[k].append(xi - x_hi_b[i] / x_scale[i] - sl)
+                        if np.isfinite(x_lo_b[i]):
+                            cons[k].append(x_lo_b[i] / x_scale[i] - xi - sl)
                 xd_start = pts[-1][0]
             xe, ze = state(k, elements - 1, degree)
             x_end.append(ca.vertcat(xe, ze))
@@ -159,10 +175,18 @@ class CasadiStep:
         dU = U - ca.vertcat(up_p.T, U[:-1, :])
         J = ca.sum1(ca.sum2(ca.repmat(alpha, P, 1) * err**2)) + ca.sum1(ca.sum2(
             ca.repmat(beta, M, 1) * dU**2))
+        if n_b:
+            rho, wid = s.state_penalty, s.state_penalty_width
+            J = J + rho * ca.sum1(Sg) + rho / (2.0 * wid) * ca.sumsqr(Sg)
         moves = ca.reshape(dU.T, -1, 1)  # (M*nu,), step-major
-        w_all = ca.vertcat(ca.reshape(U.T, -1, 1), W)  # inputs step-major, then states
-        g_all = ca.vertcat(moves, *eqs)
+        # inputs step-major, then per horizon step its states and slacks
+        w_all = ca.vertcat(ca.reshape(U.T, -1, 1), *[
+            ca.vertcat(W[k * blk:(k + 1) * blk], Sg[k * n_b:(k + 1) * n_b]) for k in range(P)])
+        g_all = ca.vertcat(moves, *[ca.vertcat(*eqs_k[k], *cons[k]) for k in range(P)])
         self._n_eq_blk = n_pts * (nd + (na if g is not None else 0))
+        n_con = len(cons[0])
+        eq_blk = np.concatenate([np.zeros(self._n_eq_blk), np.full(n_con, -np.inf)])
+        del eqs
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                 "ipopt.tol": 1e-8, "ipopt.max_iter": int(s.maxiter) * 5,
                 "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-3,
@@ -172,11 +196,17 @@ class CasadiStep:
                                  {"x": w_all, "p": ca.vertcat(x0_p, up_p, ref_p, dist_p), "f": J,
                                   "g": g_all}, opts)
         self._pred = ca.Function("pred", [w_all], [X])
-        self._lbx = np.concatenate([np.tile(u_lo, M), np.full(P * blk, -np.inf)])
-        self._ubx = np.concatenate([np.tile(u_hi, M), np.full(P * blk, np.inf)])
-        self._lbg = np.concatenate([np.tile(-du_max, M), np.zeros(P * self._n_eq_blk)])
-        self._ubg = np.concatenate([np.tile(du_max, M), np.zeros(P * self._n_eq_blk)])
-        self._n_u, self._nu, self._blk, self._P, self._n_pts = M * nu, nu, blk, P, n_pts
+        x_blk_lo = np.concatenate([np.full(blk, -np.inf), np.zeros(n_b)])
+        x_blk_hi = np.full(blk + n_b, np.inf)
+        self._lbx = np.concatenate([np.tile(u_lo, M), np.tile(x_blk_lo, P)])
+        self._ubx = np.concatenate([np.tile(u_hi, M), np.tile(x_blk_hi, P)])
+        self._lbg = np.concatenate([np.tile(-du_max, M), np.tile(eq_blk, P)])
+        self._ubg = np.concatenate([np.tile(du_max, M), np.zeros(P * (self._n_eq_blk + n_con))])
+        self._n_u, self._nu, self._P, self._n_pts = M * nu, nu, P, n_pts
+        self._blk = blk + n_b  # decision variables per horizon step (states, slacks)
+        self._g_blk = self._n_eq_blk + n_con  # constraints per horizon step
+        self._n_b = n_b
+        self._settings = s
         self._M = M
         self._u_lo, self._u_hi, self._du_max = u_lo, u_hi, du_max
         self._lo_x, self._x_scale = lo_x, x_scale
@@ -193,7 +223,7 @@ class CasadiStep:
         b = np.concatenate([b[tail_blk:], b[-tail_blk:]])
         return np.concatenate([a, b])
 
-    def __call__(self, x, u_prev, x_ref, dist, U_warm) -> StepOutput:
+    def __call__(self, x, u_prev, x_ref, dist, U_warm, X_warm=None) -> StepOutput:
         x = np.asarray(x, float)
         u_prev = np.asarray(u_prev, float)
         par = np.concatenate([x, u_prev, np.asarray(x_ref, float), np.asarray(dist, float)])
@@ -203,9 +233,11 @@ class CasadiStep:
         if mem:
             args["x0"] = self._shift(mem["w"], self._blk)
             args["lam_x0"] = self._shift(mem["lam_x"], self._blk)
-            args["lam_g0"] = self._shift(mem["lam_g"], self._n_eq_blk)
+            args["lam_g0"] = self._shift(mem["lam_g"], self._g_blk)
         else:
-            w_states = np.tile((x - self._lo_x) / self._x_scale, self._P * self._n_pts)
+            w_states = np.tile(np.concatenate([np.tile((x - self._lo_x) / self._x_scale,
+                                                       self._n_pts), np.zeros(self._n_b)]),
+                               self._P)
             U0 = np.clip(np.asarray(U_warm, float), self._u_lo, self._u_hi)
             args["x0"] = np.concatenate([U0.reshape(-1), w_states])
         sol = self._solver(**args)
@@ -218,10 +250,12 @@ class CasadiStep:
         hi_i = np.minimum(self._u_hi, u_prev + self._du_max)
         u0 = np.clip(plan[0], lo_i, hi_i)
         xs = np.asarray(self._pred(w))
+        excess = float(np.max(np.asarray(state_excess(xs + np.asarray(dist, float)[None],
+                                                      self._settings))))
         return StepOutput(u0, plan, xs, np.asarray(float(sol["f"])),
                           np.asarray(int(stats.get("iter_count", -1))),
                           np.asarray(bool(stats["success"])), np.asarray(0.0),
-                          np.asarray(-np.inf))
+                          np.asarray(-np.inf), np.asarray(excess))
 
 
 def make_step(sys: System, s: MPCSettings, *, elements: int = 2, degree: int = 3,

@@ -14,6 +14,12 @@ previous plan shifted by one step falls back to that shifted plan (or, at the fi
 the last input); it is flagged in the records and counted in ``fallbacks`` (``solver_failures``
 counts those of them with a finite measurement).  Steps stopped by the iteration cap are
 counted in ``not_converged`` either way.
+
+With state limits in the settings (``MPCSettings.x_min`` / ``x_max``) the summary reports how
+far the plant's true state went beyond them (``state_violation_max``, in state units, and
+``state_violation_steps``) and the same for the predicted plans of the solves
+(``predicted_state_violation_*``, with the disturbance estimate); the limits are enforced by
+the MPC's exact penalty when ``state_penalty > 0`` and only reported otherwise.
 """
 
 from __future__ import annotations
@@ -56,14 +62,23 @@ def pinn_controller(model) -> Controller:
     return Controller(model.step, lambda xs, us: model.domain_excess(xs, us), "pinn")
 
 
-def true_controller(sys: System, integrator: str = "fast") -> Controller:
-    """The nonlinear model (reference integration) as the MPC's predictor."""
-    if integrator not in TRUE_INTEGRATORS:
+def true_controller(sys: System, integrator: str = "fast", rk4_substeps: int = 0) -> Controller:
+    """The nonlinear model (reference integration) as the MPC's predictor: ``"accurate"``,
+    ``"fast"`` (Kvaerno5, 5 fixed steps) or ``"rk4"`` (explicit RK4 with ``rk4_substeps``
+    equal steps per sampling step)."""
+    if integrator == "rk4":
+        if int(rk4_substeps) < 1:
+            raise ValueError(f"mpc.rk4_substeps={rk4_substeps!r}: must be >= 1")
+        integ = reference.Integrator(solver="rk4", fixed_steps=int(rk4_substeps), throw=False)
+        name = f"true[rk4x{int(rk4_substeps)}]"
+    elif integrator in TRUE_INTEGRATORS:
+        integ = TRUE_INTEGRATORS[integrator]
+        name = f"true[{integrator}]"
+    else:
         raise ValueError(f"mpc.true_integrator={integrator!r}: must be one of "
-                         f"{sorted(TRUE_INTEGRATORS)}")
-    integ = TRUE_INTEGRATORS[integrator]
+                         f"{sorted([*TRUE_INTEGRATORS, 'rk4'])}")
     return Controller(lambda x, u: reference.simulate(sys, x, u, sys.dt, integrator=integ), None,
-                      f"true[{integrator}]")
+                      name)
 
 
 def casadi_controller(sys: System, elements: int = 2, degree: int = 3) -> Controller:
@@ -176,13 +191,16 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
     x_plant[0] = x0
     u_last = np.asarray(u_prev, np.float64)
     plan = np.tile(u_last, (settings.M, 1))
+    no_nodes = np.full((settings.P, nx), np.nan)
+    x_warm = no_nodes  # the last prediction: the rti mode's linearisation nodes
+    plan_excess = np.zeros(steps)
     x_ref = np.zeros(nx)
     dist = np.zeros(nx)
     last_meas, last_u = None, None
 
     # compile outside the timed loop
     t_c = time.perf_counter()
-    jax.block_until_ready(step_fn(x0, u_last, x_ref, dist, plan))
+    jax.block_until_ready(step_fn(x0, u_last, x_ref, dist, plan, x_warm))
     compile_s = time.perf_counter() - t_c
     if hasattr(step_fn, "reset"):  # a stateful (warm-starting) peer starts cold in the loop
         step_fn.reset()
@@ -205,7 +223,7 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         out = None
         if meas_ok:
             t0 = time.perf_counter()
-            out = jax.block_until_ready(step_fn(xm, u_last, x_ref, dist, plan))
+            out = jax.block_until_ready(step_fn(xm, u_last, x_ref, dist, plan, x_warm))
             t_solve[k] = time.perf_counter() - t0
             u_new = np.asarray(out.u)
             b, m = mpc.feasibility(u_new, u_last, sys)
@@ -217,6 +235,8 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         if ok:
             u_apply = u_new
             plan = np.asarray(mpc.shift_plan(out.plan))
+            x_warm = np.asarray(mpc.shift_plan(out.x_pred))
+            plan_excess[k] = float(out.state_excess)
             iters[k], values[k] = int(out.iters), float(out.value)
             converged[k], excess[k] = bool(out.converged), float(out.domain_excess)
         else:
@@ -227,6 +247,7 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
             if b > 1e-9 or m > 1e-9:
                 u_apply = u_last
             plan = np.tile(u_apply, (settings.M, 1))
+            x_warm = no_nodes
             values[k] = np.nan
         u_rec[k] = u_apply
         x_plant[k + 1] = np.asarray(plant(x_plant[k], u_apply))
@@ -243,6 +264,9 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
     du = np.diff(u_full, axis=0)
     b_viol, m_viol = mpc.feasibility(u_rec, u_full[:-1], sys)
     timed = t_solve[~fallback] if np.any(~fallback) else t_solve
+    x_excess = np.asarray(mpc.state_excess(jnp.asarray(x_plant[1:]), settings))  # (steps, nx)
+    viol = np.max(x_excess, axis=1)
+    lo_b, hi_b, _ = mpc.state_bounds(settings, nx)
     summary = {
         "case": sys.name,
         "system": sys.source or sys.name,
@@ -259,6 +283,15 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         "du_abs_sum": np.sum(np.abs(du), axis=0).tolist(),
         "max_bound_violation": b_viol,
         "max_move_violation": m_viol,
+        "state_limits": ({"x_min": [None if not np.isfinite(v) else float(v) for v in lo_b],
+                          "x_max": [None if not np.isfinite(v) else float(v) for v in hi_b],
+                          "enforced": settings.state_penalty > 0}
+                         if mpc.has_state_bounds(settings, nx) else None),
+        "state_violation_max": float(np.max(viol)),
+        "state_violation_steps": int(np.sum(viol > 0)),
+        "state_violation_per_state": np.max(x_excess, axis=0).tolist(),
+        "predicted_state_violation_max": float(np.max(plan_excess)),
+        "predicted_state_violation_steps": int(np.sum(plan_excess > 0)),
         "solve_time_ms": {"median": 1e3 * float(np.median(timed)),
                           "p95": 1e3 * float(np.percentile(timed, 95)),
                           "max": 1e3 * float(np.max(timed))},
@@ -285,6 +318,8 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         "solver_failed": solver_failed,
         "domain_excess": excess,
         "disturbance": dist_rec,
+        "state_excess": x_excess,
+        "plan_state_excess": plan_excess,
         "u_prev": u_prev,
     }
     return {"summary": summary, "records": records}

@@ -194,7 +194,7 @@ _STYLES = [("r", "--"), ("tab:purple", "-"), ("tab:blue", ":"), ("tab:green", "-
 def closed_loop_figure(sys, results: Sequence[Mapping[str, Any]], path: str,
                        labels: Sequence[str] | None = None) -> str:
     """Figs. 4 / 7: closed loops of ``sys`` overlaid: every state (the tracked ones with their
-    setpoints), every MV with its bounds."""
+    setpoints, state limits when the runs have them), every MV with its bounds."""
     labels = labels or [r["summary"]["predictor"] for r in results]
     n = sys.nx + sys.nu
     fig, axes = plt.subplots(n, 1, figsize=(8, 2.0 * n), sharex=True)
@@ -211,6 +211,13 @@ def closed_loop_figure(sys, results: Sequence[Mapping[str, Any]], path: str,
     for j, i in enumerate(results[0]["summary"]["tracked"]):
         axes[i].step(np.arange(1, sp.shape[0] + 1), sp[:, j], where="pre", color="grey",
                      ls="--", label="setpoint")
+    limits = next((r["summary"].get("state_limits") for r in results
+                   if r["summary"].get("state_limits")), None)
+    if limits:
+        for key in ("x_min", "x_max"):
+            for i, v in enumerate(limits[key]):
+                if v is not None:
+                    axes[i].axhline(v, color="r", ls=":", lw=1.0, label="state limit")
     for i in range(sys.nx):
         axes[i].set_ylabel(_label(sys, i))
     for j in range(sys.nu):

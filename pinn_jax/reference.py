@@ -31,7 +31,9 @@ class Integrator(NamedTuple):
 
     Attributes:
         solver: name of a diffrax stiff solver: "kvaerno5", "kvaerno4", "kvaerno3",
-            "implicit_euler".
+            "implicit_euler"; or "rk4", the classical explicit Runge-Kutta method with
+            ``fixed_steps`` equal steps (no error control; unstable where the step exceeds the
+            stability bound of the fastest mode, as in the CSTR's ignition region).
         rtol, atol: tolerances of the adaptive step-size controller; with fixed steps, those of
             the implicit stage solves.
         fixed_steps: when > 0, integrate with this many equal steps and no error control.
@@ -91,11 +93,18 @@ def _check_time(t: Any, fn: str) -> Array:
     return jnp.asarray(arr, jnp.float64)
 
 
+EXPLICIT = ("rk4",)
+
+
 def _check_integrator(integrator: Integrator, fn: str) -> None:
-    if integrator.solver not in _SOLVERS:
+    if integrator.solver not in _SOLVERS and integrator.solver not in EXPLICIT:
         raise ValueError(
-            f"{fn}: unknown solver {integrator.solver!r}; valid: {', '.join(_SOLVERS)}"
+            f"{fn}: unknown solver {integrator.solver!r}; valid: "
+            f"{', '.join([*_SOLVERS, *EXPLICIT])}"
         )
+    if integrator.solver in EXPLICIT and integrator.fixed_steps < 1:
+        raise ValueError(f"{fn}: solver {integrator.solver!r} needs fixed_steps >= 1, got "
+                         f"{integrator.fixed_steps}")
     if (integrator.fixed_steps < 0 or integrator.max_steps < 1
             or not 0.0 < integrator.max_step_fraction <= 1.0):
         raise ValueError(f"{fn}: bad integrator settings {integrator}")
@@ -210,6 +219,11 @@ def _integrate(sys: System, x: Array, u: Array, t: Array, p: dict[str, Array],
         finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(u))
         x = jnp.where(finite, x, jnp.asarray(sys.x_nominal[: sys.n_diff], x.dtype))
         u = jnp.where(finite, u, jnp.asarray(sys.u_nominal, u.dtype))
+    if integrator.solver == "rk4":
+        x_t = _rk4(sys, x, u, t, p, integrator.fixed_steps)
+        if integrator.throw:
+            return x_t
+        return jnp.where(finite & jnp.all(jnp.isfinite(x_t)), x_t, jnp.nan)
     if integrator.fixed_steps > 0:
         root = optx.Newton(rtol=integrator.rtol, atol=integrator.atol)
         solver = _SOLVERS[integrator.solver](root_finder=root)
@@ -245,6 +259,25 @@ def _integrate(sys: System, x: Array, u: Array, t: Array, p: dict[str, Array],
     if integrator.throw:
         return sol.ys[-1]
     return jnp.where(finite & (sol.result == diffrax.RESULTS.successful), sol.ys[-1], jnp.nan)
+
+
+def _rk4(sys: System, x: Array, u: Array, t: Array, p: dict[str, Array], n: int) -> Array:
+    """Classical RK4 over [0, t] in n equal steps (algebraic states eliminated at every
+    stage)."""
+    h = t / n
+
+    def f(y):
+        return vector_field(sys, y, u, p)
+
+    def body(y, _):
+        k1 = f(y)
+        k2 = f(y + 0.5 * h * k1)
+        k3 = f(y + 0.5 * h * k2)
+        k4 = f(y + h * k3)
+        return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4), None
+
+    y, _ = lax.scan(body, x, None, length=n)
+    return y
 
 
 def simulate(sys: System, x0: Array, u: Array, t: Array, *,

@@ -29,7 +29,12 @@ CASES = ("cstr", "electrochem", "fourtank")
 
 def run_case(case: str, seed: int, out: str, models_dir: str, steps: int | None,
              progress: bool, config_dir: str | None = None) -> list[dict]:
-    exp = S.experiment(S.compose_case(case, [f"seed={seed}"], config_dir=config_dir), steps)
+    limited = S.has_limits(case, config_dir)
+    # with a limits file, every row reports the plant's excess over the limits; the shipped
+    # rows leave them unenforced (state_penalty 0), the "-limited" rows enforce them
+    watch = [f"limits={case}", "mpc.state_penalty=0"] if limited else []
+    exp = S.experiment(S.compose_case(case, [f"seed={seed}", *watch], config_dir=config_dir),
+                       steps)
     model = S.load_model(exp, os.path.join(models_dir, case))
     runs = S.comparison_runs(exp, model)
     why = S.peer_unavailable(exp)
@@ -41,10 +46,30 @@ def run_case(case: str, seed: int, out: str, models_dir: str, steps: int | None,
         res["label"] = label
         CL.save(res, os.path.join(out, f"{case}-{label}"))
         results.append(res)
+    if limited:
+        exp_l = S.experiment(S.compose_case(case, [f"seed={seed}", f"limits={case}"],
+                                            config_dir=config_dir), steps)
+        ctrls = {label: ctrl for label, ctrl, _ in runs}
+        for label in ("pinn", "true", "casadi-ipopt"):
+            if label in ctrls:
+                res = exp_l.run(ctrls[label], exp_l.settings, progress=progress)
+                res["label"] = f"{label}-limited"
+                CL.save(res, os.path.join(out, f"{case}-{label}-limited"))
+                results.append(res)
     pinn, true = by_label(results, "pinn"), by_label(results, "true")
     plots.closed_loop_figure(exp.system, [pinn, true],
                              os.path.join(out, f"fig_closed_loop_{case}.png"),
                              labels=["PINN", f"nonlinear model ({true['summary']['predictor']})"])
+    if limited:
+        shown = [r for r in (by_label(results, "pinn"), by_label(results, "pinn-limited"),
+                             by_label(results, "true-limited"),
+                             by_label(results, "casadi-ipopt-limited")) if r is not None]
+        names = {"pinn": "PINN, limits not enforced", "pinn-limited": "PINN, limits enforced",
+                 "true-limited": "nonlinear model, limits enforced",
+                 "casadi-ipopt-limited": "CasADi + IPOPT, limits enforced"}
+        plots.closed_loop_figure(exp.system, shown,
+                                 os.path.join(out, f"fig_closed_loop_{case}_limits.png"),
+                                 labels=[names[r["label"]] for r in shown])
     timed, names = [pinn, true], ["PINN-MPC", "true-model MPC"]
     peer = by_label(results, "casadi-ipopt")
     if peer is not None:
@@ -55,14 +80,21 @@ def run_case(case: str, seed: int, out: str, models_dir: str, steps: int | None,
     return results
 
 
+def _state_viol(s: dict) -> str:
+    """The plant's largest excess over the state limits (and the steps with one), or '-'."""
+    if not s.get("state_limits"):
+        return "-"
+    return f"{s['state_violation_max']:.3g} ({s['state_violation_steps']})"
+
+
 def by_label(results: list[dict], label: str) -> dict | None:
     return next((r for r in results if r["label"] == label), None)
 
 
 def table(all_results: dict[str, list[dict]]) -> str:
-    head = ("| case | MPC on | ISE | IAE | sum abs dU | bound viol. | move viol. | failures | "
-            "median ms | p95 ms | PINN-MPC speed-up |")
-    lines = [head, "|" + "---|" * 11]
+    head = ("| case | MPC on | ISE | IAE | sum abs dU | bound viol. | move viol. | state viol. | "
+            "failures | median ms | p95 ms | PINN-MPC speed-up |")
+    lines = [head, "|" + "---|" * 12]
     for case, results in all_results.items():
         pinn_med = by_label(results, "pinn")["summary"]["solve_time_ms"]["median"]
         for r in results:
@@ -72,7 +104,7 @@ def table(all_results: dict[str, list[dict]]) -> str:
             lines.append(
                 f"| {case} | {r['label']} | {s['ise']:.4g} | {s['iae']:.4g} | {du} | "
                 f"{s['max_bound_violation']:.1e} | {s['max_move_violation']:.1e} | "
-                f"{s['solver_failures']} | {med:.3g} | {s['solve_time_ms']['p95']:.3g} | "
+                f"{_state_viol(s)} | {s['solver_failures']} | {med:.3g} | {s['solve_time_ms']['p95']:.3g} | "
                 f"{med / pinn_med:.1f}x |")
     return "\n".join(lines)
 
@@ -122,6 +154,18 @@ def main(argv: list[str] | None = None) -> int:
                 res[0]["records"]["x_plant"][-1, res[0]["summary"]["tracked"]]
                 - res[0]["records"]["setpoint"][-1]).tolist(),
         }
+        lim = {r["label"]: r["summary"] for r in res if r["label"].endswith("-limited")}
+        if lim:
+            limits = {r["label"]: {k: r["summary"][k] for k in (
+                "ise", "state_violation_max", "state_violation_steps", "max_bound_violation",
+                "max_move_violation")} for r in res if r["summary"].get("state_limits")}
+            limits["state_limits"] = lim["pinn-limited"]["state_limits"]
+            limits["ise_ratio_pinn_vs_true"] = (lim["pinn-limited"]["ise"]
+                                                / lim["true-limited"]["ise"])
+            if "casadi-ipopt-limited" in lim:
+                limits["ise_ratio_pinn_vs_casadi"] = (lim["pinn-limited"]["ise"]
+                                                      / lim["casadi-ipopt-limited"]["ise"])
+            summary[case + "_comparison"]["limits"] = limits
         peer = by_label(res, "casadi-ipopt")
         if peer is not None:
             summary[case + "_comparison"].update(

@@ -155,8 +155,8 @@ def test_params_override_changes_result_and_is_checked():
         (lambda: pj.reference.consistent(DAE, np.zeros(1), DAE.u_nominal),
          r"consistent: x0 must have shape \(2,\)"),
         (lambda: pj.reference.simulate(CSTR, CSTR.x_nominal, CSTR.u_nominal, 0.6,
-                                       integrator=Integrator(solver="rk4")),
-         r"unknown solver 'rk4'"),
+                                       integrator=Integrator(solver="rk45")),
+         r"unknown solver 'rk45'"),
     ],
 )
 def test_bad_input_raises(call, match):

@@ -124,6 +124,14 @@ class MPCConfig:
     # solution touches an input bound or fails
     peer_elements: int = 2  # model=casadi: Radau finite elements per sampling step
     peer_degree: int = 3  # model=casadi: collocation points per element
+    x_min: list[float | None] | None = None  # state limits, one entry per state (None: none)
+    x_max: list[float | None] | None = None
+    state_penalty: float = 1.0e4  # exact-penalty weight of the state limits (0: reported only)
+    state_penalty_width: float = 1.0e-3  # quadratic part of the penalty, fraction of the range
+    mode: str = "converged"  # or "rti": rti_iterations Gauss-Newton steps per sample
+    rti_iterations: int = 1
+    rti_damping: float = 0.1
+    rk4_substeps: int = 10  # true_integrator=rk4: explicit RK4 steps per sampling step
 
 
 @dataclass
@@ -150,15 +158,32 @@ class AppConfig:
     closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
 
 
+def _limits(m: Any, key: str, nx: int, fill: float) -> tuple[float, ...]:
+    raw = _plain(m[key])
+    if raw is None:
+        return ()
+    if not isinstance(raw, list) or len(raw) != nx:
+        _fail(f"mpc.{key}", raw, f"needs one entry per state ({nx}), null for no limit")
+    return tuple(fill if v is None else float(v) for v in raw)
+
+
 def mpc_settings(sys: System, m: Any) -> mpc.MPCSettings:
     """``MPCSettings`` from the ``mpc`` config section, validated against the system."""
+    x_min = _limits(m, "x_min", sys.nx, -np.inf)
+    x_max = _limits(m, "x_max", sys.nx, np.inf)
+    bounded = bool(x_min or x_max)
     s = mpc.MPCSettings(
         P=int(m.P), M=int(m.M), alpha=tuple(float(a) for a in m.alpha),
         beta=tuple(float(b) for b in m.beta), u_lo=tuple(sys.u_lo.tolist()),
         u_hi=tuple(sys.u_hi.tolist()), du_max=tuple(sys.du_max.tolist()), solver=str(m.solver),
         maxiter=int(m.maxiter), tol=float(m.tol), starts=int(m.starts), polish=int(m.polish),
         offset_free=bool(m.offset_free), trust_region=float(m.trust_region),
-        multistart=str(m.multistart), offset_filter=float(m.offset_filter))
+        multistart=str(m.multistart), offset_filter=float(m.offset_filter),
+        x_min=x_min, x_max=x_max,
+        x_scale=tuple((sys.x_hi - sys.x_lo).tolist()) if bounded else (),
+        state_penalty=float(m.state_penalty), state_penalty_width=float(m.state_penalty_width),
+        mode=str(m.mode), rti_iterations=int(m.rti_iterations),
+        rti_damping=float(m.rti_damping))
     mpc.validate(s, sys)
     return s
 
@@ -298,8 +323,10 @@ def validate_closed_loop(cfg: Any) -> None:
     settings = mpc_settings(sys, m)  # P, M, weights, solver, tolerances, starts
     if m.pinn_dtype not in ("float32", "float64"):
         _fail("mpc.pinn_dtype", m.pinn_dtype, "must be float32 or float64")
-    if m.true_integrator not in ("accurate", "fast"):
-        _fail("mpc.true_integrator", m.true_integrator, "must be 'accurate' or 'fast'")
+    if m.true_integrator not in ("accurate", "fast", "rk4"):
+        _fail("mpc.true_integrator", m.true_integrator, "must be 'accurate', 'fast' or 'rk4'")
+    if int(m.rk4_substeps) < 1:
+        _fail("mpc.rk4_substeps", m.rk4_substeps, "must be >= 1")
     if cl.steps < 1:
         _fail("closed_loop.steps", cl.steps, "must be > 0")
     if model_name(cfg) not in ("pinn", "true", "casadi"):

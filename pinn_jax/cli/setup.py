@@ -102,7 +102,8 @@ def controller(exp: Experiment, kind: str | None = None, model: PINNModel | None
     if kind == "pinn":
         return CL.pinn_controller(model if model is not None else load_model(exp))
     if kind == "true":
-        return CL.true_controller(exp.system, str(exp.cfg.mpc.true_integrator))
+        return CL.true_controller(exp.system, str(exp.cfg.mpc.true_integrator),
+                                  int(exp.cfg.mpc.rk4_substeps))
     if kind == "casadi":
         return casadi_controller(exp)
     raise ValueError(f"config model={kind!r}: must be 'pinn', 'true' or 'casadi'")
@@ -132,9 +133,21 @@ def comparison_runs(exp: Experiment, model: PINNModel
     return runs
 
 
+def has_limits(case: str, config_dir: str | None = None) -> bool:
+    """True when ``limits/<case>.yaml`` exists in the packaged configs or in ``config_dir``
+    (``limits=<case>`` then sets the case's state limits)."""
+    import os
+
+    dirs = [C.CONF_DIR] + ([config_dir] if config_dir else [])
+    return any(os.path.isfile(os.path.join(d, "limits", f"{case}.yaml")) for d in dirs)
+
+
 def provenance(cfg: Any) -> dict[str, Any]:
     """The package versions and the resolved config, for a summary.json."""
-    return {"versions": versions(), "config": OmegaConf.to_container(cfg, resolve=True)}
+    from pinn_jax.cli._env import runtime
+
+    return {"versions": versions(), "runtime": runtime(),
+            "config": OmegaConf.to_container(cfg, resolve=True)}
 
 
 def compose_case(case: str, overrides: list[str] | None = None, config_name: str = "mpc",
@@ -145,5 +158,5 @@ def compose_case(case: str, overrides: list[str] | None = None, config_name: str
 
 
 __all__ = ["Experiment", "casadi_controller", "comparison_runs", "compose_case", "controller",
-           "experiment", "load_model", "mpc_settings", "peer_unavailable", "pinn_dtype",
+           "experiment", "has_limits", "load_model", "mpc_settings", "peer_unavailable", "pinn_dtype",
            "provenance", "versions"]

@@ -5,6 +5,7 @@ defaults:
   - app_schema
   - _self_
   - case: cstr
+  - limits: null          # limits=NAME: state limits from limits/NAME.yaml (limits=cstr: T <= 400 K)
 
 seed: 0
 model: pinn
@@ -20,7 +21,17 @@ mpc:
                           # bound or fails (where the corner optima lie); always: every step
   offset_free: true       # output-disturbance estimate (measured - predicted) carried over the horizon
   offset_filter: 0.1      # its first-order filter gain per step (1: the last innovation, unfiltered)
-  true_integrator: fast   # model=true: fast = Kvaerno5 with 5 fixed steps per sampling step
+  true_integrator: fast   # model=true: fast = Kvaerno5 with 5 fixed steps per sampling step;
+                          # accurate = adaptive Kvaerno5 (rtol 1e-10); rk4 = explicit RK4, rk4_substeps steps
+  rk4_substeps: 10        # per sampling step (the case files set the number that meets 1e-4 over the horizon)
+  mode: converged         # converged: solve to tol every step | rti: real-time iteration
+  rti_iterations: 1       # rti: damped Gauss-Newton steps per sample, from the shifted plan and prediction
+  rti_damping: 0.1        # rti: Levenberg-Marquardt damping (relative to the diagonal of J^T J)
+  x_min: null             # state limits, one entry per state, null for none (or from limits=NAME)
+  x_max: null
+  state_penalty: 1.0e4    # exact (L1 + quadratic) penalty weight on the predicted excess over the limits,
+                          # the excess in fractions of the state's range; 0: limits reported, not enforced
+  state_penalty_width: 1.0e-3  # width of the penalty's quadratic part, fraction of the state's range
   pinn_dtype: float32     # PINN predictor dtype inside the MPC (float64: 1.2-1.5x slower, same ISE to 4 digits)
   trust_region: 0.0
   peer_elements: 2        # model=casadi: Radau IIA finite elements per sampling step

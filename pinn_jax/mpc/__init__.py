@@ -63,9 +63,18 @@ class MPCSettings(NamedTuple):
     trust_region: float = 0.0
     multistart: str = "always"
     offset_filter: float = 1.0
+    x_min: tuple[float, ...] = ()
+    x_max: tuple[float, ...] = ()
+    x_scale: tuple[float, ...] = ()
+    state_penalty: float = 1e4
+    state_penalty_width: float = 1e-3
+    mode: str = "converged"
+    rti_iterations: int = 1
+    rti_damping: float = 0.1
 
 
 MULTISTART = ("always", "on_bounds")
+MODES = ("converged", "rti")
 
 
 def validate(s: MPCSettings, sys: System) -> None:
@@ -98,6 +107,60 @@ def validate(s: MPCSettings, sys: System) -> None:
         fail("multistart", s.multistart, f"must be one of {MULTISTART}")
     if not 0.0 < s.offset_filter <= 1.0:
         fail("offset_filter", s.offset_filter, "must be in (0, 1]")
+    for key in ("x_min", "x_max", "x_scale"):
+        v = getattr(s, key)
+        if v and len(v) != sys.nx:
+            fail(key, list(v), f"needs one entry per state ({sys.nx}: "
+                 f"{', '.join(sys.state_names)}), None for no bound")
+        if any(np.isnan(b) for b in v):
+            fail(key, list(v), "entries must be numbers (or None for no bound)")
+    if s.x_scale and any(not (c > 0 and np.isfinite(c)) for c in s.x_scale):
+        fail("x_scale", list(s.x_scale), "must be finite and > 0")
+    lo, hi = state_bounds(s, sys.nx)[:2]
+    both = np.isfinite(lo) & np.isfinite(hi)
+    if np.any(both & (lo >= hi)):
+        i = int(np.flatnonzero(both & (lo >= hi))[0])
+        fail("x_min", list(s.x_min), f"x_min >= x_max for {sys.state_names[i]} "
+             f"({lo[i]} >= {hi[i]}, x_max={list(s.x_max)})")
+    if not (s.state_penalty >= 0 and np.isfinite(s.state_penalty)):
+        fail("state_penalty", s.state_penalty, "must be finite and >= 0 (0: limits are "
+             "reported, not enforced)")
+    if not s.state_penalty_width > 0:
+        fail("state_penalty_width", s.state_penalty_width, "must be > 0")
+    if s.mode not in MODES:
+        fail("mode", s.mode, f"must be one of {MODES}")
+    if s.rti_iterations < 1:
+        fail("rti_iterations", s.rti_iterations, "must be >= 1")
+    if not s.rti_damping >= 0:
+        fail("rti_damping", s.rti_damping, "must be >= 0")
+    if s.mode == "rti" and s.solver != "gn":
+        fail("mode", s.mode, f"rti needs solver=gn (got solver={s.solver!r})")
+
+
+def state_bounds(s: MPCSettings, nx: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x_min, x_max, scale) as (nx,) arrays: -inf / +inf where a state has no bound; the
+    excess over a bound is measured in units of ``scale`` (the state's range)."""
+    lo = np.asarray(s.x_min, float) if s.x_min else np.full(nx, -np.inf)
+    hi = np.asarray(s.x_max, float) if s.x_max else np.full(nx, np.inf)
+    sc = np.asarray(s.x_scale, float) if s.x_scale else np.ones(nx)
+    return lo, hi, sc
+
+
+def has_state_bounds(s: MPCSettings, nx: int) -> bool:
+    lo, hi, _ = state_bounds(s, nx)
+    return bool(np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)))
+
+
+def state_excess(xs: Array, s: MPCSettings) -> Array:
+    """How far the states xs (..., nx) lie outside [x_min, x_max], in state units, per state
+    (0 inside or without a bound)."""
+    lo_b, hi_b, _ = state_bounds(s, xs.shape[-1])
+    has_lo, has_hi = jnp.asarray(np.isfinite(lo_b)), jnp.asarray(np.isfinite(hi_b))
+    lo = jnp.asarray(np.where(np.isfinite(lo_b), lo_b, 0.0), xs.dtype)
+    hi = jnp.asarray(np.where(np.isfinite(hi_b), hi_b, 0.0), xs.dtype)
+    over = jnp.where(has_hi, xs - hi, 0.0)
+    under = jnp.where(has_lo, lo - xs, 0.0)
+    return jnp.maximum(jnp.maximum(over, under), 0.0)
 
 
 # ----------------------------------------------------------------------------- constraint map
@@ -163,10 +226,14 @@ def plan_horizon(d: Array, x0: Array, u_prev: Array, predictor: Predictor, s: MP
                  ) -> tuple[Array, Array, Array]:
     """The plan for decisions d (M, nu): inputs U (M, nu), horizon inputs Up (P, nu) and the
     predicted states xs (P, nx) from x0."""
-    U = decision_to_inputs(d, u_prev, jnp.asarray(s.u_lo), jnp.asarray(s.u_hi),
-                           jnp.asarray(s.du_max))
+    U = _inputs(d, u_prev, s)
     Up = horizon_inputs(U, s.P)
     return U, Up, predict_horizon(predictor, x0, Up)
+
+
+def _inputs(d: Array, u_prev: Array, s: MPCSettings) -> Array:
+    return decision_to_inputs(d, u_prev, jnp.asarray(s.u_lo), jnp.asarray(s.u_hi),
+                              jnp.asarray(s.du_max))
 
 
 def _step_starts(x0: Array, xs: Array) -> Array:
@@ -174,26 +241,144 @@ def _step_starts(x0: Array, xs: Array) -> Array:
     return jnp.concatenate([x0[None], xs[:-1]], axis=0)
 
 
+def _penalty_rows(s: MPCSettings, nx: int) -> tuple[np.ndarray, float, float]:
+    """The bounded state indices and the least-squares form of the state penalty,
+    rho (e + e^2 / (2 w)) = (q e + a)^2 - a^2 with q = sqrt(rho / (2 w)), a = sqrt(rho w / 2)
+    (e: the excess in units of the state's range, w = ``state_penalty_width``)."""
+    if s.state_penalty <= 0:
+        return np.zeros(0, int), 0.0, 0.0
+    lo, hi, _ = state_bounds(s, nx)
+    idx = np.flatnonzero(np.isfinite(lo) | np.isfinite(hi))
+    rho, w = s.state_penalty, s.state_penalty_width
+    return idx, float(np.sqrt(rho / (2.0 * w))), float(np.sqrt(rho * w / 2.0))
+
+
+def penalty_offset(s: MPCSettings, nx: int) -> float:
+    """The constant in J from the least-squares form of the state penalty (subtracted from the
+    reported objective values)."""
+    idx, _, a = _penalty_rows(s, nx)
+    return float(s.P * idx.size * a * a)
+
+
 def _residual(U: Array, xs: Array, u_prev: Array, x_ref: Array, dist: Array, s: MPCSettings
               ) -> Array:
     err = (x_ref[None, :] - (xs + dist[None, :])) * jnp.sqrt(jnp.asarray(s.alpha))[None, :]
     du = jnp.diff(jnp.concatenate([u_prev[None, :], U], axis=0), axis=0)
     mv = du * jnp.sqrt(jnp.asarray(s.beta))[None, :]
-    return jnp.concatenate([err.reshape(-1), mv.reshape(-1)])
+    parts = [err.reshape(-1), mv.reshape(-1)]
+    idx, q, a = _penalty_rows(s, xs.shape[-1])
+    if idx.size:
+        scale = jnp.asarray(state_bounds(s, xs.shape[-1])[2][idx], xs.dtype)
+        e = state_excess(xs + dist[None, :], s)[:, idx] / scale
+        parts.append((q * e + a).reshape(-1))
+    return jnp.concatenate(parts)
 
 
 def residual_vector(d: Array, x0: Array, u_prev: Array, x_ref: Array, dist: Array,
                     predictor: Predictor, s: MPCSettings) -> Array:
-    """The least-squares form of J: r with J = ||r||^2 (tracking, then move terms)."""
+    """The least-squares form of J: r with J = ||r||^2 + const (tracking, move terms, then the
+    state penalty; ``penalty_offset`` is the constant)."""
     U, _, xs = plan_horizon(d, x0, u_prev, predictor, s)
     return _residual(U, xs, u_prev, x_ref, dist, s)
 
 
 def objective(d: Array, x0: Array, u_prev: Array, x_ref: Array, dist: Array,
               predictor: Predictor, s: MPCSettings) -> Array:
-    """J of eq. (7) for decisions d (M, nu)."""
+    """J of eq. (7) (plus the state penalty when ``s.state_penalty > 0``) for decisions d."""
     r = residual_vector(d, x0, u_prev, x_ref, dist, predictor, s)
-    return jnp.sum(r**2)
+    return jnp.sum(r**2) - penalty_offset(s, x0.shape[-1])
+
+
+# ----------------------------------------------------------------------------- linearisation
+
+
+class Linearisation(NamedTuple):
+    """The horizon linearised at decisions d around the nodes (the states at the start of each
+    step at which the predictor is linearised): inputs U (M, nu), the predicted states xs
+    (P, nx) at d, and their sensitivities dU/dd (M, nu, n) and dxs/dd (P, nx, n), n = M nu."""
+
+    U: Array
+    xs: Array
+    dU: Array
+    dxs: Array
+
+
+def node_jacobians(predictor: Predictor, nodes: Array, Up: Array
+                   ) -> tuple[Array, Array, Array]:
+    """The predictor and its Jacobians at the P nodes (P, nx) under Up (P, nu), in one batched
+    call: values (P, nx), d x_next / d x (P, nx, nx) and d x_next / d u (P, nx, nu).  Reverse
+    mode, one cotangent per state."""
+
+    def one(x, u):
+        xn, vjp = jax.vjp(predictor, x, u)
+        A, B = jax.vmap(vjp)(jnp.eye(xn.shape[-1], dtype=xn.dtype))
+        return xn, A, B
+
+    F, A, B = jax.vmap(one)(nodes, Up)
+    dt = nodes.dtype
+    return F.astype(dt), A.astype(dt), B.astype(dt)
+
+
+def linearise(predictor: Predictor, d: Array, x0: Array, u_prev: Array, nodes: Array,
+              s: MPCSettings) -> Linearisation:
+    """Linearise the horizon at decisions d (M, nu) around ``nodes`` (P, nx), ``nodes[0]`` =
+    x0 (multiple-shooting linearisation, condensed):
+
+        x_{j+1} = F_j + A_j (x_j - s_j) + B_j (Up_j(d') - Up_j(d)),   x_0 = x0,
+
+    so the states at d are exact when the nodes are the predicted trajectory (single
+    shooting) and close the gaps F_j - s_{j+1} otherwise.  The network is evaluated once, at
+    the P nodes in one batch; the chain over the horizon is (nx x nx) products only."""
+    n = d.size
+    U, vjp_u = jax.linearize(lambda d: _inputs(d, u_prev, s), d)
+    dU = jax.vmap(vjp_u, in_axes=-1, out_axes=-1)(jnp.eye(n, dtype=d.dtype).reshape(
+        d.shape + (n,)))
+    Up = horizon_inputs(U, s.P)
+    dUp = horizon_inputs(dU, s.P)
+    F, A, B = node_jacobians(predictor, nodes, Up.astype(nodes.dtype))
+
+    xs, dxs = _chain(F, A, B, nodes, x0.astype(nodes.dtype), dUp.astype(nodes.dtype))
+    return Linearisation(U, xs, dU, dxs)
+
+
+_TRIANGULAR_MAX = 256  # P * nx up to which the chain is one triangular solve
+
+
+def _chain(F: Array, A: Array, B: Array, nodes: Array, x0: Array, G: Array
+           ) -> tuple[Array, Array]:
+    """States (P, nx) and sensitivities (P, nx, n) of x_{j+1} = F_j + A_j (x_j - s_j) +
+    B_j G_j dd from x_0 = x0: one unit lower-triangular solve with the (P nx)^2 matrix
+    I - subdiag(A_1..A_{P-1}) for small problems, else a scan over the horizon."""
+    P, nx = F.shape
+    if P * nx <= _TRIANGULAR_MAX:
+        c = (F - jnp.einsum("pij,pj->pi", A, nodes)).at[0].add(A[0] @ x0)
+        BG = jnp.einsum("pij,pjk->pik", B, G)
+        shift = jnp.eye(P, k=-1, dtype=A.dtype)
+        T = jnp.eye(P * nx, dtype=A.dtype) - jnp.einsum(
+            "pij,pq->piqj", A.at[0].set(0.0), shift).reshape(P * nx, P * nx)
+        rhs = jnp.concatenate([c.reshape(-1, 1), BG.reshape(P * nx, -1)], axis=1)
+        sol = jax.scipy.linalg.solve_triangular(T, rhs, lower=True, unit_diagonal=True)
+        return sol[:, 0].reshape(P, nx), sol[:, 1:].reshape(P, nx, -1)
+
+    def body(carry, inp):
+        x, S = carry
+        Fj, Aj, Bj, sj, Gj = inp
+        xn = Fj + Aj @ (x - sj)
+        Sn = Aj @ S + Bj @ Gj
+        return (xn, Sn), (xn, Sn)
+
+    init = (x0, jnp.zeros((nx, G.shape[-1]), F.dtype))
+    _, (xs, dxs) = jax.lax.scan(body, init, (F, A, B, nodes, G))
+    return xs, dxs
+
+
+def _residual_jacobian(res_plan: Callable[[Array, Array], Array], lin: Linearisation
+                       ) -> tuple[Array, Array]:
+    """r (m,) and dr/dd (m, n) of the network-free residual ``res_plan(U, xs)`` along the
+    linearisation's sensitivities."""
+    r, jvp = jax.linearize(res_plan, lin.U, lin.xs)
+    jac = jax.vmap(jvp, in_axes=(-1, -1), out_axes=-1)(lin.dU, lin.dxs)
+    return r, jac
 
 
 # ----------------------------------------------------------------------------- solvers
@@ -204,6 +389,7 @@ class SolveInfo(NamedTuple):
     iters: Array
     converged: Array
     start: Array  # J at the start
+    x_pred: Array  # (P, nx) predicted states at the solution
 
 
 def _solve_lbfgsb(fun, d0, s: MPCSettings):
@@ -211,7 +397,7 @@ def _solve_lbfgsb(fun, d0, s: MPCSettings):
     lo, hi = -jnp.ones_like(d0), jnp.ones_like(d0)
     res = solver.run(d0, bounds=(lo, hi))
     d = jnp.clip(res.params, -1.0, 1.0)
-    return d, SolveInfo(fun(d), res.state.iter_num, res.state.error <= s.tol, fun(d0))
+    return d, (fun(d), res.state.iter_num, res.state.error <= s.tol, fun(d0))
 
 
 def _solve_pgd(fun, d0, s: MPCSettings):
@@ -219,29 +405,34 @@ def _solve_pgd(fun, d0, s: MPCSettings):
                                       maxiter=s.maxiter, tol=s.tol, jit=True)
     res = solver.run(d0, hyperparams_proj=(-1.0, 1.0))
     d = jnp.clip(res.params, -1.0, 1.0)
-    return d, SolveInfo(fun(d), res.state.iter_num, res.state.error <= s.tol, fun(d0))
+    return d, (fun(d), res.state.iter_num, res.state.error <= s.tol, fun(d0))
 
 
-def _solve_gn(res_fn, d0, s: MPCSettings):
-    """Projected Gauss-Newton / Levenberg-Marquardt on J = ||r(d)||^2 with d in [-1, 1]: exact
-    Jacobian by forward mode (``jax.jacfwd``, the residual comes with it).  A step is accepted
-    only when J decreases (else the damping grows); variables at a bound with the gradient
-    pushing outwards are held.  It stops when the projected gradient of J is below ``s.tol``, or
-    when an accepted, barely damped step moves no decision by more than ``s.tol`` (then without
-    a new Jacobian).
+def _gn_step(d: Array, r: Array, jac: Array, lam: Array) -> Array:
+    """The projected, damped Gauss-Newton (Levenberg-Marquardt) step on J = ||r||^2 with
+    d in [-1, 1]: variables at a bound with the gradient pushing outwards are held."""
+    n = d.size
+    g = jac.T @ r
+    H = jac.T @ jac
+    at_lo, at_hi = (d <= -1.0) & (g > 0), (d >= 1.0) & (g < 0)
+    free = ~(at_lo | at_hi)
+    Hf = jnp.where(free[:, None] & free[None, :], H, 0.0) + jnp.diag(jnp.where(free, 0.0, 1.0))
+    return jnp.linalg.solve(Hf + lam * (jnp.diag(jnp.diag(H)) + 1e-9 * jnp.eye(n)),
+                            -jnp.where(free, g, 0.0))
+
+
+def _solve_gn(evaluate, jacobian, d0, s: MPCSettings):
+    """Projected Gauss-Newton / Levenberg-Marquardt on J = ||r(d)||^2 with d in [-1, 1].
+
+    ``evaluate(d) -> (r, xs)`` rolls the predictor out once; ``jacobian(d, xs) -> dr/dd``
+    linearises around that rollout (``linearise``: one batched evaluation of the predictor's
+    Jacobians at its P states, no second rollout).  A step is accepted only when J decreases
+    (else the damping grows); variables at a bound with the gradient pushing outwards are held.
+    It stops when the projected gradient of J is below ``s.tol``, or when an accepted, barely
+    damped step moves no decision by more than ``s.tol`` (then without a new Jacobian).
     ``iters`` counts the steps tried; a start that already meets the tolerance costs one
     Jacobian and zero iterations."""
     shape = d0.shape
-    n = d0.size
-    flat = lambda v: res_fn(v.reshape(shape))  # noqa: E731
-
-    def r_and_jac(v):
-        def with_aux(w):
-            r = flat(w)
-            return r, r
-
-        jac, r = jax.jacfwd(with_aux, has_aux=True)(v)
-        return r, jac
 
     def converged(d, r, jac):
         g = jac.T @ r
@@ -253,17 +444,9 @@ def _solve_gn(res_fn, d0, s: MPCSettings):
         return (it < s.maxiter) & ~done
 
     def body(state):
-        d, r, jac, J, lam, it, _ = state
-        g = jac.T @ r
-        H = jac.T @ jac
-        # free variables: not at a bound with the gradient pushing outwards
-        at_lo, at_hi = (d <= -1.0) & (g > 0), (d >= 1.0) & (g < 0)
-        free = ~(at_lo | at_hi)
-        Hf = jnp.where(free[:, None] & free[None, :], H, 0.0) + jnp.diag(jnp.where(free, 0.0, 1.0))
-        step = jnp.linalg.solve(Hf + lam * (jnp.diag(jnp.diag(H)) + 1e-9 * jnp.eye(n)),
-                                -jnp.where(free, g, 0.0))
-        d_new = jnp.clip(d + step, -1.0, 1.0)
-        r_new = flat(d_new)
+        d, r, jac, xs, J, lam, it, _ = state
+        d_new = jnp.clip(d + _gn_step(d, r, jac, lam), -1.0, 1.0)
+        r_new, xs_new = evaluate(d_new.reshape(shape))
         J_new = jnp.sum(r_new**2)
         better = J_new < J  # False for a non-finite J_new
         moved = jnp.max(jnp.abs(d_new - d))
@@ -272,21 +455,47 @@ def _solve_gn(res_fn, d0, s: MPCSettings):
         lam_out = jnp.where(better, jnp.maximum(lam * 0.3, 1e-7), lam * 10.0)
         # a new Jacobian only when the accepted point is not final
         go_on = better & ~small & ~stalled
-        jac_out = jax.lax.cond(go_on, lambda: r_and_jac(d_new)[1], lambda: jac)
+        jac_out = jax.lax.cond(go_on, lambda: jacobian(d_new.reshape(shape), xs_new), lambda: jac)
         d_out = jnp.where(better, d_new, d)
         r_out = jnp.where(better, r_new, r)
+        xs_out = jnp.where(better, xs_new, xs)
         J_out = jnp.where(better, J_new, J)
         done = (small | stalled | (moved <= 1e-9) | (lam_out > 1e6)
                 | (go_on & converged(d_out, r_out, jac_out)))
-        return d_out, r_out, jac_out, J_out, lam_out, it + 1, done
+        return d_out, r_out, jac_out, xs_out, J_out, lam_out, it + 1, done
 
     d0f = d0.reshape(-1)
-    r0, jac0 = r_and_jac(d0f)
+    r0, xs0 = evaluate(d0)
+    jac0 = jacobian(d0, xs0)
     J0 = jnp.sum(r0**2)
-    init = (d0f, r0, jac0, J0, jnp.asarray(1e-3, d0.dtype), jnp.asarray(0),
+    init = (d0f, r0, jac0, xs0, J0, jnp.asarray(1e-3, d0.dtype), jnp.asarray(0),
             converged(d0f, r0, jac0) | ~jnp.isfinite(J0))
-    d, _, _, J, _, it, done = jax.lax.while_loop(cond, body, init)
-    return d.reshape(shape), SolveInfo(J, it, done & jnp.isfinite(J), J0)
+    d, _, _, xs, J, _, it, done = jax.lax.while_loop(cond, body, init)
+    return d.reshape(shape), SolveInfo(J, it, done & jnp.isfinite(J), J0, xs)
+
+
+def _solve_rti(lin_fn, res_plan, inputs_fn, d0, nodes, s: MPCSettings):
+    """Real-time iteration: ``s.rti_iterations`` damped Gauss-Newton steps (damping
+    ``s.rti_damping``) on the horizon linearised around ``nodes`` (P, nx); each further
+    iteration linearises around the predicted states of the last (the multiple-shooting nodes
+    move, the predictor is not rolled out).  The predicted states and J of the result are
+    those of the last linearisation: exact in the inputs, linear in the states."""
+    shape = d0.shape
+    x0 = nodes[0]
+    d, J0, xs = d0.reshape(-1), None, None
+    for _ in range(s.rti_iterations):
+        lin = lin_fn(d.reshape(shape), nodes)
+        r, jac = _residual_jacobian(res_plan, lin)
+        if J0 is None:
+            J0 = jnp.sum(r**2)
+        d_new = jnp.clip(d + _gn_step(d, r, jac, jnp.asarray(s.rti_damping, r.dtype)), -1.0, 1.0)
+        xs = lin.xs + lin.dxs @ (d_new - d)
+        d = d_new
+        nodes = _step_starts(x0, xs)
+    d = d.reshape(shape)
+    J = jnp.sum(res_plan(inputs_fn(d), xs) ** 2)
+    return d, SolveInfo(J, jnp.asarray(s.rti_iterations), jnp.isfinite(J) & jnp.all(
+        jnp.isfinite(xs)), J0, xs)
 
 
 def start_guesses(U_warm: Array, u_prev: Array, s: MPCSettings) -> Array:
@@ -312,7 +521,9 @@ def start_guesses(U_warm: Array, u_prev: Array, s: MPCSettings) -> Array:
 
 class StepOutput(NamedTuple):
     """One MPC solve: the input to apply (nu,), the plan (M, nu), the predicted states
-    (P, nx), and solver records."""
+    (P, nx), and solver records; ``state_excess`` is the largest excess of the predicted
+    plan (with the disturbance estimate) over the state bounds, in state units (0 without
+    bounds)."""
 
     u: Array
     plan: Array
@@ -322,40 +533,70 @@ class StepOutput(NamedTuple):
     converged: Array
     domain_excess: Array
     warm_value: Array
+    state_excess: Array = np.float64(0.0)
 
 
 def make_step(predictor: Predictor, s: MPCSettings,
               domain_fn: Callable[[Array, Array], Array] | None = None):
-    """A jitted MPC step ``step(x, u_prev, x_ref, dist, U_warm) -> StepOutput``.
+    """A jitted MPC step ``step(x, u_prev, x_ref, dist, U_warm, X_warm=None) -> StepOutput``.
 
     ``x`` (nx,) measured state; ``u_prev`` (nu,) applied input; ``x_ref`` (nx,) setpoint;
     ``dist`` (nx,) additive output-disturbance estimate (zeros without offset-free); ``U_warm``
-    (M, nu) warm start (the previous plan shifted by one step).  ``domain_fn(xs, us)`` gives how
-    far each (state, input) pair lies outside the predictor's trained domain (0 inside); with
-    ``s.trust_region > 0`` its square, weighted by that factor, is added to J.
-    ``StepOutput.warm_value`` is J at the warm start, the plan the controller falls back to.
+    (M, nu) warm start (the previous plan shifted by one step); ``X_warm`` (P, nx) the
+    previous step's predicted states shifted the same way (``shift_plan(x_pred)``), used by
+    ``s.mode="rti"`` as the linearisation nodes (None, or any non-finite entry: the nodes
+    come from a rollout of the warm start).  ``domain_fn(xs, us)`` gives how far each
+    (state, input) pair lies outside the predictor's trained domain (0 inside); with
+    ``s.trust_region > 0`` its square, weighted by that factor, is added to J.  With
+    ``s.state_penalty > 0`` the exact penalty of the state bounds is added to J (see
+    ``_penalty_rows``).  ``StepOutput.warm_value`` is J at the warm start, the plan the
+    controller falls back to.
+
+    Modes: ``"converged"`` solves to the tolerance (``s.solver``); ``"rti"`` takes
+    ``s.rti_iterations`` damped Gauss-Newton steps from the warm start around the shifted
+    previous prediction (real-time iteration), and every step counts as converged.
     """
+    nx = len(s.alpha)
+    offset = penalty_offset(s, nx)
+
+    def make_res_plan(x0, u_prev, x_ref, dist):
+        def res_plan(U, xs):
+            r = _residual(U, xs, u_prev, x_ref, dist, s)
+            if domain_fn is not None and s.trust_region > 0:
+                r = jnp.concatenate([r, jnp.sqrt(s.trust_region)
+                                     * domain_fn(_step_starts(x0, xs), horizon_inputs(U, s.P))])
+            return r
+
+        return res_plan
 
     def res_fn(d, x0, u_prev, x_ref, dist):
-        U, Up, xs = plan_horizon(d, x0, u_prev, predictor, s)
-        r = _residual(U, xs, u_prev, x_ref, dist, s)
-        if domain_fn is not None and s.trust_region > 0:
-            r = jnp.concatenate([r, jnp.sqrt(s.trust_region)
-                                 * domain_fn(_step_starts(x0, xs), Up)])
-        return r
+        U, _, xs = plan_horizon(d, x0, u_prev, predictor, s)
+        return make_res_plan(x0, u_prev, x_ref, dist)(U, xs)
 
-    def solve_one(d0, x0, u_prev, x_ref, dist):
+    def solve_one(d0, x0, u_prev, x_ref, dist, nodes=None):
+        res_plan = make_res_plan(x0, u_prev, x_ref, dist)
+        lin_fn = lambda d, nd: linearise(predictor, d, x0, u_prev, nd, s)  # noqa: E731
+        if s.mode == "rti":
+            if nodes is None:
+                nodes = _step_starts(x0, plan_horizon(d0, x0, u_prev, predictor, s)[2])
+            return _solve_rti(lin_fn, res_plan, lambda d: _inputs(d, u_prev, s), d0, nodes, s)
         if s.solver == "gn":
-            return _solve_gn(lambda d: res_fn(d, x0, u_prev, x_ref, dist), d0, s)
+            def evaluate(d):
+                U, _, xs = plan_horizon(d, x0, u_prev, predictor, s)
+                return res_plan(U, xs), xs
+
+            def jacobian(d, xs):
+                return _residual_jacobian(res_plan, lin_fn(d, _step_starts(x0, xs)))[1]
+
+            return _solve_gn(evaluate, jacobian, d0, s)
         fun = lambda d: jnp.sum(res_fn(d, x0, u_prev, x_ref, dist) ** 2)  # noqa: E731
-        if s.solver == "lbfgsb":
-            return _solve_lbfgsb(fun, d0, s)
-        return _solve_pgd(fun, d0, s)
+        d, (val, it, conv, start) = (_solve_lbfgsb if s.solver == "lbfgsb" else _solve_pgd)(
+            fun, d0, s)
+        return d, SolveInfo(val, it, conv, start, plan_horizon(d, x0, u_prev, predictor, s)[2])
 
     def at_box_bound(d, u_prev):
         """True when any planned input sits on an input bound (not just on a move limit)."""
-        U = decision_to_inputs(d, u_prev, jnp.asarray(s.u_lo), jnp.asarray(s.u_hi),
-                               jnp.asarray(s.du_max))
+        U = _inputs(d, u_prev, s)
         tol = 1e-6 * (jnp.asarray(s.u_hi) - jnp.asarray(s.u_lo))
         return jnp.any((U <= jnp.asarray(s.u_lo) + tol) | (U >= jnp.asarray(s.u_hi) - tol))
 
@@ -372,50 +613,74 @@ def make_step(predictor: Predictor, s: MPCSettings,
             d0s = jnp.concatenate([d0s[:n_fixed], d0s[order[: n_keep - n_fixed]]], axis=0)
         return jax.vmap(lambda d0: solve_one(d0, x, u_prev, x_ref, dist))(d0s)
 
+    def pick(ds, infos):
+        """The best of several solves (by J, non-finite last); iterations summed, J at the
+        start of the first (the warm start)."""
+        vals = jnp.where(jnp.isfinite(infos.value), infos.value, jnp.inf)
+        best = jnp.argmin(vals)
+        return ds[best], SolveInfo(vals[best], jnp.sum(infos.iters), infos.converged[best],
+                                   infos.start[0], infos.x_pred[best])
+
     @jax.jit
-    def step(x, u_prev, x_ref, dist, U_warm):
-        d0s = start_guesses(U_warm, u_prev, s)
-        n_fixed = min(s.polish, 3, d0s.shape[0])  # warm, hold, centre ramp: always polished
-        if s.multistart == "on_bounds" and s.polish > 1:
-            # the warm start alone; the others (screened as below) only when its solution
-            # touches an input bound, where the corner optima lie, or the solve failed
-            d_w, info_w = solve_one(d0s[0], x, u_prev, x_ref, dist)
-            need = at_box_bound(d_w, u_prev) | ~info_w.converged
+    def step(x, u_prev, x_ref, dist, U_warm, X_warm=None):
+        d_warm = inputs_to_decision(U_warm, u_prev, jnp.asarray(s.u_lo), jnp.asarray(s.u_hi),
+                                    jnp.asarray(s.du_max))
+        nodes = None
+        if s.mode == "rti":
+            def rollout_nodes():
+                return _step_starts(x, plan_horizon(d_warm, x, u_prev, predictor, s)[2])
+
+            if X_warm is None:
+                nodes = rollout_nodes()
+            else:
+                X_warm = jnp.asarray(X_warm, x.dtype)
+                nodes = jax.lax.cond(jnp.all(jnp.isfinite(X_warm)),
+                                     lambda: jnp.concatenate([x[None], X_warm[:-1]]),
+                                     rollout_nodes)
+        n_fixed = min(s.polish, 3, s.starts)  # warm, hold, centre ramp: always polished
+        on_bounds = s.multistart == "on_bounds"
+        if (on_bounds and s.polish > 1) or nodes is not None:
+            # the warm start alone (in rti mode around the shifted nodes); the others (screened
+            # as below) with on_bounds only when its solution touches an input bound, where the
+            # corner optima lie, or the solve failed
+            d_w, info_w = solve_one(d_warm, x, u_prev, x_ref, dist, nodes)
 
             def others(_):
-                return polish_starts(d0s[1:], x, u_prev, x_ref, dist, n_fixed - 1)
+                d0s = start_guesses(U_warm, u_prev, s)  # d0s[0] is d_warm
+                ds_o, inf_o = polish_starts(d0s[1:], x, u_prev, x_ref, dist, n_fixed - 1)
+                return pick(jnp.concatenate([d_w[None], ds_o]), jax.tree_util.tree_map(
+                    lambda a, b: jnp.concatenate([a[None], b]), info_w, inf_o))
 
-            def skip(_):
-                n_o = s.polish - 1
-                return (jnp.broadcast_to(d_w, (n_o,) + d_w.shape),
-                        SolveInfo(jnp.full((n_o,), jnp.inf, info_w.value.dtype),
-                                  jnp.zeros((n_o,), info_w.iters.dtype),
-                                  jnp.zeros((n_o,), bool),
-                                  jnp.full((n_o,), jnp.inf, info_w.value.dtype)))
-
-            ds_o, inf_o = jax.lax.cond(need, others, skip, None)
-            ds = jnp.concatenate([d_w[None], ds_o])
-            infos = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), info_w,
-                                           inf_o)
+            if s.polish == 1:
+                d_b, info_b = d_w, info_w
+            elif on_bounds:
+                need = at_box_bound(d_w, u_prev) | ~info_w.converged
+                d_b, info_b = jax.lax.cond(need, others, lambda _: (d_w, info_w), None)
+            else:
+                d_b, info_b = others(None)
         else:
             # screen every start by its objective (one rollout each); then optimise the first
             # three (warm start, hold, centre ramp) and the best of the others
-            ds, infos = polish_starts(d0s, x, u_prev, x_ref, dist, n_fixed)
-        vals = jnp.where(jnp.isfinite(infos.value), infos.value, jnp.inf)
-        best = jnp.argmin(vals)
-        U, Up, xs = plan_horizon(ds[best], x, u_prev, predictor, s)
+            d_b, info_b = pick(*polish_starts(start_guesses(U_warm, u_prev, s), x, u_prev,
+                                              x_ref, dist, n_fixed))
+        U = _inputs(d_b, u_prev, s)
+        xs = info_b.x_pred
         if domain_fn is not None:
-            excess = jnp.max(domain_fn(_step_starts(x, xs), Up))
+            excess = jnp.max(domain_fn(_step_starts(x, xs), horizon_inputs(U, s.P)))
         else:
             excess = jnp.asarray(0.0)
-        return StepOutput(U[0], U, xs, vals[best], jnp.sum(infos.iters), infos.converged[best],
-                          excess, infos.start[0])
+        sx = jnp.max(state_excess(xs + dist[None, :], s)) if has_state_bounds(s, nx) \
+            else jnp.asarray(0.0)
+        value = jnp.where(jnp.isfinite(info_b.value), info_b.value, jnp.inf)
+        return StepOutput(U[0], U, xs, value - offset, info_b.iters, info_b.converged, excess,
+                          info_b.start - offset, sx)
 
     return step
 
 
 def shift_plan(U: Array) -> Array:
-    """The plan shifted by one step, its last input repeated: the next warm start."""
+    """The plan (or the predicted states) shifted by one step, the last row repeated: the next
+    warm start."""
     return jnp.concatenate([U[1:], U[-1:]], axis=0)
 
 

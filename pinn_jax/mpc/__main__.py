@@ -1,5 +1,9 @@
 """``python -m pinn_jax.mpc``: a closed loop from the config (``pinn_jax.cli.mpc``)."""
 
-from pinn_jax.cli.mpc import main
+from pinn_jax.cli._env import configure
+
+configure()  # one XLA compute thread unless PINN_JAX_THREADS=auto or XLA_FLAGS say otherwise
+
+from pinn_jax.cli.mpc import main  # noqa: E402
 
 main()

@@ -41,6 +41,7 @@ eval:
   rollout_walk_moves: 1.0
 
 mpc:
+  rk4_substeps: 3       # true_integrator=rk4: smallest count with a 20-step horizon error <= 1e-4 relative
   P: 30
   M: 6
   alpha: [1.0, 1.0, 0.0, 0.0]

@@ -32,6 +32,7 @@ train:
     decay: 0.9
 
 mpc:
+  rk4_substeps: 2       # true_integrator=rk4: smallest count with a 20-step horizon error <= 1e-4 relative
   P: 7
   M: 3
   alpha: [1.0e4, 0.0]
