@@ -17,7 +17,7 @@ export PYTHONPATH := $(FOURTANK)$(if $(PYTHONPATH),:$(PYTHONPATH))
 # threads: a real-time controller is pinned too); without taskset they run unpinned
 PIN     := $(shell command -v taskset >/dev/null 2>&1 && echo taskset -c 0)
 
-.PHONY: install test test-all lint demo train train-cstr train-electrochem train-fourtank evaluate mpc bench clean
+.PHONY: install test test-all lint demo train train-cstr train-electrochem train-fourtank evaluate mpc bench study clean
 
 install: $(STAMP)
 
@@ -92,3 +92,7 @@ lint: install
 
 clean:
 	rm -rf $(VENV) outputs multirun results .pytest_cache
+
+# State limits and the real-time-iteration mode over seeds 0-4, every case (results/mpc_study/)
+study: install
+	$(PIN) $(BIN)/python scripts/mpc_study.py --out results/mpc_study

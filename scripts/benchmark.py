@@ -48,12 +48,18 @@ def timeit(fn, *args, repeats: int = 7, min_time: float = 0.05) -> dict[str, flo
             "repeats": repeats}
 
 
-def _integrators(sys):
+def _integrators(sys, rk4_substeps: int):
     return {"reference_accurate": pj.reference.ACCURATE,
-            "reference_fast": CL.TRUE_INTEGRATORS["fast"]}
+            "reference_fast": CL.TRUE_INTEGRATORS["fast"],
+            "reference_rk4": pj.reference.Integrator(solver="rk4", fixed_steps=rk4_substeps,
+                                                     throw=False)}
 
 
-def prediction_section(sys, model: PINNModel, P: int, batches: list[int], quick: bool) -> dict:
+REFERENCES = ("reference_accurate", "reference_fast", "reference_rk4")
+
+
+def prediction_section(sys, model: PINNModel, P: int, batches: list[int], quick: bool,
+                       rk4_substeps: int) -> dict:
     out: dict[str, Any] = {}
     rng = np.random.default_rng(0)
     x0 = jnp.asarray(pj.reference.consistent(sys, sys.x_nominal, sys.u_nominal))
@@ -71,7 +77,7 @@ def prediction_section(sys, model: PINNModel, P: int, batches: list[int], quick:
         for name, m in preds.items():
             row[f"{name}_step"] = timeit(jax.jit(lambda x, u, m=m: m.step(x, u)), xb, ub)
             row[f"{name}_rollout"] = timeit(jax.jit(lambda x, u, m=m: m.rollout(x, u)), xb, usb)
-        for name, integ in _integrators(sys).items():
+        for name, integ in _integrators(sys, rk4_substeps).items():
             if quick and b > 64 and name == "reference_accurate":
                 continue
             step = jax.jit(jax.vmap(lambda x, u, integ=integ: pj.reference.simulate(
@@ -81,7 +87,7 @@ def prediction_section(sys, model: PINNModel, P: int, batches: list[int], quick:
             reps = 3 if b > 64 else 5
             row[f"{name}_step"] = timeit(step, xb, ub, repeats=reps)
             row[f"{name}_rollout"] = timeit(roll, xb, usb, repeats=reps)
-        for ref in ("reference_accurate", "reference_fast"):
+        for ref in REFERENCES:
             if f"{ref}_rollout" in row:
                 row[f"speedup_rollout_vs_{ref}"] = (row[f"{ref}_rollout"]["median_ms"]
                                                     / row["pinn_float64_rollout"]["median_ms"])
@@ -95,19 +101,23 @@ def prediction_section(sys, model: PINNModel, P: int, batches: list[int], quick:
         "reference_fast": np.max(np.abs(np.asarray(pj.reference.rollout(
             sys, x0, us, integrator=CL.TRUE_INTEGRATORS["fast"])) - true) / np.abs(true),
             0).tolist(),
+        "reference_rk4": np.max(np.abs(np.asarray(pj.reference.rollout(
+            sys, x0, us, integrator=_integrators(sys, rk4_substeps)["reference_rk4"])) - true)
+            / np.abs(true), 0).tolist(),
         "units": "max over steps of |err| / |true| per state",
     }
     return out
 
 
-def gradient_section(sys, model: PINNModel, settings: mpc.MPCSettings) -> dict:
+def gradient_section(sys, model: PINNModel, settings: mpc.MPCSettings, rk4_substeps: int
+                     ) -> dict:
     x0 = jnp.asarray(pj.reference.consistent(sys, sys.x_nominal, sys.u_nominal))
     u0 = jnp.asarray(sys.u_nominal)
     ref = x0.at[0].set(x0[0] * 1.1)
     d = jnp.zeros((settings.M, sys.nu)) + 0.3
     out = {}
     preds = {"pinn_float64": model.step}
-    for name, integ in _integrators(sys).items():
+    for name, integ in _integrators(sys, rk4_substeps).items():
         preds[name] = lambda x, u, integ=integ: pj.reference.simulate(sys, x, u, sys.dt,
                                                                       integrator=integ)
     grads = {}
@@ -116,7 +126,7 @@ def gradient_section(sys, model: PINNModel, settings: mpc.MPCSettings) -> dict:
                                                                     jnp.zeros(sys.nx), p, settings)))
         out[name] = timeit(f, d, repeats=5)
         grads[name] = np.asarray(f(d)[1])
-    for ref_name in ("reference_accurate", "reference_fast"):
+    for ref_name in REFERENCES:
         out[f"speedup_vs_{ref_name}"] = out[ref_name]["median_ms"] / out["pinn_float64"]["median_ms"]
     g_true = grads["reference_accurate"]
     out["gradient_rel_error_vs_accurate"] = {
@@ -127,6 +137,10 @@ def gradient_section(sys, model: PINNModel, settings: mpc.MPCSettings) -> dict:
 LBFGSB_STEPS = 40
 # (name, PINN-MPC row, reference row) of the side-by-side MPC ratios
 MPC_COMPARISONS = (("default_vs_true", "pinn_default", "true_fast_default"),
+                   ("default_vs_true_rk4", "pinn_default", "true_rk4_default"),
+                   ("rti_vs_true_rk4_rti", "pinn_rti", "true_rk4_rti"),
+                   ("rti_vs_true_fast_rti", "pinn_rti", "true_fast_rti"),
+                   ("rti_vs_default", "pinn_rti", "pinn_default"),
                    ("lbfgsb_vs_true", "pinn_lbfgsb", "true_fast_lbfgsb"),
                    ("default_vs_casadi", "pinn_default", "casadi_ipopt"))
 
@@ -143,6 +157,8 @@ def mpc_section(exp: S.Experiment, model: PINNModel, steps: int | None) -> dict:
     pinn = {"float32": CL.pinn_controller(m32), "float64": CL.pinn_controller(model)}
     shipped = str(cfg.mpc.pinn_dtype)
     true_fast = CL.true_controller(sys, "fast")
+    true_rk4 = CL.true_controller(sys, "rk4", int(cfg.mpc.rk4_substeps))
+    rti = default._replace(mode="rti")
     other = "always" if default.multistart == "on_bounds" else "on_bounds"
     cases = [
         ("pinn_default", pinn[shipped], default),
@@ -150,7 +166,11 @@ def mpc_section(exp: S.Experiment, model: PINNModel, steps: int | None) -> dict:
          pinn["float64" if shipped == "float32" else "float32"], default),
         (f"pinn_gn_multistart_{other}", pinn[shipped], default._replace(multistart=other)),
         ("pinn_lbfgsb", pinn[shipped], default._replace(solver="lbfgsb")),
+        ("pinn_rti", pinn[shipped], rti),
         ("true_fast_default", true_fast, default),
+        ("true_rk4_default", true_rk4, default),
+        ("true_fast_rti", true_fast, rti),
+        ("true_rk4_rti", true_rk4, rti),
         ("true_fast_lbfgsb", true_fast, default._replace(solver="lbfgsb")),
     ]
     why_no_peer = S.peer_unavailable(exp)
@@ -169,6 +189,7 @@ def mpc_section(exp: S.Experiment, model: PINNModel, steps: int | None) -> dict:
         runs[label]["solver"] = st.solver
         runs[label]["steps"] = n_run
         runs[label]["multistart"] = st.multistart
+        runs[label]["mode"] = st.mode
 
     for name, a, b in MPC_COMPARISONS:
         if b in runs:
@@ -178,6 +199,150 @@ def mpc_section(exp: S.Experiment, model: PINNModel, steps: int | None) -> dict:
     if "casadi_ipopt" not in runs:
         runs["casadi_ipopt"] = f"skipped: {why_no_peer}"
     return runs
+
+
+def latency(fn, *args, n: int = 2000) -> float:
+    """Median ms of one call waited for on its own (a controller's view: no pipelining)."""
+    jax.block_until_ready(fn(*args))
+    ts = np.empty(n)
+    for i in range(n):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        ts[i] = time.perf_counter() - t0
+    return 1e3 * float(np.median(ts))
+
+
+def breakdown_section(exp: S.Experiment, model: PINNModel) -> dict:
+    """Where the time of one PINN-MPC step goes (shipped PINN dtype, the step after a setpoint
+    change, then at rest): each part jitted alone, as throughput (``timeit``, calls
+    pipelined) and as latency (one call waited for), and the full steps of both modes."""
+    sys, s = exp.system, exp.settings
+    m = S.load_model(exp, model.path)
+    pred = m.step
+    x0 = jnp.asarray(exp.x0)
+    up = jnp.asarray(exp.u_prev)
+    # the setpoint of the second segment, from the initial steady state: a setpoint change
+    change = next((k for k in range(1, exp.steps) if np.any(exp.setpoint[k] != exp.setpoint[0])),
+                  exp.steps - 1)
+    ref = jnp.zeros(sys.nx).at[jnp.asarray(exp.tracked)].set(jnp.asarray(exp.setpoint[change]))
+    dist = jnp.zeros(sys.nx)
+    W = jnp.tile(up, (s.M, 1))
+    d = mpc.inputs_to_decision(W, up, jnp.asarray(s.u_lo), jnp.asarray(s.u_hi),
+                               jnp.asarray(s.du_max))
+    U, Up, xs = mpc.plan_horizon(d, x0, up, pred, s)
+    nodes = mpc._step_starts(x0, xs)
+    res_plan = lambda U, xs: mpc._residual(U, xs, up, ref, dist, s)  # noqa: E731
+    lin = mpc.linearise(pred, d, x0, up, nodes, s)
+    r, jac = mpc._residual_jacobian(res_plan, lin)
+    dom = CL.pinn_controller(m).domain_fn
+    conv = mpc.make_step(pred, s, dom)
+    rti = mpc.make_step(pred, s._replace(mode="rti"), dom)
+    X_warm = rti(x0, up, ref, dist, W, None).x_pred
+    parts = {
+        "jit_call_floor": (jax.jit(lambda a: a + 1.0), (x0,)),
+        "rollout_P_steps": (jax.jit(lambda d: mpc.plan_horizon(d, x0, up, pred, s)[2]), (d,)),
+        "node_jacobians_batched": (jax.jit(lambda n, u: mpc.node_jacobians(pred, n, u)),
+                                   (nodes, Up)),
+        "linearise": (jax.jit(lambda d, n: mpc.linearise(pred, d, x0, up, n, s)), (d, nodes)),
+        "residual_jacobian": (jax.jit(lambda l: mpc._residual_jacobian(res_plan, l)), (lin,)),
+        "gauss_newton_step": (jax.jit(lambda d, r, J: mpc._gn_step(d, r, J, jnp.asarray(
+            s.rti_damping))), (d.reshape(-1), r, jac)),
+        "jacfwd_of_residual_(previous_method)": (jax.jit(jax.jacfwd(
+            lambda d: mpc.residual_vector(d, x0, up, ref, dist, pred, s))), (d,)),
+        "step_converged_after_setpoint_change": (conv, (x0, up, ref, dist, W)),
+        "step_rti_after_setpoint_change": (rti, (x0, up, ref, dist, W, X_warm)),
+    }
+    out: dict[str, Any] = {}
+    for name, (fn, args) in parts.items():
+        out[name] = {"throughput_ms": timeit(fn, *args, repeats=5)["median_ms"],
+                     "latency_ms": latency(fn, *args, n=500 if "step" in name else 2000)}
+    iters = conv(x0, up, ref, dist, W).iters
+    out["converged_iterations_after_setpoint_change"] = int(iters)
+    # at rest on the setpoint: the converged step from the steady state
+    rest_ref = jnp.asarray(x0) * jnp.asarray(s.alpha, bool)
+    o = conv(x0, up, rest_ref, dist, W)
+    out["step_converged_at_rest"] = {"latency_ms": latency(conv, x0, up, rest_ref, dist, o.plan,
+                                                           n=500), "iterations": int(o.iters)}
+    out["units"] = ("ms; throughput: calls pipelined (timeit); latency: each call waited for. "
+                    "The closed-loop medians in 'mpc' include the plant and the records between "
+                    "calls (cold caches): see solve_time_ms there")
+    return out
+
+
+def rk4_section(sys, P: int, substeps: int, rng_seed: int = 0) -> dict:
+    """RK4's accuracy against the accurate reference over the P-step horizon near operation
+    (input walks from the nominal point), for several sub-step counts, and where it is stable:
+    one sampling step from states drawn uniformly in the box under inputs uniform in the
+    bounds."""
+    rng = np.random.default_rng(rng_seed)
+    x0 = jnp.asarray(pj.reference.consistent(sys, sys.x_nominal, sys.u_nominal))
+    seqs = [np.clip(sys.u_nominal + np.cumsum(rng.uniform(-1, 1, (P, sys.nu)) * sys.du_max, 0),
+                    sys.u_lo, sys.u_hi) for _ in range(8)]
+    true = [np.asarray(pj.reference.rollout(sys, x0, jnp.asarray(u))) for u in seqs]
+    horizon = {}
+    for n in sorted({1, 2, 3, 4, 6, 8, 12, 16, substeps}):
+        integ = pj.reference.Integrator(solver="rk4", fixed_steps=n, throw=False)
+        e = 0.0
+        for u, tr in zip(seqs, true, strict=True):
+            r = np.asarray(pj.reference.rollout(sys, x0, jnp.asarray(u), integrator=integ))
+            e = max(e, float(np.max(np.abs(r - tr) / np.abs(tr))) if np.all(np.isfinite(r))
+                    else float("inf"))
+        horizon[n] = e
+    n_box = 400
+    xs = sys.x_lo + rng.uniform(size=(n_box, sys.nx)) * (sys.x_hi - sys.x_lo)
+    us = sys.u_lo + rng.uniform(size=(n_box, sys.nu)) * (sys.u_hi - sys.u_lo)
+    xs = np.asarray(jax.vmap(lambda x, u: pj.reference.consistent(sys, x, u))(xs, us)) \
+        if sys.is_dae else xs
+    acc = np.asarray(jax.vmap(lambda x, u: pj.reference.simulate(
+        sys, x, u, sys.dt, integrator=pj.reference.ACCURATE._replace(throw=False)))(xs, us))
+    integ = pj.reference.Integrator(solver="rk4", fixed_steps=substeps, throw=False)
+    rk = np.asarray(jax.vmap(lambda x, u: pj.reference.simulate(
+        sys, x, u, sys.dt, integrator=integ))(xs, us))
+    scale = sys.x_hi - sys.x_lo
+    err = np.max(np.abs(rk - acc) / scale, axis=1)
+    ok = np.isfinite(acc).all(1)
+    bad = ok & ~(err <= 1e-3)
+    worst = xs[bad][np.argsort(-np.nan_to_num(err[bad], nan=np.inf))[:5]].tolist() if np.any(bad) \
+        else []
+    return {"substeps": substeps,
+            "horizon_max_rel_error_vs_accurate": horizon,
+            "box_share_error_above_1e-3_of_range": float(np.mean(bad[ok])),
+            "box_samples": int(np.sum(ok)),
+            "box_worst_states": worst,
+            "units": "horizon: max over 8 input walks and all states of |err| / |true|; box: "
+                     "one sampling step, |err| / state range"}
+
+
+def plain_command_section(case: str, config_dir: str | None, steps: int = 60) -> dict:
+    """Median time per step of ``python -m pinn_jax.mpc`` as a user runs it: no Makefile
+    environment, no pinning (the child may use every core), with the entry point's thread
+    default and with ``PINN_JAX_THREADS=auto`` (XLA's own threads)."""
+    import shutil
+    import subprocess
+    import sys as _sys
+    import tempfile
+    import warnings
+
+    out = {}
+    for label, extra in (("default_one_thread", {}), ("xla_default_threads",
+                                                      {"PINN_JAX_THREADS": "auto"})):
+        env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "OMP_NUM_THREADS")}
+        env.update(extra)
+        with tempfile.TemporaryDirectory() as tmp:
+            cmd = [_sys.executable, "-m", "pinn_jax.mpc", f"case={case}", "model=pinn",
+                   f"closed_loop.steps={steps}", "eval.figures=false", f"hydra.run.dir={tmp}"]
+            if config_dir:
+                cmd[3:3] = ["--config-dir", config_dir]
+            if shutil.which("taskset"):  # undo this process's pinning for the child
+                cmd = ["taskset", "-c", f"0-{(os.cpu_count() or 1) - 1}", *cmd]
+            with warnings.catch_warnings():  # fork + exec at once: JAX's fork warning is moot
+                warnings.simplefilter("ignore", RuntimeWarning)
+                subprocess.run(cmd, env=env, check=True, capture_output=True)
+            with open(os.path.join(tmp, "summary.json")) as fh:
+                sm = json.load(fh)
+        out[label] = {"median_ms": sm["solve_time_ms"]["median"], "runtime": sm.get("runtime"),
+                      "steps": steps}
+    return out
 
 
 def scaling_section(sys, model: PINNModel, horizons: list[int], widths: list[int],
@@ -269,13 +434,13 @@ def markdown(results: dict) -> str:
     lines = ["| case | quantity | PINN | reference | ratio |", "|---|---|---|---|---|"]
     for case, r in results["cases"].items():
         p = r["prediction"]["batch_1"]
-        for ref in ("reference_accurate", "reference_fast"):
+        for ref in REFERENCES:
             lines.append(f"| {case} | P-step rollout, batch 1 (ms) | "
                          f"{p['pinn_float64_rollout']['median_ms']:.4g} | "
                          f"{p[ref + '_rollout']['median_ms']:.4g} ({ref}) | "
                          f"{p['speedup_rollout_vs_' + ref]:.0f}x |")
         g = r["gradient"]
-        for ref in ("reference_accurate", "reference_fast"):
+        for ref in REFERENCES:
             lines.append(f"| {case} | MPC objective + gradient (ms) | "
                          f"{g['pinn_float64']['median_ms']:.4g} | {g[ref]['median_ms']:.4g} "
                          f"({ref}) | {g['speedup_vs_' + ref]:.0f}x |")
@@ -286,11 +451,28 @@ def markdown(results: dict) -> str:
                 lines.append(f"| {case} | MPC step median (ms) vs {ref} | "
                              f"{pinn_row['solve_time_ms']['median']:.3g} | {m.get(ref)} | |")
                 continue
-            lines.append(f"| {case} | MPC step median, {pinn_row['solver']} (ms), {pinn_row['steps']} "
+            lines.append(f"| {case} | MPC step median, {pinn_row['solver']} {pinn_row['mode']} (ms), "
+                         f"{pinn_row['steps']} "
                          f"steps | {pinn_row['solve_time_ms']['median']:.3g} | "
                          f"{m[ref]['solve_time_ms']['median']:.3g} ({ref}) | "
                          f"{m['speedup_median_' + key]:.1f}x (ISE ratio "
                          f"{m['ise_ratio_' + key]:.3f}) |")
+        b = r["step_breakdown"]
+        lines.append(f"| {case} | one step, latency (ms): converged / rti / rollout / node "
+                     f"Jacobians / linearise | "
+                     f"{b['step_converged_after_setpoint_change']['latency_ms']:.3g} / "
+                     f"{b['step_rti_after_setpoint_change']['latency_ms']:.3g} / "
+                     f"{b['rollout_P_steps']['latency_ms']:.3g} / "
+                     f"{b['node_jacobians_batched']['latency_ms']:.3g} / "
+                     f"{b['linearise']['latency_ms']:.3g} | | |")
+        pc = r["plain_command"]
+        lines.append(f"| {case} | plain `python -m pinn_jax.mpc`, median ms (one thread / XLA "
+                     f"threads) | {pc['default_one_thread']['median_ms']:.3g} / "
+                     f"{pc['xla_default_threads']['median_ms']:.3g} | | |")
+        rk = r["rk4"]
+        lines.append(f"| {case} | RK4 x{rk['substeps']}: horizon error / box share off by "
+                     f"> 1e-3 | {rk['horizon_max_rel_error_vs_accurate'][rk['substeps']]:.2g} / "
+                     f"{rk['box_share_error_above_1e-3_of_range']:.3f} | | |")
         t = r["training"]
         lines.append(f"| {case} | Adam steps/s (float32 / float64) | "
                      f"{t['float32']['adam_steps_per_s']:.0f} / "
@@ -324,9 +506,14 @@ def main(argv: list[str] | None = None) -> int:
         sys, settings = exp.system, exp.settings
         model = S.load_model(exp, os.path.join("models", name), dtype=jnp.float64)
         r = {"P": settings.P}
-        r["prediction"] = prediction_section(sys, model, settings.P, [1, 64, 4096], args.quick)
-        r["gradient"] = gradient_section(sys, model, settings)
+        n_rk4 = int(exp.cfg.mpc.rk4_substeps)
+        r["prediction"] = prediction_section(sys, model, settings.P, [1, 64, 4096], args.quick,
+                                             n_rk4)
+        r["gradient"] = gradient_section(sys, model, settings, n_rk4)
+        r["rk4"] = rk4_section(sys, settings.P, n_rk4)
         r["mpc"] = mpc_section(exp, model, args.mpc_steps)
+        r["step_breakdown"] = breakdown_section(exp, model)
+        r["plain_command"] = plain_command_section(name, args.config_dir)
         r["scaling"] = scaling_section(sys, model, [5, 10, 20, 40, 80], [32, 64, 128],
                                        [1, 16, 256, 4096])
         r["training"] = training_section(sys, name, args.train_steps, args.config_dir)

@@ -124,3 +124,24 @@ def test_peer_bad_input_and_missing_dependency(monkeypatch):
         casadi_nmpc.make_step(CSTR, s)
     with pytest.raises(ImportError, match="peers"):
         CL.casadi_controller(CSTR)
+
+
+def test_peer_meets_state_limits_and_survives_an_unsatisfiable_one():
+    x0, u_prev = CL.initial_state(CSTR, None, None)
+    x_ref = np.array([0.22, 0.0])  # the unconstrained optimum runs above 404 K
+    lim = dict(x_max=(np.inf, 400.0), x_scale=tuple(CSTR.x_hi - CSTR.x_lo))
+    free = casadi_nmpc.make_step(CSTR, _settings(CSTR))(x0, u_prev, x_ref, np.zeros(2),
+                                                       np.tile(u_prev, (6, 1)))
+    assert float(np.max(free.x_pred[:, 1])) > 401.0
+    out = casadi_nmpc.make_step(CSTR, _settings(CSTR, **lim))(x0, u_prev, x_ref, np.zeros(2),
+                                                             np.tile(u_prev, (6, 1)))
+    assert bool(out.converged)
+    assert float(np.max(out.x_pred[:, 1])) <= 400.0 + 1e-5
+    assert float(out.state_excess) <= 1e-5
+    bad = casadi_nmpc.make_step(CSTR, _settings(CSTR, x_max=(np.inf, 300.0),
+                                                x_scale=lim["x_scale"]))
+    o = bad(x0, u_prev, x_ref, np.zeros(2), np.tile(u_prev, (6, 1)))
+    assert bool(o.converged) and np.all(np.isfinite(o.plan))
+    assert float(o.state_excess) > 50.0
+    b, m = mpc.feasibility(o.u, u_prev, CSTR)
+    assert b == 0.0 and m == 0.0

@@ -240,3 +240,38 @@ def test_comparison_runs_pair_each_model_with_both_offset_modes():
     assert [r[2] for r in runs] == [s, alt_s, s, alt_s] + [s] * (len(want) - 4)
     assert [r[1].name for r in runs[:4]] == ["pinn", "pinn", "true[fast]", "true[fast]"]
     assert runs[0][1].predictor is model.step
+
+
+def test_state_limits_are_reported_and_rti_survives_faults(tiny_models):
+    """A limit no input can meet (T below the start): the loop runs, reports the plant's and
+    the plans' excess, and applies finite, feasible inputs; in rti mode a NaN measurement
+    falls back and the next step linearises around a fresh rollout."""
+    n = 6
+    x0, u0 = CL.initial_state(CSTR, None, None)
+    limit = float(x0[1]) - 5.0
+
+    def hook(k, xm):
+        if k == 2:
+            xm[1] = np.nan
+        return xm
+
+    for mode in ("converged", "rti"):
+        s = _settings(CSTR, x_max=(np.inf, limit), x_scale=tuple(CSTR.x_hi - CSTR.x_lo),
+                      mode=mode)
+        res = CL.run(CSTR, CL.pinn_controller(tiny_models["cstr"]), s, steps=n,
+                     setpoint=np.full(n, 0.3), tracked=0, seed=0, x0=x0, u_prev=u0,
+                     progress=False, measurement_hook=hook)
+        sm, rec = res["summary"], res["records"]
+        assert sm["state_limits"] == {"x_min": [None, None], "x_max": [None, limit],
+                                      "enforced": True}
+        assert sm["state_violation_max"] == pytest.approx(
+            float(np.max(rec["x_plant"][1:, 1] - limit)), rel=1e-12)
+        assert sm["state_violation_steps"] == n and sm["state_violation_per_state"][0] == 0.0
+        assert sm["predicted_state_violation_max"] > 0
+        assert rec["fallback"].tolist() == [False, False, True, False, False, False]
+        assert np.all(np.isfinite(rec["u"]))
+        assert sm["max_bound_violation"] <= 1e-9 and sm["max_move_violation"] <= 1e-9
+    plain = CL.run(CSTR, CL.pinn_controller(tiny_models["cstr"]), _settings(CSTR), steps=2,
+                   setpoint=np.full(2, 0.3), tracked=0, seed=0, x0=x0, u_prev=u0,
+                   progress=False)["summary"]
+    assert plain["state_limits"] is None and plain["state_violation_max"] == 0.0

@@ -56,8 +56,26 @@ def test_bad_training_values(override, match):
         ("mpc.polish=9", r"mpc.polish=9"),
         ("mpc.multistart=sometimes", r"mpc.multistart='sometimes'"),
         ("mpc.peer_elements=0", r"mpc.peer_elements/peer_degree=\[0, 3\]"),
+        ("mpc.x_min=[null,401.0] mpc.x_max=[null,400.0]", r"mpc.x_min=.*x_min >= x_max for T"),
+        ("mpc.x_max=[400.0]", r"mpc.x_max=\[400.0\]: needs one entry per state \(2\)"),
+        ("mpc.state_penalty=-1.0", r"mpc.state_penalty=-1.0"),
+        ("mpc.mode=fast", r"mpc.mode='fast'"),
+        ("mpc.rk4_substeps=0", r"mpc.rk4_substeps=0"),
+        ("mpc.true_integrator=euler", r"mpc.true_integrator='euler'"),
+        ("mpc.rti_iterations=0", r"mpc.rti_iterations=0"),
     ],
 )
 def test_bad_closed_loop_values(override, match):
     with pytest.raises(ValueError, match=match):
-        config.validate_closed_loop(config.compose("mpc", [override]))
+        config.validate_closed_loop(config.compose("mpc", override.split()))
+
+
+def test_limits_group_sets_the_state_limits():
+    from pinn_jax.cli import setup
+
+    exp = setup.experiment(config.compose("mpc", ["limits=cstr"]))
+    assert exp.settings.x_max == (float("inf"), 400.0) and exp.settings.x_min == ()
+    assert exp.settings.state_penalty > 0 and exp.settings.x_scale == (0.89, 120.0)
+    assert setup.has_limits("cstr") and not setup.has_limits("electrochem")
+    plain = setup.experiment(config.compose("mpc", []))
+    assert plain.settings.x_max == () and plain.settings.x_scale == ()

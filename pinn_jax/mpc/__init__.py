@@ -621,8 +621,8 @@ def make_step(predictor: Predictor, s: MPCSettings,
         return ds[best], SolveInfo(vals[best], jnp.sum(infos.iters), infos.converged[best],
                                    infos.start[0], infos.x_pred[best])
 
-    @jax.jit
-    def step(x, u_prev, x_ref, dist, U_warm, X_warm=None):
+    def warm_part(x, u_prev, x_ref, dist, U_warm, X_warm):
+        """The warm start's solve (in rti mode around the shifted nodes)."""
         d_warm = inputs_to_decision(U_warm, u_prev, jnp.asarray(s.u_lo), jnp.asarray(s.u_hi),
                                     jnp.asarray(s.du_max))
         nodes = None
@@ -637,32 +637,21 @@ def make_step(predictor: Predictor, s: MPCSettings,
                 nodes = jax.lax.cond(jnp.all(jnp.isfinite(X_warm)),
                                      lambda: jnp.concatenate([x[None], X_warm[:-1]]),
                                      rollout_nodes)
-        n_fixed = min(s.polish, 3, s.starts)  # warm, hold, centre ramp: always polished
-        on_bounds = s.multistart == "on_bounds"
-        if (on_bounds and s.polish > 1) or nodes is not None:
-            # the warm start alone (in rti mode around the shifted nodes); the others (screened
-            # as below) with on_bounds only when its solution touches an input bound, where the
-            # corner optima lie, or the solve failed
-            d_w, info_w = solve_one(d_warm, x, u_prev, x_ref, dist, nodes)
+        return solve_one(d_warm, x, u_prev, x_ref, dist, nodes)
 
-            def others(_):
-                d0s = start_guesses(U_warm, u_prev, s)  # d0s[0] is d_warm
-                ds_o, inf_o = polish_starts(d0s[1:], x, u_prev, x_ref, dist, n_fixed - 1)
-                return pick(jnp.concatenate([d_w[None], ds_o]), jax.tree_util.tree_map(
-                    lambda a, b: jnp.concatenate([a[None], b]), info_w, inf_o))
+    def need_others(d_w, info_w, u_prev):
+        """The multi-start trigger: the warm solution touches an input bound (where the corner
+        optima lie) or its solve failed."""
+        return at_box_bound(d_w, u_prev) | ~info_w.converged
 
-            if s.polish == 1:
-                d_b, info_b = d_w, info_w
-            elif on_bounds:
-                need = at_box_bound(d_w, u_prev) | ~info_w.converged
-                d_b, info_b = jax.lax.cond(need, others, lambda _: (d_w, info_w), None)
-            else:
-                d_b, info_b = others(None)
-        else:
-            # screen every start by its objective (one rollout each); then optimise the first
-            # three (warm start, hold, centre ramp) and the best of the others
-            d_b, info_b = pick(*polish_starts(start_guesses(U_warm, u_prev, s), x, u_prev,
-                                              x_ref, dist, n_fixed))
+    def others_part(x, u_prev, x_ref, dist, U_warm, d_w, info_w):
+        """The other starts (screened, then polished) and the best of them and the warm one."""
+        d0s = start_guesses(U_warm, u_prev, s)  # d0s[0] is the warm start
+        ds_o, inf_o = polish_starts(d0s[1:], x, u_prev, x_ref, dist, n_fixed - 1)
+        return pick(jnp.concatenate([d_w[None], ds_o]), jax.tree_util.tree_map(
+            lambda a, b: jnp.concatenate([a[None], b]), info_w, inf_o))
+
+    def finish(x, u_prev, dist, d_b, info_b):
         U = _inputs(d_b, u_prev, s)
         xs = info_b.x_pred
         if domain_fn is not None:
@@ -674,6 +663,31 @@ def make_step(predictor: Predictor, s: MPCSettings,
         value = jnp.where(jnp.isfinite(info_b.value), info_b.value, jnp.inf)
         return StepOutput(U[0], U, xs, value - offset, info_b.iters, info_b.converged, excess,
                           info_b.start - offset, sx)
+
+    n_fixed = min(s.polish, 3, s.starts)  # warm, hold, centre ramp: always polished
+    on_bounds = s.multistart == "on_bounds"
+    # the warm start alone first: with on_bounds the others only when it triggers them
+    warm_first = (on_bounds and s.polish > 1) or s.mode == "rti"
+
+    @jax.jit
+    def step(x, u_prev, x_ref, dist, U_warm, X_warm=None):
+        if warm_first:
+            d_w, info_w = warm_part(x, u_prev, x_ref, dist, U_warm, X_warm)
+            if s.polish == 1:
+                d_b, info_b = d_w, info_w
+            elif on_bounds:
+                d_b, info_b = jax.lax.cond(
+                    need_others(d_w, info_w, u_prev),
+                    lambda _: others_part(x, u_prev, x_ref, dist, U_warm, d_w, info_w),
+                    lambda _: (d_w, info_w), None)
+            else:
+                d_b, info_b = others_part(x, u_prev, x_ref, dist, U_warm, d_w, info_w)
+        else:
+            # screen every start by its objective (one rollout each); then optimise the first
+            # three (warm start, hold, centre ramp) and the best of the others
+            d_b, info_b = pick(*polish_starts(start_guesses(U_warm, u_prev, s), x, u_prev,
+                                              x_ref, dist, n_fixed))
+        return finish(x, u_prev, dist, d_b, info_b)
 
     return step
 
