@@ -243,7 +243,7 @@ def test_comparison_runs_pair_each_model_with_both_offset_modes():
 
 
 def test_state_limits_are_reported_and_rti_survives_faults(tiny_models):
-    """A limit no input can meet (T below the start): the loop runs, reports the plant's and
+    """A limit the start violates (T 5 K below it): the loop runs, reports the plant's and
     the plans' excess, and applies finite, feasible inputs; in rti mode a NaN measurement
     falls back and the next step linearises around a fresh rollout."""
     n = 6
@@ -266,7 +266,8 @@ def test_state_limits_are_reported_and_rti_survives_faults(tiny_models):
                                       "enforced": True}
         assert sm["state_violation_max"] == pytest.approx(
             float(np.max(rec["x_plant"][1:, 1] - limit)), rel=1e-12)
-        assert sm["state_violation_steps"] == n and sm["state_violation_per_state"][0] == 0.0
+        assert sm["state_violation_steps"] == int(np.sum(rec["x_plant"][1:, 1] > limit)) >= 1
+        assert sm["state_violation_per_state"][0] == 0.0
         assert sm["predicted_state_violation_max"] > 0
         assert rec["fallback"].tolist() == [False, False, True, False, False, False]
         assert np.all(np.isfinite(rec["u"]))

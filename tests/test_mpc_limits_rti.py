@@ -128,7 +128,7 @@ def test_rti_on_a_linear_plant_is_one_exact_gauss_newton_step():
     ref = jnp.array([0.31, 0.0])
     W = jnp.tile(U0, (3, 1))
     conv = mpc.make_step(_linear, s)(X0, U0, ref, jnp.zeros(2), W)
-    rti = mpc.make_step(_linear, s._replace(mode="rti", rti_damping=0.0))(
+    rti = mpc.make_step(_linear, s._replace(mode="rti", rti_damping=0.0, rti_iterations=1))(
         X0, U0, ref, jnp.zeros(2), W, None)
     assert not bool(jnp.any(jnp.abs(mpc.inputs_to_decision(
         conv.plan, U0, CSTR.u_lo, CSTR.u_hi, CSTR.du_max)) >= 1.0))
@@ -138,8 +138,23 @@ def test_rti_on_a_linear_plant_is_one_exact_gauss_newton_step():
     assert int(rti.iters) == 1
 
 
+def test_rti_takes_more_steps_only_while_they_move():
+    ref = jnp.array([0.31, 0.0])
+    W = jnp.tile(U0, (3, 1))
+    far = mpc.make_step(_wavy, _settings(mode="rti", rti_iterations=4, rti_tol=1e-3))(
+        X0, U0, ref, jnp.zeros(2), W, None)
+    assert int(far.iters) > 1
+    one = mpc.make_step(_wavy, _settings(mode="rti", rti_iterations=1))(
+        X0, U0, ref, jnp.zeros(2), W, None)
+    assert float(far.value) < float(one.value)
+    # from its own solution (the problem at rest) one step suffices
+    rest = mpc.make_step(_wavy, _settings(mode="rti", rti_iterations=4, rti_tol=0.05))(
+        X0, U0, ref, jnp.zeros(2), far.plan, far.x_pred)
+    assert int(rest.iters) == 1
+
+
 def test_rti_uses_the_nodes_and_survives_bad_ones():
-    s = _settings(mode="rti")
+    s = _settings(mode="rti", rti_iterations=1)
     step = mpc.make_step(_wavy, s)
     W = jnp.tile(U0, (3, 1))
     ref = jnp.array([0.3, 0.0])
@@ -166,6 +181,7 @@ def test_rti_uses_the_nodes_and_survives_bad_ones():
     (dict(mode="fast"), "mode"),
     (dict(mode="rti", solver="lbfgsb"), "mode"),
     (dict(rti_iterations=0), "rti_iterations"),
+    (dict(rti_tol=0.0), "rti_tol"),
     (dict(state_penalty_width=0.0), "state_penalty_width"),
 ])
 def test_bad_limit_and_mode_settings_are_rejected(bad, key):

@@ -129,8 +129,9 @@ class MPCConfig:
     state_penalty: float = 1.0e4  # exact-penalty weight of the state limits (0: reported only)
     state_penalty_width: float = 1.0e-3  # quadratic part of the penalty, fraction of the range
     mode: str = "converged"  # or "rti": rti_iterations Gauss-Newton steps per sample
-    rti_iterations: int = 1
+    rti_iterations: int = 4  # at most; further steps only while a step moves a decision > rti_tol
     rti_damping: float = 0.1
+    rti_tol: float = 0.05
     rk4_substeps: int = 10  # true_integrator=rk4: explicit RK4 steps per sampling step
 
 
@@ -183,7 +184,7 @@ def mpc_settings(sys: System, m: Any) -> mpc.MPCSettings:
         x_scale=tuple((sys.x_hi - sys.x_lo).tolist()) if bounded else (),
         state_penalty=float(m.state_penalty), state_penalty_width=float(m.state_penalty_width),
         mode=str(m.mode), rti_iterations=int(m.rti_iterations),
-        rti_damping=float(m.rti_damping))
+        rti_damping=float(m.rti_damping), rti_tol=float(m.rti_tol))
     mpc.validate(s, sys)
     return s
 

@@ -25,7 +25,9 @@ mpc:
                           # accurate = adaptive Kvaerno5 (rtol 1e-10); rk4 = explicit RK4, rk4_substeps steps
   rk4_substeps: 10        # per sampling step (the case files set the number that meets 1e-4 over the horizon)
   mode: converged         # converged: solve to tol every step | rti: real-time iteration
-  rti_iterations: 1       # rti: damped Gauss-Newton steps per sample, from the shifted plan and prediction
+  rti_iterations: 4       # rti: at most this many damped Gauss-Newton steps per sample, from the shifted
+                          # plan and prediction (1: classic RTI)
+  rti_tol: 0.05           # rti: a further step only while the last moved a decision (in [-1, 1]) by more
   rti_damping: 0.1        # rti: Levenberg-Marquardt damping (relative to the diagonal of J^T J)
   x_min: null             # state limits, one entry per state, null for none (or from limits=NAME)
   x_max: null

@@ -1,9 +1,15 @@
 """MPC for setpoint tracking, paper eq. (7), solved by gradient-based optimisation.
 
     J = sum_{j=1..P} sum_i alpha_i (x_ref_i - xhat_{k+j,i})^2 + sum_{i=0..M-1} sum_m beta_m dU_{k+i,m}^2
+        [+ rho sum_j sum_i (e_ji + e_ji^2 / (2 w))]
 
 over the next M inputs (held after the M-th move), with hard bounds u_lo <= U <= u_hi and hard
-move limits |U_{k+i} - U_{k+i-1}| <= du_max from the applied input U_{k-1}.
+move limits |U_{k+i} - U_{k+i-1}| <= du_max from the applied input U_{k-1}.  The bracketed
+term is the exact (L1 plus quadratic) penalty of soft state limits x_min <= xhat + d <= x_max:
+e_ji is the excess of predicted state i at step j over its limits in units of the state's
+range, rho = ``state_penalty``, w = ``state_penalty_width``; with rho above the constraint's
+multiplier the limit holds exactly wherever it can be met, and an unsatisfiable limit still
+gives finite, feasible inputs.  With ``state_penalty=0`` the limits are reported only.
 
 Bounds plus move limits are not a box.  The decision variables are d in [-1, 1]^(M x nu) and
 the inputs follow from them step by step,
@@ -15,7 +21,11 @@ so every d in the box gives a feasible sequence and every feasible sequence has 
 iterate of a box-constrained solver is feasible, exactly.
 
 Any predictor ``(x, u) -> x_next`` plugs in (the PINN's ``model.step`` or the reference
-integration).  Gradients are exact (``jax.grad`` / ``jax.jacfwd`` through the jitted rollout).
+integration).  Gradients are exact.  The Gauss-Newton Jacobian comes from one batched
+evaluation of the predictor's Jacobians at the P states of the rollout (``node_jacobians``,
+reverse mode, nx cotangents) chained over the horizon by one triangular solve
+(``linearise``): the same numbers as ``jax.jacfwd`` through the rollout, at a fraction of
+its cost (no sequential pass with M nu tangents).
 Solvers: jaxopt's L-BFGS-B (``"lbfgsb"``), jaxopt's projected gradient (``"pgd"``), and a
 projected Gauss-Newton / Levenberg-Marquardt method on the least-squares form of J (``"gn"``).
 Several starts (the shifted previous plan, hold, a ramp toward the centre of the input box,
@@ -25,6 +35,12 @@ and the best result is kept: the CSTR problem has local optima at input corners,
 warm-started local solver stays once it has arrived.  With ``multistart="on_bounds"`` the warm
 start is solved alone first, and the other starts only when its solution touches an input
 bound or its solve fails (``"always"``: every step).
+
+``mode="rti"`` (real-time iteration) takes one damped Gauss-Newton step per sample, and up
+to ``rti_iterations`` while a step still moves a decision by more than ``rti_tol``, instead of
+solving to convergence: from the previous plan shifted by one step,
+linearised around the previous prediction shifted the same way (multiple-shooting nodes, the
+gaps closed over the following samples), with the same multi-start safeguard.
 """
 
 from __future__ import annotations
@@ -69,8 +85,9 @@ class MPCSettings(NamedTuple):
     state_penalty: float = 1e4
     state_penalty_width: float = 1e-3
     mode: str = "converged"
-    rti_iterations: int = 1
+    rti_iterations: int = 4
     rti_damping: float = 0.1
+    rti_tol: float = 0.05
 
 
 MULTISTART = ("always", "on_bounds")
@@ -107,10 +124,13 @@ def validate(s: MPCSettings, sys: System) -> None:
         fail("multistart", s.multistart, f"must be one of {MULTISTART}")
     if not 0.0 < s.offset_filter <= 1.0:
         fail("offset_filter", s.offset_filter, "must be in (0, 1]")
+    def shown(v):
+        return [None if np.isinf(b) else b for b in v]
+
     for key in ("x_min", "x_max", "x_scale"):
         v = getattr(s, key)
         if v and len(v) != sys.nx:
-            fail(key, list(v), f"needs one entry per state ({sys.nx}: "
+            fail(key, shown(v), f"needs one entry per state ({sys.nx}: "
                  f"{', '.join(sys.state_names)}), None for no bound")
         if any(np.isnan(b) for b in v):
             fail(key, list(v), "entries must be numbers (or None for no bound)")
@@ -120,8 +140,8 @@ def validate(s: MPCSettings, sys: System) -> None:
     both = np.isfinite(lo) & np.isfinite(hi)
     if np.any(both & (lo >= hi)):
         i = int(np.flatnonzero(both & (lo >= hi))[0])
-        fail("x_min", list(s.x_min), f"x_min >= x_max for {sys.state_names[i]} "
-             f"({lo[i]} >= {hi[i]}, x_max={list(s.x_max)})")
+        fail("x_min", shown(s.x_min), f"x_min >= x_max for {sys.state_names[i]} "
+             f"({lo[i]} >= {hi[i]}, x_max={shown(s.x_max)})")
     if not (s.state_penalty >= 0 and np.isfinite(s.state_penalty)):
         fail("state_penalty", s.state_penalty, "must be finite and >= 0 (0: limits are "
              "reported, not enforced)")
@@ -133,6 +153,8 @@ def validate(s: MPCSettings, sys: System) -> None:
         fail("rti_iterations", s.rti_iterations, "must be >= 1")
     if not s.rti_damping >= 0:
         fail("rti_damping", s.rti_damping, "must be >= 0")
+    if not s.rti_tol > 0:
+        fail("rti_tol", s.rti_tol, "must be > 0")
     if s.mode == "rti" and s.solver != "gn":
         fail("mode", s.mode, f"rti needs solver=gn (got solver={s.solver!r})")
 
@@ -475,27 +497,40 @@ def _solve_gn(evaluate, jacobian, d0, s: MPCSettings):
 
 
 def _solve_rti(lin_fn, res_plan, inputs_fn, d0, nodes, s: MPCSettings):
-    """Real-time iteration: ``s.rti_iterations`` damped Gauss-Newton steps (damping
-    ``s.rti_damping``) on the horizon linearised around ``nodes`` (P, nx); each further
-    iteration linearises around the predicted states of the last (the multiple-shooting nodes
-    move, the predictor is not rolled out).  The predicted states and J of the result are
-    those of the last linearisation: exact in the inputs, linear in the states."""
+    """Real-time iteration: damped Gauss-Newton steps (damping ``s.rti_damping``) on the
+    horizon linearised around ``nodes`` (P, nx); each further iteration linearises around the
+    predicted states of the last (the multiple-shooting nodes move, the predictor is not rolled
+    out).  The first step is always taken; further ones, up to ``s.rti_iterations`` in all,
+    only while the last step moved some decision by more than ``s.rti_tol`` (a setpoint change
+    gets a few, a sample at rest one).  The predicted states and J of the result are those of
+    the last linearisation: exact in the inputs, linear in the states."""
     shape = d0.shape
     x0 = nodes[0]
-    d, J0, xs = d0.reshape(-1), None, None
-    for _ in range(s.rti_iterations):
+    lam = jnp.asarray(s.rti_damping, d0.dtype)
+
+    def iterate(d, nodes):
         lin = lin_fn(d.reshape(shape), nodes)
         r, jac = _residual_jacobian(res_plan, lin)
-        if J0 is None:
-            J0 = jnp.sum(r**2)
-        d_new = jnp.clip(d + _gn_step(d, r, jac, jnp.asarray(s.rti_damping, r.dtype)), -1.0, 1.0)
+        d_new = jnp.clip(d + _gn_step(d, r, jac, lam), -1.0, 1.0)
         xs = lin.xs + lin.dxs @ (d_new - d)
-        d = d_new
-        nodes = _step_starts(x0, xs)
+        return d_new, xs, jnp.sum(r**2), jnp.max(jnp.abs(d_new - d))
+
+    d, xs, J0, moved = iterate(d0.reshape(-1), nodes)
+    it = jnp.asarray(1)
+    if s.rti_iterations > 1:
+        def cond(c):
+            _, _, moved, it = c
+            return (it < s.rti_iterations) & (moved > s.rti_tol)
+
+        def body(c):
+            d, xs, _, it = c
+            d, xs, _, moved = iterate(d, _step_starts(x0, xs))
+            return d, xs, moved, it + 1
+
+        d, xs, moved, it = jax.lax.while_loop(cond, body, (d, xs, moved, it))
     d = d.reshape(shape)
     J = jnp.sum(res_plan(inputs_fn(d), xs) ** 2)
-    return d, SolveInfo(J, jnp.asarray(s.rti_iterations), jnp.isfinite(J) & jnp.all(
-        jnp.isfinite(xs)), J0, xs)
+    return d, SolveInfo(J, it, jnp.isfinite(J) & jnp.all(jnp.isfinite(xs)), J0, xs)
 
 
 def start_guesses(U_warm: Array, u_prev: Array, s: MPCSettings) -> Array:
