@@ -46,12 +46,12 @@ def test_linearisation_matches_rollout_and_forward_mode(pred):
     ref = jax.jacfwd(lambda d: mpc.plan_horizon(d, X0, U0, pred, s)[2])(d)
     np.testing.assert_allclose(lin.dxs, ref.reshape(s.P, 2, -1), rtol=1e-9, atol=1e-9)
     # the long-horizon chain (a scan) agrees with the triangular solve
-    s_long = _settings(P=140, M=3)
+    s_long = _settings(P=130, M=3)  # P nx > 256: the scan
     _, _, xl = mpc.plan_horizon(d, X0, U0, pred, s_long)
     lin_l = mpc.linearise(pred, d, X0, U0, mpc._step_starts(X0, xl), s_long)
     np.testing.assert_allclose(lin_l.xs, xl, rtol=1e-10)
     ref_l = jax.jacfwd(lambda d: mpc.plan_horizon(d, X0, U0, pred, s_long)[2])(d)
-    np.testing.assert_allclose(lin_l.dxs, ref_l.reshape(140, 2, -1), rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(lin_l.dxs, ref_l.reshape(130, 2, -1), rtol=1e-8, atol=1e-8)
 
 
 def test_multiple_shooting_linearisation_closes_the_gaps():
@@ -81,7 +81,8 @@ def test_state_limit_is_met_when_reachable_and_reported():
     limit = 395.0
     assert T_free > limit + 1.0
     s = _settings(**base, x_max=(np.inf, limit), x_scale=tuple(CSTR.x_hi - CSTR.x_lo))
-    out = mpc.make_step(_hot, s)(X0, U0, ref, jnp.zeros(2), W)
+    limited = mpc.make_step(_hot, s)
+    out = limited(X0, U0, ref, jnp.zeros(2), W)
     assert float(jnp.max(out.x_pred[:, 1])) <= limit + 0.05  # exact penalty: at the limit
     assert float(jnp.max(out.x_pred[:, 1])) >= limit - 0.5  # and not far inside it
     assert float(out.state_excess) <= 0.05
@@ -96,7 +97,7 @@ def test_state_limit_is_met_when_reachable_and_reported():
     assert float(inside.value) == pytest.approx(float(free.value), rel=1e-9)
     # a disturbance estimate shifts the constrained prediction: x_pred + dist meets the limit
     dist = jnp.array([0.0, 2.0])
-    shifted = mpc.make_step(_hot, s)(X0, U0, ref, dist, W)
+    shifted = limited(X0, U0, ref, dist, W)
     assert float(jnp.max(shifted.x_pred[:, 1] + 2.0)) <= limit + 0.05
 
 
@@ -198,7 +199,10 @@ def test_rk4_integrator_matches_the_reference_and_differentiates():
     np.testing.assert_allclose(rk, acc, rtol=2e-5)
     g = jax.jacfwd(lambda u: pj.reference.simulate(
         CSTR, x0, u, CSTR.dt, integrator=pj.reference.Integrator(solver="rk4", fixed_steps=16)))(u)
-    g_acc = jax.jacrev(lambda u: pj.reference.simulate(CSTR, x0, u, CSTR.dt))(u)
+    h = 1e-5 * jnp.abs(u)  # central differences of the accurate integration
+    g_acc = jnp.stack([(pj.reference.simulate(CSTR, x0, u + h[i] * jnp.eye(2)[i], CSTR.dt)
+                        - pj.reference.simulate(CSTR, x0, u - h[i] * jnp.eye(2)[i], CSTR.dt))
+                       / (2 * h[i]) for i in range(2)], axis=1)
     np.testing.assert_allclose(g, g_acc, rtol=1e-3, atol=1e-6)
     with pytest.raises(ValueError, match="fixed_steps >= 1"):
         pj.reference.simulate(CSTR, x0, u, CSTR.dt,
