@@ -7,7 +7,11 @@ sampling step; the last point is the step's end, so algebraic states are
 consistent there), the same horizons P and M, input bounds, move limits and objective as
 ``pinn_jax.mpc``, one ``nlpsol`` built once with the measured state, the previous input, the
 setpoint and the output-disturbance estimate as parameters, and every solve warm-started from
-the previous solution shifted by one step (primal and dual).
+the previous solution shifted by one step (primal and dual).  State limits of the settings
+(``x_min`` / ``x_max`` with ``state_penalty > 0``) are hard constraints on every collocation
+state (with the disturbance estimate), each horizon step with one slack per limited state,
+nonnegative and weighted by the exact penalty of ``pinn_jax.mpc``: the limits hold wherever
+they can, and the NLP stays feasible where they cannot.
 
 Optional dependency: ``pip install -e .[peers]``.  ``available()`` says whether CasADi (with
 IPOPT) can be imported; ``make_step`` raises ``ImportError`` with the install command otherwise.
