@@ -149,7 +149,7 @@ class CasadiStep:
         Sg = ca.SX.sym("slack", P * n_b)
         cons: list[list[Any]] = [[] for _ in range(P)]
         eqs_k: list[list[Any]] = [[] for _ in range(P)]
-        eqs, x_end = [], []
+        x_end = []
         xd_start = x0_p[:nd]
         for k in range(P):
             uk = U[min(k, M - 1), :].T
@@ -190,7 +190,6 @@ class CasadiStep:
         self._n_eq_blk = n_pts * (nd + (na if g is not None else 0))
         n_con = len(cons[0])
         eq_blk = np.concatenate([np.zeros(self._n_eq_blk), np.full(n_con, -np.inf)])
-        del eqs
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                 "ipopt.tol": 1e-8, "ipopt.max_iter": int(s.maxiter) * 5,
                 "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-3,

@@ -62,21 +62,25 @@ def pinn_controller(model) -> Controller:
     return Controller(model.step, lambda xs, us: model.domain_excess(xs, us), "pinn")
 
 
-def true_controller(sys: System, integrator: str = "fast", rk4_substeps: int = 0) -> Controller:
-    """The nonlinear model (reference integration) as the MPC's predictor: ``"accurate"``,
-    ``"fast"`` (Kvaerno5, 5 fixed steps) or ``"rk4"`` (explicit RK4 with ``rk4_substeps``
-    equal steps per sampling step)."""
+def true_integrator(integrator: str = "fast", rk4_substeps: int = 0) -> reference.Integrator:
+    """The true-model MPC's integrator ``"accurate"``, ``"fast"`` (Kvaerno5, 5 fixed steps) or
+    ``"rk4"`` (explicit RK4 with ``rk4_substeps`` equal steps per sampling step); failures
+    give NaN states, not errors."""
     if integrator == "rk4":
         if int(rk4_substeps) < 1:
             raise ValueError(f"mpc.rk4_substeps={rk4_substeps!r}: must be >= 1")
-        integ = reference.Integrator(solver="rk4", fixed_steps=int(rk4_substeps), throw=False)
-        name = f"true[rk4x{int(rk4_substeps)}]"
-    elif integrator in TRUE_INTEGRATORS:
-        integ = TRUE_INTEGRATORS[integrator]
-        name = f"true[{integrator}]"
-    else:
+        return reference.Integrator(solver="rk4", fixed_steps=int(rk4_substeps), throw=False)
+    if integrator not in TRUE_INTEGRATORS:
         raise ValueError(f"mpc.true_integrator={integrator!r}: must be one of "
                          f"{sorted([*TRUE_INTEGRATORS, 'rk4'])}")
+    return TRUE_INTEGRATORS[integrator]
+
+
+def true_controller(sys: System, integrator: str = "fast", rk4_substeps: int = 0) -> Controller:
+    """The nonlinear model (reference integration with ``true_integrator(integrator,
+    rk4_substeps)``) as the MPC's predictor."""
+    integ = true_integrator(integrator, rk4_substeps)
+    name = f"true[rk4x{int(rk4_substeps)}]" if integrator == "rk4" else f"true[{integrator}]"
     return Controller(lambda x, u: reference.simulate(sys, x, u, sys.dt, integrator=integ), None,
                       name)
 

@@ -51,8 +51,7 @@ def timeit(fn, *args, repeats: int = 7, min_time: float = 0.05) -> dict[str, flo
 def _integrators(sys, rk4_substeps: int):
     return {"reference_accurate": pj.reference.ACCURATE,
             "reference_fast": CL.TRUE_INTEGRATORS["fast"],
-            "reference_rk4": pj.reference.Integrator(solver="rk4", fixed_steps=rk4_substeps,
-                                                     throw=False)}
+            "reference_rk4": CL.true_integrator("rk4", rk4_substeps)}
 
 
 REFERENCES = ("reference_accurate", "reference_fast", "reference_rk4")
@@ -281,7 +280,7 @@ def rk4_section(sys, P: int, substeps: int, rng_seed: int = 0) -> dict:
     true = [np.asarray(pj.reference.rollout(sys, x0, jnp.asarray(u))) for u in seqs]
     horizon = {}
     for n in sorted({1, 2, 3, 4, 6, 8, 12, 16, substeps}):
-        integ = pj.reference.Integrator(solver="rk4", fixed_steps=n, throw=False)
+        integ = CL.true_integrator("rk4", n)
         e = 0.0
         for u, tr in zip(seqs, true, strict=True):
             r = np.asarray(pj.reference.rollout(sys, x0, jnp.asarray(u), integrator=integ))
@@ -295,7 +294,7 @@ def rk4_section(sys, P: int, substeps: int, rng_seed: int = 0) -> dict:
         if sys.is_dae else xs
     acc = np.asarray(jax.vmap(lambda x, u: pj.reference.simulate(
         sys, x, u, sys.dt, integrator=pj.reference.ACCURATE._replace(throw=False)))(xs, us))
-    integ = pj.reference.Integrator(solver="rk4", fixed_steps=substeps, throw=False)
+    integ = CL.true_integrator("rk4", substeps)
     rk = np.asarray(jax.vmap(lambda x, u: pj.reference.simulate(
         sys, x, u, sys.dt, integrator=integ))(xs, us))
     scale = sys.x_hi - sys.x_lo

@@ -133,7 +133,7 @@ def validate(s: MPCSettings, sys: System) -> None:
             fail(key, shown(v), f"needs one entry per state ({sys.nx}: "
                  f"{', '.join(sys.state_names)}), None for no bound")
         if any(np.isnan(b) for b in v):
-            fail(key, list(v), "entries must be numbers (or None for no bound)")
+            fail(key, shown(v), "entries must be numbers (or None for no bound)")
     if s.x_scale and any(not (c > 0 and np.isfinite(c)) for c in s.x_scale):
         fail("x_scale", list(s.x_scale), "must be finite and > 0")
     lo, hi = state_bounds(s, sys.nx)[:2]
@@ -352,8 +352,8 @@ def linearise(predictor: Predictor, d: Array, x0: Array, u_prev: Array, nodes: A
     shooting) and close the gaps F_j - s_{j+1} otherwise.  The network is evaluated once, at
     the P nodes in one batch; the chain over the horizon is (nx x nx) products only."""
     n = d.size
-    U, vjp_u = jax.linearize(lambda d: _inputs(d, u_prev, s), d)
-    dU = jax.vmap(vjp_u, in_axes=-1, out_axes=-1)(jnp.eye(n, dtype=d.dtype).reshape(
+    U, jvp_u = jax.linearize(lambda d: _inputs(d, u_prev, s), d)
+    dU = jax.vmap(jvp_u, in_axes=-1, out_axes=-1)(jnp.eye(n, dtype=d.dtype).reshape(
         d.shape + (n,)))
     Up = horizon_inputs(U, s.P)
     dUp = horizon_inputs(dU, s.P)
@@ -587,9 +587,10 @@ def make_step(predictor: Predictor, s: MPCSettings,
     ``_penalty_rows``).  ``StepOutput.warm_value`` is J at the warm start, the plan the
     controller falls back to.
 
-    Modes: ``"converged"`` solves to the tolerance (``s.solver``); ``"rti"`` takes
-    ``s.rti_iterations`` damped Gauss-Newton steps from the warm start around the shifted
-    previous prediction (real-time iteration), and every step counts as converged.
+    Modes: ``"converged"`` solves to the tolerance (``s.solver``); ``"rti"`` takes one damped
+    Gauss-Newton step from the warm start around the shifted previous prediction (real-time
+    iteration), and further ones, up to ``s.rti_iterations``, only while a step moves a
+    decision by more than ``s.rti_tol`` (``_solve_rti``); every step counts as converged.
     """
     nx = len(s.alpha)
     offset = penalty_offset(s, nx)
