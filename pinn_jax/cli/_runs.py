@@ -13,7 +13,8 @@ PROCESS_START = time.time()
 def discard_run_dir(run_dir: str, started: float = PROCESS_START) -> None:
     """Remove what Hydra wrote into ``run_dir`` since ``started`` (a ``time.time()``): its
     ``.hydra/`` record and job log; then ``run_dir`` itself when that leaves it empty (a
-    directory that held earlier results keeps them)."""
+    directory that held earlier results keeps them), and its empty parents below the working
+    directory (Hydra's date/time folders)."""
     if not os.path.isdir(run_dir):
         return
     hydra_dir = os.path.join(run_dir, ".hydra")
@@ -27,8 +28,13 @@ def discard_run_dir(run_dir: str, started: float = PROCESS_START) -> None:
         os.rmdir(run_dir)
     except OSError:
         pass
+    # Hydra's default date/time folders under the working directory, when now empty; never
+    # the working directory itself or a folder outside it (it may be the user's own)
+    cwd = os.path.abspath(os.getcwd())
     parent = os.path.dirname(os.path.abspath(run_dir))
-    for _ in range(3):  # Hydra's default date/time folders, when now empty
+    for _ in range(3):
+        if os.path.commonpath([cwd, parent]) != cwd or parent == cwd:
+            break
         try:
             os.rmdir(parent)
         except OSError:
