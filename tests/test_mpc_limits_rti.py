@@ -243,3 +243,17 @@ def test_runtime_configuration(monkeypatch):
     monkeypatch.setenv("PINN_JAX_THREADS", "8")
     with pytest.raises(ValueError, match="PINN_JAX_THREADS"):
         _env.configure()
+
+
+def test_mpc_cli_rejects_a_bad_thread_setting(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PINN_JAX_THREADS="9", JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-m", "pinn_jax.mpc", "case=cstr",
+                          f"hydra.run.dir={tmp_path / 'run'}"], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    assert "PINN_JAX_THREADS='9': must be '1' or 'auto'" in out.stderr
+    assert not (tmp_path / "run").exists()

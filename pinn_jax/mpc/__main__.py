@@ -1,8 +1,14 @@
 """``python -m pinn_jax.mpc``: a closed loop from the config (``pinn_jax.cli.mpc``)."""
 
+import sys
+
 from pinn_jax.cli._env import configure
 
-configure()  # one XLA compute thread unless PINN_JAX_THREADS=auto or XLA_FLAGS say otherwise
+try:  # one XLA compute thread unless PINN_JAX_THREADS=auto or XLA_FLAGS say otherwise
+    configure()
+except ValueError as err:
+    print(f"error: {err}", file=sys.stderr)
+    raise SystemExit(2) from err
 
 from pinn_jax.cli.mpc import main  # noqa: E402
 
