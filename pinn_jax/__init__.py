@@ -13,6 +13,7 @@ jax.config.update("jax_enable_x64", True)
 from pinn_jax import (  # noqa: E402
     casadi_nmpc,
     closed_loop,
+    estimation,
     mpc,
     nets,
     ntk,
@@ -33,6 +34,7 @@ __all__ = [
     "System",
     "casadi_nmpc",
     "closed_loop",
+    "estimation",
     "load_pinn",
     "mpc",
     "nets",

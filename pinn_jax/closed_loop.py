@@ -20,6 +20,15 @@ far the plant's true state went beyond them (``state_violation_max``, in state u
 ``state_violation_steps``) and the same for the predicted plans of the solves
 (``predicted_state_violation_*``, with the disturbance estimate); the limits are enforced by
 the MPC's exact penalty when ``state_penalty > 0`` and only reported otherwise.
+
+With ``measured`` (the indices of the measured states) and an ``estimator``
+(``pinn_jax.estimation.EstimatorSettings``), the controller sees only the measured states; an
+EKF or MHE on the controller's own predictor estimates the full state (and, with
+``settings.offset_free``, an output disturbance on each measured state, which the MPC carries
+as its offset), and the MPC starts from the estimate.  A non-finite measurement is then skipped
+by the estimator (predict only, flagged in ``estimator_skipped``) and the MPC still solves from
+the prediction.  The summary reports ``estimation_rmse`` (per state, the RMS of the estimate
+minus the plant's true state; without an estimator the estimate is the measurement).
 """
 
 from __future__ import annotations
@@ -34,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from pinn_jax import mpc, reference
+from pinn_jax import estimation, mpc, reference
 from pinn_jax._types import Array
 from pinn_jax.systems.base import System
 
@@ -153,7 +162,9 @@ def _check_tracking(sys: System, settings: mpc.MPCSettings, setpoint: np.ndarray
 def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps: int,
         setpoint: np.ndarray, tracked: int | tuple[int, ...], seed: int, x0: np.ndarray,
         u_prev: np.ndarray, progress: bool = True,
-        measurement_hook: Callable[[int, np.ndarray], np.ndarray] | None = None) -> dict[str, Any]:
+        measurement_hook: Callable[[int, np.ndarray], np.ndarray] | None = None,
+        measured: tuple[int, ...] | None = None,
+        estimator: estimation.EstimatorSettings | None = None) -> dict[str, Any]:
     """Run the closed loop; returns the records (arrays) and the summary (dict).
 
     ``tracked`` are the indices of the tracked states (an int: one), ``setpoint`` (steps,
@@ -165,6 +176,12 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
     filter, d <- d + g (e - d) with g = ``settings.offset_filter`` (g = 1: d = e), and enters
     J as an offset on every predicted state.  ``measurement_hook(k, x_measured) -> x_measured``
     lets tests inject faults.
+
+    ``measured`` (default: every state) are the indices the controller sees; a partial list
+    needs an ``estimator`` (``ValueError`` otherwise), whose ``measured`` it replaces and whose
+    ``disturbance`` follows ``settings.offset_free``.  The estimator runs on the controller's
+    predictor and starts from ``x0``; it raises ``ValueError`` before any work when the
+    augmented model is not observable at (``x0``, ``u_prev``).
     """
     nx, nu = sys.nx, sys.nu
     tracked = (int(tracked),) if np.ndim(tracked) == 0 else tuple(int(i) for i in tracked)
@@ -173,6 +190,22 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         setpoint = setpoint[:, None]
     _check_tracking(sys, settings, setpoint, tracked, steps)
     tr = np.asarray(tracked)
+    meas_idx = tuple(range(nx)) if measured is None else tuple(int(i) for i in measured)
+    if (not meas_idx or any(not 0 <= i < nx for i in meas_idx)
+            or len(set(meas_idx)) != len(meas_idx)):
+        raise ValueError(f"closed_loop.measured={list(meas_idx)}: needs distinct state indices "
+                         f"in 0..{nx - 1}")
+    if len(meas_idx) < nx and estimator is None:
+        raise ValueError(f"closed_loop.measured={list(meas_idx)} measures only some states: "
+                         "an estimator is needed (estimator.kind=ekf or mhe)")
+    est = est_state = None
+    observ = None
+    if estimator is not None:
+        estimator = estimator._replace(measured=meas_idx, disturbance=bool(settings.offset_free))
+        observ = estimation.check_observable(controller.predictor, sys, estimator, x0, u_prev)
+        est = estimation.make_estimator(controller.predictor, sys, estimator)
+        est_state = est.init(x0, u_prev)
+    m_idx = np.asarray(meas_idx)
     noise = np.random.default_rng(seed).normal(0.0, sys.noise_std, size=(steps, nx))
     if controller.make_step is not None:
         step_fn = controller.make_step(settings)
@@ -182,7 +215,12 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
     predict1 = jax.jit(controller.predictor)
 
     x_plant = np.zeros((steps + 1, nx))
-    x_meas = np.zeros((steps, nx))
+    x_meas = np.full((steps, nx), np.nan)
+    x_est = np.zeros((steps, nx))
+    est_std = np.zeros((steps, nx))
+    est_skipped = np.zeros(steps, bool)
+    est_iters = np.zeros(steps, np.int64)
+    t_est = np.zeros(steps)
     u_rec = np.zeros((steps, nu))
     t_solve = np.zeros(steps)
     iters = np.zeros(steps, np.int64)
@@ -205,6 +243,8 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
     # compile outside the timed loop
     t_c = time.perf_counter()
     jax.block_until_ready(step_fn(x0, u_last, x_ref, dist, plan, x_warm))
+    if est is not None:
+        jax.block_until_ready(est.predict(est.correct(est_state, x0[m_idx])[0], u_last))
     compile_s = time.perf_counter() - t_c
     if hasattr(step_fn, "reset"):  # a stateful (warm-starting) peer starts cold in the loop
         step_fn.reset()
@@ -215,13 +255,24 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         xm = x_plant[k] + noise[k]
         if measurement_hook is not None:
             xm = np.asarray(measurement_hook(k, xm.copy()), np.float64)
-        x_meas[k] = xm
+        x_meas[k, m_idx] = xm[m_idx]
         x_ref[tr] = setpoint[k]
-        meas_ok = bool(np.all(np.isfinite(xm)))
-        if settings.offset_free and last_meas is not None and meas_ok:
-            innov = np.asarray(xm - np.asarray(predict1(last_meas, last_u)))
-            if np.all(np.isfinite(innov)):
-                dist = dist + settings.offset_filter * (innov - dist)
+        if est is None:
+            meas_ok = bool(np.all(np.isfinite(xm)))
+            if settings.offset_free and last_meas is not None and meas_ok:
+                innov = np.asarray(xm - np.asarray(predict1(last_meas, last_u)))
+                if np.all(np.isfinite(innov)):
+                    dist = dist + settings.offset_filter * (innov - dist)
+            x_est[k] = xm
+        else:
+            t0 = time.perf_counter()
+            est_state, e_out = est.correct(est_state, xm[m_idx])
+            xm = np.asarray(jax.block_until_ready(e_out.x))
+            t_est[k] = time.perf_counter() - t0
+            x_est[k], est_std[k] = xm, np.asarray(e_out.std)
+            est_skipped[k], est_iters[k] = bool(e_out.skipped), int(e_out.iters)
+            dist = np.asarray(e_out.dist)
+            meas_ok = bool(np.all(np.isfinite(xm)))
         dist_rec[k] = dist
         ok = meas_ok
         out = None
@@ -255,6 +306,8 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
             values[k] = np.nan
         u_rec[k] = u_apply
         x_plant[k + 1] = np.asarray(plant(x_plant[k], u_apply))
+        if est is not None:
+            est_state = est.predict(est_state, u_apply)
         if meas_ok:
             last_meas, last_u = xm, u_apply
         u_last = u_apply
@@ -271,6 +324,22 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
     x_excess = np.asarray(mpc.state_excess(jnp.asarray(x_plant[1:]), settings))  # (steps, nx)
     viol = np.max(x_excess, axis=1)
     lo_b, hi_b, _ = mpc.state_bounds(settings, nx)
+    est_err = x_est - x_plant[:-1]
+    est_rmse = [float(np.sqrt(np.mean(c[np.isfinite(c)] ** 2))) if np.any(np.isfinite(c))
+                else float("nan") for c in est_err.T]
+    if estimator is None:
+        est_info: dict[str, Any] = {"kind": "none", "measured": list(meas_idx),
+                                    "measured_names": [sys.state_names[i] for i in meas_idx]}
+    else:
+        est_info = {"kind": estimator.kind, "measured": list(meas_idx),
+                    "measured_names": [sys.state_names[i] for i in meas_idx],
+                    "settings": estimator._asdict(), "observability": observ,
+                    "skipped": int(np.sum(est_skipped)),
+                    "time_ms": {"median": 1e3 * float(np.median(t_est)),
+                                "p95": 1e3 * float(np.percentile(t_est, 95)),
+                                "max": 1e3 * float(np.max(t_est))},
+                    "iterations": {"median": float(np.median(est_iters)),
+                                   "max": int(np.max(est_iters))}}
     summary = {
         "case": sys.name,
         "system": sys.source or sys.name,
@@ -296,6 +365,8 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         "state_violation_per_state": np.max(x_excess, axis=0).tolist(),
         "predicted_state_violation_max": float(np.max(plan_excess)),
         "predicted_state_violation_steps": int(np.sum(plan_excess > 0)),
+        "estimator": est_info,
+        "estimation_rmse": est_rmse,
         "solve_time_ms": {"median": 1e3 * float(np.median(timed)),
                           "p95": 1e3 * float(np.percentile(timed, 95)),
                           "max": 1e3 * float(np.max(timed))},
@@ -324,6 +395,11 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         "disturbance": dist_rec,
         "state_excess": x_excess,
         "plan_state_excess": plan_excess,
+        "x_estimate": x_est,
+        "estimate_std": est_std,
+        "estimator_skipped": est_skipped,
+        "estimator_iterations": est_iters,
+        "estimator_time_s": t_est,
         "u_prev": u_prev,
     }
     return {"summary": summary, "records": records}

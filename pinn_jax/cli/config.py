@@ -144,6 +144,20 @@ class ClosedLoopConfig:
     tracked: Any = field(default_factory=lambda: [0])  # state indices (an int: one state)
     x0: list[float] | None = None
     u_prev: list[float] | None = None
+    measured: Any = None  # measured state indices; None: every state (needs no estimator)
+
+
+@dataclass
+class EstimatorConfig:
+    kind: str = "none"  # none | ekf | mhe (required when closed_loop.measured is partial)
+    q: list[float] | None = None  # process-noise std per step, per differential state; None: 1e-3 range
+    q_dist: list[float] | None = None  # disturbance random-walk std per measured state; None: 1e-2 noise
+    r: list[float] | None = None  # measurement-noise std per measured state; None: system noise_std
+    p0: list[float] | None = None  # initial std per differential state; None: 10 noise std
+    p0_dist: list[float] | None = None  # initial std per disturbance; None: 1 noise std
+    window: int = 10  # mhe: samples in the window
+    maxiter: int = 20  # mhe: Gauss-Newton iterations per update, at most
+    tol: float = 1.0e-10  # mhe: projected-gradient tolerance (states scaled to [-1, 1])
 
 
 @dataclass
@@ -157,6 +171,7 @@ class AppConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
     mpc: MPCConfig = field(default_factory=MPCConfig)
     closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
 
 
 def _limits(m: Any, key: str, nx: int, fill: float) -> tuple[float, ...]:
@@ -313,6 +328,49 @@ def setpoint_table(cfg: Any, sys: System) -> np.ndarray:
     return table
 
 
+def measured(cfg: Any, sys: System) -> tuple[int, ...]:
+    """``closed_loop.measured`` as a tuple of distinct state indices (None: every state)."""
+    raw = _plain(cfg.closed_loop.measured)
+    if raw is None:
+        return tuple(range(sys.nx))
+    items = [raw] if isinstance(raw, int) and not isinstance(raw, bool) else raw
+    if (not isinstance(items, list) or not items
+            or not all(isinstance(i, int) and not isinstance(i, bool) for i in items)):
+        _fail("closed_loop.measured", raw, "must be a state index or a list of them (null: all)")
+    if any(not 0 <= i < sys.nx for i in items) or len(set(items)) != len(items):
+        _fail("closed_loop.measured", items, f"needs distinct state indices in 0..{sys.nx - 1} "
+              f"({', '.join(f'{i}: {n}' for i, n in enumerate(sys.state_names))})")
+    return tuple(items)
+
+
+def estimator_settings(cfg: Any, sys: System) -> Any:
+    """``EstimatorSettings`` of the ``estimator`` section (None for ``kind=none``), validated;
+    a partial ``closed_loop.measured`` with ``kind=none`` is an error."""
+    from pinn_jax import estimation
+
+    e = cfg.estimator
+    meas = measured(cfg, sys)
+    kind = str(e.kind)
+    if kind not in ("none", *estimation.KINDS):
+        _fail("estimator.kind", kind, f"must be one of none, {', '.join(estimation.KINDS)}")
+    if kind == "none":
+        if len(meas) < sys.nx:
+            _fail("estimator.kind", kind, f"closed_loop.measured={list(meas)} leaves states "
+                  f"{[sys.state_names[i] for i in range(sys.nx) if i not in meas]} unmeasured: "
+                  "set estimator.kind=ekf or mhe")
+        return None
+    given = {k: [float(v) for v in _plain(e[k])] for k in ("q", "q_dist", "r", "p0", "p0_dist")
+             if e[k] is not None}
+    for k, v in given.items():
+        if not all(np.isfinite(x) and x > 0 for x in v):
+            _fail(f"estimator.{k}", v, "every entry must be finite and > 0 (a std)")
+    es = estimation.default_settings(sys, kind, meas, bool(cfg.mpc.offset_free),
+                                     window=int(e.window), maxiter=int(e.maxiter),
+                                     tol=float(e.tol), **given)
+    estimation.validate(es, sys)
+    return es
+
+
 def _plain(v: Any) -> Any:
     return OmegaConf.to_container(v) if OmegaConf.is_config(v) else v
 
@@ -336,6 +394,7 @@ def validate_closed_loop(cfg: Any) -> None:
         _fail("mpc.peer_elements/peer_degree", [m.peer_elements, m.peer_degree], "must be >= 1")
     tr = tracked(cfg, sys)
     setpoint_table(cfg, sys)
+    estimator_settings(cfg, sys)
     untracked = [i for i, a in enumerate(settings.alpha) if a > 0 and i not in tr]
     if untracked:
         _fail("mpc.alpha", list(settings.alpha), f"weights state(s) "

@@ -50,6 +50,8 @@ class Experiment(NamedTuple):
     x0: np.ndarray
     u_prev: np.ndarray
     seed: int
+    measured: tuple[int, ...] | None = None
+    estimator: Any = None
 
     def run(self, controller: CL.Controller, settings: mpc.MPCSettings | None = None, *,
             seed: int | None = None, steps: int | None = None, progress: bool = True,
@@ -60,7 +62,8 @@ class Experiment(NamedTuple):
         return CL.run(self.system, controller, settings or self.settings, steps=n,
                       setpoint=self.setpoint[:n], tracked=self.tracked,
                       seed=self.seed if seed is None else int(seed), x0=self.x0,
-                      u_prev=self.u_prev, progress=progress, **kwargs)
+                      u_prev=self.u_prev, progress=progress,
+                      **{"measured": self.measured, "estimator": self.estimator, **kwargs})
 
 
 def experiment(cfg: Any, steps: int | None = None) -> Experiment:
@@ -77,8 +80,17 @@ def experiment(cfg: Any, steps: int | None = None) -> Experiment:
                                   else None,
                                   OmegaConf.to_container(cl.u_prev) if cl.u_prev is not None
                                   else None)
-    return Experiment(cfg, sys, mpc_settings(sys, cfg.mpc), n, sp, C.tracked(cfg, sys), x0, u_prev,
-                      int(cfg.seed))
+    settings = mpc_settings(sys, cfg.mpc)
+    est = C.estimator_settings(cfg, sys)
+    if est is not None:  # checked on the nonlinear model, before any model is loaded
+        from pinn_jax import estimation, reference
+
+        estimation.check_observable(
+            lambda x, u: reference.simulate(sys, x, u, sys.dt,
+                                            integrator=CL.true_integrator("fast")),
+            sys, est, x0, u_prev)
+    return Experiment(cfg, sys, settings, n, sp, C.tracked(cfg, sys), x0, u_prev,
+                      int(cfg.seed), C.measured(cfg, sys), est)
 
 
 def load_model(exp: Experiment, path: str | None = None, dtype: Any = None) -> PINNModel:

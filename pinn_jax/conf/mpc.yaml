@@ -39,6 +39,22 @@ mpc:
   peer_elements: 2        # model=casadi: Radau IIA finite elements per sampling step
   peer_degree: 3          # model=casadi: collocation points per element
 
+closed_loop:
+  measured: null          # measured state indices (null: every state); a partial list needs an estimator,
+                          # e.g. closed_loop.measured=[1] estimator.kind=ekf (CSTR: T measured, CA estimated)
+
+estimator:
+  kind: none              # none: the MPC starts from the measurement | ekf | mhe, on the controller's predictor
+  q: null                 # process-noise std per sampling step, one per differential state (null: 1e-3 of the range)
+  q_dist: null            # random-walk std of the output disturbance of each measured state (null: 1e-2 noise std);
+                          # the disturbances are estimated when mpc.offset_free=true
+  r: null                 # measurement-noise std per measured state (null: the system's noise_std)
+  p0: null                # initial std per differential state (null: 10 noise std)
+  p0_dist: null           # initial std per disturbance (null: 1 noise std)
+  window: 10              # mhe: samples in the moving window (arrival cost from the EKF)
+  maxiter: 20             # mhe: projected Gauss-Newton iterations per update, at most
+  tol: 1.0e-10            # mhe: projected-gradient tolerance (states scaled to [-1, 1])
+
 hydra:
   run:
     dir: outputs/mpc/${hydra:runtime.choices.case}-${model}-seed${seed}
