@@ -72,7 +72,9 @@ class EstimatorSettings(NamedTuple):
         p0_dist: initial std of each disturbance (n_measured,).
         window: MHE window length in samples (>= 1).
         maxiter: MHE Gauss-Newton iteration cap per update.
-        tol: MHE tolerance on the projected gradient (decisions scaled to [-1, 1]).
+        tol: MHE tolerance on the projected gradient and on the step (states scaled to
+            [-1, 1]); a float32 predictor's rounding makes the objective noisy below
+            about 1e-6.
     """
 
     kind: str
@@ -85,7 +87,7 @@ class EstimatorSettings(NamedTuple):
     p0_dist: tuple[float, ...]
     window: int = 10
     maxiter: int = 20
-    tol: float = 1e-10
+    tol: float = 1e-5
 
 
 def default_settings(sys: System, kind: str = "ekf", measured: tuple[int, ...] | None = None,
@@ -184,6 +186,7 @@ class Estimator(NamedTuple):
 class _GNSettings(NamedTuple):
     tol: float
     maxiter: int
+    step_tol: float
 
 
 class _Model(NamedTuple):
@@ -328,7 +331,7 @@ def _mhe_solve(m: _Model, es: EstimatorSettings, st: EstimatorState, i0: Array
         return jnp.concatenate([J_arr, J_proc, J_meas], axis=0)
 
     zv0 = jnp.clip(zw.reshape(-1), -1.0, 1.0)
-    zv, info = mpc._solve_gn(residual, jacobian, zv0, _GNSettings(es.tol, int(es.maxiter)))
+    zv, info = mpc._solve_gn(residual, jacobian, zv0, _GNSettings(es.tol, int(es.maxiter), es.tol))
     return unscale(zv), info
 
 

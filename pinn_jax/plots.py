@@ -231,6 +231,39 @@ def closed_loop_figure(sys, results: Sequence[Mapping[str, Any]], path: str,
     return _save(fig, path)
 
 
+def estimation_figure(sys, results: Sequence[Mapping[str, Any]], path: str,
+                      labels: Sequence[str] | None = None) -> str:
+    """The estimated state against the plant's true state, one panel per state, for each run
+    (estimate dashed, with a band of two EKF std where the run has an estimator), and the
+    measurements where they exist (dots)."""
+    labels = labels or [r["summary"]["predictor"] for r in results]
+    fig, axes = plt.subplots(sys.nx, 1, figsize=(8, 2.2 * sys.nx), sharex=True, squeeze=False)
+    axes = axes[:, 0]
+    rec0 = results[0]["records"]
+    k = np.arange(rec0["x_estimate"].shape[0])
+    for i in range(sys.nx):
+        ax = axes[i]
+        meas = rec0["x_measured"][:, i]
+        if np.any(np.isfinite(meas)):
+            ax.plot(k, meas, ".", color="0.6", ms=3, label="measured")
+        ax.plot(k, rec0["x_plant"][:-1, i], color="k", lw=1.2, label="plant (true)")
+        for r, lab, (c, _) in zip(results, labels, _STYLES, strict=False):
+            rec = r["records"]
+            est = rec["x_estimate"][:, i]
+            kind = r["summary"].get("estimator", {}).get("kind", "none")
+            ax.plot(k, est, color=c, ls="--", lw=1.0, label=f"estimate ({lab}, {kind})")
+            sd = rec.get("estimate_std")
+            if sd is not None and np.any(sd[:, i] > 0):
+                ax.fill_between(k, est - 2 * sd[:, i], est + 2 * sd[:, i], color=c, alpha=0.15,
+                                lw=0)
+        ax.set_ylabel(_label(sys, i))
+    axes[0].legend(fontsize=7)
+    axes[-1].set_xlabel(f"step (dt = {sys.dt:g} {sys.time_unit})")
+    names = results[0]["summary"].get("estimator", {}).get("measured_names", [])
+    fig.suptitle(f"{sys.name}: state estimation (measured: {', '.join(names)})")
+    return _save(fig, path)
+
+
 def solve_time_figure(sys, results: Sequence[Mapping[str, Any]], path: str,
                       labels: Sequence[str] | None = None) -> str:
     """Fig. 8: time per MPC step for several configurations (log scale), with the sampling

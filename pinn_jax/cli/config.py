@@ -157,7 +157,7 @@ class EstimatorConfig:
     p0_dist: list[float] | None = None  # initial std per disturbance; None: 1 noise std
     window: int = 10  # mhe: samples in the window
     maxiter: int = 20  # mhe: Gauss-Newton iterations per update, at most
-    tol: float = 1.0e-10  # mhe: projected-gradient tolerance (states scaled to [-1, 1])
+    tol: float = 1.0e-5  # mhe: on the projected gradient and the step (states scaled to [-1, 1])
 
 
 @dataclass

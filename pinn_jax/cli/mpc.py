@@ -5,7 +5,8 @@
     python -m pinn_jax.mpc case=cstr model=casadi seed=0      # peer: CasADi + IPOPT (extra "peers")
     python -m pinn_jax.mpc --config-dir DIR case=NAME         # a user's case/NAME.yaml
 
-Writes ``summary.json``, ``closed_loop.npz`` and ``fig_closed_loop.png`` into Hydra's run
+Writes ``summary.json``, ``closed_loop.npz`` and ``fig_closed_loop.png`` (with an estimator,
+``closed_loop.measured=[...] estimator.kind=ekf|mhe``, also ``fig_estimation.png``) into Hydra's run
 directory (``hydra.run.dir=DIR`` places it).  A bad config exits with code 2 and a message
 naming the key and the value, and leaves no run directory behind.
 """
@@ -45,6 +46,8 @@ def finish(exp: S.Experiment, ctrl: CL.Controller, out_dir: str, progress: bool 
         from pinn_jax import plots
 
         plots.closed_loop_figure(exp.system, [res], os.path.join(out_dir, "fig_closed_loop.png"))
+        if exp.estimator is not None:
+            plots.estimation_figure(exp.system, [res], os.path.join(out_dir, "fig_estimation.png"))
     return res
 
 

@@ -53,7 +53,7 @@ estimator:
   p0_dist: null           # initial std per disturbance (null: 1 noise std)
   window: 10              # mhe: samples in the moving window (arrival cost from the EKF)
   maxiter: 20             # mhe: projected Gauss-Newton iterations per update, at most
-  tol: 1.0e-10            # mhe: projected-gradient tolerance (states scaled to [-1, 1])
+  tol: 1.0e-5             # mhe: stop when the projected gradient or a step is below (states scaled to [-1, 1])
 
 hydra:
   run:

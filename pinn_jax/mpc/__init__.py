@@ -453,8 +453,11 @@ def _solve_gn(evaluate, jacobian, d0, s: MPCSettings):
     It stops when the projected gradient of J is below ``s.tol``, or when an accepted, barely
     damped step moves no decision by more than ``s.tol`` (then without a new Jacobian).
     ``iters`` counts the steps tried; a start that already meets the tolerance costs one
-    Jacobian and zero iterations."""
+    Jacobian and zero iterations.  A trial step that moves no decision by more than
+    ``s.step_tol`` (1e-9 when ``s`` has none) ends the solve, accepted or not: below it the
+    objective's rounding decides acceptance."""
     shape = d0.shape
+    step_tol = getattr(s, "step_tol", 1e-9)  # any trial step this small ends the solve
 
     def converged(d, r, jac):
         g = jac.T @ r
@@ -482,7 +485,7 @@ def _solve_gn(evaluate, jacobian, d0, s: MPCSettings):
         r_out = jnp.where(better, r_new, r)
         xs_out = jnp.where(better, xs_new, xs)
         J_out = jnp.where(better, J_new, J)
-        done = (small | stalled | (moved <= 1e-9) | (lam_out > 1e6)
+        done = (small | stalled | (moved <= step_tol) | (lam_out > 1e6)
                 | (go_on & converged(d_out, r_out, jac_out)))
         return d_out, r_out, jac_out, xs_out, J_out, lam_out, it + 1, done
 
