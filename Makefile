@@ -16,8 +16,9 @@ export PYTHONPATH := $(FOURTANK)$(if $(PYTHONPATH),:$(PYTHONPATH))
 # timed jobs run pinned to one core (no thread migration between the JAX dispatch and compute
 # threads: a real-time controller is pinned too); without taskset they run unpinned
 PIN     := $(shell command -v taskset >/dev/null 2>&1 && echo taskset -c 0)
+PIN1    := $(shell command -v taskset >/dev/null 2>&1 && echo taskset -c 1)
 
-.PHONY: install test test-all lint demo train train-cstr train-electrochem train-fourtank evaluate mpc bench study clean
+.PHONY: install test test-all lint demo train train-cstr train-electrochem train-fourtank evaluate mpc bench study estimation clean
 
 install: $(STAMP)
 
@@ -92,6 +93,16 @@ lint: install
 
 clean:
 	rm -rf $(VENV) outputs multirun results .pytest_cache
+
+# Closed loops with unmeasured states (EKF and MHE, PINN vs true model, seeds 0-4; results/estimation/):
+# the CSTR and the electrode on one core, the four-tank on the other (about 15 min)
+estimation: install
+	@mkdir -p results/estimation
+	($(PIN) $(BIN)/python scripts/estimation_study.py --cases cstr electrochem \
+		> results/estimation/cstr_electrochem.log 2>&1) & \
+	($(PIN1) $(BIN)/python scripts/estimation_study.py --cases fourtank \
+		> results/estimation/fourtank.log 2>&1) & \
+	wait; $(BIN)/python scripts/estimation_study.py --table-only
 
 # State limits and the real-time-iteration mode over seeds 0-4, every case (results/mpc_study/)
 study: install

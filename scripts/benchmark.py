@@ -429,6 +429,56 @@ def scaling_plot(results: dict, path: str) -> None:
     plt.close(fig)
 
 
+ESTIMATION_MEASURED = {"cstr": [1], "electrochem": [0], "fourtank": [0, 1]}
+
+
+def estimation_section(exp: S.Experiment, window: int = 10, n: int = 300) -> dict:
+    """One estimator update (correct + predict, jitted together) with the case's partial
+    measurement (``ESTIMATION_MEASURED``), EKF and MHE (``window``), on the PINN (shipped
+    dtype) and on the true model (fast Kvaerno5, RK4), at a sample after an input step: latency
+    medians side by side, and the ratios."""
+    from pinn_jax import estimation as E
+
+    sys = exp.system
+    meas = ESTIMATION_MEASURED.get(exp.cfg.system.split(":")[0].split(".")[-1],
+                                   list(range(min(1, sys.nx))))
+    predictors = {
+        "pinn": S.load_model(exp).step,
+        "true_fast": CL.true_controller(sys, "fast").predictor,
+        "true_rk4": CL.true_controller(sys, "rk4", int(exp.cfg.mpc.rk4_substeps)).predictor,
+    }
+    rng = np.random.default_rng(0)
+    u_step = np.clip(exp.u_prev + 2.0 * sys.du_max, sys.u_lo, sys.u_hi)
+    x, xs, us = np.asarray(exp.x0), [], []
+    for k in range(window + 5):
+        u = exp.u_prev if k < 3 else u_step
+        xs.append(x)
+        us.append(u)
+        x = np.asarray(pj.reference.simulate(sys, x, u, sys.dt))
+    ys = np.asarray(xs)[:, meas] + rng.normal(0, sys.noise_std[meas], (len(xs), len(meas)))
+    out: dict[str, Any] = {"measured": meas, "window": window,
+                           "measured_names": [sys.state_names[i] for i in meas]}
+    for kind in ("ekf", "mhe"):
+        es = E.default_settings(sys, kind, tuple(meas), True, window=window)
+        row: dict[str, Any] = {}
+        for name, pred in predictors.items():
+            est = E.make_estimator(pred, sys, es)
+            st = est.init(exp.x0, exp.u_prev)
+            for k in range(len(xs) - 1):
+                st, _ = est.correct(st, ys[k])
+                st = est.predict(st, us[k])
+            upd = jax.jit(lambda st, y, u, est=est: est.predict(est.correct(st, y)[0], u))
+            _, o = est.correct(st, ys[-1])
+            row[name] = {"latency_ms": latency(upd, st, ys[-1], us[-1], n=n),
+                         "iterations": int(o.iters)}
+        row["speedup_pinn_vs_true_fast"] = (row["true_fast"]["latency_ms"]
+                                            / row["pinn"]["latency_ms"])
+        row["speedup_pinn_vs_true_rk4"] = (row["true_rk4"]["latency_ms"]
+                                           / row["pinn"]["latency_ms"])
+        out[kind] = row
+    return out
+
+
 def markdown(results: dict) -> str:
     lines = ["| case | quantity | PINN | reference | ratio |", "|---|---|---|---|---|"]
     for case, r in results["cases"].items():
@@ -472,6 +522,15 @@ def markdown(results: dict) -> str:
         lines.append(f"| {case} | RK4 x{rk['substeps']}: horizon error / box share off by "
                      f"> 1e-3 | {rk['horizon_max_rel_error_vs_accurate'][rk['substeps']]:.2g} / "
                      f"{rk['box_share_error_above_1e-3_of_range']:.3f} | | |")
+        e = r.get("estimation")
+        for kind in ("ekf", "mhe") if e else ():
+            lines.append(f"| {case} | {kind.upper()} update, measuring "
+                         f"{', '.join(e['measured_names'])} (ms) | "
+                         f"{e[kind]['pinn']['latency_ms']:.3g} | "
+                         f"{e[kind]['true_fast']['latency_ms']:.3g} (fast) / "
+                         f"{e[kind]['true_rk4']['latency_ms']:.3g} (rk4) | "
+                         f"{e[kind]['speedup_pinn_vs_true_fast']:.1f}x / "
+                         f"{e[kind]['speedup_pinn_vs_true_rk4']:.1f}x |")
         t = r["training"]
         lines.append(f"| {case} | Adam steps/s (float32 / float64) | "
                      f"{t['float32']['adam_steps_per_s']:.0f} / "
@@ -490,8 +549,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--train-steps", type=int, default=200)
     ap.add_argument("--quick", action="store_true",
                     help="skip the accurate (adaptive) reference at batch 4096, the slowest row")
+    ap.add_argument("--only", nargs="+", choices=sorted(SECTIONS), default=None,
+                    help="run only these sections and merge them into an existing "
+                         "OUT/benchmark.json (the other sections are kept as they are)")
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
+    if args.only:
+        return _update_sections(args)
     t0 = time.perf_counter()
     results: dict[str, Any] = {
         "float": "float64 (reference, true-model MPC, PINN rows of prediction/gradient/scaling) "
@@ -517,6 +581,7 @@ def main(argv: list[str] | None = None) -> int:
                                        [1, 16, 256, 4096])
         r["training"] = training_section(sys, name, args.train_steps, args.config_dir)
         r["accuracy"] = accuracy_section(name)
+        r["estimation"] = estimation_section(exp)
         results["cases"][name] = r
         print(f"{name}: done ({time.perf_counter() - t0:.0f} s)")
     results["wall_time_s"] = time.perf_counter() - t0
@@ -525,6 +590,34 @@ def main(argv: list[str] | None = None) -> int:
     with open(os.path.join(args.out, "benchmark.md"), "w") as fh:
         fh.write(md + "\n")
     scaling_plot(results, os.path.join(args.out, "benchmark_scaling.png"))
+    print(md)
+    return 0
+
+
+SECTIONS = {"estimation": lambda exp, args: estimation_section(exp)}
+
+
+def _update_sections(args: argparse.Namespace) -> int:
+    path = os.path.join(args.out, "benchmark.json")
+    if not os.path.isfile(path):
+        raise SystemExit(f"--only needs an existing {path}: run the full benchmark first")
+    with open(path) as fh:
+        results = json.load(fh)
+    t0 = time.perf_counter()
+    for name in args.cases:
+        exp = S.experiment(S.compose_case(name, config_dir=args.config_dir))
+        case = results["cases"].setdefault(name, {})
+        for sec in args.only:
+            case[sec] = SECTIONS[sec](exp, args)
+            case.setdefault("updated", {})[sec] = {
+                "xla_flags": os.environ.get("XLA_FLAGS", ""),
+                "cpu_affinity": sorted(os.sched_getaffinity(0))
+                if hasattr(os, "sched_getaffinity") else "unknown"}
+        print(f"{name}: {', '.join(args.only)} done ({time.perf_counter() - t0:.0f} s)")
+    write_json(path, results)
+    md = markdown(results)
+    with open(os.path.join(args.out, "benchmark.md"), "w") as fh:
+        fh.write(md + "\n")
     print(md)
     return 0
 

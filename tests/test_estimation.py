@@ -135,7 +135,7 @@ def test_estimates_stay_in_the_box(kind):
 @pytest.mark.parametrize("kind", ["ekf", "mhe"])
 def test_a_nan_measurement_is_skipped_and_flagged(kind):
     sys = _linear_system()
-    es = E.default_settings(sys, kind, (0, 1), True, window=4)
+    es = E.default_settings(sys, kind, (0, 1), True, window=4, tol=1e-12)
     est = E.make_estimator(_linear_predictor, sys, es)
     st = est.init(np.array([1.0, 1.0]), np.zeros(1))
     st, o = est.correct(st, np.array([1.1, 0.9]))
@@ -221,7 +221,7 @@ def _cstr_settings(**kw):
 
 
 @pytest.mark.parametrize("kind", ["ekf", "mhe"])
-def test_closed_loop_with_only_temperature_measured(kind):
+def test_closed_loop_with_only_temperature_measured(kind, tmp_path):
     x0, u0 = CL.initial_state(CSTR, None, None)
     ctrl = CL.true_controller(CSTR, "rk4", 16)
     n = 12
@@ -246,6 +246,27 @@ def test_closed_loop_with_only_temperature_measured(kind):
     # CA is estimated from T alone to better than its own measurement noise would give
     assert s["estimation_rmse"][0] < 3 * CSTR.noise_std[0]
     assert s["max_bound_violation"] <= 1e-9 and s["max_move_violation"] <= 1e-9
+    from pinn_jax import plots
+
+    fig = plots.estimation_figure(CSTR, [res], str(tmp_path / "est.png"))
+    assert (tmp_path / "est.png").stat().st_size > 10_000 and fig.endswith("est.png")
+
+
+def test_study_setpoint_reached_criterion():
+    import sys
+
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parents[1] / "scripts"))
+    import estimation_study as study
+    from pinn_jax.cli import setup as S
+
+    exp = S.experiment(S.compose_case("cstr"))
+    x = np.tile(exp.x0, (exp.steps + 1, 1))
+    x[1:, 0] = exp.setpoint[:, 0]
+    ok, worst = study.reached(exp, {"x_plant": x})
+    assert ok and worst == 0.0
+    x[50, 0] += 4 * CSTR.noise_std[0]  # the end of the 0.30 segment (steps 10-49)
+    ok, worst = study.reached(exp, {"x_plant": x})
+    assert not ok and worst == pytest.approx(4.0)
 
 
 def test_closed_loop_needs_an_estimator_for_a_partial_measurement():
