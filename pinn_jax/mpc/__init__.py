@@ -574,27 +574,9 @@ class StepOutput(NamedTuple):
     state_excess: Array = np.float64(0.0)
 
 
-def make_step(predictor: Predictor, s: MPCSettings,
-              domain_fn: Callable[[Array, Array], Array] | None = None):
-    """A jitted MPC step ``step(x, u_prev, x_ref, dist, U_warm, X_warm=None) -> StepOutput``.
-
-    ``x`` (nx,) measured state; ``u_prev`` (nu,) applied input; ``x_ref`` (nx,) setpoint;
-    ``dist`` (nx,) additive output-disturbance estimate (zeros without offset-free); ``U_warm``
-    (M, nu) warm start (the previous plan shifted by one step); ``X_warm`` (P, nx) the
-    previous step's predicted states shifted the same way (``shift_plan(x_pred)``), used by
-    ``s.mode="rti"`` as the linearisation nodes (None, or any non-finite entry: the nodes
-    come from a rollout of the warm start).  ``domain_fn(xs, us)`` gives how far each
-    (state, input) pair lies outside the predictor's trained domain (0 inside); with
-    ``s.trust_region > 0`` its square, weighted by that factor, is added to J.  With
-    ``s.state_penalty > 0`` the exact penalty of the state bounds is added to J (see
-    ``_penalty_rows``).  ``StepOutput.warm_value`` is J at the warm start, the plan the
-    controller falls back to.
-
-    Modes: ``"converged"`` solves to the tolerance (``s.solver``); ``"rti"`` takes one damped
-    Gauss-Newton step from the warm start around the shifted previous prediction (real-time
-    iteration), and further ones, up to ``s.rti_iterations``, only while a step moves a
-    decision by more than ``s.rti_tol`` (``_solve_rti``); every step counts as converged.
-    """
+def _step_parts(predictor: Predictor, s: MPCSettings,
+                domain_fn: Callable[[Array, Array], Array] | None = None) -> "_StepParts":
+    """The per-problem pieces of an MPC step (see ``make_step``)."""
     nx = len(s.alpha)
     offset = penalty_offset(s, nx)
 
@@ -708,6 +690,52 @@ def make_step(predictor: Predictor, s: MPCSettings,
     # the warm start alone first: with on_bounds the others only when it triggers them
     warm_first = (on_bounds and s.polish > 1) or s.mode == "rti"
 
+    def all_starts(x, u_prev, x_ref, dist, U_warm):
+        return pick(*polish_starts(start_guesses(U_warm, u_prev, s), x, u_prev, x_ref, dist,
+                                   n_fixed))
+
+    return _StepParts(warm_part, need_others, others_part, finish, all_starts, warm_first,
+                      on_bounds)
+
+
+class _StepParts(NamedTuple):
+    """The pieces of one MPC step (per scenario), shared by ``make_step`` and
+    ``make_batch_step``."""
+
+    warm_part: Callable
+    need_others: Callable
+    others_part: Callable
+    finish: Callable
+    all_starts: Callable
+    warm_first: bool
+    on_bounds: bool
+
+
+def make_step(predictor: Predictor, s: MPCSettings,
+              domain_fn: Callable[[Array, Array], Array] | None = None):
+    """A jitted MPC step ``step(x, u_prev, x_ref, dist, U_warm, X_warm=None) -> StepOutput``.
+
+    ``x`` (nx,) measured state; ``u_prev`` (nu,) applied input; ``x_ref`` (nx,) setpoint;
+    ``dist`` (nx,) additive output-disturbance estimate (zeros without offset-free); ``U_warm``
+    (M, nu) warm start (the previous plan shifted by one step); ``X_warm`` (P, nx) the
+    previous step's predicted states shifted the same way (``shift_plan(x_pred)``), used by
+    ``s.mode="rti"`` as the linearisation nodes (None, or any non-finite entry: the nodes
+    come from a rollout of the warm start).  ``domain_fn(xs, us)`` gives how far each
+    (state, input) pair lies outside the predictor's trained domain (0 inside); with
+    ``s.trust_region > 0`` its square, weighted by that factor, is added to J.  With
+    ``s.state_penalty > 0`` the exact penalty of the state bounds is added to J (see
+    ``_penalty_rows``).  ``StepOutput.warm_value`` is J at the warm start, the plan the
+    controller falls back to.
+
+    Modes: ``"converged"`` solves to the tolerance (``s.solver``); ``"rti"`` takes one damped
+    Gauss-Newton step from the warm start around the shifted previous prediction (real-time
+    iteration), and further ones, up to ``s.rti_iterations``, only while a step moves a
+    decision by more than ``s.rti_tol`` (``_solve_rti``); every step counts as converged.
+    """
+    parts = _step_parts(predictor, s, domain_fn)
+    warm_part, need_others, others_part, finish = parts[:4]
+    warm_first, on_bounds = parts.warm_first, parts.on_bounds
+
     @jax.jit
     def step(x, u_prev, x_ref, dist, U_warm, X_warm=None):
         if warm_first:
@@ -724,9 +752,63 @@ def make_step(predictor: Predictor, s: MPCSettings,
         else:
             # screen every start by its objective (one rollout each); then optimise the first
             # three (warm start, hold, centre ramp) and the best of the others
-            d_b, info_b = pick(*polish_starts(start_guesses(U_warm, u_prev, s), x, u_prev,
-                                              x_ref, dist, n_fixed))
+            d_b, info_b = parts.all_starts(x, u_prev, x_ref, dist, U_warm)
         return finish(x, u_prev, dist, d_b, info_b)
+
+    return step
+
+
+def make_batch_step(predictor: Predictor, s: MPCSettings,
+                    domain_fn: Callable[[Array, Array], Array] | None = None,
+                    capacity: int | None = None):
+    """The MPC step of ``make_step`` for a batch of N independent problems, jitted:
+    ``step(x, u_prev, x_ref, dist, U_warm, X_warm) -> StepOutput`` with a leading axis N on
+    every argument and output (``X_warm`` (N, P, nx), NaN rows: no nodes).
+
+    Each problem gets exactly the computation of ``make_step`` (the warm solve, and with
+    ``multistart="on_bounds"`` the other starts only where the warm solution triggers them).
+    Under a plain ``vmap`` the trigger's ``lax.cond`` would run the other starts for every
+    problem; here the problems that need them are gathered into blocks of ``capacity``
+    (default N // 8, at least 1) and only those blocks are solved, in a loop of
+    ceil(n_triggered / capacity) rounds.  The Gauss-Newton loops run in lockstep: a batch takes
+    as many iterations as its slowest problem (finished problems keep their result)."""
+    parts = _step_parts(predictor, s, domain_fn)
+
+    @jax.jit
+    def step(x, u_prev, x_ref, dist, U_warm, X_warm):
+        n = x.shape[0]
+        if not parts.warm_first:
+            d_b, info_b = jax.vmap(parts.all_starts)(x, u_prev, x_ref, dist, U_warm)
+            return jax.vmap(parts.finish)(x, u_prev, dist, d_b, info_b)
+        d_w, info_w = jax.vmap(parts.warm_part)(x, u_prev, x_ref, dist, U_warm, X_warm)
+        if s.polish == 1:
+            return jax.vmap(parts.finish)(x, u_prev, dist, d_w, info_w)
+        if not parts.on_bounds:
+            d_b, info_b = jax.vmap(parts.others_part)(x, u_prev, x_ref, dist, U_warm, d_w,
+                                                      info_w)
+            return jax.vmap(parts.finish)(x, u_prev, dist, d_b, info_b)
+        k = max(1, n // 8) if capacity is None else max(1, min(int(capacity), n))
+        need = jax.vmap(parts.need_others)(d_w, info_w, u_prev)
+        n_need = jnp.sum(need)
+        order = jnp.argsort(~need, stable=True)  # the triggered problems first
+        n_pad = -(-n // k) * k
+        order = jnp.concatenate([order, jnp.full(n_pad - n, n, order.dtype)])
+
+        def block(b, carry):
+            d_b, info_b = carry
+            pos = b * k + jnp.arange(k)
+            idx = jax.lax.dynamic_slice(order, (b * k,), (k,))
+            idx = jnp.where(pos < n_need, idx, n)  # n: out of range, dropped on write
+            take = lambda a: jnp.take(a, idx, axis=0, mode="clip")  # noqa: E731
+            d_o, info_o = jax.vmap(parts.others_part)(
+                take(x), take(u_prev), take(x_ref), take(dist), take(U_warm), take(d_w),
+                jax.tree_util.tree_map(take, info_w))
+            put = lambda a, v: a.at[idx].set(v, mode="drop")  # noqa: E731
+            return put(d_b, d_o), jax.tree_util.tree_map(put, info_b, info_o)
+
+        n_blocks = (n_need + k - 1) // k
+        d_b, info_b = jax.lax.fori_loop(0, n_blocks, block, (d_w, info_w))
+        return jax.vmap(parts.finish)(x, u_prev, dist, d_b, info_b)
 
     return step
 
@@ -752,6 +834,7 @@ __all__ = [
     "feasibility",
     "horizon_inputs",
     "inputs_to_decision",
+    "make_batch_step",
     "make_step",
     "objective",
     "plan_horizon",
