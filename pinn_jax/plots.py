@@ -264,6 +264,45 @@ def estimation_figure(sys, results: Sequence[Mapping[str, Any]], path: str,
     return _save(fig, path)
 
 
+def scenarios_figure(sys, result: Mapping[str, Any], path: str) -> str:
+    """Batched closed loops: per tracked state the envelope over scenarios (min-max and
+    5-95 %, median line) of the output with the setpoint, or of the tracking error when the
+    setpoints differ between scenarios; and the histogram of the scenarios' ISE."""
+    rec, summ = result["records"], result["summary"]
+    tr = summ["tracked"]
+    sp = np.asarray(rec["setpoint"])  # (N, steps, n_tr)
+    same = bool(np.allclose(sp, sp[:1]))
+    fig, axes = plt.subplots(len(tr) + 1, 1, figsize=(8, 2.4 * (len(tr) + 1)), squeeze=False)
+    axes = axes[:, 0]
+    k = np.arange(1, sp.shape[1] + 1)
+    for j, i in enumerate(tr):
+        y = rec["x_plant"][:, 1:, i] - (0.0 if same else sp[:, :, j])
+        ax = axes[j]
+        ax.fill_between(k, y.min(0), y.max(0), color="C0", alpha=0.15, lw=0, label="min-max")
+        lo, hi = np.percentile(y, [5, 95], axis=0)
+        ax.fill_between(k, lo, hi, color="C0", alpha=0.35, lw=0, label="5-95 %")
+        ax.plot(k, np.median(y, 0), color="C0", lw=1.0, label="median")
+        if same:
+            ax.step(k, sp[0, :, j], where="pre", color="grey", ls="--", label="setpoint")
+            ax.set_ylabel(_label(sys, i))
+        else:
+            ax.axhline(0.0, color="grey", ls="--", lw=0.8, label="setpoint")
+            ax.set_ylabel(f"{sys.state_names[i]} - setpoint")
+        ax.set_xlabel(f"step (dt = {sys.dt:g} {sys.time_unit})")
+    axes[0].legend(fontsize=7)
+    ise = np.asarray(summ["ise"])
+    ax = axes[-1]
+    pos = ise[ise > 0]
+    bins = np.logspace(np.log10(pos.min()), np.log10(pos.max()) + 1e-9, 30) if pos.size else 30
+    ax.hist(ise, bins=bins, color="C1")
+    if pos.size:
+        ax.set_xscale("log")
+    ax.set_xlabel("ISE per scenario")
+    ax.set_ylabel("scenarios")
+    fig.suptitle(f"{sys.name}: {summ['n']} closed loops [{summ['predictor']}]")
+    return _save(fig, path)
+
+
 def solve_time_figure(sys, results: Sequence[Mapping[str, Any]], path: str,
                       labels: Sequence[str] | None = None) -> str:
     """Fig. 8: time per MPC step for several configurations (log scale), with the sampling

@@ -11,7 +11,8 @@ Runs per seed: ``full`` (every state measured, no estimator: today's closed loop
 ``mhe`` (``closed_loop.measured`` partial), each with the PINN and with the true model as the
 estimator's and the MPC's predictor.  Reported: ISE, the estimation RMSE per state (and in
 units of the state's noise std), whether each setpoint is reached (the tracked state within
-3 noise std of its setpoint at the end of every segment), time per estimator update, bound /
+3 noise std of its setpoint before its segment ends; settled: within 3 noise std at the segment's
+last step), time per estimator update, bound /
 move violations and fallbacks.
 
 ``python scripts/estimation_study.py [--cases cstr fourtank electrochem]`` writes
@@ -38,17 +39,22 @@ KEYS = ("ise", "ise_per_output", "estimation_rmse", "fallbacks", "max_bound_viol
         "max_move_violation", "solve_time_ms")
 
 
-def reached(exp: S.Experiment, rec: dict) -> tuple[bool, float]:
-    """Every setpoint reached: the tracked states within 3 noise std of their setpoints at the
-    end of each segment; returns the flag and the worst end-of-segment error in noise std."""
+def reached(exp: S.Experiment, rec: dict) -> dict:
+    """Setpoint reaching, per segment of the schedule, in units of the tracked states' noise
+    std: ``reached`` when every tracked state comes within 3 noise std of its setpoint before
+    its segment ends (the segment starting at step 0, on the start state, included), and
+    ``settled`` when it is within 3 noise std at the segment's last step."""
     cl = exp.cfg.closed_loop
-    starts = list(cl.setpoint_steps) + [exp.steps]
-    sd = np.asarray(exp.system.noise_std)[list(exp.tracked)]
-    worst = 0.0
-    for s1 in starts[1:]:
-        err = np.abs(rec["x_plant"][s1, list(exp.tracked)] - exp.setpoint[s1 - 1]) / sd
-        worst = max(worst, float(np.max(err)))
-    return worst <= 3.0, worst
+    bounds = list(cl.setpoint_steps) + [exp.steps]
+    tr = list(exp.tracked)
+    sd = np.asarray(exp.system.noise_std)[tr]
+    closest, at_end = [], []
+    for s0, s1 in zip(bounds[:-1], bounds[1:], strict=True):
+        err = np.abs(rec["x_plant"][s0 + 1:s1 + 1, tr] - exp.setpoint[s0:s1]) / sd
+        closest.append(float(np.max(np.min(err, axis=0))))
+        at_end.append(float(np.max(err[-1])))
+    return {"setpoints_reached": max(closest) <= 3.0, "settled_at_segment_ends": max(at_end) <= 3.0,
+            "closest_approach_std": closest, "segment_end_error_std": at_end}
 
 
 def run(exp: S.Experiment, kind: str, model, seed: int) -> dict:
@@ -62,7 +68,7 @@ def run(exp: S.Experiment, kind: str, model, seed: int) -> dict:
     s["estimator_ms"] = est.get("time_ms", {}).get("median", 0.0)
     s["estimator_iterations"] = est.get("iterations", {}).get("median", 0.0)
     s["estimator_skipped"] = est.get("skipped", 0)
-    s["setpoints_reached"], s["worst_segment_end_error_std"] = reached(exp, r["records"])
+    s.update(reached(exp, r["records"]))
     return s
 
 
@@ -136,7 +142,7 @@ def _fmt(v: float) -> str:
 
 def table(results: list[dict]) -> str:
     lines = ["| case (measured) | run | ISE, seeds | PINN/true ISE | estimation RMSE / noise std "
-             "(per state, mean over seeds) | setpoints reached | estimator ms (median) |",
+             "(per state, mean over seeds) | setpoints reached / settled | estimator ms (median) |",
              "|---|---|---|---|---|---|---|"]
     for res in results:
         seeds = [str(s) for s in res["seeds"]]  # JSON keys
@@ -147,13 +153,14 @@ def table(results: list[dict]) -> str:
                      if pred == "pinn" else "")
             rm = np.mean([rows[s]["estimation_rmse_over_noise"] for s in seeds], axis=0)
             rm_s = ", ".join(f"{n} {v:.2f}" for n, v in zip(res["state_names"], rm, strict=True))
-            ok = sum(rows[s]["setpoints_reached"] for s in seeds)
+            ok = (f'{sum(rows[s]["setpoints_reached"] for s in seeds)}/{len(seeds)} / '
+                  f'{sum(rows[s]["settled_at_segment_ends"] for s in seeds)}/{len(seeds)}')
             ms = np.median([rows[s]["estimator_ms"] for s in seeds])
             lines.append(f"| {res['case']} ({', '.join(res['measured_names'])}) | {key} | {ise} "
-                         f"| {ratio} | {rm_s} | {ok}/{len(seeds)} | "
+                         f"| {ratio} | {rm_s} | {ok} | "
                          f"{ms:.3f} |" if label != "full" else
                          f"| {res['case']} (all) | {key} | {ise} | {ratio} | {rm_s} | "
-                         f"{ok}/{len(seeds)} | - |")
+                         f"{ok} | - |")
     return "\n".join(lines) + "\n"
 
 

@@ -262,11 +262,16 @@ def test_study_setpoint_reached_criterion():
     exp = S.experiment(S.compose_case("cstr"))
     x = np.tile(exp.x0, (exp.steps + 1, 1))
     x[1:, 0] = exp.setpoint[:, 0]
-    ok, worst = study.reached(exp, {"x_plant": x})
-    assert ok and worst == 0.0
+    r = study.reached(exp, {"x_plant": x})
+    assert r["setpoints_reached"] and r["settled_at_segment_ends"]
+    assert max(r["segment_end_error_std"]) == 0.0
     x[50, 0] += 4 * CSTR.noise_std[0]  # the end of the 0.30 segment (steps 10-49)
-    ok, worst = study.reached(exp, {"x_plant": x})
-    assert not ok and worst == pytest.approx(4.0)
+    r = study.reached(exp, {"x_plant": x})
+    assert r["setpoints_reached"] and not r["settled_at_segment_ends"]
+    assert r["segment_end_error_std"][1] == pytest.approx(4.0)
+    x[11:51, 0] = 0.29  # never within 3 std of 0.30 in that segment
+    r = study.reached(exp, {"x_plant": x})
+    assert not r["setpoints_reached"] and r["closest_approach_std"][1] > 3.0
 
 
 def test_closed_loop_needs_an_estimator_for_a_partial_measurement():

@@ -74,3 +74,7 @@ def test_tutorial_commands_run(tmp_path):
     run("pinn_jax.mpc", "--config-dir", ".", "case=fourtank", "model=pinn",
         "closed_loop.steps=3", "hydra.run.dir=runs/pinn")
     assert (tmp_path / "runs" / "pinn" / "summary.json").exists()
+    run("pinn_jax.mpc", "--config-dir", ".", "case=fourtank", "model=pinn",
+        "closed_loop.measured=[0,1]", "estimator.kind=ekf", "closed_loop.steps=3",
+        "hydra.run.dir=runs/ekf")
+    assert (tmp_path / "runs" / "ekf" / "fig_estimation.png").exists()

@@ -161,6 +161,18 @@ class EstimatorConfig:
 
 
 @dataclass
+class ScenariosConfig:
+    n: int = 16  # closed loops in the batch
+    randomize: bool = False  # false: scenario i is the closed loop of seed + i
+    chunk: int | None = None  # scenarios per jitted call (None: all n)
+    segments: int = 3  # randomize: setpoint segments per schedule
+    steady_samples: int = 256  # randomize: input samples of the steady-state map
+    param_spread: Any = None  # {name: s}: plant parameter uniform in nominal * [1 - s, 1 + s]
+    plant: str = "accurate"  # plant integrator: accurate | fast | rk4 (mpc.rk4_substeps)
+    capacity: int | None = None  # scenarios per multi-start block (None: chunk // 8)
+
+
+@dataclass
 class AppConfig:
     system: str = "cstr"
     seed: int = 0
@@ -172,6 +184,7 @@ class AppConfig:
     mpc: MPCConfig = field(default_factory=MPCConfig)
     closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    scenarios: ScenariosConfig = field(default_factory=ScenariosConfig)
 
 
 def _limits(m: Any, key: str, nx: int, fill: float) -> tuple[float, ...]:
@@ -401,6 +414,41 @@ def validate_closed_loop(cfg: Any) -> None:
               f"{[sys.state_names[i] for i in untracked]} that closed_loop.tracked={list(tr)} does "
               "not track (they would be driven to a setpoint of 0); set their weight to 0 or "
               "track them")
+
+
+def validate_scenarios(cfg: Any) -> None:
+    """Reject meaningless ``scenarios`` settings (the closed loop's are checked too)."""
+    validate_closed_loop(cfg)
+    sc = cfg.scenarios
+    sys = system(cfg)
+    if int(sc.n) < 1:
+        _fail("scenarios.n", sc.n, "must be >= 1")
+    if sc.chunk is not None and not 1 <= int(sc.chunk) <= int(sc.n):
+        _fail("scenarios.chunk", sc.chunk, f"must be in [1, scenarios.n={sc.n}]")
+    if sc.capacity is not None and int(sc.capacity) < 1:
+        _fail("scenarios.capacity", sc.capacity, "must be >= 1")
+    if int(sc.segments) < 1 or int(sc.segments) > int(cfg.closed_loop.steps):
+        _fail("scenarios.segments", sc.segments, f"must be in [1, closed_loop.steps="
+              f"{cfg.closed_loop.steps}]")
+    if int(sc.steady_samples) < 2:
+        _fail("scenarios.steady_samples", sc.steady_samples, "must be >= 2")
+    if sc.plant not in ("accurate", "fast", "rk4"):
+        _fail("scenarios.plant", sc.plant, "must be 'accurate', 'fast' or 'rk4'")
+    spread = _plain(sc.param_spread) or {}
+    if not isinstance(spread, dict):
+        _fail("scenarios.param_spread", spread, "must be a mapping {parameter: spread}")
+    bad = sorted(set(spread) - set(sys.params))
+    if bad:
+        _fail("scenarios.param_spread", spread, f"{bad} are not parameters of {sys.name!r} "
+              f"({', '.join(sorted(sys.params))})")
+    for k, v in spread.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= float(v) < 1.0:
+            _fail(f"scenarios.param_spread.{k}", v, "must be in [0, 1) (a relative spread)")
+    if model_name(cfg) == "casadi":
+        _fail("model", cfg.model, "the batched loop runs JAX predictors only: pinn or true")
+    if cfg.estimator.kind != "none" or cfg.closed_loop.measured is not None:
+        _fail("estimator.kind", cfg.estimator.kind, "the batched loop measures every state "
+              "(closed_loop.measured=null, estimator.kind=none)")
 
 
 CONF_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "conf")

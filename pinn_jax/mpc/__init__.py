@@ -575,7 +575,7 @@ class StepOutput(NamedTuple):
 
 
 def _step_parts(predictor: Predictor, s: MPCSettings,
-                domain_fn: Callable[[Array, Array], Array] | None = None) -> "_StepParts":
+                domain_fn: Callable[[Array, Array], Array] | None = None) -> _StepParts:
     """The per-problem pieces of an MPC step (see ``make_step``)."""
     nx = len(s.alpha)
     offset = penalty_offset(s, nx)

@@ -76,6 +76,60 @@ def from_seeds(sys: System, x0: np.ndarray, u_prev: np.ndarray, setpoint: np.nda
                        np.stack([noise_of_seed(sys, s, steps) for s in seeds]), {}, seeds)
 
 
+def steady_state_map(sys: System, samples: int, seed: int = 0, settle_steps: int = 200
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Steady states of the plant: ``samples`` constant inputs drawn uniformly in the bounds,
+    each held for ``settle_steps`` sampling steps from ``x_nominal`` (accurate integrator);
+    returns the inputs (m, nu) and states (m, nx) of the runs that end finite, inside the state
+    box and settled (the last step moves no state by more than 1e-6 of its range)."""
+    rng = np.random.default_rng(seed)
+    U = rng.uniform(sys.u_lo, sys.u_hi, (int(samples), sys.nu))
+    t = settle_steps * sys.dt
+    acc = reference.ACCURATE._replace(throw=False)
+    x0 = jnp.asarray(sys.x_nominal)
+
+    @jax.jit
+    def settle(u):
+        x = reference._step(sys, x0, u, jnp.asarray(t - sys.dt), reference._params(sys, None),
+                            acc)
+        return x, reference._step(sys, x, u, jnp.asarray(sys.dt), reference._params(sys, None),
+                                  acc)
+
+    X1, X2 = (np.asarray(a) for a in jax.vmap(settle)(jnp.asarray(U)))
+    span = sys.x_hi - sys.x_lo
+    keep = (np.all(np.isfinite(X2), axis=1) & np.all((X2 >= sys.x_lo) & (X2 <= sys.x_hi), axis=1)
+            & np.all(np.abs(X2 - X1) <= 1e-6 * span, axis=1))
+    if np.sum(keep) < 2:
+        raise ValueError(f"steady-state map of {sys.name!r}: only {int(np.sum(keep))} of "
+                         f"{samples} input samples settle inside the state box")
+    return U[keep], X2[keep]
+
+
+def randomized(sys: System, *, n: int, steps: int, tracked: tuple[int, ...], segments: int,
+               seed: int, steady: tuple[np.ndarray, np.ndarray],
+               param_spread: Mapping[str, float] | None = None) -> ScenarioSet:
+    """N random scenarios from the steady-state map ``steady`` (inputs, states): each starts at
+    a steady state with its input, tracks ``segments`` setpoints of equal length drawn from the
+    map's states (so each is reachable within the input bounds), sees fresh noise, and, with
+    ``param_spread`` {name: s}, a plant whose parameter is nominal * (1 + s * uniform(-1, 1))."""
+    U, X = steady
+    rng = np.random.default_rng(int(seed))
+    start = rng.integers(len(U), size=n)
+    sp_idx = rng.integers(len(U), size=(n, segments))
+    bounds = np.linspace(0, steps, segments + 1).round().astype(int)
+    setpoint = np.empty((n, steps, len(tracked)))
+    for j in range(segments):
+        setpoint[:, bounds[j]:bounds[j + 1]] = X[sp_idx[:, j]][:, None, list(tracked)]
+    noise = rng.normal(0.0, sys.noise_std, size=(n, steps, sys.nx))
+    params = {}
+    for k, v in (param_spread or {}).items():
+        if k not in sys.params:
+            raise ValueError(f"scenarios.param_spread: {k!r} is not a parameter of {sys.name!r}")
+        params[k] = float(sys.params[k]) * (1.0 + float(v) * rng.uniform(-1.0, 1.0, n))
+    return ScenarioSet(X[start].copy(), U[start].copy(), setpoint, noise, params,
+                       np.full(n, int(seed), np.int64))
+
+
 class _Carry(NamedTuple):
     x: Array  # plant state (nx,)
     u_last: Array
@@ -271,5 +325,5 @@ def summarise(sys: System, settings: mpc.MPCSettings, records: Mapping[str, np.n
     }
 
 
-__all__ = ["ScenarioSet", "from_seeds", "make_batch_loop", "noise_of_seed", "run_batch",
-           "summarise"]
+__all__ = ["ScenarioSet", "from_seeds", "make_batch_loop", "noise_of_seed", "randomized",
+           "run_batch", "steady_state_map", "summarise"]
