@@ -257,6 +257,7 @@ def test_study_setpoint_reached_criterion():
 
     sys.path.insert(0, str(__import__("pathlib").Path(__file__).parents[1] / "scripts"))
     import estimation_study as study
+
     from pinn_jax.cli import setup as S
 
     exp = S.experiment(S.compose_case("cstr"))
