@@ -33,6 +33,7 @@ minus the plant's true state; without an estimator the estimate is the measureme
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 from collections.abc import Callable
@@ -68,7 +69,7 @@ class Controller(NamedTuple):
 
 def pinn_controller(model) -> Controller:
     """The PINN as the MPC's predictor (``model.step``: t = dt, recursive)."""
-    return Controller(model.step, lambda xs, us: model.domain_excess(xs, us), "pinn")
+    return Controller(model.step, model.domain_excess, "pinn")
 
 
 def true_integrator(integrator: str = "fast", rk4_substeps: int = 0) -> reference.Integrator:
@@ -90,8 +91,13 @@ def true_controller(sys: System, integrator: str = "fast", rk4_substeps: int = 0
     rk4_substeps)``) as the MPC's predictor."""
     integ = true_integrator(integrator, rk4_substeps)
     name = f"true[rk4x{int(rk4_substeps)}]" if integrator == "rk4" else f"true[{integrator}]"
-    return Controller(lambda x, u: reference.simulate(sys, x, u, sys.dt, integrator=integ), None,
-                      name)
+    return Controller(_true_predictor(sys, integ), None, name)
+
+
+@functools.lru_cache(maxsize=16)
+def _true_predictor(sys: System, integ: reference.Integrator) -> Callable:
+    """One predictor object per (system, integrator), so that runs share compiled steps."""
+    return lambda x, u: reference.simulate(sys, x, u, sys.dt, integrator=integ)
 
 
 def casadi_controller(sys: System, elements: int = 2, degree: int = 3) -> Controller:
@@ -107,6 +113,23 @@ def casadi_controller(sys: System, elements: int = 2, degree: int = 3) -> Contro
     return Controller(true_controller(sys, "fast").predictor, None,
                       f"casadi[radau{degree}x{elements}]",
                       lambda s: casadi_nmpc.make_step(sys, s, elements=elements, degree=degree))
+
+
+@functools.lru_cache(maxsize=16)
+def _jax_step(predictor: Callable, settings: mpc.MPCSettings, domain_fn: Callable | None):
+    """``mpc.make_step``, built once per (predictor, settings, domain): runs of the same
+    controller (seed sweeps, studies) reuse its compiled step."""
+    return mpc.make_step(predictor, settings, domain_fn)
+
+
+@functools.lru_cache(maxsize=16)
+def _plant(sys: System) -> Callable:
+    return jax.jit(lambda x, u: reference.simulate(sys, x, u, sys.dt))
+
+
+@functools.lru_cache(maxsize=16)
+def _jitted(fn: Callable) -> Callable:
+    return jax.jit(fn)
 
 
 def setpoint_schedule(steps: list[int], values: Any, n: int) -> np.ndarray:
@@ -210,9 +233,9 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
     if controller.make_step is not None:
         step_fn = controller.make_step(settings)
     else:
-        step_fn = mpc.make_step(controller.predictor, settings, controller.domain_fn)
-    plant = jax.jit(lambda x, u: reference.simulate(sys, x, u, sys.dt))
-    predict1 = jax.jit(controller.predictor)
+        step_fn = _jax_step(controller.predictor, settings, controller.domain_fn)
+    plant = _plant(sys)
+    predict1 = _jitted(controller.predictor)
 
     x_plant = np.zeros((steps + 1, nx))
     x_meas = np.full((steps, nx), np.nan)
