@@ -429,6 +429,47 @@ def scaling_plot(results: dict, path: str) -> None:
     plt.close(fig)
 
 
+def batch_section(exp: S.Experiment, sizes: tuple[int, ...] = (1, 16, 256, 1024),
+                  steps: int = 20, sequential_runs: int = 3) -> dict:
+    """Closed-loop throughput (closed-loop steps per second) of N scenarios in one jitted
+    program (``scenarios.run_batch``, the case's schedule cut to ``steps``, the accurate plant
+    and the fast RK4 plant) against N sequential runs of ``closed_loop.run`` (the median
+    per-step wall time of ``sequential_runs`` runs, compile excluded), PINN (shipped dtype)
+    and true model (fast Kvaerno5)."""
+    from pinn_jax import scenarios as SC
+
+    sys = exp.system
+    plants = {"accurate": None,
+              "rk4": CL.true_integrator("rk4", 4 * int(exp.cfg.mpc.rk4_substeps))}
+    out: dict[str, Any] = {"steps": steps, "sizes": list(sizes),
+                           "rk4_plant_substeps": 4 * int(exp.cfg.mpc.rk4_substeps)}
+    sp = exp.setpoint[:steps]
+    for kind in ("pinn", "true"):
+        ctrl = S.controller(exp, kind)
+        seq = []
+        for seed in range(sequential_runs):
+            exp.run(ctrl, seed=seed, steps=steps, progress=False)  # compiled before the clock
+            t0 = time.perf_counter()
+            exp.run(ctrl, seed=seed, steps=steps, progress=False)
+            seq.append((time.perf_counter() - t0) / steps)
+        row: dict[str, Any] = {"sequential_steps_per_s": 1.0 / float(np.median(seq))}
+        for pname, plant in plants.items():
+            for n in sizes:
+                if kind == "true" and n > 256:
+                    continue
+                scen = SC.from_seeds(sys, exp.x0, exp.u_prev, sp, np.arange(n))
+                r = SC.run_batch(sys, ctrl, exp.settings, scen, tracked=exp.tracked,
+                                 plant=plant, progress=False)["summary"]
+                row[f"{pname}_plant_N{n}"] = {
+                    "steps_per_s": r["steps_per_s"], "compile_s": r["compile_s"],
+                    "speedup_vs_sequential": r["steps_per_s"] / row["sequential_steps_per_s"],
+                    "fallbacks": r["fallbacks_total"]}
+                print(f"  batch {kind} {pname} N={n}: {r['steps_per_s']:.0f} steps/s "
+                      f"({row[f'{pname}_plant_N{n}']['speedup_vs_sequential']:.1f}x)", flush=True)
+        out[kind] = row
+    return out
+
+
 ESTIMATION_MEASURED = {"cstr": [1], "electrochem": [0], "fourtank": [0, 1]}
 
 
@@ -479,6 +520,11 @@ def estimation_section(exp: S.Experiment, window: int = 10, n: int = 300) -> dic
     return out
 
 
+def _key(d: dict, k: Any) -> Any:
+    """``d[k]``, also after a JSON round trip (keys turned to strings)."""
+    return d[k] if k in d else d[str(k)]
+
+
 def markdown(results: dict) -> str:
     lines = ["| case | quantity | PINN | reference | ratio |", "|---|---|---|---|---|"]
     for case, r in results["cases"].items():
@@ -520,7 +566,7 @@ def markdown(results: dict) -> str:
                      f"{pc['xla_default_threads']['median_ms']:.3g} | | |")
         rk = r["rk4"]
         lines.append(f"| {case} | RK4 x{rk['substeps']}: horizon error / box share off by "
-                     f"> 1e-3 | {rk['horizon_max_rel_error_vs_accurate'][rk['substeps']]:.2g} / "
+                     f"> 1e-3 | {_key(rk['horizon_max_rel_error_vs_accurate'], rk['substeps']):.2g} / "
                      f"{rk['box_share_error_above_1e-3_of_range']:.3f} | | |")
         e = r.get("estimation")
         for kind in ("ekf", "mhe") if e else ():
@@ -531,6 +577,14 @@ def markdown(results: dict) -> str:
                          f"{e[kind]['true_rk4']['latency_ms']:.3g} (rk4) | "
                          f"{e[kind]['speedup_pinn_vs_true_fast']:.1f}x / "
                          f"{e[kind]['speedup_pinn_vs_true_rk4']:.1f}x |")
+        bt = r.get("batch")
+        for kind in ("pinn", "true") if bt else ():
+            cells = " / ".join(
+                f"N={n}: {bt[kind][f'accurate_plant_N{n}']['speedup_vs_sequential']:.1f}x"
+                for n in bt["sizes"] if f"accurate_plant_N{n}" in bt[kind])
+            lines.append(f"| {case} | batched closed loops, {kind}, accurate plant: "
+                         f"throughput vs sequential "
+                         f"({bt[kind]['sequential_steps_per_s']:.0f} steps/s) | {cells} | | |")
         t = r["training"]
         lines.append(f"| {case} | Adam steps/s (float32 / float64) | "
                      f"{t['float32']['adam_steps_per_s']:.0f} / "
@@ -582,6 +636,7 @@ def main(argv: list[str] | None = None) -> int:
         r["training"] = training_section(sys, name, args.train_steps, args.config_dir)
         r["accuracy"] = accuracy_section(name)
         r["estimation"] = estimation_section(exp)
+        r["batch"] = batch_section(exp)
         results["cases"][name] = r
         print(f"{name}: done ({time.perf_counter() - t0:.0f} s)")
     results["wall_time_s"] = time.perf_counter() - t0
@@ -594,7 +649,8 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-SECTIONS = {"estimation": lambda exp, args: estimation_section(exp)}
+SECTIONS = {"estimation": lambda exp, args: estimation_section(exp),
+            "batch": lambda exp, args: batch_section(exp)}
 
 
 def _update_sections(args: argparse.Namespace) -> int:
