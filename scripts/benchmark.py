@@ -533,12 +533,12 @@ def markdown(results: dict) -> str:
             lines.append(f"| {case} | P-step rollout, batch 1 (ms) | "
                          f"{p['pinn_float64_rollout']['median_ms']:.4g} | "
                          f"{p[ref + '_rollout']['median_ms']:.4g} ({ref}) | "
-                         f"{p['speedup_rollout_vs_' + ref]:.0f}x |")
+                         f"{p['speedup_rollout_vs_' + ref]:.3g}x |")
         g = r["gradient"]
         for ref in REFERENCES:
             lines.append(f"| {case} | MPC objective + gradient (ms) | "
                          f"{g['pinn_float64']['median_ms']:.4g} | {g[ref]['median_ms']:.4g} "
-                         f"({ref}) | {g['speedup_vs_' + ref]:.0f}x |")
+                         f"({ref}) | {g['speedup_vs_' + ref]:.3g}x |")
         m = r["mpc"]
         for key, pinn_label, ref in MPC_COMPARISONS:
             pinn_row = m[pinn_label]
