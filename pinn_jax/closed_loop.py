@@ -123,8 +123,9 @@ def _jax_step(predictor: Callable, settings: mpc.MPCSettings, domain_fn: Callabl
 
 
 @functools.lru_cache(maxsize=16)
-def _plant(sys: System) -> Callable:
-    return jax.jit(lambda x, u: reference.simulate(sys, x, u, sys.dt))
+def _plant(sys: System, integrator: reference.Integrator | None = None) -> Callable:
+    integ = reference.ACCURATE if integrator is None else integrator
+    return jax.jit(lambda x, u: reference.simulate(sys, x, u, sys.dt, integrator=integ))
 
 
 @functools.lru_cache(maxsize=16)
@@ -187,7 +188,8 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         u_prev: np.ndarray, progress: bool = True,
         measurement_hook: Callable[[int, np.ndarray], np.ndarray] | None = None,
         measured: tuple[int, ...] | None = None,
-        estimator: estimation.EstimatorSettings | None = None) -> dict[str, Any]:
+        estimator: estimation.EstimatorSettings | None = None,
+        plant: reference.Integrator | None = None) -> dict[str, Any]:
     """Run the closed loop; returns the records (arrays) and the summary (dict).
 
     ``tracked`` are the indices of the tracked states (an int: one), ``setpoint`` (steps,
@@ -204,7 +206,8 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
     needs an ``estimator`` (``ValueError`` otherwise), whose ``measured`` it replaces and whose
     ``disturbance`` follows ``settings.offset_free``.  The estimator runs on the controller's
     predictor and starts from ``x0``; it raises ``ValueError`` before any work when the
-    augmented model is not observable at (``x0``, ``u_prev``).
+    augmented model is not observable at (``x0``, ``u_prev``).  ``plant`` is the plant's
+    integrator (default: the accurate reference).
     """
     nx, nu = sys.nx, sys.nu
     tracked = (int(tracked),) if np.ndim(tracked) == 0 else tuple(int(i) for i in tracked)
@@ -234,7 +237,7 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         step_fn = controller.make_step(settings)
     else:
         step_fn = _jax_step(controller.predictor, settings, controller.domain_fn)
-    plant = _plant(sys)
+    plant = _plant(sys, plant)
     predict1 = _jitted(controller.predictor)
 
     x_plant = np.zeros((steps + 1, nx))

@@ -470,6 +470,56 @@ def batch_section(exp: S.Experiment, sizes: tuple[int, ...] = (1, 16, 256, 1024)
     return out
 
 
+def batch_rti_section(exp: S.Experiment, sizes: tuple[int, ...] = (1, 16, 256, 1024),
+                      steps: int = 20, sequential_runs: int = 3) -> dict:
+    """``batch_section`` for the PINN-MPC in ``mpc.mode=rti`` (at most ``mpc.rti_iterations``
+    Gauss-Newton steps per sample). A batch runs as many iterations as its slowest scenario,
+    which the converged mode makes up to ``mpc.maxiter``; rti bounds it.  Each plant's
+    speed-up is against sequential runs with the same plant integrator."""
+    from pinn_jax import scenarios as SC
+
+    sys = exp.system
+    plants = {"accurate": None,
+              "rk4": CL.true_integrator("rk4", 4 * int(exp.cfg.mpc.rk4_substeps))}
+    sp = exp.setpoint[:steps]
+    exp_r = S.experiment(S.compose_case(
+        exp.cfg.system.split(":")[0].split(".")[-1], ["mpc.mode=rti"],
+        config_dir="examples/fourtank" if ":" in exp.cfg.system else None))
+    ctrl = S.controller(exp_r, "pinn")
+    seq = []
+    for seed in range(sequential_runs):
+        exp_r.run(ctrl, seed=seed, steps=steps, progress=False)
+        t0 = time.perf_counter()
+        exp_r.run(ctrl, seed=seed, steps=steps, progress=False)
+        seq.append((time.perf_counter() - t0) / steps)
+    row = {"sequential_steps_per_s": 1.0 / float(np.median(seq))}
+    for pname, plant in plants.items():
+        # the sequential baseline with the same plant integrator
+        seq_p = []
+        for seed in range(sequential_runs):
+            exp_r.run(ctrl, seed=seed, steps=steps, progress=False, plant=plant)
+            t0 = time.perf_counter()
+            exp_r.run(ctrl, seed=seed, steps=steps, progress=False, plant=plant)
+            seq_p.append((time.perf_counter() - t0) / steps)
+        base = 1.0 / float(np.median(seq_p))
+        row[f"sequential_{pname}_plant_steps_per_s"] = base
+        for n in sizes:
+            scen = SC.from_seeds(sys, exp.x0, exp.u_prev, sp, np.arange(n))
+            r = SC.run_batch(sys, ctrl, exp_r.settings, scen, tracked=exp.tracked, plant=plant,
+                             progress=False)
+            row[f"{pname}_plant_N{n}"] = {
+                "steps_per_s": r["summary"]["steps_per_s"], "compile_s": r["summary"]["compile_s"],
+                "speedup_vs_sequential": r["summary"]["steps_per_s"] / base,
+                "speedup_vs_sequential_accurate_plant": r["summary"]["steps_per_s"]
+                / row["sequential_steps_per_s"], "fallbacks": r["summary"]["fallbacks_total"],
+                "max_iterations_per_step_median": float(np.median(
+                    r["records"]["iterations"].max(axis=0)))}
+            print(f"  batch pinn-rti {pname} N={n}: {r['summary']['steps_per_s']:.0f} steps/s "
+                  f"({row[f'{pname}_plant_N{n}']['speedup_vs_sequential']:.1f}x)", flush=True)
+    row.update({"steps": steps, "sizes": list(sizes)})
+    return row
+
+
 ESTIMATION_MEASURED = {"cstr": [1], "electrochem": [0], "fourtank": [0, 1]}
 
 
@@ -577,14 +627,20 @@ def markdown(results: dict) -> str:
                          f"{e[kind]['true_rk4']['latency_ms']:.3g} (rk4) | "
                          f"{e[kind]['speedup_pinn_vs_true_fast']:.1f}x / "
                          f"{e[kind]['speedup_pinn_vs_true_rk4']:.1f}x |")
-        bt = r.get("batch")
-        for kind in ("pinn", "true") if bt else ():
-            cells = " / ".join(
-                f"N={n}: {bt[kind][f'accurate_plant_N{n}']['speedup_vs_sequential']:.1f}x"
-                for n in bt["sizes"] if f"accurate_plant_N{n}" in bt[kind])
-            lines.append(f"| {case} | batched closed loops, {kind}, accurate plant: "
-                         f"throughput vs sequential "
-                         f"({bt[kind]['sequential_steps_per_s']:.0f} steps/s) | {cells} | | |")
+        bt = dict(r.get("batch") or {})
+        if r.get("batch_rti"):
+            bt["pinn_rti"] = r["batch_rti"]
+        for kind in [k for k in ("pinn", "true", "pinn_rti") if k in bt]:
+            for pname in ("accurate", "rk4"):
+                cells = " / ".join(
+                    f"N={n}: {bt[kind][f'{pname}_plant_N{n}']['speedup_vs_sequential']:.1f}x"
+                    for n in bt["sizes"] if f"{pname}_plant_N{n}" in bt[kind])
+                base = bt[kind].get(f"sequential_{pname}_plant_steps_per_s")
+                label = (f"sequential, same plant ({base:.0f} steps/s)" if base else
+                         f"sequential, accurate plant ({bt[kind]['sequential_steps_per_s']:.0f} "
+                         "steps/s)")
+                lines.append(f"| {case} | batched closed loops, {kind}, {pname} plant: "
+                             f"throughput vs {label} | {cells} | | |")
         t = r["training"]
         lines.append(f"| {case} | Adam steps/s (float32 / float64) | "
                      f"{t['float32']['adam_steps_per_s']:.0f} / "
@@ -637,6 +693,7 @@ def main(argv: list[str] | None = None) -> int:
         r["accuracy"] = accuracy_section(name)
         r["estimation"] = estimation_section(exp)
         r["batch"] = batch_section(exp)
+        r["batch_rti"] = batch_rti_section(exp)
         results["cases"][name] = r
         print(f"{name}: done ({time.perf_counter() - t0:.0f} s)")
     results["wall_time_s"] = time.perf_counter() - t0
@@ -650,7 +707,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 SECTIONS = {"estimation": lambda exp, args: estimation_section(exp),
-            "batch": lambda exp, args: batch_section(exp)}
+            "batch": lambda exp, args: batch_section(exp),
+            "batch_rti": lambda exp, args: batch_rti_section(exp)}
 
 
 def _update_sections(args: argparse.Namespace) -> int:
