@@ -216,11 +216,8 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         setpoint = setpoint[:, None]
     _check_tracking(sys, settings, setpoint, tracked, steps)
     tr = np.asarray(tracked)
-    meas_idx = tuple(range(nx)) if measured is None else tuple(int(i) for i in measured)
-    if (not meas_idx or any(not 0 <= i < nx for i in meas_idx)
-            or len(set(meas_idx)) != len(meas_idx)):
-        raise ValueError(f"closed_loop.measured={list(meas_idx)}: needs distinct state indices "
-                         f"in 0..{nx - 1}")
+    meas_idx = (tuple(range(nx)) if measured is None
+                else estimation.check_measured(measured, sys))
     if len(meas_idx) < nx and estimator is None:
         raise ValueError(f"closed_loop.measured={list(meas_idx)} measures only some states: "
                          "an estimator is needed (estimator.kind=ekf or mhe)")
@@ -361,9 +358,7 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
                     "measured_names": [sys.state_names[i] for i in meas_idx],
                     "settings": estimator._asdict(), "observability": observ,
                     "skipped": int(np.sum(est_skipped)),
-                    "time_ms": {"median": 1e3 * float(np.median(t_est)),
-                                "p95": 1e3 * float(np.percentile(t_est, 95)),
-                                "max": 1e3 * float(np.max(t_est))},
+                    "time_ms": _ms_stats(t_est),
                     "iterations": {"median": float(np.median(est_iters)),
                                    "max": int(np.max(est_iters))}}
     summary = {
@@ -393,9 +388,7 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         "predicted_state_violation_steps": int(np.sum(plan_excess > 0)),
         "estimator": est_info,
         "estimation_rmse": est_rmse,
-        "solve_time_ms": {"median": 1e3 * float(np.median(timed)),
-                          "p95": 1e3 * float(np.percentile(timed, 95)),
-                          "max": 1e3 * float(np.max(timed))},
+        "solve_time_ms": _ms_stats(timed),
         "compile_time_s": compile_s,
         "solver_failures": int(np.sum(solver_failed)),
         "fallbacks": int(np.sum(fallback)),
@@ -429,6 +422,12 @@ def run(sys: System, controller: Controller, settings: mpc.MPCSettings, *, steps
         "u_prev": u_prev,
     }
     return {"summary": summary, "records": records}
+
+
+def _ms_stats(t: np.ndarray) -> dict[str, float]:
+    """Median, 95th percentile and maximum of times ``t`` (s), in ms."""
+    return {"median": 1e3 * float(np.median(t)), "p95": 1e3 * float(np.percentile(t, 95)),
+            "max": 1e3 * float(np.max(t))}
 
 
 def other_offset_mode(settings: mpc.MPCSettings) -> tuple[str, mpc.MPCSettings]:

@@ -112,6 +112,17 @@ def default_settings(sys: System, kind: str = "ekf", measured: tuple[int, ...] |
     return EstimatorSettings(kind=kind, measured=meas, disturbance=bool(disturbance), **vals)
 
 
+def check_measured(measured: Any, sys: System) -> tuple[int, ...]:
+    """``measured`` as a tuple of distinct state indices of ``sys``; anything else raises a
+    ``ValueError`` naming ``closed_loop.measured`` and the value."""
+    m = [int(i) for i in measured]
+    if not m or any(not 0 <= i < sys.nx for i in m) or len(set(m)) != len(m):
+        raise ValueError(f"config closed_loop.measured={m!r}: needs distinct state indices in "
+                         f"0..{sys.nx - 1} ("
+                         f"{', '.join(f'{i}: {n}' for i, n in enumerate(sys.state_names))})")
+    return tuple(m)
+
+
 def validate(es: EstimatorSettings, sys: System) -> None:
     """Reject meaningless settings with a ``ValueError`` naming the config key and the value."""
 
@@ -120,10 +131,7 @@ def validate(es: EstimatorSettings, sys: System) -> None:
 
     if es.kind not in KINDS:
         fail("estimator.kind", es.kind, f"must be one of none, {', '.join(KINDS)}")
-    m = list(es.measured)
-    if not m or any(not 0 <= i < sys.nx for i in m) or len(set(m)) != len(m):
-        fail("closed_loop.measured", m, f"needs distinct state indices in 0..{sys.nx - 1} "
-             f"({', '.join(f'{i}: {n}' for i, n in enumerate(sys.state_names))})")
+    m = list(check_measured(es.measured, sys))
     for key, n in (("q", sys.n_diff), ("q_dist", len(m)), ("r", len(m)), ("p0", sys.n_diff),
                    ("p0_dist", len(m))):
         v = getattr(es, key)
@@ -424,4 +432,5 @@ def check_observable(predictor: Predictor, sys: System, es: EstimatorSettings, x
 
 
 __all__ = ["Estimate", "Estimator", "EstimatorSettings", "EstimatorState", "KINDS",
-           "check_observable", "default_settings", "make_estimator", "observability", "validate"]
+           "check_measured", "check_observable", "default_settings", "make_estimator",
+           "observability", "validate"]

@@ -19,6 +19,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from estimation_study import MEASURED as ESTIMATION_MEASURED  # scripts/, beside this file
 
 import pinn_jax as pj
 from pinn_jax import closed_loop as CL
@@ -429,6 +430,19 @@ def scaling_plot(results: dict, path: str) -> None:
     plt.close(fig)
 
 
+def _sequential_steps_per_s(exp: S.Experiment, ctrl: CL.Controller, steps: int, runs: int,
+                            settings: mpc.MPCSettings | None = None, plant=None) -> float:
+    """Closed-loop steps per second of ``closed_loop.run`` one loop at a time: the median over
+    ``runs`` seeds of the wall time per step, each run compiled before the clock starts."""
+    per_step = []
+    for seed in range(runs):
+        exp.run(ctrl, settings, seed=seed, steps=steps, progress=False, plant=plant)
+        t0 = time.perf_counter()
+        exp.run(ctrl, settings, seed=seed, steps=steps, progress=False, plant=plant)
+        per_step.append((time.perf_counter() - t0) / steps)
+    return 1.0 / float(np.median(per_step))
+
+
 def batch_section(exp: S.Experiment, sizes: tuple[int, ...] = (1, 16, 256, 1024),
                   steps: int = 20, sequential_runs: int = 3) -> dict:
     """Closed-loop throughput (closed-loop steps per second) of N scenarios in one jitted
@@ -446,13 +460,8 @@ def batch_section(exp: S.Experiment, sizes: tuple[int, ...] = (1, 16, 256, 1024)
     sp = exp.setpoint[:steps]
     for kind in ("pinn", "true"):
         ctrl = S.controller(exp, kind)
-        seq = []
-        for seed in range(sequential_runs):
-            exp.run(ctrl, seed=seed, steps=steps, progress=False)  # compiled before the clock
-            t0 = time.perf_counter()
-            exp.run(ctrl, seed=seed, steps=steps, progress=False)
-            seq.append((time.perf_counter() - t0) / steps)
-        row: dict[str, Any] = {"sequential_steps_per_s": 1.0 / float(np.median(seq))}
+        row: dict[str, Any] = {"sequential_steps_per_s": _sequential_steps_per_s(
+            exp, ctrl, steps, sequential_runs)}
         for pname, plant in plants.items():
             for n in sizes:
                 if kind == "true" and n > 256:
@@ -482,30 +491,17 @@ def batch_rti_section(exp: S.Experiment, sizes: tuple[int, ...] = (1, 16, 256, 1
     plants = {"accurate": None,
               "rk4": CL.true_integrator("rk4", 4 * int(exp.cfg.mpc.rk4_substeps))}
     sp = exp.setpoint[:steps]
-    exp_r = S.experiment(S.compose_case(
-        exp.cfg.system.split(":")[0].split(".")[-1], ["mpc.mode=rti"],
-        config_dir="examples/fourtank" if ":" in exp.cfg.system else None))
-    ctrl = S.controller(exp_r, "pinn")
-    seq = []
-    for seed in range(sequential_runs):
-        exp_r.run(ctrl, seed=seed, steps=steps, progress=False)
-        t0 = time.perf_counter()
-        exp_r.run(ctrl, seed=seed, steps=steps, progress=False)
-        seq.append((time.perf_counter() - t0) / steps)
-    row = {"sequential_steps_per_s": 1.0 / float(np.median(seq))}
+    rti = exp.settings._replace(mode="rti")
+    ctrl = S.controller(exp, "pinn")
+    row = {"sequential_steps_per_s": _sequential_steps_per_s(exp, ctrl, steps, sequential_runs,
+                                                             rti)}
     for pname, plant in plants.items():
         # the sequential baseline with the same plant integrator
-        seq_p = []
-        for seed in range(sequential_runs):
-            exp_r.run(ctrl, seed=seed, steps=steps, progress=False, plant=plant)
-            t0 = time.perf_counter()
-            exp_r.run(ctrl, seed=seed, steps=steps, progress=False, plant=plant)
-            seq_p.append((time.perf_counter() - t0) / steps)
-        base = 1.0 / float(np.median(seq_p))
+        base = _sequential_steps_per_s(exp, ctrl, steps, sequential_runs, rti, plant)
         row[f"sequential_{pname}_plant_steps_per_s"] = base
         for n in sizes:
             scen = SC.from_seeds(sys, exp.x0, exp.u_prev, sp, np.arange(n))
-            r = SC.run_batch(sys, ctrl, exp_r.settings, scen, tracked=exp.tracked, plant=plant,
+            r = SC.run_batch(sys, ctrl, rti, scen, tracked=exp.tracked, plant=plant,
                              progress=False)
             row[f"{pname}_plant_N{n}"] = {
                 "steps_per_s": r["summary"]["steps_per_s"], "compile_s": r["summary"]["compile_s"],
@@ -520,7 +516,6 @@ def batch_rti_section(exp: S.Experiment, sizes: tuple[int, ...] = (1, 16, 256, 1
     return row
 
 
-ESTIMATION_MEASURED = {"cstr": [1], "electrochem": [0], "fourtank": [0, 1]}
 
 
 def estimation_section(exp: S.Experiment, window: int = 10, n: int = 300) -> dict:

@@ -17,6 +17,7 @@ what the process ran with.
 from __future__ import annotations
 
 import os
+import sys
 from typing import Any
 
 SINGLE_THREAD_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
@@ -32,6 +33,16 @@ def configure() -> str:
     if mode == "1" and "xla_cpu_multi_thread_eigen" not in flags:
         os.environ["XLA_FLAGS"] = f"{flags} {SINGLE_THREAD_FLAGS}".strip()
     return mode
+
+
+def configure_or_exit() -> str:
+    """``configure()`` for an entry point: a bad ``PINN_JAX_THREADS`` prints one line naming
+    the value and exits with code 2."""
+    try:
+        return configure()
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        raise SystemExit(2) from err
 
 
 def runtime() -> dict[str, Any]:

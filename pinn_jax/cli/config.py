@@ -350,10 +350,9 @@ def measured(cfg: Any, sys: System) -> tuple[int, ...]:
     if (not isinstance(items, list) or not items
             or not all(isinstance(i, int) and not isinstance(i, bool) for i in items)):
         _fail("closed_loop.measured", raw, "must be a state index or a list of them (null: all)")
-    if any(not 0 <= i < sys.nx for i in items) or len(set(items)) != len(items):
-        _fail("closed_loop.measured", items, f"needs distinct state indices in 0..{sys.nx - 1} "
-              f"({', '.join(f'{i}: {n}' for i, n in enumerate(sys.state_names))})")
-    return tuple(items)
+    from pinn_jax import estimation
+
+    return estimation.check_measured(items, sys)
 
 
 def estimator_settings(cfg: Any, sys: System) -> Any:

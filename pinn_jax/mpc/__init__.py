@@ -819,11 +819,21 @@ def shift_plan(U: Array) -> Array:
     return jnp.concatenate([U[1:], U[-1:]], axis=0)
 
 
+def input_violations(u: Array, u_prev: Array, u_lo: Array, u_hi: Array, du_max: Array
+                     ) -> tuple[Array, Array]:
+    """(bound violation, move violation) of applying ``u`` (..., nu) after ``u_prev``
+    (..., nu), each the largest over the last axis (...); 0 when feasible.  Array methods only,
+    so it runs in NumPy on NumPy arrays (no dispatch) and in JAX inside ``jit``."""
+    b = ((u_lo - u).clip(min=0.0) + (u - u_hi).clip(min=0.0)).max(axis=-1)  # u_lo < u_hi
+    m = (abs(u - u_prev) - du_max).clip(min=0.0).max(axis=-1)
+    return b, m
+
+
 def feasibility(u: np.ndarray, u_prev: np.ndarray, sys: System) -> tuple[float, float]:
     """(bound violation, move violation) of applying u after u_prev; 0 when feasible."""
-    b = float(np.max(np.maximum(np.maximum(sys.u_lo - u, u - sys.u_hi), 0.0)))
-    m = float(np.max(np.maximum(np.abs(u - u_prev) - sys.du_max, 0.0)))
-    return b, m
+    b, m = input_violations(np.asarray(u, np.float64), np.asarray(u_prev, np.float64),
+                            sys.u_lo, sys.u_hi, sys.du_max)
+    return float(np.max(b)), float(np.max(m))
 
 
 __all__ = [
@@ -833,6 +843,7 @@ __all__ = [
     "decision_to_inputs",
     "feasibility",
     "horizon_inputs",
+    "input_violations",
     "inputs_to_decision",
     "make_batch_step",
     "make_step",

@@ -1,14 +1,8 @@
 """``python -m pinn_jax.mpc``: a closed loop from the config (``pinn_jax.cli.mpc``)."""
 
-import sys
+from pinn_jax.cli._env import configure_or_exit
 
-from pinn_jax.cli._env import configure
-
-try:  # one XLA compute thread unless PINN_JAX_THREADS=auto or XLA_FLAGS say otherwise
-    configure()
-except ValueError as err:
-    print(f"error: {err}", file=sys.stderr)
-    raise SystemExit(2) from err
+configure_or_exit()  # one XLA compute thread unless PINN_JAX_THREADS=auto or XLA_FLAGS say otherwise
 
 from pinn_jax.cli.mpc import main  # noqa: E402
 

@@ -142,12 +142,6 @@ class _Carry(NamedTuple):
     k: Array
 
 
-def _feasible(u: Array, u_prev: Array, lo: Array, hi: Array, du: Array) -> Array:
-    b = jnp.max(jnp.maximum(jnp.maximum(lo - u, u - hi), 0.0))
-    m = jnp.max(jnp.maximum(jnp.abs(u - u_prev) - du, 0.0))
-    return (b <= 1e-9) & (m <= 1e-9)
-
-
 def make_batch_loop(sys: System, controller: Controller, settings: mpc.MPCSettings,
                     tracked: tuple[int, ...], plant: reference.Integrator | None = None,
                     capacity: int | None = None):
@@ -163,6 +157,10 @@ def make_batch_loop(sys: System, controller: Controller, settings: mpc.MPCSettin
     step = mpc.make_batch_step(controller.predictor, s, controller.domain_fn, capacity)
     pred1 = jax.vmap(controller.predictor)
     lo, hi, du = (jnp.asarray(sys.u_lo), jnp.asarray(sys.u_hi), jnp.asarray(sys.du_max))
+
+    def feasible(u, u_prev):  # (N,): the sequential loop's test, 1e-9 on both violations
+        b, m = mpc.input_violations(u, u_prev, lo, hi, du)
+        return (b <= 1e-9) & (m <= 1e-9)
     bounded = mpc.has_state_bounds(s, nx)
     # a failed plant integration gives NaN (that scenario falls back), not an error for all
     plant = (reference.ACCURATE if plant is None else plant)._replace(throw=False)
@@ -185,15 +183,14 @@ def make_batch_loop(sys: System, controller: Controller, settings: mpc.MPCSettin
         x_ref = jnp.zeros_like(xm).at[:, tr].set(sp_k)
         x_in = jnp.where(meas_ok[:, None], xm, c.x)  # a finite stand-in; the result is discarded
         out = step(x_in, c.u_last, x_ref, dist, c.plan, c.x_warm)
-        feas = jax.vmap(_feasible, in_axes=(0, 0, None, None, None))(out.u, c.u_last, lo, hi,
-                                                                      du)
+        feas = feasible(out.u, c.u_last)
         ok = (meas_ok & jnp.all(jnp.isfinite(out.u), axis=-1) & feas & jnp.isfinite(out.value)
               & jnp.all(jnp.isfinite(out.x_pred), axis=(-2, -1)))
         capped_worse = ~out.converged & (c.k > 0) & (out.value > out.warm_value)
         ok = ok & ~capped_worse
         shifted0 = jax.vmap(mpc.shift_plan)(c.plan)[:, 0]
         u_fb = jnp.where(c.k > 0, shifted0, c.u_last)
-        fb_ok = jax.vmap(_feasible, in_axes=(0, 0, None, None, None))(u_fb, c.u_last, lo, hi, du)
+        fb_ok = feasible(u_fb, c.u_last)
         u_fb = jnp.where(fb_ok[:, None], u_fb, c.u_last)
         u_apply = jnp.where(ok[:, None], out.u, u_fb)
         plan = jnp.where(ok[:, None, None], jax.vmap(mpc.shift_plan)(out.plan),
@@ -300,8 +297,8 @@ def summarise(sys: System, settings: mpc.MPCSettings, records: Mapping[str, np.n
     err = records["x_plant"][:, 1:, tr] - records["setpoint"]  # (N, steps, n_tr)
     u = records["u"]
     u_full = np.concatenate([records["u_prev"][:, None], u], axis=1)
-    b = np.maximum(np.maximum(sys.u_lo - u, u - sys.u_hi), 0.0).max(axis=(1, 2))
-    m = np.maximum(np.abs(np.diff(u_full, axis=1)) - sys.du_max, 0.0).max(axis=(1, 2))
+    b, m = (v.max(axis=1) for v in mpc.input_violations(u, u_full[:, :-1], sys.u_lo, sys.u_hi,
+                                                           sys.du_max))
     xs = records["x_plant"][:, 1:]
     x_exc = np.asarray(mpc.state_excess(jnp.asarray(xs.reshape(-1, sys.nx)), settings)).reshape(
         xs.shape).max(axis=2) if mpc.has_state_bounds(settings, sys.nx) else np.zeros(xs.shape[:2])

@@ -1,15 +1,9 @@
 """``python -m pinn_jax.scenarios``: N closed loops in one jitted program
 (``pinn_jax.cli.scenarios``)."""
 
-import sys
+from pinn_jax.cli._env import configure_or_exit
 
-from pinn_jax.cli._env import configure
-
-try:  # one XLA compute thread unless PINN_JAX_THREADS=auto or XLA_FLAGS say otherwise
-    configure()
-except ValueError as err:
-    print(f"error: {err}", file=sys.stderr)
-    raise SystemExit(2) from err
+configure_or_exit()  # one XLA compute thread unless PINN_JAX_THREADS=auto or XLA_FLAGS say otherwise
 
 from pinn_jax.cli.scenarios import main  # noqa: E402
 
