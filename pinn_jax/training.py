@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tqdm.auto import tqdm
 
 from pinn_jax import ntk, reference
@@ -56,6 +57,53 @@ def make_net(sys: System, net_cfg: Any, dtype: Any) -> nn.Module:
 
 def init_params(net: nn.Module, scaling: Scaling, key: Array) -> Any:
     return init_module(net, scaling, key)
+
+
+# ----------------------------------------------------------------------------- data parallelism
+
+DATA_AXIS = "data"
+"""The mesh axis the collocation points are split over (``train.devices`` > 1)."""
+
+
+def resolve_devices(spec: Any) -> list[Any]:
+    """The devices of ``train.devices``: 1 (the default device), a count n (the first n of
+    ``jax.devices()``) or ``"all"``; anything else, or more devices than there are, raises
+    ``ValueError`` naming the key, the value and the available count."""
+    if isinstance(spec, str) and spec.strip().lower() == "all":
+        return list(jax.devices())
+    if isinstance(spec, bool) or not isinstance(spec, (int, np.integer)) or spec < 1:
+        raise ValueError(f"config train.devices={spec!r}: must be 1, a positive int or 'all'")
+    avail = jax.devices()
+    if spec > len(avail):
+        raise ValueError(
+            f"config train.devices={spec!r}: only {len(avail)} device(s) available "
+            f"({avail[0].platform}, {avail[0].device_kind}); use train.devices=all or a count "
+            f"<= {len(avail)} (on CPU, XLA_FLAGS=--xla_force_host_platform_device_count=N "
+            "makes N host devices)")
+    return list(avail[: int(spec)])
+
+
+def data_devices(cfg: Any) -> list[Any]:
+    """The devices of ``cfg.devices`` (the ``train`` section; absent: 1) for data-parallel
+    training, after checking that every collocation axis splits evenly over them: a size not
+    divisible by the device count raises ``ValueError`` naming its key."""
+    spec = getattr(cfg, "devices", 1)
+    devices = resolve_devices(spec)
+    n = len(devices)
+    if n > 1:
+        sizes = {"train.adam.batch": int(cfg.adam.batch),
+                 "train.sampling.points": int(cfg.sampling.points)}
+        if cfg.ntk.weighting == "ntk":
+            sizes["train.ntk.points"] = min(int(cfg.ntk.points), int(cfg.sampling.points))
+        if int(cfg.lbfgs.steps) > 0:
+            sizes["train.lbfgs.points"] = int(cfg.lbfgs.points)
+        for key, v in sizes.items():
+            if v % n:
+                raise ValueError(
+                    f"config {key}={v}: must be divisible by the device count {n} of "
+                    f"train.devices={spec!r} (the collocation points are split evenly over the "
+                    "devices)")
+    return devices
 
 
 # ----------------------------------------------------------------------------- sampling
@@ -227,7 +275,24 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
     checkpoint and reproduces the uninterrupted run.  ``callback(step, adam_history)`` runs after
     every chunk.  ``init`` (parameters of the same network, e.g. a trained model's) replaces the
     random initialisation: a fine-tuning run with its own schedule, pools and NTK weights.
+
+    ``cfg.devices`` (1, a count or ``"all"``) > 1 trains data-parallel: the collocation pools
+    and batches are split along their point axis over a 1-D mesh of the devices (axis
+    ``DATA_AXIS``), parameters, optimizer state and NTK weights are replicated, and the same
+    jitted steps run under GSPMD.  The batch stays global (same draws, same means), so the run
+    follows the one-device run up to float rounding; the parameters returned live on the first
+    device.
     """
+    devices = data_devices(cfg)
+    mesh = Mesh(np.asarray(devices), (DATA_AXIS,)) if len(devices) > 1 else None
+    if mesh is None:
+        data_sharding = None
+        shard = replicate = lambda tree: tree  # noqa: E731
+    else:
+        data_sharding = NamedSharding(mesh, PartitionSpec(DATA_AXIS))
+        replicated = NamedSharding(mesh, PartitionSpec())
+        shard = lambda tree: jax.device_put(tree, data_sharding)  # noqa: E731
+        replicate = lambda tree: jax.device_put(tree, replicated)  # noqa: E731
     dtype = jnp.float32 if cfg.precision == "float32" else jnp.float64
     scaling = make_scaling(sys, cfg.net.out_scale, str(cfg.net.ansatz))
     net = make_net(sys, cfg.net, dtype)
@@ -265,6 +330,7 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
     state = TrainState(params, optimizer.init(params), weights, k_run, jnp.asarray(0))
     if cfg.resume and checkpoint_path and os.path.exists(checkpoint_path):
         state = load_checkpoint(checkpoint_path, state)
+    state = replicate(state)
 
     batch_size = int(cfg.adam.batch)
 
@@ -279,6 +345,8 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
         # about twice the gradient step itself (12 800 points, batch 1024, one core)
         idx = jax.random.randint(k_b, (batch_size,), 0, n_pool)
         batch = jax.tree_util.tree_map(lambda a: a[idx], pool)
+        if data_sharding is not None:  # each device takes its share of the global batch
+            batch = jax.lax.with_sharding_constraint(batch, data_sharding)
         (loss, terms), grads = jax.value_and_grad(loss_fn, has_aux=True)(
             st.params, batch, st.weights)
         updates, opt_state = optimizer.update(grads, st.opt_state, st.params)
@@ -314,14 +382,15 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
     start = int(state.step)
     step = start
     resample = int(sampling.resample_every)
-    pool = pool_fn(jax.random.fold_in(k_pool, (step // resample) * resample if resample else 0))
+    pool = shard(pool_fn(jax.random.fold_in(k_pool,
+                                            (step // resample) * resample if resample else 0)))
     t0 = time.perf_counter()
     bar = tqdm(total=n_adam, initial=min(start, n_adam), desc=f"adam {sys.name}",
                disable=not progress, mininterval=2.0, dynamic_ncols=True)
     record_weights(step, state.weights)
     while step < n_adam:
         if cfg.ntk.weighting == "ntk" and step % int(cfg.ntk.every) == 0:
-            sub = jax.tree_util.tree_map(lambda a: a[:n_ntk], pool)
+            sub = shard(jax.tree_util.tree_map(lambda a: a[:n_ntk], pool))
             tr = traces_fn(state.params, sub)
             new_w = ntk.weights_from_traces(tr)
             bad = [k for k in names if not np.isfinite(float(new_w[k]))]
@@ -329,7 +398,7 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
                 raise TrainingDiverged(f"step {step}: NTK weight of term {bad[0]!r} is not finite")
             w = new_w if step == 0 else ntk.ema_update(state.weights, new_w, float(cfg.ntk.decay))
             w = {k: jnp.asarray(v, dtype) for k, v in w.items()}
-            state = state._replace(weights=w)
+            state = state._replace(weights=replicate(w))
             record_weights(step, w, tr)
         # chunks end on NTK, resample and checkpoint boundaries
         bounds = [n_adam, (step // chunk + 1) * chunk]
@@ -364,7 +433,7 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
             f"loss {history['loss'][-1]:.2e} "
             + " ".join(f"{k}={history[k][-1]:.1e}(w{float(state.weights[k]):.2g})" for k in names))
         if resample > 0 and step % resample == 0 and step < n_adam:
-            pool = pool_fn(jax.random.fold_in(k_pool, step))
+            pool = shard(pool_fn(jax.random.fold_in(k_pool, step)))
         if checkpoint_path and step % int(cfg.checkpoint_every) == 0:
             save_checkpoint(checkpoint_path, state)
         if callback is not None:
@@ -379,8 +448,11 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
     if n_lbfgs > 0:
         params, lbfgs_hist = _lbfgs(net, scaling, sys, cfg, params, state.weights,
                                     (stiff, dae_res),
-                                    jax.random.fold_in(k_pool, 10**9), bank, dtype, progress)
+                                    jax.random.fold_in(k_pool, 10**9), bank, dtype, progress,
+                                    shard=shard)
     t_lbfgs = time.perf_counter() - t1
+    if mesh is not None:  # the model is used on one device (evaluation, MPC)
+        params = jax.device_put(params, devices[0])
     info = {
         "n_params": n_params,
         "dtype": cfg.precision,
@@ -389,14 +461,20 @@ def train(sys: System, cfg: Any, *, seed: int = 0, checkpoint_path: str | None =
         "bank_time_s": t_bank,
         "adam_steps_per_s": (n_adam - start) / t_adam if t_adam > 0 else math.nan,
         "final_weights": {k: float(state.weights[k]) for k in names},
+        "data_parallel": {"devices": len(devices), "kind": devices[0].device_kind,
+                          "platform": devices[0].platform,
+                          "batch_per_device": batch_size // len(devices)},
     }
     hist_all = {"adam": history, "ntk_weights": weight_history, "ntk_traces": trace_history,
                 "lbfgs": lbfgs_hist}
     return TrainResult(params, net, scaling, hist_all, info)
 
 
-def _lbfgs(net, scaling, sys, cfg, params, weights, residual_opts, key, bank, dtype, progress):
-    """L-BFGS (optax, zoom line search) with frozen weights; a fresh pool every round."""
+def _lbfgs(net, scaling, sys, cfg, params, weights, residual_opts, key, bank, dtype, progress,
+           shard=lambda tree: tree):
+    """L-BFGS (optax, zoom line search) with frozen weights; a fresh pool every round, placed
+    by ``shard`` (data-parallel training: split over the devices; params and weights arrive
+    replicated)."""
     n_pts = int(cfg.lbfgs.points)
     total = int(cfg.lbfgs.steps)
     rounds = max(1, math.ceil(total / 500))
@@ -431,7 +509,8 @@ def _lbfgs(net, scaling, sys, cfg, params, weights, residual_opts, key, bank, dt
                mininterval=2.0, dynamic_ncols=True)
     it = 0
     for r in range(rounds):
-        batch = sample_pool(jax.random.fold_in(key, r), sys, scaling, n_pts, sampling, bank, dtype)
+        batch = shard(sample_pool(jax.random.fold_in(key, r), sys, scaling, n_pts, sampling, bank,
+                                  dtype))
         params, values = run_round(params, batch)
         values = np.asarray(values)
         if not np.all(np.isfinite(values)):

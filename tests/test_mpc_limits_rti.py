@@ -45,7 +45,7 @@ def test_linearisation_matches_rollout_and_forward_mode(pred):
     np.testing.assert_allclose(lin.U, U, rtol=1e-12)
     ref = jax.jacfwd(lambda d: mpc.plan_horizon(d, X0, U0, pred, s)[2])(d)
     np.testing.assert_allclose(lin.dxs, ref.reshape(s.P, 2, -1), rtol=1e-9, atol=1e-9)
-    # the long-horizon chain (a scan) agrees with the triangular solve
+    # the long-horizon chain (a scan) agrees with the rollout too
     s_long = _settings(P=130, M=3)  # P nx > 256: the scan
     _, _, xl = mpc.plan_horizon(d, X0, U0, pred, s_long)
     lin_l = mpc.linearise(pred, d, X0, U0, mpc._step_starts(X0, xl), s_long)

@@ -80,6 +80,10 @@ class TrainConfig:
     resume: bool = False
     init_from: str | None = None  # a model directory whose parameters start the training
     fine_tune: bool = False  # a fine-tuning recipe (preset=finetune): init_from is required
+    # data parallelism: 1 (one device), a count n (the first n of jax.devices()) or "all"; the
+    # collocation points (adam.batch, sampling.points, ntk.points, lbfgs.points) are split
+    # evenly over the devices, so each must be divisible by their count
+    devices: Any = 1
     net: NetConfig = field(default_factory=NetConfig)
     sampling: SamplingConfig = field(default_factory=SamplingConfig)
     adam: AdamConfig = field(default_factory=AdamConfig)
@@ -266,6 +270,10 @@ def validate_train(cfg: Any) -> None:
                 "rollouts", "rollout_steps", "rollout_hold", "extrapolation_steps"):
         if int(ev[key]) < 1:
             _fail(f"eval.{key}", ev[key], "must be >= 1")
+    if isinstance(t.devices, bool) or t.devices != 1:  # resolved against jax.devices()
+        from pinn_jax import training
+
+        training.data_devices(t)
     if t.fine_tune and t.init_from is None:
         _fail("train.init_from", None, "preset=finetune needs train.init_from=<model directory>")
     if t.init_from is not None and not os.path.isfile(os.path.join(str(t.init_from), "model.json")):
@@ -454,11 +462,40 @@ CONF_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__
 """The packaged Hydra configs (``pinn_jax/conf``), by absolute path."""
 
 
+@dataclass
+class _RayConf:
+    init: dict[str, Any] = field(default_factory=lambda: {"address": None})  # ray.init(**init)
+    remote: dict[str, Any] = field(default_factory=dict)  # ray.remote(**remote) per job
+
+
+@dataclass
+class RayLauncherFallback:
+    """``hydra/launcher=ray`` where hydra-ray-launcher is not installed: a copy of the plugin's
+    own ``RayLauncherConf`` (1.2.2), so that the option composes (tests, ``--cfg hydra``); a
+    ``-m`` run with it stops at once with Hydra's ``Unknown plugin class``.  Where the plugin
+    is installed its own entry is used instead: nothing is registered then (a YAML file of the
+    same name in ``conf/`` would shadow it and be validated against it with a deprecation
+    warning)."""
+
+    _target_: str = "hydra_plugins.hydra_ray_launcher.ray_launcher.RayLauncher"
+    ray: _RayConf = field(default_factory=_RayConf)
+
+
 def register() -> None:
-    """Register the schema with Hydra's ConfigStore as ``app_schema`` (idempotent)."""
+    """Register the schema with Hydra's ConfigStore as ``app_schema`` (idempotent), and
+    ``hydra/launcher/ray`` where the Ray launcher plugin is absent (``RayLauncherFallback``)."""
+    import importlib.util
+
     from hydra.core.config_store import ConfigStore
 
-    ConfigStore.instance().store(name="app_schema", node=AppConfig)
+    cs = ConfigStore.instance()
+    cs.store(name="app_schema", node=AppConfig)
+    try:
+        ray_plugin = importlib.util.find_spec("hydra_plugins.hydra_ray_launcher") is not None
+    except ModuleNotFoundError:  # no hydra_plugins namespace at all (no plugin installed)
+        ray_plugin = False
+    if not ray_plugin:
+        cs.store(group="hydra/launcher", name="ray", node=RayLauncherFallback, provider="pinn_jax")
 
 
 def compose(config_name: str, overrides: list[str] | None = None,

@@ -10,6 +10,7 @@ accuracy) and figures.  A bad config exits with code 2 before any file is writte
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys as _sys
 import time
@@ -90,8 +91,25 @@ def train_and_evaluate(cfg: Any, out_dir: str, progress: bool = True,
     return metrics
 
 
+def near_operation_error(metrics: dict[str, Any]) -> float:
+    """The objective of a sweep (``hydra/sweeper=optuna``): the near-operation one-step error
+    of the evaluation, ``metrics["accuracy"]["near"]``, as the median of its worst state (the
+    states scaled as in the accuracy table).  A missing or non-finite figure raises
+    ``ValueError``: a sweep never sees a stand-in number."""
+    try:
+        near = metrics["accuracy"]["near"]
+        value = max(float(s["median"]) for s in near.values())
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"the evaluation gave no near-operation error: {err!r}") from err
+    if not math.isfinite(value):
+        raise ValueError(f"the near-operation error is {value}: the training diverged")
+    return value
+
+
 @hydra.main(version_base="1.3", config_path=C.CONF_DIR, config_name="train")
-def main(cfg: DictConfig) -> None:
+def main(cfg: DictConfig) -> float:
+    """Train and evaluate; returns ``near_operation_error`` (what a sweeper minimises).  A bad
+    config or a failed run exits with code 2 (in a multirun: the whole sweep)."""
     from hydra.core.hydra_config import HydraConfig
 
     out_dir = cfg.out_dir
@@ -102,8 +120,9 @@ def main(cfg: DictConfig) -> None:
         print(f"error: {err}", file=_sys.stderr)
         raise SystemExit(2) from err
     try:
-        train_and_evaluate(cfg, out_dir, progress=True)
+        error = near_operation_error(train_and_evaluate(cfg, out_dir, progress=True))
     except ValueError as err:
         print(f"error: {err}", file=_sys.stderr)
         raise SystemExit(2) from err
-    print(json.dumps({"model_dir": os.path.abspath(out_dir)}))
+    print(json.dumps({"model_dir": os.path.abspath(out_dir), "near_operation_error": error}))
+    return error

@@ -10,6 +10,15 @@ defaults:
 seed: 0
 out_dir: ${hydra:runtime.output_dir}
 
+train:
+  # data-parallel training: 1 (one device, the default), a count n (the first n of
+  # jax.devices()) or all.  Parameters and optimizer state are replicated, the collocation
+  # points split evenly over the devices: train.adam.batch, train.sampling.points,
+  # train.ntk.points and train.lbfgs.points must be divisible by the device count.  The batch
+  # stays global, so the run follows the one-device run up to float rounding.  On CPU, test with
+  # XLA_FLAGS=--xla_force_host_platform_device_count=2 train.devices=all.
+  devices: 1
+
 hydra:
   job:
     chdir: false

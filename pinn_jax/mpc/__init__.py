@@ -46,7 +46,7 @@ gaps closed over the following samples), with the same multi-start safeguard.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -342,7 +342,7 @@ def node_jacobians(predictor: Predictor, nodes: Array, Up: Array
 
 
 def linearise(predictor: Predictor, d: Array, x0: Array, u_prev: Array, nodes: Array,
-              s: MPCSettings) -> Linearisation:
+              s: MPCSettings, batched: bool = False) -> Linearisation:
     """Linearise the horizon at decisions d (M, nu) around ``nodes`` (P, nx), ``nodes[0]`` =
     x0 (multiple-shooting linearisation, condensed):
 
@@ -359,22 +359,26 @@ def linearise(predictor: Predictor, d: Array, x0: Array, u_prev: Array, nodes: A
     dUp = horizon_inputs(dU, s.P)
     F, A, B = node_jacobians(predictor, nodes, Up.astype(nodes.dtype))
 
-    xs, dxs = _chain(F, A, B, nodes, x0.astype(nodes.dtype), dUp.astype(nodes.dtype))
+    xs, dxs = _chain(F, A, B, nodes, x0.astype(nodes.dtype), dUp.astype(nodes.dtype), batched)
     return Linearisation(U, xs, dU, dxs)
 
 
-_TRIANGULAR_MAX = 256  # P * nx up to which the chain is one triangular solve
+_TRIANGULAR_MAX = 256  # P * nx up to which the chain of one problem is a triangular solve
 
 
-def _chain(F: Array, A: Array, B: Array, nodes: Array, x0: Array, G: Array
-           ) -> tuple[Array, Array]:
+def _chain(F: Array, A: Array, B: Array, nodes: Array, x0: Array, G: Array,
+           batched: bool = False) -> tuple[Array, Array]:
     """States (P, nx) and sensitivities (P, nx, n) of x_{j+1} = F_j + A_j (x_j - s_j) +
-    B_j G_j dd from x_0 = x0: one unit lower-triangular solve with the (P nx)^2 matrix
-    I - subdiag(A_1..A_{P-1}) for small problems, else a scan over the horizon."""
+    B_j G_j dd from x_0 = x0.
+
+    One problem (``batched=False``): one unit lower-triangular solve with the (P nx)^2 matrix
+    I - subdiag(A_1..A_{P-1}) for small problems (fastest alone), else a scan.  For a batch of
+    problems (``batched=True``, under ``vmap``) the (nx x nx) products along the horizon,
+    unrolled up to P = 64 (batched, they cost a third of the triangular solves), else a scan."""
     P, nx = F.shape
-    if P * nx <= _TRIANGULAR_MAX:
+    BG = jnp.einsum("pij,pjk->pik", B, G)
+    if not batched and P * nx <= _TRIANGULAR_MAX:
         c = (F - jnp.einsum("pij,pj->pi", A, nodes)).at[0].add(A[0] @ x0)
-        BG = jnp.einsum("pij,pjk->pik", B, G)
         shift = jnp.eye(P, k=-1, dtype=A.dtype)
         T = jnp.eye(P * nx, dtype=A.dtype) - jnp.einsum(
             "pij,pq->piqj", A.at[0].set(0.0), shift).reshape(P * nx, P * nx)
@@ -384,14 +388,21 @@ def _chain(F: Array, A: Array, B: Array, nodes: Array, x0: Array, G: Array
 
     def body(carry, inp):
         x, S = carry
-        Fj, Aj, Bj, sj, Gj = inp
+        Fj, Aj, sj, BGj = inp
         xn = Fj + Aj @ (x - sj)
-        Sn = Aj @ S + Bj @ Gj
+        Sn = Aj @ S + BGj
         return (xn, Sn), (xn, Sn)
 
     init = (x0, jnp.zeros((nx, G.shape[-1]), F.dtype))
-    _, (xs, dxs) = jax.lax.scan(body, init, (F, A, B, nodes, G))
-    return xs, dxs
+    if not batched or P > 64:
+        _, (xs, dxs) = jax.lax.scan(body, init, (F, A, nodes, BG))
+        return xs, dxs
+    carry, xs, dxs = init, [], []
+    for j in range(P):
+        carry, (xn, Sn) = body(carry, (F[j], A[j], nodes[j], BG[j]))
+        xs.append(xn)
+        dxs.append(Sn)
+    return jnp.stack(xs), jnp.stack(dxs)
 
 
 def _residual_jacobian(res_plan: Callable[[Array, Array], Array], lin: Linearisation
@@ -443,7 +454,19 @@ def _gn_step(d: Array, r: Array, jac: Array, lam: Array) -> Array:
                             -jnp.where(free, g, 0.0))
 
 
-def _solve_gn(evaluate, jacobian, d0, s: MPCSettings):
+class _Iteration(NamedTuple):
+    """An iterative solve as pieces, so that a batch of problems can run it with only the
+    unfinished ones computed (``_compacted_while``): ``state = init(d0, nodes)``, then
+    ``state = body(state)`` while ``cond(state)``, then ``out(state) -> (d, SolveInfo)``."""
+
+    init: Callable
+    cond: Callable
+    body: Callable
+    out: Callable
+
+
+def _gn_iteration(evaluate, jacobian, shape: tuple[int, ...], s: MPCSettings,
+                  batched: bool = False) -> _Iteration:
     """Projected Gauss-Newton / Levenberg-Marquardt on J = ||r(d)||^2 with d in [-1, 1].
 
     ``evaluate(d) -> (r, xs)`` rolls the predictor out once; ``jacobian(d, xs) -> dr/dd``
@@ -455,8 +478,11 @@ def _solve_gn(evaluate, jacobian, d0, s: MPCSettings):
     ``iters`` counts the steps tried; a start that already meets the tolerance costs one
     Jacobian and zero iterations.  A trial step that moves no decision by more than
     ``s.step_tol`` (1e-9 when ``s`` has none) ends the solve, accepted or not: below it the
-    objective's rounding decides acceptance."""
-    shape = d0.shape
+    objective's rounding decides acceptance.
+
+    ``batched``: built to run under ``vmap``, where the skipped Jacobian of the last step is
+    computed and discarded (a ``lax.cond`` on a batched predicate would run both branches with
+    the predictor's weights copied per problem, a far slower batched product)."""
     step_tol = getattr(s, "step_tol", 1e-9)  # any trial step this small ends the solve
 
     def converged(d, r, jac):
@@ -464,12 +490,21 @@ def _solve_gn(evaluate, jacobian, d0, s: MPCSettings):
         pg = jnp.clip(d - 2.0 * g, -1.0, 1.0) - d  # projected gradient of J = ||r||^2
         return jnp.max(jnp.abs(pg)) <= s.tol
 
+    def init(d0, nodes=None):
+        d0 = d0.reshape(shape)
+        r0, xs0 = evaluate(d0)
+        jac0 = jacobian(d0, xs0)
+        J0 = jnp.sum(r0**2)
+        d0f = d0.reshape(-1)
+        return (d0f, r0, jac0, xs0, J0, jnp.asarray(1e-3, d0.dtype), jnp.asarray(0),
+                converged(d0f, r0, jac0) | ~jnp.isfinite(J0), J0)
+
     def cond(state):
-        *_, it, done = state
+        it, done = state[6], state[7]
         return (it < s.maxiter) & ~done
 
     def body(state):
-        d, r, jac, xs, J, lam, it, _ = state
+        d, r, jac, xs, J, lam, it, _, J0 = state
         d_new = jnp.clip(d + _gn_step(d, r, jac, lam), -1.0, 1.0)
         r_new, xs_new = evaluate(d_new.reshape(shape))
         J_new = jnp.sum(r_new**2)
@@ -480,60 +515,125 @@ def _solve_gn(evaluate, jacobian, d0, s: MPCSettings):
         lam_out = jnp.where(better, jnp.maximum(lam * 0.3, 1e-7), lam * 10.0)
         # a new Jacobian only when the accepted point is not final
         go_on = better & ~small & ~stalled
-        jac_out = jax.lax.cond(go_on, lambda: jacobian(d_new.reshape(shape), xs_new), lambda: jac)
+        if batched:
+            jac_out = jnp.where(go_on, jacobian(d_new.reshape(shape), xs_new), jac)
+        else:
+            jac_out = jax.lax.cond(go_on, lambda: jacobian(d_new.reshape(shape), xs_new),
+                                   lambda: jac)
         d_out = jnp.where(better, d_new, d)
         r_out = jnp.where(better, r_new, r)
         xs_out = jnp.where(better, xs_new, xs)
         J_out = jnp.where(better, J_new, J)
         done = (small | stalled | (moved <= step_tol) | (lam_out > 1e6)
                 | (go_on & converged(d_out, r_out, jac_out)))
-        return d_out, r_out, jac_out, xs_out, J_out, lam_out, it + 1, done
+        return d_out, r_out, jac_out, xs_out, J_out, lam_out, it + 1, done, J0
 
-    d0f = d0.reshape(-1)
-    r0, xs0 = evaluate(d0)
-    jac0 = jacobian(d0, xs0)
-    J0 = jnp.sum(r0**2)
-    init = (d0f, r0, jac0, xs0, J0, jnp.asarray(1e-3, d0.dtype), jnp.asarray(0),
-            converged(d0f, r0, jac0) | ~jnp.isfinite(J0))
-    d, _, _, xs, J, _, it, done = jax.lax.while_loop(cond, body, init)
-    return d.reshape(shape), SolveInfo(J, it, done & jnp.isfinite(J), J0, xs)
+    def out(state):
+        d, _, _, xs, J, _, it, done, J0 = state
+        return d.reshape(shape), SolveInfo(J, it, done & jnp.isfinite(J), J0, xs)
+
+    return _Iteration(init, cond, body, out)
 
 
-def _solve_rti(lin_fn, res_plan, inputs_fn, d0, nodes, s: MPCSettings):
+def _solve_gn(evaluate, jacobian, d0, s: MPCSettings):
+    """``_gn_iteration`` run to its end for one problem: (d, SolveInfo)."""
+    it = _gn_iteration(evaluate, jacobian, d0.shape, s)
+    return it.out(jax.lax.while_loop(it.cond, it.body, it.init(d0)))
+
+
+def _rti_iteration(lin_fn, res_plan, inputs_fn, rollout_nodes, shape: tuple[int, ...],
+                   s: MPCSettings) -> _Iteration:
     """Real-time iteration: damped Gauss-Newton steps (damping ``s.rti_damping``) on the
-    horizon linearised around ``nodes`` (P, nx); each further iteration linearises around the
-    predicted states of the last (the multiple-shooting nodes move, the predictor is not rolled
-    out).  The first step is always taken; further ones, up to ``s.rti_iterations`` in all,
-    only while the last step moved some decision by more than ``s.rti_tol`` (a setpoint change
-    gets a few, a sample at rest one).  The predicted states and J of the result are those of
-    the last linearisation: exact in the inputs, linear in the states."""
-    shape = d0.shape
-    x0 = nodes[0]
-    lam = jnp.asarray(s.rti_damping, d0.dtype)
+    horizon linearised around ``nodes`` (P, nx; None: ``rollout_nodes(d0)``); each further
+    iteration linearises around the predicted states of the last (the multiple-shooting nodes
+    move, the predictor is not rolled out).  The first step is always taken (in ``init``);
+    further ones, up to ``s.rti_iterations`` in all, only while the last step moved some
+    decision by more than ``s.rti_tol`` (a setpoint change gets a few, a sample at rest one).
+    The predicted states and J of the result are those of the last linearisation: exact in
+    the inputs, linear in the states."""
 
     def iterate(d, nodes):
         lin = lin_fn(d.reshape(shape), nodes)
         r, jac = _residual_jacobian(res_plan, lin)
+        lam = jnp.asarray(s.rti_damping, d.dtype)
         d_new = jnp.clip(d + _gn_step(d, r, jac, lam), -1.0, 1.0)
         xs = lin.xs + lin.dxs @ (d_new - d)
         return d_new, xs, jnp.sum(r**2), jnp.max(jnp.abs(d_new - d))
 
-    d, xs, J0, moved = iterate(d0.reshape(-1), nodes)
-    it = jnp.asarray(1)
-    if s.rti_iterations > 1:
-        def cond(c):
-            _, _, moved, it = c
-            return (it < s.rti_iterations) & (moved > s.rti_tol)
+    def init(d0, nodes=None):
+        if nodes is None:
+            nodes = rollout_nodes(d0)
+        d, xs, J0, moved = iterate(d0.reshape(-1), nodes)
+        return d, xs, moved, jnp.asarray(1), J0, nodes[0]
 
-        def body(c):
-            d, xs, _, it = c
-            d, xs, _, moved = iterate(d, _step_starts(x0, xs))
-            return d, xs, moved, it + 1
+    def cond(c):
+        _, _, moved, it, _, _ = c
+        return (it < s.rti_iterations) & (moved > s.rti_tol)
 
-        d, xs, moved, it = jax.lax.while_loop(cond, body, (d, xs, moved, it))
-    d = d.reshape(shape)
-    J = jnp.sum(res_plan(inputs_fn(d), xs) ** 2)
-    return d, SolveInfo(J, it, jnp.isfinite(J) & jnp.all(jnp.isfinite(xs)), J0, xs)
+    def body(c):
+        d, xs, _, it, J0, x0 = c
+        d, xs, _, moved = iterate(d, _step_starts(x0, xs))
+        return d, xs, moved, it + 1, J0, x0
+
+    def out(c):
+        d, xs, _, it, J0, _ = c
+        d = d.reshape(shape)
+        J = jnp.sum(res_plan(inputs_fn(d), xs) ** 2)
+        return d, SolveInfo(J, it, jnp.isfinite(J) & jnp.all(jnp.isfinite(xs)), J0, xs)
+
+    return _Iteration(init, cond, body, out)
+
+
+def _compacted_while(problem: Callable[[Any], _Iteration], ctx: Any, state: Any,
+                     capacity: int) -> Any:
+    """Run N iterative solves in lockstep with only the unfinished ones computed.
+
+    ``problem(ctx_i)`` gives problem i's pieces; ``ctx`` and ``state`` carry a leading axis
+    N.  Each round advances every unfinished problem by one ``body``: when more than half are
+    unfinished, all N at once (the finished keep their state); otherwise the unfinished are
+    gathered into ceil(n_open / capacity) blocks of ``capacity`` and only those are computed.
+    So a batch whose slowest problem needs many more iterations than the typical one costs
+    about the total of their iterations, not N times the largest."""
+    leaves = jax.tree_util.tree_leaves(state)
+    n = leaves[0].shape[0]
+    k = max(1, min(int(capacity), n))
+    cond_all = jax.vmap(lambda c, st: problem(c).cond(st))
+    body_all = jax.vmap(lambda c, st: problem(c).body(st))
+    n_pad = -(-n // k) * k
+
+    def dense(st, open_):
+        new = body_all(ctx, st)
+        return jax.tree_util.tree_map(
+            lambda a, b: jnp.where(open_.reshape((n,) + (1,) * (a.ndim - 1)), a, b), new, st)
+
+    def compact(st, open_):
+        n_open = jnp.sum(open_)
+        order = jnp.argsort(~open_, stable=True)  # the unfinished first
+        order = jnp.concatenate([order, jnp.full(n_pad - n, n, order.dtype)])
+
+        def block(b, st):
+            pos = b * k + jnp.arange(k)
+            idx = jax.lax.dynamic_slice(order, (b * k,), (k,))
+            idx = jnp.where(pos < n_open, idx, n)  # n: out of range, dropped on write
+            take = lambda a: jnp.take(a, idx, axis=0, mode="clip")  # noqa: E731
+            new = body_all(jax.tree_util.tree_map(take, ctx), jax.tree_util.tree_map(take, st))
+            return jax.tree_util.tree_map(lambda a, v: a.at[idx].set(v, mode="drop"), st, new)
+
+        return jax.lax.fori_loop(0, (n_open + k - 1) // k, block, st)
+
+    def cond(carry):
+        return jnp.any(carry[1])
+
+    def body(carry):
+        st, open_ = carry
+        if k >= n:
+            st = dense(st, open_)
+        else:
+            st = jax.lax.cond(2 * jnp.sum(open_) > n, dense, compact, st, open_)
+        return st, cond_all(ctx, st)
+
+    st, _ = jax.lax.while_loop(cond, body, (state, cond_all(ctx, state)))
+    return st
 
 
 def start_guesses(U_warm: Array, u_prev: Array, s: MPCSettings) -> Array:
@@ -575,8 +675,10 @@ class StepOutput(NamedTuple):
 
 
 def _step_parts(predictor: Predictor, s: MPCSettings,
-                domain_fn: Callable[[Array, Array], Array] | None = None) -> _StepParts:
-    """The per-problem pieces of an MPC step (see ``make_step``)."""
+                domain_fn: Callable[[Array, Array], Array] | None = None,
+                batched: bool = False) -> _StepParts:
+    """The per-problem pieces of an MPC step (see ``make_step``); ``batched``: built to run
+    under ``vmap`` (the linearisation's chain, see ``_chain``)."""
     nx = len(s.alpha)
     offset = penalty_offset(s, nx)
 
@@ -594,26 +696,49 @@ def _step_parts(predictor: Predictor, s: MPCSettings,
         U, _, xs = plan_horizon(d, x0, u_prev, predictor, s)
         return make_res_plan(x0, u_prev, x_ref, dist)(U, xs)
 
-    def solve_one(d0, x0, u_prev, x_ref, dist, nodes=None):
+    iterative = s.mode == "rti" or s.solver == "gn"
+
+    def problem(ctx) -> _Iteration:
+        """The solve of one problem ``ctx`` = (x0, u_prev, x_ref, dist) as ``_Iteration``
+        pieces (``rti`` mode or the ``gn`` solver)."""
+        x0, u_prev, x_ref, dist = ctx
         res_plan = make_res_plan(x0, u_prev, x_ref, dist)
-        lin_fn = lambda d, nd: linearise(predictor, d, x0, u_prev, nd, s)  # noqa: E731
+        lin_fn = lambda d, nd: linearise(predictor, d, x0, u_prev, nd, s, batched)  # noqa: E731
+        shape = (s.M, len(s.u_lo))
         if s.mode == "rti":
-            if nodes is None:
-                nodes = _step_starts(x0, plan_horizon(d0, x0, u_prev, predictor, s)[2])
-            return _solve_rti(lin_fn, res_plan, lambda d: _inputs(d, u_prev, s), d0, nodes, s)
-        if s.solver == "gn":
-            def evaluate(d):
-                U, _, xs = plan_horizon(d, x0, u_prev, predictor, s)
-                return res_plan(U, xs), xs
+            def rollout_nodes(d0):
+                return _step_starts(x0, plan_horizon(d0.reshape(shape), x0, u_prev, predictor,
+                                                     s)[2])
 
-            def jacobian(d, xs):
-                return _residual_jacobian(res_plan, lin_fn(d, _step_starts(x0, xs)))[1]
+            return _rti_iteration(lin_fn, res_plan, lambda d: _inputs(d, u_prev, s),
+                                  rollout_nodes, shape, s)
 
-            return _solve_gn(evaluate, jacobian, d0, s)
+        def evaluate(d):
+            U, _, xs = plan_horizon(d, x0, u_prev, predictor, s)
+            return res_plan(U, xs), xs
+
+        def jacobian(d, xs):
+            return _residual_jacobian(res_plan, lin_fn(d, _step_starts(x0, xs)))[1]
+
+        return _gn_iteration(evaluate, jacobian, shape, s, batched)
+
+    def solve_one(d0, x0, u_prev, x_ref, dist, nodes=None):
+        if iterative:
+            it = problem((x0, u_prev, x_ref, dist))
+            return it.out(jax.lax.while_loop(it.cond, it.body, it.init(d0, nodes)))
         fun = lambda d: jnp.sum(res_fn(d, x0, u_prev, x_ref, dist) ** 2)  # noqa: E731
         d, (val, it, conv, start) = (_solve_lbfgsb if s.solver == "lbfgsb" else _solve_pgd)(
             fun, d0, s)
         return d, SolveInfo(val, it, conv, start, plan_horizon(d, x0, u_prev, predictor, s)[2])
+
+    def solve_batch(d0s, ctx, nodes, capacity):
+        """``solve_one`` for N problems (leading axis N on ``d0s``, ``ctx`` and ``nodes``),
+        iterations compacted (``_compacted_while``) for the iterative solvers."""
+        if not iterative:
+            return jax.vmap(solve_one)(d0s, *ctx, nodes)
+        st = jax.vmap(lambda c, d0, nd: problem(c).init(d0, nd))(ctx, d0s, nodes)
+        st = _compacted_while(problem, ctx, st, capacity)
+        return jax.vmap(lambda c, st: problem(c).out(st))(ctx, st)
 
     def at_box_bound(d, u_prev):
         """True when any planned input sits on an input bound (not just on a move limit)."""
@@ -621,17 +746,20 @@ def _step_parts(predictor: Predictor, s: MPCSettings,
         tol = 1e-6 * (jnp.asarray(s.u_hi) - jnp.asarray(s.u_lo))
         return jnp.any((U <= jnp.asarray(s.u_lo) + tol) | (U >= jnp.asarray(s.u_hi) - tol))
 
-    def polish_starts(d0s, x, u_prev, x_ref, dist, n_fixed):
-        """Screen the starts d0s by J, optimise the first ``n_fixed`` and the best of the others,
-        ``polish`` - (starts not in d0s) in all."""
+    def screen_starts(d0s, x, u_prev, x_ref, dist, n_fixed):
+        """The starts to optimise among d0s: the first ``n_fixed`` and the best of the others
+        by J, ``polish`` - (starts not in d0s) in all."""
         n_keep = min(s.polish - (s.starts - d0s.shape[0]), d0s.shape[0])
         if n_keep <= n_fixed:
-            d0s = d0s[:n_keep]
-        else:
-            J0 = jax.vmap(lambda d0: jnp.sum(res_fn(d0, x, u_prev, x_ref, dist) ** 2))(d0s)
-            J0 = jnp.where(jnp.isfinite(J0), J0, jnp.inf)
-            order = jnp.argsort(J0[n_fixed:]) + n_fixed
-            d0s = jnp.concatenate([d0s[:n_fixed], d0s[order[: n_keep - n_fixed]]], axis=0)
+            return d0s[:n_keep]
+        J0 = jax.vmap(lambda d0: jnp.sum(res_fn(d0, x, u_prev, x_ref, dist) ** 2))(d0s)
+        J0 = jnp.where(jnp.isfinite(J0), J0, jnp.inf)
+        order = jnp.argsort(J0[n_fixed:]) + n_fixed
+        return jnp.concatenate([d0s[:n_fixed], d0s[order[: n_keep - n_fixed]]], axis=0)
+
+    def polish_starts(d0s, x, u_prev, x_ref, dist, n_fixed):
+        """Screen the starts d0s (``screen_starts``) and optimise those kept."""
+        d0s = screen_starts(d0s, x, u_prev, x_ref, dist, n_fixed)
         return jax.vmap(lambda d0: solve_one(d0, x, u_prev, x_ref, dist))(d0s)
 
     def pick(ds, infos):
@@ -644,20 +772,7 @@ def _step_parts(predictor: Predictor, s: MPCSettings,
 
     def warm_part(x, u_prev, x_ref, dist, U_warm, X_warm):
         """The warm start's solve (in rti mode around the shifted nodes)."""
-        d_warm = inputs_to_decision(U_warm, u_prev, jnp.asarray(s.u_lo), jnp.asarray(s.u_hi),
-                                    jnp.asarray(s.du_max))
-        nodes = None
-        if s.mode == "rti":
-            def rollout_nodes():
-                return _step_starts(x, plan_horizon(d_warm, x, u_prev, predictor, s)[2])
-
-            if X_warm is None:
-                nodes = rollout_nodes()
-            else:
-                X_warm = jnp.asarray(X_warm, x.dtype)
-                nodes = jax.lax.cond(jnp.all(jnp.isfinite(X_warm)),
-                                     lambda: jnp.concatenate([x[None], X_warm[:-1]]),
-                                     rollout_nodes)
+        d_warm, nodes = warm_decision(x, u_prev, U_warm, X_warm)
         return solve_one(d_warm, x, u_prev, x_ref, dist, nodes)
 
     def need_others(d_w, info_w, u_prev):
@@ -665,12 +780,21 @@ def _step_parts(predictor: Predictor, s: MPCSettings,
         optima lie) or its solve failed."""
         return at_box_bound(d_w, u_prev) | ~info_w.converged
 
-    def others_part(x, u_prev, x_ref, dist, U_warm, d_w, info_w):
-        """The other starts (screened, then polished) and the best of them and the warm one."""
+    def other_starts(x, u_prev, x_ref, dist, U_warm):
+        """The other starts to optimise (screened): (n_keep, M, nu)."""
         d0s = start_guesses(U_warm, u_prev, s)  # d0s[0] is the warm start
-        ds_o, inf_o = polish_starts(d0s[1:], x, u_prev, x_ref, dist, n_fixed - 1)
+        return screen_starts(d0s[1:], x, u_prev, x_ref, dist, n_fixed - 1)
+
+    def pick_with_warm(d_w, info_w, ds_o, inf_o):
+        """The best of the warm solution and the other starts' solutions."""
         return pick(jnp.concatenate([d_w[None], ds_o]), jax.tree_util.tree_map(
             lambda a, b: jnp.concatenate([a[None], b]), info_w, inf_o))
+
+    def others_part(x, u_prev, x_ref, dist, U_warm, d_w, info_w):
+        """The other starts (screened, then polished) and the best of them and the warm one."""
+        d0s = other_starts(x, u_prev, x_ref, dist, U_warm)
+        ds_o, inf_o = jax.vmap(lambda d0: solve_one(d0, x, u_prev, x_ref, dist))(d0s)
+        return pick_with_warm(d_w, info_w, ds_o, inf_o)
 
     def finish(x, u_prev, dist, d_b, info_b):
         U = _inputs(d_b, u_prev, s)
@@ -694,8 +818,47 @@ def _step_parts(predictor: Predictor, s: MPCSettings,
         return pick(*polish_starts(start_guesses(U_warm, u_prev, s), x, u_prev, x_ref, dist,
                                    n_fixed))
 
+    def warm_d(u_prev, U_warm):
+        return inputs_to_decision(U_warm, u_prev, jnp.asarray(s.u_lo), jnp.asarray(s.u_hi),
+                                  jnp.asarray(s.du_max))
+
+    def rollout_nodes(x, u_prev, d):
+        return _step_starts(x, plan_horizon(d, x, u_prev, predictor, s)[2])
+
+    def warm_decision(x, u_prev, U_warm, X_warm):
+        """The warm start's decisions and, in rti mode, its linearisation nodes (None, or any
+        non-finite entry: a rollout of the warm start)."""
+        d_warm = warm_d(u_prev, U_warm)
+        if s.mode != "rti":
+            return d_warm, None
+        if X_warm is None:
+            return d_warm, rollout_nodes(x, u_prev, d_warm)
+        X_warm = jnp.asarray(X_warm, x.dtype)
+        return d_warm, jax.lax.cond(jnp.all(jnp.isfinite(X_warm)),
+                                    lambda: jnp.concatenate([x[None], X_warm[:-1]]),
+                                    lambda: rollout_nodes(x, u_prev, d_warm))
+
+    def warm_decision_batch(x, u_prev, U_warm, X_warm):
+        """``warm_decision`` for N problems (leading axis N): the rollouts only in a step where
+        some problem has no finite nodes, decided for the batch (a per-problem ``lax.cond``
+        under ``vmap`` would run the rollout for all, with the predictor's weights copied per
+        problem)."""
+        d_warm = jax.vmap(warm_d)(u_prev, U_warm)
+        if s.mode != "rti":
+            return d_warm, None
+        X_warm = jnp.asarray(X_warm, x.dtype)
+        finite = jnp.all(jnp.isfinite(X_warm), axis=(1, 2))
+        shifted = jnp.concatenate([x[:, None], X_warm[:, :-1]], axis=1)
+
+        def fill():
+            rolled = jax.vmap(rollout_nodes)(x, u_prev, d_warm)
+            return jnp.where(finite[:, None, None], shifted, rolled)
+
+        return d_warm, jax.lax.cond(jnp.all(finite), lambda: shifted, fill)
+
     return _StepParts(warm_part, need_others, others_part, finish, all_starts, warm_first,
-                      on_bounds)
+                      on_bounds, solve_batch, warm_decision_batch, other_starts,
+                      pick_with_warm)
 
 
 class _StepParts(NamedTuple):
@@ -709,6 +872,10 @@ class _StepParts(NamedTuple):
     all_starts: Callable
     warm_first: bool
     on_bounds: bool
+    solve_batch: Callable
+    warm_decision_batch: Callable
+    other_starts: Callable
+    pick_with_warm: Callable
 
 
 def make_step(predictor: Predictor, s: MPCSettings,
@@ -766,28 +933,47 @@ def make_batch_step(predictor: Predictor, s: MPCSettings,
     every argument and output (``X_warm`` (N, P, nx), NaN rows: no nodes).
 
     Each problem gets exactly the computation of ``make_step`` (the warm solve, and with
-    ``multistart="on_bounds"`` the other starts only where the warm solution triggers them).
-    Under a plain ``vmap`` the trigger's ``lax.cond`` would run the other starts for every
-    problem; here the problems that need them are gathered into blocks of ``capacity``
-    (default N // 8, at least 1) and only those blocks are solved, in a loop of
-    ceil(n_triggered / capacity) rounds.  The Gauss-Newton loops run in lockstep: a batch takes
-    as many iterations as its slowest problem (finished problems keep their result)."""
-    parts = _step_parts(predictor, s, domain_fn)
+    ``multistart="on_bounds"`` the other starts only where the warm solution triggers them),
+    batched without paying for the slowest problem N times:
+
+    - Under a plain ``vmap`` the trigger's ``lax.cond`` would run the other starts for every
+      problem; here the problems that need them are gathered into blocks of ``capacity``
+      (default N // 8, at least 1) and only those blocks are solved, in a loop of
+      ceil(n_triggered / capacity) rounds.
+    - The linearisation's chain is the batched form (``_chain``).
+    - The iterations of the Gauss-Newton and real-time-iteration solves are compacted the
+      same way (``_compacted_while``): once fewer than half the problems are unfinished, only
+      the unfinished are computed, in blocks of ``capacity``.  The cost of a solve follows the
+      total of the problems' iterations rather than N times the largest."""
+    parts = _step_parts(predictor, s, domain_fn, batched=True)
 
     @jax.jit
     def step(x, u_prev, x_ref, dist, U_warm, X_warm):
         n = x.shape[0]
+        k = max(1, n // 8) if capacity is None else max(1, min(int(capacity), n))
         if not parts.warm_first:
             d_b, info_b = jax.vmap(parts.all_starts)(x, u_prev, x_ref, dist, U_warm)
             return jax.vmap(parts.finish)(x, u_prev, dist, d_b, info_b)
-        d_w, info_w = jax.vmap(parts.warm_part)(x, u_prev, x_ref, dist, U_warm, X_warm)
+        d_warm, nodes = parts.warm_decision_batch(x, u_prev, U_warm, X_warm)
+        d_w, info_w = parts.solve_batch(d_warm, (x, u_prev, x_ref, dist), nodes, k)
         if s.polish == 1:
             return jax.vmap(parts.finish)(x, u_prev, dist, d_w, info_w)
+
+        def others(x, u_prev, x_ref, dist, U_warm, d_w, info_w):
+            """The other starts of m problems, their solves batched together."""
+            d0s = jax.vmap(parts.other_starts)(x, u_prev, x_ref, dist, U_warm)  # (m, S, M, nu)
+            m, n_s = d0s.shape[:2]
+            rep = lambda a: jnp.repeat(a, n_s, axis=0)  # noqa: E731
+            ds, infs = parts.solve_batch(d0s.reshape((m * n_s,) + d0s.shape[2:]),
+                                         (rep(x), rep(u_prev), rep(x_ref), rep(dist)), None,
+                                         max(1, (m * n_s) // 8))
+            unflat = lambda a: a.reshape((m, n_s) + a.shape[1:])  # noqa: E731
+            return jax.vmap(parts.pick_with_warm)(d_w, info_w, unflat(ds),
+                                                  jax.tree_util.tree_map(unflat, infs))
+
         if not parts.on_bounds:
-            d_b, info_b = jax.vmap(parts.others_part)(x, u_prev, x_ref, dist, U_warm, d_w,
-                                                      info_w)
+            d_b, info_b = others(x, u_prev, x_ref, dist, U_warm, d_w, info_w)
             return jax.vmap(parts.finish)(x, u_prev, dist, d_b, info_b)
-        k = max(1, n // 8) if capacity is None else max(1, min(int(capacity), n))
         need = jax.vmap(parts.need_others)(d_w, info_w, u_prev)
         n_need = jnp.sum(need)
         order = jnp.argsort(~need, stable=True)  # the triggered problems first
@@ -800,9 +986,8 @@ def make_batch_step(predictor: Predictor, s: MPCSettings,
             idx = jax.lax.dynamic_slice(order, (b * k,), (k,))
             idx = jnp.where(pos < n_need, idx, n)  # n: out of range, dropped on write
             take = lambda a: jnp.take(a, idx, axis=0, mode="clip")  # noqa: E731
-            d_o, info_o = jax.vmap(parts.others_part)(
-                take(x), take(u_prev), take(x_ref), take(dist), take(U_warm), take(d_w),
-                jax.tree_util.tree_map(take, info_w))
+            d_o, info_o = others(take(x), take(u_prev), take(x_ref), take(dist), take(U_warm),
+                                 take(d_w), jax.tree_util.tree_map(take, info_w))
             put = lambda a, v: a.at[idx].set(v, mode="drop")  # noqa: E731
             return put(d_b, d_o), jax.tree_util.tree_map(put, info_b, info_o)
 
