@@ -71,18 +71,26 @@ def test_batch_equals_sequential_float64(tiny_models, multistart):
 
 @pytest.mark.slow
 def test_batch_equals_sequential_float32(tiny_models):
-    # the float32 predictor (the shipped dtype): rounding may differ under vmap; ISE to 1e-3
+    # the float32 predictor (the shipped dtype) on the shipped schedule.  Batched kernels round
+    # the network differently in the last bits; the solver's discrete decisions (accepting a
+    # step, stopping, the multi-start trigger and pick) then differ now and then, so the
+    # inputs differ by up to a few 1e-3 of their range and the ISE by up to about 5e-3
+    # (seeds 0-3: 8e-6 to 3.8e-3), where float64 agrees to 1e-11.  A batching error (noise,
+    # filter, fallback or plant per scenario) moves the ISE by far more than 1e-2.
+    from pinn_jax.cli import setup as S
+
+    exp = S.experiment(S.compose_case("cstr", []))
     ctrl = CL.pinn_controller(tiny_models["cstr32"])
-    s = _settings()
-    x0, u0 = CL.initial_state(CSTR, None, None)
-    n, seeds = 8, [3, 4]
-    sp = _schedule(n)
-    batch = SC.run_batch(CSTR, ctrl, s, SC.from_seeds(CSTR, x0, u0, sp, seeds), tracked=0,
-                         progress=False)
+    seeds = [0, 1, 2, 3]
+    scen = SC.from_seeds(CSTR, exp.x0, exp.u_prev, exp.setpoint, seeds)
+    batch = SC.run_batch(CSTR, ctrl, exp.settings, scen, tracked=exp.tracked, progress=False)
+    rel = []
     for i, seed in enumerate(seeds):
-        seq = CL.run(CSTR, ctrl, s, steps=n, setpoint=sp, tracked=0, seed=seed, x0=x0,
-                     u_prev=u0, progress=False)
-        assert batch["summary"]["ise"][i] == pytest.approx(seq["summary"]["ise"], rel=1e-3)
+        seq = exp.run(ctrl, seed=seed, progress=False)
+        rel.append(abs(batch["summary"]["ise"][i] / seq["summary"]["ise"] - 1.0))
+        u_range = CSTR.u_hi - CSTR.u_lo
+        assert np.max(np.abs(batch["records"]["u"][i] - seq["records"]["u"]) / u_range) < 0.02
+    assert max(rel) < 1e-2, rel
 
 
 def test_a_nan_measurement_falls_back_in_its_scenario_only(tiny_models):

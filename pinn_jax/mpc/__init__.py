@@ -674,6 +674,20 @@ class StepOutput(NamedTuple):
     state_excess: Array = np.float64(0.0)
 
 
+def _make_res_plan(s: MPCSettings, domain_fn, x0, u_prev, x_ref, dist):
+    """The network-free residual ``res_plan(U (M, nu), xs (P, nx)) -> r`` of J for one problem
+    (tracking, moves, the state penalty, and the trust region when ``s.trust_region > 0``)."""
+
+    def res_plan(U, xs):
+        r = _residual(U, xs, u_prev, x_ref, dist, s)
+        if domain_fn is not None and s.trust_region > 0:
+            r = jnp.concatenate([r, jnp.sqrt(s.trust_region)
+                                 * domain_fn(_step_starts(x0, xs), horizon_inputs(U, s.P))])
+        return r
+
+    return res_plan
+
+
 def _step_parts(predictor: Predictor, s: MPCSettings,
                 domain_fn: Callable[[Array, Array], Array] | None = None,
                 batched: bool = False) -> _StepParts:
@@ -683,14 +697,7 @@ def _step_parts(predictor: Predictor, s: MPCSettings,
     offset = penalty_offset(s, nx)
 
     def make_res_plan(x0, u_prev, x_ref, dist):
-        def res_plan(U, xs):
-            r = _residual(U, xs, u_prev, x_ref, dist, s)
-            if domain_fn is not None and s.trust_region > 0:
-                r = jnp.concatenate([r, jnp.sqrt(s.trust_region)
-                                     * domain_fn(_step_starts(x0, xs), horizon_inputs(U, s.P))])
-            return r
-
-        return res_plan
+        return _make_res_plan(s, domain_fn, x0, u_prev, x_ref, dist)
 
     def res_fn(d, x0, u_prev, x_ref, dist):
         U, _, xs = plan_horizon(d, x0, u_prev, predictor, s)
@@ -900,29 +907,123 @@ def make_step(predictor: Predictor, s: MPCSettings,
     decision by more than ``s.rti_tol`` (``_solve_rti``); every step counts as converged.
     """
     parts = _step_parts(predictor, s, domain_fn)
-    warm_part, need_others, others_part, finish = parts[:4]
-    warm_first, on_bounds = parts.warm_first, parts.on_bounds
 
     @jax.jit
     def step(x, u_prev, x_ref, dist, U_warm, X_warm=None):
-        if warm_first:
-            d_w, info_w = warm_part(x, u_prev, x_ref, dist, U_warm, X_warm)
-            if s.polish == 1:
-                d_b, info_b = d_w, info_w
-            elif on_bounds:
-                d_b, info_b = jax.lax.cond(
-                    need_others(d_w, info_w, u_prev),
-                    lambda _: others_part(x, u_prev, x_ref, dist, U_warm, d_w, info_w),
-                    lambda _: (d_w, info_w), None)
-            else:
-                d_b, info_b = others_part(x, u_prev, x_ref, dist, U_warm, d_w, info_w)
-        else:
-            # screen every start by its objective (one rollout each); then optimise the first
-            # three (warm start, hold, centre ramp) and the best of the others
-            d_b, info_b = parts.all_starts(x, u_prev, x_ref, dist, U_warm)
-        return finish(x, u_prev, dist, d_b, info_b)
+        d_b, info_b = _solve_step(parts, s, x, u_prev, x_ref, dist, U_warm, X_warm)
+        return parts.finish(x, u_prev, dist, d_b, info_b)
 
     return step
+
+
+def _solve_step(parts: _StepParts, s: MPCSettings, x, u_prev, x_ref, dist, U_warm, X_warm):
+    """The decisions (M, nu) and SolveInfo of one MPC step (the warm start, then the other
+    starts per ``s.multistart``)."""
+    if not parts.warm_first:
+        # screen every start by its objective (one rollout each); then optimise the first
+        # three (warm start, hold, centre ramp) and the best of the others
+        return parts.all_starts(x, u_prev, x_ref, dist, U_warm)
+    d_w, info_w = parts.warm_part(x, u_prev, x_ref, dist, U_warm, X_warm)
+    if s.polish == 1:
+        return d_w, info_w
+    if parts.on_bounds:
+        return jax.lax.cond(
+            parts.need_others(d_w, info_w, u_prev),
+            lambda _: parts.others_part(x, u_prev, x_ref, dist, U_warm, d_w, info_w),
+            lambda _: (d_w, info_w), None)
+    return parts.others_part(x, u_prev, x_ref, dist, U_warm, d_w, info_w)
+
+
+TUNABLES = ("alpha", "beta")
+
+
+def make_solution(predictor: Predictor, s: MPCSettings,
+                  domain_fn: Callable[[Array, Array], Array] | None = None):
+    """The MPC's solution map, differentiable: ``solve(x, u_prev, x_ref, dist, U_warm, params)
+    -> U*`` (M, nu), with ``params = {"alpha": (nx,), "beta": (nu,)}`` the tracking and move
+    weights as arrays (each optional: missing ones come from ``s``).
+
+    The forward pass is the MPC step of ``make_step`` (``s.mode``, ``s.solver``,
+    ``s.multistart``) with these weights.  Its derivatives with respect to ``x``, ``u_prev``,
+    ``x_ref``, ``dist`` and ``params`` come from the implicit function theorem at the
+    returned decisions d* (``jax.custom_jvp``, so ``jax.jvp``/``jacfwd``, ``jax.grad``/``vjp``
+    and ``vmap`` all apply), not from differentiating the solver's iterations:
+
+    - a decision held at its bound (d = -1 with dJ/dd >= 0, or d = +1 with dJ/dd <= 0) has zero
+      derivative; on the free ones the stationarity condition dJ/dd_f (d*, theta) = 0 gives
+      dd_f = -H_ff^-1 d2J/dd_f dtheta . dtheta with the exact Hessian H of J in d;
+    - U* = decision_to_inputs(d*, u_prev) is differentiated through directly (its feasible
+      interval moves with u_prev).
+
+    The map is differentiable wherever the active set (the held decisions) and the multi-start
+    choice do not change under a small perturbation; where they change, it is only
+    directionally differentiable, and the derivative given is that of the current active set
+    and start.  Derivatives are those of the exact minimiser: the forward solve stops at
+    ``s.tol``, so for derivatives that match finite differences closely use a tight ``tol``
+    (and ``s.mode="converged"``: an rti step is not a minimiser).  ``U_warm`` only selects the
+    local minimum and gets a zero derivative.
+    """
+    nx, nu = len(s.alpha), len(s.u_lo)
+    shape = (s.M, nu)
+
+    def settings(w):
+        return s._replace(alpha=w["alpha"], beta=w["beta"])
+
+    def weights(params):
+        bad = set(params) - set(TUNABLES)
+        if bad:
+            raise ValueError(f"make_solution: unknown tunables {sorted(bad)}; known: "
+                             f"{list(TUNABLES)}")
+        w = {"alpha": jnp.asarray(params.get("alpha", s.alpha), jnp.float64),
+             "beta": jnp.asarray(params.get("beta", s.beta), jnp.float64)}
+        if w["alpha"].shape != (nx,) or w["beta"].shape != (nu,):
+            raise ValueError(f"make_solution: alpha must have shape ({nx},) and beta ({nu},), "
+                             f"got {w['alpha'].shape} and {w['beta'].shape}")
+        return w
+
+    s_rest = s._replace(alpha=(0.0,) * nx, beta=(0.0,) * nu)
+
+    def J(d, theta):
+        """J in the weights themselves (the least-squares form's square roots have no
+        derivative at a zero weight): tracking and moves, plus the other residual rows."""
+        x, u_prev, x_ref, dist, w = theta
+        U, _, xs = plan_horizon(d.reshape(shape), x, u_prev, predictor, s)
+        err = x_ref[None, :] - (xs + dist[None, :])
+        du = jnp.diff(jnp.concatenate([u_prev[None, :], U], axis=0), axis=0)
+        rest = _make_res_plan(s_rest, domain_fn, x, u_prev, x_ref, dist)(U, xs)
+        return (jnp.sum(w["alpha"][None, :] * err**2) + jnp.sum(w["beta"][None, :] * du**2)
+                + jnp.sum(rest**2))
+
+    @jax.custom_jvp
+    def argmin(theta, U_warm):
+        x, u_prev, x_ref, dist, w = theta
+        parts = _step_parts(predictor, settings(w), domain_fn)
+        d, _ = _solve_step(parts, settings(w), x, u_prev, x_ref, dist, U_warm, None)
+        return d
+
+    @argmin.defjvp
+    def argmin_jvp(primals, tangents):
+        theta, U_warm = primals
+        dtheta, _ = tangents
+        d = argmin(theta, U_warm).reshape(-1)
+        grad = jax.grad(J, argnums=0)
+        g = grad(d, theta)
+        held = ((d <= -1.0) & (g >= 0.0)) | ((d >= 1.0) & (g <= 0.0))
+        free = ~held
+        H = jax.jacfwd(grad, argnums=0)(d, theta)
+        _, rhs = jax.jvp(lambda th: grad(d, th), (theta,), (dtheta,))
+        Hf = jnp.where(free[:, None] & free[None, :], H, 0.0) + jnp.diag(jnp.where(free, 0.0, 1.0))
+        dd = -jnp.linalg.solve(Hf, jnp.where(free, rhs, 0.0))
+        return d.reshape(shape), dd.reshape(shape)
+
+    def solve(x, u_prev, x_ref, dist, U_warm, params=None):
+        w = weights({} if params is None else params)
+        theta = (jnp.asarray(x, jnp.float64), jnp.asarray(u_prev, jnp.float64),
+                 jnp.asarray(x_ref, jnp.float64), jnp.asarray(dist, jnp.float64), w)
+        d = argmin(theta, jax.lax.stop_gradient(jnp.asarray(U_warm, jnp.float64)))
+        return _inputs(d, theta[1], s)
+
+    return jax.jit(solve)
 
 
 def make_batch_step(predictor: Predictor, s: MPCSettings,
@@ -1031,6 +1132,7 @@ __all__ = [
     "input_violations",
     "inputs_to_decision",
     "make_batch_step",
+    "make_solution",
     "make_step",
     "objective",
     "plan_horizon",
