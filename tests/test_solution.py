@@ -167,3 +167,36 @@ def test_cstr_solution_map_matches_finite_differences():
     _close(jax.jacfwd(f_ref)(xr), fd_ref)
     hb = 1e-4 * float(np.max(np.asarray(p["beta"])))
     _close(jax.jacrev(f_beta)(p["beta"]), _fd(f_beta, p["beta"], hb))
+
+
+@pytest.mark.slow
+def test_closed_loop_cost_equals_the_batch_and_its_gradient_matches_differences():
+    # the differentiable closed loop (scenarios.make_closed_loop_cost) on the shipped CSTR
+    # model: its cost is the batched loop's mean ISE, its gradient in beta and the offset
+    # filter gain matches central differences
+    from pinn_jax import scenarios as SC
+    from pinn_jax.cli import setup as S
+
+    sys = pj.systems.get("cstr")
+    model = pj.load_pinn(os.path.join(os.path.dirname(__file__), "..", "models", "cstr"),
+                         system=sys, dtype=jnp.float64)
+    exp = S.experiment(S.compose_case("cstr", ["closed_loop.steps=6"]))
+    ctrl = CL.pinn_controller(model)
+    s = exp.settings._replace(tol=1e-9, maxiter=200)
+    plant = CL.true_integrator("rk4", 4 * int(exp.cfg.mpc.rk4_substeps))
+    cost = SC.make_closed_loop_cost(sys, ctrl.predictor, s, exp.tracked, plant, ctrl.domain_fn)
+    scen = SC.from_seeds(sys, exp.x0, exp.u_prev, exp.setpoint, [0, 1])
+    args = tuple(jnp.asarray(a) for a in (scen.x0, scen.u_prev, scen.setpoint, scen.noise))
+    params = {"beta": jnp.asarray(s.beta), "offset_filter": jnp.asarray(s.offset_filter)}
+    batch = SC.run_batch(sys, ctrl, s, scen, tracked=exp.tracked, plant=plant, progress=False)
+    assert float(cost(params, *args)) == pytest.approx(np.mean(batch["summary"]["ise"]),
+                                                       rel=1e-6)
+    g = jax.grad(cost)(params, *args)
+    hb = 1e-4 * float(params["beta"][0])
+    eb = jnp.zeros(2).at[0].set(hb)
+    fd_b = (cost({**params, "beta": params["beta"] + eb}, *args)
+            - cost({**params, "beta": params["beta"] - eb}, *args)) / (2 * hb)
+    fd_l = (cost({**params, "offset_filter": params["offset_filter"] + 1e-4}, *args)
+            - cost({**params, "offset_filter": params["offset_filter"] - 1e-4}, *args)) / 2e-4
+    assert float(g["beta"][0]) == pytest.approx(float(fd_b), rel=1e-3)
+    assert float(g["offset_filter"]) == pytest.approx(float(fd_l), rel=1e-3)

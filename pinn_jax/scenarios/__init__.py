@@ -227,6 +227,62 @@ def make_batch_loop(sys: System, controller: Controller, settings: mpc.MPCSettin
     return loop
 
 
+def make_closed_loop_cost(sys: System, predictor, settings: mpc.MPCSettings,
+                          tracked: tuple[int, ...], plant: reference.Integrator,
+                          domain_fn=None, move_weight: float = 0.0):
+    """A differentiable closed loop: ``cost(params, x0 (N, nx), u_prev (N, nu), setpoint (N,
+    steps, n_tr), noise (N, steps, nx)) -> mean over scenarios`` of the closed-loop cost, the
+    ISE of the tracked states against their setpoints plus ``move_weight`` * sum((du /
+    du_max)^2) over the applied moves.
+
+    Each step solves the MPC with ``mpc.make_solution`` (derivatives by the implicit function
+    theorem at each solution) under ``params`` ({"alpha", "beta"} as in ``make_solution``, and
+    ``"offset_filter"``, the output-disturbance filter gain, when ``settings.offset_free``),
+    applies the first move to the plant (``plant``: a fixed-step integrator, differentiated
+    through) and carries the plan as the next warm start.  So ``jax.grad(cost)`` gives the
+    exact sensitivity of the mean cost to the tunables along the realised trajectories.  The
+    sequential loop's fallbacks (a non-finite measurement or solve) are not applied: a
+    non-finite step makes the cost non-finite.  The multi-start choice and the active sets are
+    fixed choices in the derivative (see ``make_solution``)."""
+    s = settings
+    solve = mpc.make_solution(predictor, s, domain_fn)
+    tr = jnp.asarray(tracked)
+    du_max = jnp.asarray(sys.du_max)
+    plant = plant._replace(throw=False)
+    pnom = reference._params(sys, None)
+
+    def one(params, x0, u_prev, setpoint, noise):
+        w = {k: v for k, v in params.items() if k in mpc.TUNABLES}
+        gain = params.get("offset_filter", s.offset_filter)
+
+        def body(c, inp):
+            x, u_last, plan, dist, last_meas, last_u, k = c
+            noise_k, sp_k = inp
+            xm = x + noise_k
+            if s.offset_free:
+                innov = xm - predictor(last_meas, last_u).astype(xm.dtype)
+                dist = jnp.where(k > 0, dist + gain * (innov - dist), dist)
+            x_ref = jnp.zeros_like(xm).at[tr].set(sp_k)
+            U = solve(xm, u_last, x_ref, dist, plan, w)
+            u = U[0]
+            x_next = reference._step(sys, x, u, jnp.asarray(sys.dt), pnom, plant)
+            c_k = jnp.sum((x_next[tr] - sp_k) ** 2) + move_weight * jnp.sum(
+                ((u - u_last) / du_max) ** 2)
+            return (x_next, u, mpc.shift_plan(U), dist, xm, u, k + 1), c_k
+
+        init = (x0, u_prev, jnp.broadcast_to(u_prev, (s.M, sys.nu)), jnp.zeros(sys.nx), x0,
+                u_prev, jnp.asarray(0))
+        _, costs = jax.lax.scan(body, init, (noise, setpoint))
+        return jnp.sum(costs)
+
+    @jax.jit
+    def cost(params, x0, u_prev, setpoint, noise):
+        per = jax.vmap(one, in_axes=(None, 0, 0, 0, 0))(params, x0, u_prev, setpoint, noise)
+        return jnp.mean(per)
+
+    return cost
+
+
 def _pad(a: np.ndarray, n: int) -> np.ndarray:
     if a.shape[0] == n:
         return a
@@ -322,5 +378,5 @@ def summarise(sys: System, settings: mpc.MPCSettings, records: Mapping[str, np.n
     }
 
 
-__all__ = ["ScenarioSet", "from_seeds", "make_batch_loop", "noise_of_seed", "randomized",
-           "run_batch", "steady_state_map", "summarise"]
+__all__ = ["ScenarioSet", "from_seeds", "make_batch_loop", "make_closed_loop_cost",
+           "noise_of_seed", "randomized", "run_batch", "steady_state_map", "summarise"]
