@@ -18,7 +18,7 @@ export PYTHONPATH := $(FOURTANK)$(if $(PYTHONPATH),:$(PYTHONPATH))
 PIN     := $(shell command -v taskset >/dev/null 2>&1 && echo taskset -c 0)
 PIN1    := $(shell command -v taskset >/dev/null 2>&1 && echo taskset -c 1)
 
-.PHONY: install test test-all lint demo train train-cstr train-electrochem train-fourtank evaluate mpc bench study estimation clean
+.PHONY: install test test-all lint demo train train-cstr train-electrochem train-fourtank evaluate mpc bench study estimation scenarios clean
 
 install: $(STAMP)
 
@@ -103,6 +103,19 @@ estimation: install
 	($(PIN1) $(BIN)/python scripts/estimation_study.py --cases fourtank \
 		> results/estimation/fourtank.log 2>&1) & \
 	wait; $(BIN)/python scripts/estimation_study.py --table-only
+
+# Reliability over randomized batched closed loops (PINN- vs true-model MPC on the same 100
+# scenarios per case, nominal plant and parameter mismatch, offset-free on and off;
+# results/scenarios_<case>/): the CSTR and the electrode on one core, the four-tank on the
+# other (about 20 min, the CSTR and electrode chain; 27 min measured for the three cases one
+# after the other on one pinned core)
+scenarios: install
+	@mkdir -p results
+	($(PIN) $(BIN)/python scripts/scenarios_study.py --cases cstr electrochem --no-progress \
+		> results/scenarios_cstr_electrochem.log 2>&1) & \
+	($(PIN1) $(BIN)/python scripts/scenarios_study.py --cases fourtank --no-progress \
+		> results/scenarios_fourtank.log 2>&1) & \
+	wait; $(BIN)/python scripts/scenarios_study.py --table-only
 
 # State limits and the real-time-iteration mode over seeds 0-4, every case (results/mpc_study/)
 study: install
