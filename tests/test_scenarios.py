@@ -74,8 +74,8 @@ def test_batch_equals_sequential_float32(tiny_models):
     # the float32 predictor (the shipped dtype) on the shipped schedule.  Batched kernels round
     # the network differently in the last bits; the solver's discrete decisions (accepting a
     # step, stopping, the multi-start trigger and pick) then differ now and then, so the
-    # inputs differ by up to a few 1e-3 of their range and the ISE by up to about 5e-3
-    # (seeds 0-3: 8e-6 to 3.8e-3), where float64 agrees to 1e-11.  A batching error (noise,
+    # inputs differ by up to about 1.5e-3 of their range and the ISE by up to 1.4e-3 (seeds
+    # 0-3: 5e-5, 2.1e-4, 5.2e-4, 1.4e-3), where float64 agrees to 1e-11.  A batching error (noise,
     # filter, fallback or plant per scenario) moves the ISE by far more than 1e-2.
     from pinn_jax.cli import setup as S
 

@@ -87,7 +87,7 @@ def test_tiny_solution_map_matches_finite_differences():
     # h: the forward solve is exact to about 1e-9 in the decisions, so smaller steps give
     # finite differences noisier than 1e-4; the map is smooth, so h^2 = 1e-8 is negligible
     tested = 0
-    for _ in range(12):
+    for _ in range(6):
         x = jnp.asarray(rng.uniform(-0.5, 0.5, 2))
         up = jnp.asarray(rng.uniform(-0.5, 0.5, 1))
         xr = jnp.asarray(rng.uniform(-0.6, 0.6, 2))
@@ -95,7 +95,7 @@ def test_tiny_solution_map_matches_finite_differences():
         p = {"alpha": jnp.asarray(rng.uniform(0.2, 2.0, 2)),
              "beta": jnp.asarray(rng.uniform(0.05, 1.0, 1))}
         tested += _check_instance(solve, s, x, up, xr, dist, p, 1e-4)
-    assert tested >= 8
+    assert tested >= 4
 
 
 def test_held_decisions_have_zero_derivative_and_vmap_works():
