@@ -1,4 +1,4 @@
-"""Reliability of the PINN-MPC over many randomized closed loops (issue #9, item 2), against
+"""Reliability of the PINN-MPC over many randomized closed loops, against
 MPC on the true model on the same scenarios.
 
 For each case, one fixed seed draws ``--n`` scenarios (``scenarios.randomize=true``: a start
