@@ -80,6 +80,7 @@ def _check_instance(solve, s, x, up, xr, dist, p, h) -> bool:
     return True
 
 
+@pytest.mark.slow
 def test_tiny_solution_map_matches_finite_differences():
     s = _tiny_settings()
     solve = mpc.make_solution(tiny, s)
@@ -98,6 +99,7 @@ def test_tiny_solution_map_matches_finite_differences():
     assert tested >= 4
 
 
+@pytest.mark.slow
 def test_held_decisions_have_zero_derivative_and_vmap_works():
     # a far setpoint: the first move is at its limit (held), later ones free
     s = _tiny_settings()
