@@ -904,7 +904,7 @@ def make_step(predictor: Predictor, s: MPCSettings,
     Modes: ``"converged"`` solves to the tolerance (``s.solver``); ``"rti"`` takes one damped
     Gauss-Newton step from the warm start around the shifted previous prediction (real-time
     iteration), and further ones, up to ``s.rti_iterations``, only while a step moves a
-    decision by more than ``s.rti_tol`` (``_solve_rti``); every step counts as converged.
+    decision by more than ``s.rti_tol`` (``_rti_iteration``); every step counts as converged.
     """
     parts = _step_parts(predictor, s, domain_fn)
 
