@@ -321,3 +321,51 @@ def solve_time_figure(sys, results: Sequence[Mapping[str, Any]], path: str,
     ax.legend(fontsize=8)
     fig.suptitle(f"{sys.name}: computational time per MPC step")
     return _save(fig, path)
+
+
+def tune_figure(sys, summary: Mapping[str, Any], records: Mapping[str, np.ndarray],
+                setpoint: np.ndarray, tracked: Sequence[int], path: str) -> str:
+    """Gradient-based tuning: the training cost per Adam iterate (the held-out costs before
+    and after as markers), and per tracked state the held-out closed loops before and after
+    tuning (median and 5-95 % band over scenarios; the tracking error when the setpoints
+    differ between scenarios)."""
+    tr = list(tracked)
+    models = [m for m in ("pinn", "true") if f"{m}_before_x_plant" in records]
+    fig, axes = plt.subplots(len(tr) + 1, 1, figsize=(8, 2.6 * (len(tr) + 1)), squeeze=False)
+    axes = axes[:, 0]
+    ax = axes[0]
+    cost = np.asarray(summary["train_cost"])
+    ax.plot(np.arange(cost.size), cost, "o-", ms=3, color="C0", label="training cost")
+    ax.plot([summary["best_iterate"]], [cost[summary["best_iterate"]]], "*", ms=10, color="C3",
+            label="tuned (lowest)")
+    for j, m in enumerate(models):
+        h = summary["heldout"][m]
+        ax.plot([0, cost.size - 1], [h["before"]["cost_mean"], h["after"]["cost_mean"]], "s--",
+                color=f"C{j + 1}", ms=5, label=f"held-out {m}: before -> after")
+    ax.set_yscale("log")
+    ax.set_xlabel("Adam iterate")
+    ax.set_ylabel("mean closed-loop cost")
+    ax.legend(fontsize=7)
+    sp = np.asarray(setpoint)  # (N, steps, n_tr)
+    same = bool(np.allclose(sp, sp[:1]))
+    k = np.arange(1, sp.shape[1] + 1)
+    styles = {"before": ("C1", "before"), "after": ("C0", "after")}
+    m0 = models[0]
+    for j, i in enumerate(tr):
+        ax = axes[j + 1]
+        for when, (c, lab) in styles.items():
+            y = records[f"{m0}_{when}_x_plant"][:, 1:, i] - (0.0 if same else sp[:, :, j])
+            lo, hi = np.percentile(y, [5, 95], axis=0)
+            ax.fill_between(k, lo, hi, color=c, alpha=0.25, lw=0)
+            ax.plot(k, np.median(y, 0), color=c, lw=1.0, label=f"{m0} {lab} (median, 5-95 %)")
+        if same:
+            ax.step(k, sp[0, :, j], where="pre", color="grey", ls="--", label="setpoint")
+            ax.set_ylabel(_label(sys, i))
+        else:
+            ax.axhline(0.0, color="grey", ls="--", lw=0.8, label="setpoint")
+            ax.set_ylabel(f"{sys.state_names[i]} - setpoint")
+        ax.set_xlabel(f"step (dt = {sys.dt:g} {sys.time_unit})")
+    axes[1].legend(fontsize=7)
+    fig.suptitle(f"{sys.name}: tuning {', '.join(summary['params'])} "
+                 f"({summary['heldout']['n']} held-out closed loops)")
+    return _save(fig, path)

@@ -171,6 +171,53 @@ def test_cstr_solution_map_matches_finite_differences():
     _close(jax.jacrev(f_beta)(p["beta"]), _fd(f_beta, p["beta"], hb))
 
 
+def test_batch_solution_gradient_is_the_sum_of_the_single_gradients():
+    # one start, a short horizon: the batched map's value and weight gradient, problem by problem
+    s = _tiny_settings(tol=1e-10, P=4, M=2, polish=1, multistart="always")
+    single = mpc.make_solution(tiny, s)
+    batch = mpc.make_batch_solution(tiny, s)
+    xs = jnp.array([[0.3, -0.2], [0.8, 0.4], [-0.5, 0.1]])
+    up = jnp.array([[0.1], [0.9], [-0.3]])
+    xr = jnp.array([[0.5, 0.0], [2.0, 0.0], [-0.2, 0.0]])
+    Uw = jnp.broadcast_to(up[:, None, :], (3, s.M, 1))
+
+    def f_batch(b):
+        return jnp.sum(batch(xs, up, xr, jnp.zeros((3, 2)), Uw, {"beta": b}) ** 2)
+
+    def f_single(b):
+        return sum(jnp.sum(single(xs[i], up[i], xr[i], jnp.zeros(2), Uw[i], {"beta": b}) ** 2)
+                   for i in range(3))
+
+    b0 = jnp.asarray(s.beta)
+    assert float(f_batch(b0)) == pytest.approx(float(f_single(b0)), rel=1e-10)
+    np.testing.assert_allclose(jax.grad(f_batch)(b0), jax.grad(f_single)(b0), rtol=1e-8)
+
+
+@pytest.mark.slow
+def test_batch_solution_equals_the_single_map_in_value_and_derivative():
+    # mpc.make_batch_solution (the batched forward of make_batch_step) on the tiny system:
+    # the same decisions and the same implicit derivatives as make_solution, problem by problem
+    s = _tiny_settings(tol=1e-10)
+    single = mpc.make_solution(tiny, s)
+    batch = mpc.make_batch_solution(tiny, s, capacity=2)
+    xs = jnp.array([[0.3, -0.2], [0.8, 0.4], [-0.5, 0.1], [0.0, 0.0]])
+    up = jnp.array([[0.1], [0.9], [-0.3], [0.0]])
+    xr = jnp.array([[0.5, 0.0], [2.0, 0.0], [-0.2, 0.0], [0.1, 0.0]])
+    dist = jnp.zeros((4, 2))
+    Uw = jnp.broadcast_to(up[:, None, :], (4, s.M, 1))
+    p = {"beta": jnp.asarray(s.beta)}
+    vsingle = jax.vmap(single, in_axes=(0, 0, 0, 0, 0, None))
+    np.testing.assert_allclose(batch(xs, up, xr, dist, Uw, p), vsingle(xs, up, xr, dist, Uw, p),
+                               rtol=1e-9, atol=1e-12)
+    gb = jax.grad(lambda b: jnp.sum(batch(xs, up, xr, dist, Uw, {"beta": b}) ** 2))(p["beta"])
+    gs = jax.grad(lambda b: jnp.sum(vsingle(xs, up, xr, dist, Uw, {"beta": b}) ** 2))(p["beta"])
+    np.testing.assert_allclose(gb, gs, rtol=1e-8)
+    jb = jax.jacfwd(lambda x: jnp.sum(batch(x, up, xr, dist, Uw, p), axis=(1, 2)))(xs)
+    js = jax.vmap(jax.grad(lambda x, u, r, d, w: jnp.sum(single(x, u, r, d, w, p))))(
+        xs, up, xr, dist, Uw)
+    np.testing.assert_allclose(jnp.einsum("iij->ij", jb), js, rtol=1e-8, atol=1e-12)
+
+
 @pytest.mark.slow
 def test_closed_loop_cost_equals_the_batch_and_its_gradient_matches_differences():
     # the differentiable closed loop (scenarios.make_closed_loop_cost) on the shipped CSTR

@@ -177,6 +177,23 @@ class ScenariosConfig:
 
 
 @dataclass
+class TuneSetConfig:
+    n: int = 16  # closed loops
+    seed: int = 0  # randomize=false: seeds seed .. seed + n - 1; true: the draw's seed
+
+
+@dataclass
+class TuneConfig:
+    params: list[str] = field(default_factory=lambda: ["beta", "offset_filter"])
+    steps: int = 20  # Adam steps
+    lr: float = 0.1  # Adam learning rate in the unconstrained coordinates (log / logit)
+    move_weight: float = 0.0  # closed-loop cost: ISE + move_weight * sum((du / du_max)^2)
+    grad_dtype: str = "float64"  # PINN dtype inside the differentiated closed loop
+    train: TuneSetConfig = field(default_factory=TuneSetConfig)
+    heldout: TuneSetConfig = field(default_factory=lambda: TuneSetConfig(seed=1000))
+
+
+@dataclass
 class AppConfig:
     system: str = "cstr"
     seed: int = 0
@@ -189,6 +206,7 @@ class AppConfig:
     closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     scenarios: ScenariosConfig = field(default_factory=ScenariosConfig)
+    tune: TuneConfig = field(default_factory=TuneConfig)
 
 
 def _limits(m: Any, key: str, nx: int, fill: float) -> tuple[float, ...]:
@@ -456,6 +474,47 @@ def validate_scenarios(cfg: Any) -> None:
     if cfg.estimator.kind != "none" or cfg.closed_loop.measured is not None:
         _fail("estimator.kind", cfg.estimator.kind, "the batched loop measures every state "
               "(closed_loop.measured=null, estimator.kind=none)")
+
+
+def validate_tune(cfg: Any) -> None:
+    """Reject meaningless ``tune`` settings (the batched loop's are checked too)."""
+    from pinn_jax import tune
+
+    validate_scenarios(cfg)
+    t, sc = cfg.tune, cfg.scenarios
+    sys = system(cfg)
+    settings = mpc_settings(sys, cfg.mpc)
+    tune.initial_values(settings, list(t.params))  # unknown, repeated, untunable names
+    if int(t.steps) < 1:
+        _fail("tune.steps", t.steps, "must be >= 1")
+    if not float(t.lr) > 0.0:
+        _fail("tune.lr", t.lr, "must be > 0")
+    if not float(t.move_weight) >= 0.0:
+        _fail("tune.move_weight", t.move_weight, "must be >= 0")
+    if t.grad_dtype not in ("float32", "float64"):
+        _fail("tune.grad_dtype", t.grad_dtype, "must be 'float32' or 'float64'")
+    for key in ("train", "heldout"):
+        if int(t[key].n) < 1:
+            _fail(f"tune.{key}.n", t[key].n, "must be >= 1")
+    tr, ho = t.train, t.heldout
+    if sc.randomize:
+        if int(tr.seed) == int(ho.seed):
+            _fail("tune.heldout.seed", ho.seed, f"equals tune.train.seed={tr.seed}: with "
+                  "scenarios.randomize=true the held-out draws would be the training draws")
+    else:
+        a = set(range(int(tr.seed), int(tr.seed) + int(tr.n)))
+        b = set(range(int(ho.seed), int(ho.seed) + int(ho.n)))
+        common = sorted(a & b)
+        if common:
+            _fail("tune.heldout.seed", ho.seed, f"the held-out seeds {int(ho.seed)}.."
+                  f"{int(ho.seed) + int(ho.n) - 1} overlap the training seeds {int(tr.seed)}.."
+                  f"{int(tr.seed) + int(tr.n) - 1} (first common seed {common[0]})")
+    if sc.plant == "accurate":
+        _fail("scenarios.plant", sc.plant, "the differentiated closed loop needs a fixed-step "
+              "plant: rk4 (mpc.rk4_substeps) or fast")
+    if cfg.mpc.mode != "converged":
+        _fail("mpc.mode", cfg.mpc.mode, "the solution map's derivative is that of a minimiser: "
+              "tune with mpc.mode=converged")
 
 
 CONF_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "conf")

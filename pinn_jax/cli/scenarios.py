@@ -32,18 +32,28 @@ from pinn_jax.cli._runs import discard_run_dir
 C.register()
 
 
-def scenario_set(exp: S.Experiment) -> SC.ScenarioSet:
+def scenario_set(exp: S.Experiment, n: int | None = None, seed: int | None = None,
+                 steady: tuple[np.ndarray, np.ndarray] | None = None) -> SC.ScenarioSet:
     """The scenarios of the config: seeds ``seed .. seed + n - 1`` of the shipped schedule, or
-    ``randomize=true`` draws from the steady-state map."""
+    ``randomize=true`` draws from the steady-state map (``n`` and ``seed`` default to
+    ``scenarios.n`` and the config's ``seed``; ``steady``: a map already computed)."""
     sc, sys = exp.cfg.scenarios, exp.system
-    n = int(sc.n)
+    n = int(sc.n) if n is None else int(n)
+    seed = exp.seed if seed is None else int(seed)
     if not sc.randomize:
-        return SC.from_seeds(sys, exp.x0, exp.u_prev, exp.setpoint, exp.seed + np.arange(n))
-    steady = SC.steady_state_map(sys, int(sc.steady_samples), seed=exp.seed)
+        return SC.from_seeds(sys, exp.x0, exp.u_prev, exp.setpoint, seed + np.arange(n))
+    if steady is None:
+        steady = steady_map(exp)
     spread = OmegaConf.to_container(sc.param_spread) if sc.param_spread else {}
     return SC.randomized(sys, n=n, steps=exp.steps, tracked=exp.tracked,
-                         segments=int(sc.segments), seed=exp.seed, steady=steady,
+                         segments=int(sc.segments), seed=seed, steady=steady,
                          param_spread=spread)
+
+
+def steady_map(exp: S.Experiment) -> tuple[np.ndarray, np.ndarray]:
+    """The steady-state map of reachable setpoints (``scenarios.steady_samples`` inputs, drawn
+    with the config's ``seed``)."""
+    return SC.steady_state_map(exp.system, int(exp.cfg.scenarios.steady_samples), seed=exp.seed)
 
 
 def plant_integrator(exp: S.Experiment):
@@ -103,4 +113,4 @@ def main(cfg: DictConfig) -> None:
     print(json.dumps({k: s[k] for k in keys}, indent=1))
 
 
-__all__ = ["finish", "main", "prepare", "scenario_set"]
+__all__ = ["finish", "main", "plant_integrator", "prepare", "scenario_set", "steady_map"]

@@ -937,32 +937,10 @@ def _solve_step(parts: _StepParts, s: MPCSettings, x, u_prev, x_ref, dist, U_war
 TUNABLES = ("alpha", "beta")
 
 
-def make_solution(predictor: Predictor, s: MPCSettings,
-                  domain_fn: Callable[[Array, Array], Array] | None = None):
-    """The MPC's solution map, differentiable: ``solve(x, u_prev, x_ref, dist, U_warm, params)
-    -> U*`` (M, nu), with ``params = {"alpha": (nx,), "beta": (nu,)}`` the tracking and move
-    weights as arrays (each optional: missing ones come from ``s``).
-
-    The forward pass is the MPC step of ``make_step`` (``s.mode``, ``s.solver``,
-    ``s.multistart``) with these weights.  Its derivatives with respect to ``x``, ``u_prev``,
-    ``x_ref``, ``dist`` and ``params`` come from the implicit function theorem at the
-    returned decisions d* (``jax.custom_jvp``, so ``jax.jvp``/``jacfwd``, ``jax.grad``/``vjp``
-    and ``vmap`` all apply), not from differentiating the solver's iterations:
-
-    - a decision held at its bound (d = -1 with dJ/dd >= 0, or d = +1 with dJ/dd <= 0) has zero
-      derivative; on the free ones the stationarity condition dJ/dd_f (d*, theta) = 0 gives
-      dd_f = -H_ff^-1 d2J/dd_f dtheta . dtheta with the exact Hessian H of J in d;
-    - U* = decision_to_inputs(d*, u_prev) is differentiated through directly (its feasible
-      interval moves with u_prev).
-
-    The map is differentiable wherever the active set (the held decisions) and the multi-start
-    choice do not change under a small perturbation; where they change, it is only
-    directionally differentiable, and the derivative given is that of the current active set
-    and start.  Derivatives are those of the exact minimiser: the forward solve stops at
-    ``s.tol``, so for derivatives that match finite differences closely use a tight ``tol``
-    (and ``s.mode="converged"``: an rti step is not a minimiser).  ``U_warm`` only selects the
-    local minimum and gets a zero derivative.
-    """
+def _solution_parts(predictor: Predictor, s: MPCSettings, domain_fn):
+    """The pieces of the differentiable solution map: ``weights(params)`` (checked arrays),
+    ``settings(w)``, the objective ``J(d, theta)`` in the weights themselves and the implicit
+    derivative ``ift(d, theta, dtheta) -> dd`` of one problem's minimiser d (M, nu)."""
     nx, nu = len(s.alpha), len(s.u_lo)
     shape = (s.M, nu)
 
@@ -994,6 +972,49 @@ def make_solution(predictor: Predictor, s: MPCSettings,
         return (jnp.sum(w["alpha"][None, :] * err**2) + jnp.sum(w["beta"][None, :] * du**2)
                 + jnp.sum(rest**2))
 
+    def ift(d, theta, dtheta):
+        d = d.reshape(-1)
+        grad = jax.grad(J, argnums=0)
+        g = grad(d, theta)
+        held = ((d <= -1.0) & (g >= 0.0)) | ((d >= 1.0) & (g <= 0.0))
+        free = ~held
+        H = jax.jacfwd(grad, argnums=0)(d, theta)
+        _, rhs = jax.jvp(lambda th: grad(d, th), (theta,), (dtheta,))
+        Hf = jnp.where(free[:, None] & free[None, :], H, 0.0) + jnp.diag(jnp.where(free, 0.0, 1.0))
+        dd = -jnp.linalg.solve(Hf, jnp.where(free, rhs, 0.0))
+        return dd.reshape(shape)
+
+    return weights, settings, J, ift
+
+
+def make_solution(predictor: Predictor, s: MPCSettings,
+                  domain_fn: Callable[[Array, Array], Array] | None = None):
+    """The MPC's solution map, differentiable: ``solve(x, u_prev, x_ref, dist, U_warm, params)
+    -> U*`` (M, nu), with ``params = {"alpha": (nx,), "beta": (nu,)}`` the tracking and move
+    weights as arrays (each optional: missing ones come from ``s``).
+
+    The forward pass is the MPC step of ``make_step`` (``s.mode``, ``s.solver``,
+    ``s.multistart``) with these weights.  Its derivatives with respect to ``x``, ``u_prev``,
+    ``x_ref``, ``dist`` and ``params`` come from the implicit function theorem at the
+    returned decisions d* (``jax.custom_jvp``, so ``jax.jvp``/``jacfwd``, ``jax.grad``/``vjp``
+    and ``vmap`` all apply), not from differentiating the solver's iterations:
+
+    - a decision held at its bound (d = -1 with dJ/dd >= 0, or d = +1 with dJ/dd <= 0) has zero
+      derivative; on the free ones the stationarity condition dJ/dd_f (d*, theta) = 0 gives
+      dd_f = -H_ff^-1 d2J/dd_f dtheta . dtheta with the exact Hessian H of J in d;
+    - U* = decision_to_inputs(d*, u_prev) is differentiated through directly (its feasible
+      interval moves with u_prev).
+
+    The map is differentiable wherever the active set (the held decisions) and the multi-start
+    choice do not change under a small perturbation; where they change, it is only
+    directionally differentiable, and the derivative given is that of the current active set
+    and start.  Derivatives are those of the exact minimiser: the forward solve stops at
+    ``s.tol``, so for derivatives that match finite differences closely use a tight ``tol``
+    (and ``s.mode="converged"``: an rti step is not a minimiser).  ``U_warm`` only selects the
+    local minimum and gets a zero derivative.
+    """
+    weights, settings, _, ift = _solution_parts(predictor, s, domain_fn)
+
     @jax.custom_jvp
     def argmin(theta, U_warm):
         x, u_prev, x_ref, dist, w = theta
@@ -1004,17 +1025,8 @@ def make_solution(predictor: Predictor, s: MPCSettings,
     @argmin.defjvp
     def argmin_jvp(primals, tangents):
         theta, U_warm = primals
-        dtheta, _ = tangents
-        d = argmin(theta, U_warm).reshape(-1)
-        grad = jax.grad(J, argnums=0)
-        g = grad(d, theta)
-        held = ((d <= -1.0) & (g >= 0.0)) | ((d >= 1.0) & (g <= 0.0))
-        free = ~held
-        H = jax.jacfwd(grad, argnums=0)(d, theta)
-        _, rhs = jax.jvp(lambda th: grad(d, th), (theta,), (dtheta,))
-        Hf = jnp.where(free[:, None] & free[None, :], H, 0.0) + jnp.diag(jnp.where(free, 0.0, 1.0))
-        dd = -jnp.linalg.solve(Hf, jnp.where(free, rhs, 0.0))
-        return d.reshape(shape), dd.reshape(shape)
+        d = argmin(theta, U_warm)
+        return d, ift(d, theta, tangents[0])
 
     def solve(x, u_prev, x_ref, dist, U_warm, params=None):
         w = weights({} if params is None else params)
@@ -1024,6 +1036,93 @@ def make_solution(predictor: Predictor, s: MPCSettings,
         return _inputs(d, theta[1], s)
 
     return jax.jit(solve)
+
+
+def make_batch_solution(predictor: Predictor, s: MPCSettings,
+                        domain_fn: Callable[[Array, Array], Array] | None = None,
+                        capacity: int | None = None):
+    """``make_solution`` for N problems at once: ``solve(x, u_prev, x_ref, dist, U_warm,
+    params) -> U*`` (N, M, nu), a leading axis N on every argument but ``params`` (shared).
+
+    The forward pass is ``make_batch_step``'s (the iterations compacted, the other starts
+    solved only for the problems that trigger them), so it costs what the batched closed loop
+    costs rather than a ``vmap`` of ``make_solution``, whose per-problem branches run for every
+    problem; the derivatives are ``make_solution``'s, problem by problem."""
+    weights, settings, _, ift = _solution_parts(predictor, s, domain_fn)
+    nx = len(s.alpha)
+
+    @jax.custom_jvp
+    def argmin(theta, U_warm):
+        x, u_prev, x_ref, dist, w = theta
+        parts = _step_parts(predictor, settings(w), domain_fn, batched=True)
+        X_warm = jnp.full((x.shape[0], s.P, nx), jnp.nan, x.dtype)
+        d, _ = _batch_decisions(parts, settings(w), x, u_prev, x_ref, dist, U_warm, X_warm,
+                                capacity)
+        return d
+
+    @argmin.defjvp
+    def argmin_jvp(primals, tangents):
+        theta, U_warm = primals
+        d = argmin(theta, U_warm)
+        axes = (0, 0, 0, 0, None)
+        dd = jax.vmap(ift, in_axes=(0, axes, axes))(d, theta, tangents[0])
+        return d, dd
+
+    def solve(x, u_prev, x_ref, dist, U_warm, params=None):
+        w = weights({} if params is None else params)
+        theta = (jnp.asarray(x, jnp.float64), jnp.asarray(u_prev, jnp.float64),
+                 jnp.asarray(x_ref, jnp.float64), jnp.asarray(dist, jnp.float64), w)
+        d = argmin(theta, jax.lax.stop_gradient(jnp.asarray(U_warm, jnp.float64)))
+        return jax.vmap(lambda d, u: _inputs(d, u, s))(d, theta[1])
+
+    return jax.jit(solve)
+
+
+def _batch_decisions(parts: _StepParts, s: MPCSettings, x, u_prev, x_ref, dist, U_warm,
+                     X_warm, capacity: int | None):
+    """The decisions (N, M, nu) and SolveInfo of N MPC steps (``make_batch_step``)."""
+    n = x.shape[0]
+    k = max(1, n // 8) if capacity is None else max(1, min(int(capacity), n))
+    if not parts.warm_first:
+        return jax.vmap(parts.all_starts)(x, u_prev, x_ref, dist, U_warm)
+    d_warm, nodes = parts.warm_decision_batch(x, u_prev, U_warm, X_warm)
+    d_w, info_w = parts.solve_batch(d_warm, (x, u_prev, x_ref, dist), nodes, k)
+    if s.polish == 1:
+        return d_w, info_w
+
+    def others(x, u_prev, x_ref, dist, U_warm, d_w, info_w):
+        """The other starts of m problems, their solves batched together."""
+        d0s = jax.vmap(parts.other_starts)(x, u_prev, x_ref, dist, U_warm)  # (m, S, M, nu)
+        m, n_s = d0s.shape[:2]
+        rep = lambda a: jnp.repeat(a, n_s, axis=0)  # noqa: E731
+        ds, infs = parts.solve_batch(d0s.reshape((m * n_s,) + d0s.shape[2:]),
+                                     (rep(x), rep(u_prev), rep(x_ref), rep(dist)), None,
+                                     max(1, (m * n_s) // 8))
+        unflat = lambda a: a.reshape((m, n_s) + a.shape[1:])  # noqa: E731
+        return jax.vmap(parts.pick_with_warm)(d_w, info_w, unflat(ds),
+                                              jax.tree_util.tree_map(unflat, infs))
+
+    if not parts.on_bounds:
+        return others(x, u_prev, x_ref, dist, U_warm, d_w, info_w)
+    need = jax.vmap(parts.need_others)(d_w, info_w, u_prev)
+    n_need = jnp.sum(need)
+    order = jnp.argsort(~need, stable=True)  # the triggered problems first
+    n_pad = -(-n // k) * k
+    order = jnp.concatenate([order, jnp.full(n_pad - n, n, order.dtype)])
+
+    def block(b, carry):
+        d_b, info_b = carry
+        pos = b * k + jnp.arange(k)
+        idx = jax.lax.dynamic_slice(order, (b * k,), (k,))
+        idx = jnp.where(pos < n_need, idx, n)  # n: out of range, dropped on write
+        take = lambda a: jnp.take(a, idx, axis=0, mode="clip")  # noqa: E731
+        d_o, info_o = others(take(x), take(u_prev), take(x_ref), take(dist), take(U_warm),
+                             take(d_w), jax.tree_util.tree_map(take, info_w))
+        put = lambda a, v: a.at[idx].set(v, mode="drop")  # noqa: E731
+        return put(d_b, d_o), jax.tree_util.tree_map(put, info_b, info_o)
+
+    n_blocks = (n_need + k - 1) // k
+    return jax.lax.fori_loop(0, n_blocks, block, (d_w, info_w))
 
 
 def make_batch_step(predictor: Predictor, s: MPCSettings,
@@ -1050,50 +1149,8 @@ def make_batch_step(predictor: Predictor, s: MPCSettings,
 
     @jax.jit
     def step(x, u_prev, x_ref, dist, U_warm, X_warm):
-        n = x.shape[0]
-        k = max(1, n // 8) if capacity is None else max(1, min(int(capacity), n))
-        if not parts.warm_first:
-            d_b, info_b = jax.vmap(parts.all_starts)(x, u_prev, x_ref, dist, U_warm)
-            return jax.vmap(parts.finish)(x, u_prev, dist, d_b, info_b)
-        d_warm, nodes = parts.warm_decision_batch(x, u_prev, U_warm, X_warm)
-        d_w, info_w = parts.solve_batch(d_warm, (x, u_prev, x_ref, dist), nodes, k)
-        if s.polish == 1:
-            return jax.vmap(parts.finish)(x, u_prev, dist, d_w, info_w)
-
-        def others(x, u_prev, x_ref, dist, U_warm, d_w, info_w):
-            """The other starts of m problems, their solves batched together."""
-            d0s = jax.vmap(parts.other_starts)(x, u_prev, x_ref, dist, U_warm)  # (m, S, M, nu)
-            m, n_s = d0s.shape[:2]
-            rep = lambda a: jnp.repeat(a, n_s, axis=0)  # noqa: E731
-            ds, infs = parts.solve_batch(d0s.reshape((m * n_s,) + d0s.shape[2:]),
-                                         (rep(x), rep(u_prev), rep(x_ref), rep(dist)), None,
-                                         max(1, (m * n_s) // 8))
-            unflat = lambda a: a.reshape((m, n_s) + a.shape[1:])  # noqa: E731
-            return jax.vmap(parts.pick_with_warm)(d_w, info_w, unflat(ds),
-                                                  jax.tree_util.tree_map(unflat, infs))
-
-        if not parts.on_bounds:
-            d_b, info_b = others(x, u_prev, x_ref, dist, U_warm, d_w, info_w)
-            return jax.vmap(parts.finish)(x, u_prev, dist, d_b, info_b)
-        need = jax.vmap(parts.need_others)(d_w, info_w, u_prev)
-        n_need = jnp.sum(need)
-        order = jnp.argsort(~need, stable=True)  # the triggered problems first
-        n_pad = -(-n // k) * k
-        order = jnp.concatenate([order, jnp.full(n_pad - n, n, order.dtype)])
-
-        def block(b, carry):
-            d_b, info_b = carry
-            pos = b * k + jnp.arange(k)
-            idx = jax.lax.dynamic_slice(order, (b * k,), (k,))
-            idx = jnp.where(pos < n_need, idx, n)  # n: out of range, dropped on write
-            take = lambda a: jnp.take(a, idx, axis=0, mode="clip")  # noqa: E731
-            d_o, info_o = others(take(x), take(u_prev), take(x_ref), take(dist), take(U_warm),
-                                 take(d_w), jax.tree_util.tree_map(take, info_w))
-            put = lambda a, v: a.at[idx].set(v, mode="drop")  # noqa: E731
-            return put(d_b, d_o), jax.tree_util.tree_map(put, info_b, info_o)
-
-        n_blocks = (n_need + k - 1) // k
-        d_b, info_b = jax.lax.fori_loop(0, n_blocks, block, (d_w, info_w))
+        d_b, info_b = _batch_decisions(parts, s, x, u_prev, x_ref, dist, U_warm, X_warm,
+                                       capacity)
         return jax.vmap(parts.finish)(x, u_prev, dist, d_b, info_b)
 
     return step
@@ -1131,6 +1188,7 @@ __all__ = [
     "horizon_inputs",
     "input_violations",
     "inputs_to_decision",
+    "make_batch_solution",
     "make_batch_step",
     "make_solution",
     "make_step",

@@ -229,14 +229,18 @@ def make_batch_loop(sys: System, controller: Controller, settings: mpc.MPCSettin
 
 def make_closed_loop_cost(sys: System, predictor, settings: mpc.MPCSettings,
                           tracked: tuple[int, ...], plant: reference.Integrator,
-                          domain_fn=None, move_weight: float = 0.0):
+                          domain_fn=None, move_weight: float = 0.0,
+                          capacity: int | None = None):
     """A differentiable closed loop: ``cost(params, x0 (N, nx), u_prev (N, nu), setpoint (N,
-    steps, n_tr), noise (N, steps, nx)) -> mean over scenarios`` of the closed-loop cost, the
+    steps, n_tr), noise (N, steps, nx), plant_params {name: (N,)} = None) -> mean over
+    scenarios`` of the closed-loop cost (``plant_params``: the plant's parameter overrides of
+    ``ScenarioSet.params``; the model stays nominal), the
     ISE of the tracked states against their setpoints plus ``move_weight`` * sum((du /
     du_max)^2) over the applied moves.
 
-    Each step solves the MPC with ``mpc.make_solution`` (derivatives by the implicit function
-    theorem at each solution) under ``params`` ({"alpha", "beta"} as in ``make_solution``, and
+    Each step solves the N MPC problems with ``mpc.make_batch_solution`` (the batched solve of
+    ``run_batch``, ``capacity`` as there; derivatives by the implicit function theorem at each
+    solution) under ``params`` ({"alpha", "beta"} as in ``make_solution``, and
     ``"offset_filter"``, the output-disturbance filter gain, when ``settings.offset_free``),
     applies the first move to the plant (``plant``: a fixed-step integrator, differentiated
     through) and carries the plan as the next warm start.  So ``jax.grad(cost)`` gives the
@@ -245,40 +249,42 @@ def make_closed_loop_cost(sys: System, predictor, settings: mpc.MPCSettings,
     non-finite step makes the cost non-finite.  The multi-start choice and the active sets are
     fixed choices in the derivative (see ``make_solution``)."""
     s = settings
-    solve = mpc.make_solution(predictor, s, domain_fn)
+    solve = mpc.make_batch_solution(predictor, s, domain_fn, capacity)
     tr = jnp.asarray(tracked)
     du_max = jnp.asarray(sys.du_max)
     plant = plant._replace(throw=False)
     pnom = reference._params(sys, None)
+    plant_step = jax.vmap(lambda x, u, p: reference._step(sys, x, u, jnp.asarray(sys.dt),
+                                                          {**pnom, **p}, plant))
+    predict = jax.vmap(predictor)
 
-    def one(params, x0, u_prev, setpoint, noise):
+    @jax.jit
+    def cost(params, x0, u_prev, setpoint, noise, plant_params=None):
         w = {k: v for k, v in params.items() if k in mpc.TUNABLES}
+        pp = {} if plant_params is None else plant_params
         gain = params.get("offset_filter", s.offset_filter)
+        n = x0.shape[0]
 
         def body(c, inp):
             x, u_last, plan, dist, last_meas, last_u, k = c
-            noise_k, sp_k = inp
+            noise_k, sp_k = inp  # (N, nx), (N, n_tr)
             xm = x + noise_k
             if s.offset_free:
-                innov = xm - predictor(last_meas, last_u).astype(xm.dtype)
+                innov = xm - predict(last_meas, last_u).astype(xm.dtype)
                 dist = jnp.where(k > 0, dist + gain * (innov - dist), dist)
-            x_ref = jnp.zeros_like(xm).at[tr].set(sp_k)
+            x_ref = jnp.zeros_like(xm).at[:, tr].set(sp_k)
             U = solve(xm, u_last, x_ref, dist, plan, w)
-            u = U[0]
-            x_next = reference._step(sys, x, u, jnp.asarray(sys.dt), pnom, plant)
-            c_k = jnp.sum((x_next[tr] - sp_k) ** 2) + move_weight * jnp.sum(
-                ((u - u_last) / du_max) ** 2)
-            return (x_next, u, mpc.shift_plan(U), dist, xm, u, k + 1), c_k
+            u = U[:, 0]
+            x_next = plant_step(x, u, pp)
+            c_k = jnp.sum((x_next[:, tr] - sp_k) ** 2, axis=1) + move_weight * jnp.sum(
+                ((u - u_last) / du_max) ** 2, axis=1)
+            return (x_next, u, jax.vmap(mpc.shift_plan)(U), dist, xm, u, k + 1), c_k
 
-        init = (x0, u_prev, jnp.broadcast_to(u_prev, (s.M, sys.nu)), jnp.zeros(sys.nx), x0,
-                u_prev, jnp.asarray(0))
-        _, costs = jax.lax.scan(body, init, (noise, setpoint))
-        return jnp.sum(costs)
-
-    @jax.jit
-    def cost(params, x0, u_prev, setpoint, noise):
-        per = jax.vmap(one, in_axes=(None, 0, 0, 0, 0))(params, x0, u_prev, setpoint, noise)
-        return jnp.mean(per)
+        init = (x0, u_prev, jnp.broadcast_to(u_prev[:, None], (n, s.M, sys.nu)),
+                jnp.zeros((n, sys.nx)), x0, u_prev, jnp.asarray(0))
+        _, costs = jax.lax.scan(body, init, (jnp.swapaxes(noise, 0, 1),
+                                             jnp.swapaxes(setpoint, 0, 1)))
+        return jnp.mean(jnp.sum(costs, axis=0))
 
     return cost
 
