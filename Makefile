@@ -18,7 +18,7 @@ export PYTHONPATH := $(FOURTANK)$(if $(PYTHONPATH),:$(PYTHONPATH))
 PIN     := $(shell command -v taskset >/dev/null 2>&1 && echo taskset -c 0)
 PIN1    := $(shell command -v taskset >/dev/null 2>&1 && echo taskset -c 1)
 
-.PHONY: install test test-all lint demo train train-cstr train-electrochem train-fourtank evaluate mpc bench study estimation scenarios clean
+.PHONY: install test test-all lint demo train train-cstr train-electrochem train-fourtank evaluate mpc bench study estimation scenarios tune clean
 
 install: $(STAMP)
 
@@ -116,6 +116,18 @@ scenarios: install
 	($(PIN1) $(BIN)/python scripts/scenarios_study.py --cases fourtank --no-progress \
 		> results/scenarios_fourtank.log 2>&1) & \
 	wait; $(BIN)/python scripts/scenarios_study.py --table-only
+
+# Gradient-based tuning of the MPC weights and filter gain (results/tune_<case>/): the CSTR on
+# one core, the four-tank on the other (about 7 min); 32 training and 32 held-out scenarios each
+TUNE_SETS := tune.train.n=32 tune.heldout.n=32 hydra.output_subdir=null
+tune: install
+	@mkdir -p results
+	($(PIN) $(BIN)/python -m pinn_jax.tune case=cstr $(TUNE_SETS) \
+		hydra.run.dir=results/tune_cstr > results/tune_cstr.log 2>&1) & \
+	($(PIN1) $(BIN)/python -m pinn_jax.tune --config-dir $(FOURTANK) case=fourtank \
+		tune.params=[alpha,beta,offset_filter] $(TUNE_SETS) \
+		hydra.run.dir=results/tune_fourtank > results/tune_fourtank.log 2>&1) & \
+	wait; tail -n 30 results/tune_cstr.log results/tune_fourtank.log | grep -v '%|'
 
 # State limits and the real-time-iteration mode over seeds 0-4, every case (results/mpc_study/)
 study: install

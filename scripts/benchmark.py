@@ -518,6 +518,49 @@ def batch_rti_section(exp: S.Experiment, sizes: tuple[int, ...] = (1, 16, 256, 1
 
 
 
+def closed_loop_gradient_section(exp: S.Experiment, n: int = 64, steps: int | None = None,
+                                 repeats: int = 3) -> dict:
+    """One gradient of the mean closed-loop cost (``scenarios.make_closed_loop_cost``: N
+    scenarios of the case's full schedule, the PINN in float64, the RK4 plant of
+    ``mpc.rk4_substeps``) with respect to beta and the offset-filter gain: wall time against
+    one forward pass of the same loop and against ``scenarios.run_batch`` on the same
+    scenarios and plant (the deployed loop, ``mpc.pinn_dtype``); medians of ``repeats``."""
+    from pinn_jax import scenarios as SC
+
+    sys = exp.system
+    steps = exp.steps if steps is None else int(steps)
+    plant = CL.true_integrator("rk4", int(exp.cfg.mpc.rk4_substeps))
+    ctrl64 = CL.pinn_controller(S.load_model(exp, dtype=jnp.float64))
+    s = exp.settings
+    cost = SC.make_closed_loop_cost(sys, ctrl64.predictor, s, exp.tracked, plant,
+                                    ctrl64.domain_fn)
+    scen = SC.from_seeds(sys, exp.x0, exp.u_prev, exp.setpoint[:steps], np.arange(n))
+    args = tuple(jnp.asarray(a) for a in (scen.x0, scen.u_prev, scen.setpoint, scen.noise))
+    params = {"beta": jnp.asarray(s.beta), "offset_filter": jnp.asarray(s.offset_filter)}
+    out: dict[str, Any] = {"n": n, "steps": steps, "rk4_plant_substeps":
+                           int(exp.cfg.mpc.rk4_substeps), "tunables": sorted(params)}
+    for name, fn in (("forward", jax.jit(cost)), ("gradient", jax.jit(jax.grad(cost)))):
+        t0 = time.perf_counter()
+        comp = fn.lower(params, *args).compile()
+        out[f"{name}_compile_s"] = time.perf_counter() - t0
+        walls = []
+        for _ in range(repeats):
+            t1 = time.perf_counter()
+            jax.block_until_ready(comp(params, *args))
+            walls.append(time.perf_counter() - t1)
+        out[f"{name}_s"] = float(np.median(walls))
+    batch = SC.run_batch(sys, S.controller(exp, "pinn"), s, scen, tracked=exp.tracked,
+                         plant=plant, progress=False)["summary"]
+    out["run_batch_s"] = batch["wall_s"]
+    out["gradient_over_forward"] = out["gradient_s"] / out["forward_s"]
+    out["gradient_over_run_batch"] = out["gradient_s"] / out["run_batch_s"]
+    print(f"  closed-loop gradient N={n} x {steps}: {out['gradient_s']:.2f} s, "
+          f"{out['gradient_over_forward']:.2f}x the forward ({out['forward_s']:.2f} s), "
+          f"{out['gradient_over_run_batch']:.2f}x run_batch ({out['run_batch_s']:.2f} s)",
+          flush=True)
+    return out
+
+
 def estimation_section(exp: S.Experiment, window: int = 10, n: int = 300) -> dict:
     """One estimator update (correct + predict, jitted together) with the case's partial
     measurement (``ESTIMATION_MEASURED``), EKF and MHE (``window``), on the PINN (shipped
@@ -636,6 +679,13 @@ def markdown(results: dict) -> str:
                          "steps/s)")
                 lines.append(f"| {case} | batched closed loops, {kind}, {pname} plant: "
                              f"throughput vs {label} | {cells} | | |")
+        cg = r.get("closed_loop_gradient")
+        if cg:
+            lines.append(f"| {case} | gradient of the mean closed-loop cost, {cg['n']} scenarios "
+                         f"x {cg['steps']} steps (s) | {cg['gradient_s']:.3g} | "
+                         f"{cg['forward_s']:.3g} (forward) / {cg['run_batch_s']:.3g} (run_batch) "
+                         f"| {cg['gradient_over_forward']:.2f}x / "
+                         f"{cg['gradient_over_run_batch']:.2f}x |")
         t = r["training"]
         lines.append(f"| {case} | Adam steps/s (float32 / float64) | "
                      f"{t['float32']['adam_steps_per_s']:.0f} / "
@@ -689,6 +739,8 @@ def main(argv: list[str] | None = None) -> int:
         r["estimation"] = estimation_section(exp)
         r["batch"] = batch_section(exp)
         r["batch_rti"] = batch_rti_section(exp)
+        if name != "electrochem":
+            r["closed_loop_gradient"] = closed_loop_gradient_section(exp)
         results["cases"][name] = r
         print(f"{name}: done ({time.perf_counter() - t0:.0f} s)")
     results["wall_time_s"] = time.perf_counter() - t0
@@ -703,7 +755,8 @@ def main(argv: list[str] | None = None) -> int:
 
 SECTIONS = {"estimation": lambda exp, args: estimation_section(exp),
             "batch": lambda exp, args: batch_section(exp),
-            "batch_rti": lambda exp, args: batch_rti_section(exp)}
+            "batch_rti": lambda exp, args: batch_rti_section(exp),
+            "closed_loop_gradient": lambda exp, args: closed_loop_gradient_section(exp)}
 
 
 def _update_sections(args: argparse.Namespace) -> int:
