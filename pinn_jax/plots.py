@@ -340,8 +340,8 @@ def tune_figure(sys, summary: Mapping[str, Any], records: Mapping[str, np.ndarra
             label="tuned (lowest)")
     for j, m in enumerate(models):
         h = summary["heldout"][m]
-        ax.plot([0, cost.size - 1], [h["before"]["cost_mean"], h["after"]["cost_mean"]], "s--",
-                color=f"C{j + 1}", ms=5, label=f"held-out {m}: before -> after")
+        ax.plot([0, summary["best_iterate"]], [h["before"]["cost_mean"], h["after"]["cost_mean"]],
+                "s--", color=f"C{j + 1}", ms=5, label=f"held-out {m}: before -> tuned")
     ax.set_yscale("log")
     ax.set_xlabel("Adam iterate")
     ax.set_ylabel("mean closed-loop cost")
