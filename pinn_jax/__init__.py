@@ -19,9 +19,11 @@ from pinn_jax import (  # noqa: E402
     ntk,
     reference,
     residuals,
+    scenarios,
     symbolic,
     systems,
     training,
+    tune,
 )
 from pinn_jax.model import ModelFileError, PINNModel, load_pinn  # noqa: E402
 from pinn_jax.systems import System, register  # noqa: E402
@@ -42,8 +44,10 @@ __all__ = [
     "reference",
     "register",
     "residuals",
+    "scenarios",
     "symbolic",
     "systems",
     "training",
+    "tune",
     "__version__",
 ]

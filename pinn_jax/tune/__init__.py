@@ -26,8 +26,7 @@ import optax
 from tqdm.auto import tqdm
 
 from pinn_jax import mpc
-
-Array = jax.Array
+from pinn_jax._types import Array
 
 TUNABLES = ("alpha", "beta", "offset_filter")
 """The tunable names: ``mpc.TUNABLES`` (the weights) and the offset-free filter gain."""
