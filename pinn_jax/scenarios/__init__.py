@@ -247,7 +247,9 @@ def make_closed_loop_cost(sys: System, predictor, settings: mpc.MPCSettings,
     exact sensitivity of the mean cost to the tunables along the realised trajectories.  The
     sequential loop's fallbacks (a non-finite measurement or solve) are not applied: a
     non-finite step makes the cost non-finite.  The multi-start choice and the active sets are
-    fixed choices in the derivative (see ``make_solution``)."""
+    fixed choices in the derivative (see ``make_solution``).  Use the ``gn`` solver (and
+    ``multistart="on_bounds"``): batched, the jaxopt solvers run every problem for as long as
+    the slowest."""
     s = settings
     solve = mpc.make_batch_solution(predictor, s, domain_fn, capacity)
     tr = jnp.asarray(tracked)
