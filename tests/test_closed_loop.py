@@ -176,7 +176,7 @@ def _biased_true_controller(bias):
     return CL.Controller(lambda x, u: true.predictor(x, u) + jnp.asarray(bias), None, "biased")
 
 
-@pytest.mark.parametrize("gain", [1.0, 0.3])
+@pytest.mark.parametrize("gain", [pytest.param(1.0, marks=pytest.mark.slow), 0.3])
 def test_offset_free_estimate_is_the_filtered_innovation(gain):
     n = 5
     x0, u0 = CL.initial_state(CSTR, None, None)
@@ -194,6 +194,7 @@ def test_offset_free_estimate_is_the_filtered_innovation(gain):
         np.testing.assert_allclose(rec["disturbance"][k], d, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.slow  # a full closed loop on a biased model
 def test_offset_free_removes_the_offset_of_a_biased_model():
     # a model whose one-step CA prediction is 0.002 too high settles the plant below the
     # setpoint; the filtered offset-free estimate removes most of that offset

@@ -102,6 +102,7 @@ def test_vmap_equals_loop(batched):
         np.testing.assert_allclose(out, loop, rtol=1e-12, atol=0)
 
 
+@pytest.mark.slow  # finite differences through the adaptive integrator
 def test_gradients_match_finite_differences():
     for s, h in ((CSTR, np.array([1e-4, 1e-5])), (DAE, np.array([1e-3]))):
         x0 = pj.reference.consistent(s, s.x_nominal, s.u_nominal)

@@ -93,6 +93,7 @@ def test_batch_equals_sequential_float32(tiny_models):
     assert max(rel) < 1e-2, rel
 
 
+@pytest.mark.slow  # a batched closed loop with faults
 def test_a_nan_measurement_falls_back_in_its_scenario_only(tiny_models):
     ctrl = CL.pinn_controller(tiny_models["cstr"])
     s = _settings()

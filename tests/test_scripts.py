@@ -2,6 +2,8 @@ import importlib.util
 import json
 import os
 
+import pytest
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
@@ -12,6 +14,7 @@ def _script(name):
     return mod
 
 
+@pytest.mark.slow  # every controller of the demo compiled
 def test_demo_runs_shipped_settings_and_the_other_offset_mode(tmp_path):
     demo = _script("demo")
     out = tmp_path / "demo"

@@ -22,6 +22,7 @@ from pinn_jax.cli import train as T
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 
 
+@pytest.mark.slow  # two parallel CLI jobs
 def test_joblib_launcher_runs_a_seed_sweep_in_parallel(tmp_path):
     sweep = tmp_path / "sweep"
     p = subprocess.run([sys.executable, "-m", "pinn_jax.mpc", "-m", "hydra/launcher=joblib",

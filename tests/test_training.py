@@ -138,6 +138,7 @@ def test_from_training_predictor():
     assert out.dtype == jnp.float64 and float(out[0]) == DAE.x_nominal[0]
 
 
+@pytest.mark.slow  # two training runs
 def test_fine_tuning_starts_from_a_saved_model(tmp_path):
     import json
 
