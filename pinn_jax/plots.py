@@ -264,6 +264,19 @@ def estimation_figure(sys, results: Sequence[Mapping[str, Any]], path: str,
     return _save(fig, path)
 
 
+def _setpoint_axis(ax, sys, i: int, k: np.ndarray, sp: np.ndarray, same: bool) -> None:
+    """Label the axis of tracked state ``i`` over steps ``k`` and draw its setpoint ``sp``
+    (steps,) when the scenarios share it (``same``), else the zero line of the tracking
+    error."""
+    if same:
+        ax.step(k, sp, where="pre", color="grey", ls="--", label="setpoint")
+        ax.set_ylabel(_label(sys, i))
+    else:
+        ax.axhline(0.0, color="grey", ls="--", lw=0.8, label="setpoint")
+        ax.set_ylabel(f"{sys.state_names[i]} - setpoint")
+    ax.set_xlabel(f"step (dt = {sys.dt:g} {sys.time_unit})")
+
+
 def scenarios_figure(sys, result: Mapping[str, Any], path: str) -> str:
     """Batched closed loops: per tracked state the envelope over scenarios (min-max and
     5-95 %, median line) of the output with the setpoint, or of the tracking error when the
@@ -282,13 +295,7 @@ def scenarios_figure(sys, result: Mapping[str, Any], path: str) -> str:
         lo, hi = np.percentile(y, [5, 95], axis=0)
         ax.fill_between(k, lo, hi, color="C0", alpha=0.35, lw=0, label="5-95 %")
         ax.plot(k, np.median(y, 0), color="C0", lw=1.0, label="median")
-        if same:
-            ax.step(k, sp[0, :, j], where="pre", color="grey", ls="--", label="setpoint")
-            ax.set_ylabel(_label(sys, i))
-        else:
-            ax.axhline(0.0, color="grey", ls="--", lw=0.8, label="setpoint")
-            ax.set_ylabel(f"{sys.state_names[i]} - setpoint")
-        ax.set_xlabel(f"step (dt = {sys.dt:g} {sys.time_unit})")
+        _setpoint_axis(ax, sys, i, k, sp[0, :, j], same)
     axes[0].legend(fontsize=7)
     ise = np.asarray(summ["ise"])
     ax = axes[-1]
@@ -358,13 +365,7 @@ def tune_figure(sys, summary: Mapping[str, Any], records: Mapping[str, np.ndarra
             lo, hi = np.percentile(y, [5, 95], axis=0)
             ax.fill_between(k, lo, hi, color=c, alpha=0.25, lw=0)
             ax.plot(k, np.median(y, 0), color=c, lw=1.0, label=f"{m0} {lab} (median, 5-95 %)")
-        if same:
-            ax.step(k, sp[0, :, j], where="pre", color="grey", ls="--", label="setpoint")
-            ax.set_ylabel(_label(sys, i))
-        else:
-            ax.axhline(0.0, color="grey", ls="--", lw=0.8, label="setpoint")
-            ax.set_ylabel(f"{sys.state_names[i]} - setpoint")
-        ax.set_xlabel(f"step (dt = {sys.dt:g} {sys.time_unit})")
+        _setpoint_axis(ax, sys, i, k, sp[0, :, j], same)
     axes[1].legend(fontsize=7)
     fig.suptitle(f"{sys.name}: tuning {', '.join(summary['params'])} "
                  f"({summary['heldout']['n']} held-out closed loops)")

@@ -195,3 +195,22 @@ def test_scenarios_cli(tmp_path, tiny_models):
     assert s["n"] == 3 and s["steps_total"] == 12 and len(s["ise"]) == 3
     assert (out / "fig_scenarios.png").stat().st_size > 10_000
     assert "param_k0" in np.load(out / "scenarios.npz").files
+
+
+def test_move_cost_is_one_definition_in_numpy_jax_and_the_summary():
+    rng = np.random.default_rng(0)
+    u = rng.uniform(CSTR.u_lo, CSTR.u_hi, (3, 5, 2))
+    u_prev = rng.uniform(CSTR.u_lo, CSTR.u_hi, (3, 2))
+    steps = np.concatenate([u_prev[:, None], u], axis=1)
+    expect = np.sum((np.diff(steps, axis=1) / CSTR.du_max) ** 2, axis=(1, 2))
+    per_step = SC.move_cost(u, steps[:, :-1], CSTR.du_max)
+    np.testing.assert_allclose(per_step.sum(axis=1), expect, rtol=1e-14)
+    np.testing.assert_allclose(np.asarray(SC.move_cost(jnp.asarray(u), jnp.asarray(steps[:, :-1]),
+                                                       jnp.asarray(CSTR.du_max))), per_step,
+                               rtol=1e-14)
+    x = np.tile(CSTR.x_nominal, (3, 6, 1))
+    rec = {"x_plant": x, "setpoint": np.full((3, 5, 1), 0.3), "u": u, "u_prev": u_prev,
+           "fallback": np.zeros((3, 5), bool), "converged": np.ones((3, 5), bool),
+           "iterations": np.ones((3, 5), int)}
+    summ = SC.summarise(CSTR, _settings(), rec, (0,))
+    np.testing.assert_allclose(summ["move_cost"], expect, rtol=1e-14)

@@ -73,13 +73,6 @@ def prepare(cfg: Any) -> Prepared:
     return Prepared(exp, grad_ctrl, deployed, train, heldout, tuple(t.params))
 
 
-def _move_cost(sys, records: dict[str, np.ndarray]) -> np.ndarray:
-    """Per scenario: sum over the steps of ((u_k - u_{k-1}) / du_max)^2."""
-    u = records["u"]
-    u_full = np.concatenate([records["u_prev"][:, None], u], axis=1)
-    return np.sum((np.diff(u_full, axis=1) / np.asarray(sys.du_max)) ** 2, axis=(1, 2))
-
-
 def evaluate(exp: S.Experiment, ctrl: CL.Controller, settings, scen: SC.ScenarioSet, plant,
              move_weight: float, capacity: int | None, progress: bool) -> dict[str, Any]:
     """The held-out closed loops of ``ctrl`` under ``settings`` (``scenarios.run_batch``):
@@ -88,7 +81,7 @@ def evaluate(exp: S.Experiment, ctrl: CL.Controller, settings, scen: SC.Scenario
                        capacity=capacity, progress=progress)
     s, rec = res["summary"], res["records"]
     ise = np.asarray(s["ise"])
-    moves = _move_cost(exp.system, rec)
+    moves = np.asarray(s["move_cost"])
     cost = ise + move_weight * moves
     return {"cost_mean": float(np.mean(cost)), "cost": cost.tolist(),
             "ise_mean": float(np.mean(ise)), "move_cost_mean": float(np.mean(moves)),

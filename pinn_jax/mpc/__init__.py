@@ -938,14 +938,21 @@ TUNABLES = ("alpha", "beta")
 
 
 def _solution_parts(predictor: Predictor, s: MPCSettings, domain_fn):
-    """The pieces of the differentiable solution map: ``weights(params)`` (checked arrays),
-    ``settings(w)``, the objective ``J(d, theta)`` in the weights themselves and the implicit
-    derivative ``ift(d, theta, dtheta) -> dd`` of one problem's minimiser d (M, nu)."""
+    """The pieces of the differentiable solution map: ``theta_of(x, u_prev, x_ref, dist,
+    params)`` (the arguments as float64 arrays, the weights checked), ``settings(w)``, the
+    objective ``J(d, theta)`` in the weights themselves and the implicit derivative
+    ``ift(d, theta, dtheta) -> dd`` of one problem's minimiser d (M, nu)."""
     nx, nu = len(s.alpha), len(s.u_lo)
     shape = (s.M, nu)
 
     def settings(w):
         return s._replace(alpha=w["alpha"], beta=w["beta"])
+
+    def theta_of(x, u_prev, x_ref, dist, params):
+        """The map's arguments as float64 arrays and the checked weights."""
+        return (jnp.asarray(x, jnp.float64), jnp.asarray(u_prev, jnp.float64),
+                jnp.asarray(x_ref, jnp.float64), jnp.asarray(dist, jnp.float64),
+                weights({} if params is None else params))
 
     def weights(params):
         bad = set(params) - set(TUNABLES)
@@ -984,7 +991,7 @@ def _solution_parts(predictor: Predictor, s: MPCSettings, domain_fn):
         dd = -jnp.linalg.solve(Hf, jnp.where(free, rhs, 0.0))
         return dd.reshape(shape)
 
-    return weights, settings, J, ift
+    return theta_of, settings, J, ift
 
 
 def make_solution(predictor: Predictor, s: MPCSettings,
@@ -1013,7 +1020,7 @@ def make_solution(predictor: Predictor, s: MPCSettings,
     (and ``s.mode="converged"``: an rti step is not a minimiser).  ``U_warm`` only selects the
     local minimum and gets a zero derivative.
     """
-    weights, settings, _, ift = _solution_parts(predictor, s, domain_fn)
+    theta_of, settings, _, ift = _solution_parts(predictor, s, domain_fn)
 
     @jax.custom_jvp
     def argmin(theta, U_warm):
@@ -1029,9 +1036,7 @@ def make_solution(predictor: Predictor, s: MPCSettings,
         return d, ift(d, theta, tangents[0])
 
     def solve(x, u_prev, x_ref, dist, U_warm, params=None):
-        w = weights({} if params is None else params)
-        theta = (jnp.asarray(x, jnp.float64), jnp.asarray(u_prev, jnp.float64),
-                 jnp.asarray(x_ref, jnp.float64), jnp.asarray(dist, jnp.float64), w)
+        theta = theta_of(x, u_prev, x_ref, dist, params)
         d = argmin(theta, jax.lax.stop_gradient(jnp.asarray(U_warm, jnp.float64)))
         return _inputs(d, theta[1], s)
 
@@ -1048,7 +1053,7 @@ def make_batch_solution(predictor: Predictor, s: MPCSettings,
     solved only for the problems that trigger them), so it costs what the batched closed loop
     costs rather than a ``vmap`` of ``make_solution``, whose per-problem branches run for every
     problem; the derivatives are ``make_solution``'s, problem by problem."""
-    weights, settings, _, ift = _solution_parts(predictor, s, domain_fn)
+    theta_of, settings, _, ift = _solution_parts(predictor, s, domain_fn)
     nx = len(s.alpha)
 
     @jax.custom_jvp
@@ -1069,9 +1074,7 @@ def make_batch_solution(predictor: Predictor, s: MPCSettings,
         return d, dd
 
     def solve(x, u_prev, x_ref, dist, U_warm, params=None):
-        w = weights({} if params is None else params)
-        theta = (jnp.asarray(x, jnp.float64), jnp.asarray(u_prev, jnp.float64),
-                 jnp.asarray(x_ref, jnp.float64), jnp.asarray(dist, jnp.float64), w)
+        theta = theta_of(x, u_prev, x_ref, dist, params)
         d = argmin(theta, jax.lax.stop_gradient(jnp.asarray(U_warm, jnp.float64)))
         return jax.vmap(lambda d, u: _inputs(d, u, s))(d, theta[1])
 

@@ -227,6 +227,12 @@ def make_batch_loop(sys: System, controller: Controller, settings: mpc.MPCSettin
     return loop
 
 
+def move_cost(u: Array, u_prev: Array, du_max: Array) -> Array:
+    """The move cost sum((du / du_max)^2) over the last axis of ``u`` (..., nu) after ``u_prev``
+    (..., nu).  Array methods only: NumPy on NumPy arrays, JAX inside ``jit``."""
+    return (((u - u_prev) / du_max) ** 2).sum(axis=-1)
+
+
 def make_closed_loop_cost(sys: System, predictor, settings: mpc.MPCSettings,
                           tracked: tuple[int, ...], plant: reference.Integrator,
                           domain_fn=None, move_weight: float = 0.0,
@@ -278,8 +284,8 @@ def make_closed_loop_cost(sys: System, predictor, settings: mpc.MPCSettings,
             U = solve(xm, u_last, x_ref, dist, plan, w)
             u = U[:, 0]
             x_next = plant_step(x, u, pp)
-            c_k = jnp.sum((x_next[:, tr] - sp_k) ** 2, axis=1) + move_weight * jnp.sum(
-                ((u - u_last) / du_max) ** 2, axis=1)
+            c_k = (jnp.sum((x_next[:, tr] - sp_k) ** 2, axis=1)
+                   + move_weight * move_cost(u, u_last, du_max))
             return (x_next, u, jax.vmap(mpc.shift_plan)(U), dist, xm, u, k + 1), c_k
 
         init = (x0, u_prev, jnp.broadcast_to(u_prev[:, None], (n, s.M, sys.nu)),
@@ -355,7 +361,8 @@ def run_batch(sys: System, controller: Controller, settings: mpc.MPCSettings,
 def summarise(sys: System, settings: mpc.MPCSettings, records: Mapping[str, np.ndarray],
               tracked: tuple[int, ...]) -> dict[str, Any]:
     """Per-scenario figures of batched records, with the definitions of ``closed_loop.run``:
-    ``ise`` / ``ise_per_output`` (tracked states against their setpoints), the largest bound
+    ``ise`` / ``ise_per_output`` (tracked states against their setpoints), ``move_cost``
+    (``move_cost`` of the applied moves, summed over the steps), the largest bound
     and move violations, the plant's state-limit excess, fallbacks and non-converged steps."""
     tr = list(tracked)
     err = records["x_plant"][:, 1:, tr] - records["setpoint"]  # (N, steps, n_tr)
@@ -363,6 +370,7 @@ def summarise(sys: System, settings: mpc.MPCSettings, records: Mapping[str, np.n
     u_full = np.concatenate([records["u_prev"][:, None], u], axis=1)
     b, m = (v.max(axis=1) for v in mpc.input_violations(u, u_full[:, :-1], sys.u_lo, sys.u_hi,
                                                            sys.du_max))
+    moves = move_cost(u, u_full[:, :-1], np.asarray(sys.du_max)).sum(axis=1)
     xs = records["x_plant"][:, 1:]
     x_exc = np.asarray(mpc.state_excess(jnp.asarray(xs.reshape(-1, sys.nx)), settings)).reshape(
         xs.shape).max(axis=2) if mpc.has_state_bounds(settings, sys.nx) else np.zeros(xs.shape[:2])
@@ -372,6 +380,7 @@ def summarise(sys: System, settings: mpc.MPCSettings, records: Mapping[str, np.n
         "tracked_names": [sys.state_names[i] for i in tr],
         "ise": np.sum(err**2, axis=(1, 2)).tolist(),
         "ise_per_output": np.sum(err**2, axis=1).tolist(),
+        "move_cost": moves.tolist(),
         "bound_violation_max": float(np.max(b)),
         "move_violation_max": float(np.max(m)),
         "bound_violation_per_scenario": b.tolist(),
@@ -386,5 +395,5 @@ def summarise(sys: System, settings: mpc.MPCSettings, records: Mapping[str, np.n
     }
 
 
-__all__ = ["ScenarioSet", "from_seeds", "make_batch_loop", "make_closed_loop_cost",
+__all__ = ["ScenarioSet", "from_seeds", "make_batch_loop", "make_closed_loop_cost", "move_cost",
            "noise_of_seed", "randomized", "run_batch", "steady_state_map", "summarise"]

@@ -87,7 +87,6 @@ def decode(z: Mapping[str, Any], template: Mapping[str, Any]) -> dict[str, Array
     return out
 
 
-
 def apply(settings: mpc.MPCSettings, values: Mapping[str, Any]) -> mpc.MPCSettings:
     """``settings`` with the tunables replaced by ``values``."""
     rep: dict[str, Any] = {}
