@@ -440,11 +440,8 @@ def other_offset_mode(settings: mpc.MPCSettings) -> tuple[str, mpc.MPCSettings]:
 
 def save(result: dict[str, Any], out_dir: str, extra: dict[str, Any] | None = None) -> None:
     """``summary.json`` and ``closed_loop.npz`` into ``out_dir``, each written atomically."""
-    from pinn_jax.model import write_json
+    from pinn_jax.io import write_json, write_npz
 
-    os.makedirs(out_dir, exist_ok=True)
     summary = dict(result["summary"], **(extra or {}))
-    tmp = os.path.join(out_dir, f".closed_loop.tmp-{os.getpid()}.npz")
-    np.savez(tmp, **result["records"])
-    os.replace(tmp, os.path.join(out_dir, "closed_loop.npz"))
+    write_npz(os.path.join(out_dir, "closed_loop.npz"), result["records"])
     write_json(os.path.join(out_dir, "summary.json"), summary)

@@ -30,6 +30,7 @@ import numpy as np
 
 from pinn_jax import systems
 from pinn_jax._types import Array
+from pinn_jax.io import write_bytes, write_json
 from pinn_jax.nets import Scaling, apply_pinn, init_module, make_module
 from pinn_jax.systems.base import System
 
@@ -167,39 +168,6 @@ def _scaling_from_json(d: Mapping[str, Any]) -> Scaling:
                    float(d["t_max"]), int(d["n_diff"]), str(d.get("ansatz", "plain")))
 
 
-def _write_file(path: str, data: bytes) -> None:
-    with open(path, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-
-
-def write_json(path: str, obj: Any) -> None:
-    """Write JSON atomically (temporary file in the same directory, then rename)."""
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".json")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(obj, fh, indent=1, default=_json_default)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, (np.ndarray, jax.Array)):
-        return np.asarray(o).tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    raise TypeError(f"not JSON serialisable: {type(o)}")
-
-
 def save_model(path: str, system: System, net: nn.Module, params: Any, scaling: Scaling, *,
                config_yaml: str = "", metrics: Mapping[str, Any] | None = None,
                extra_files: Mapping[str, bytes] | None = None) -> str:
@@ -221,10 +189,10 @@ def save_model(path: str, system: System, net: nn.Module, params: Any, scaling: 
             "n_params": int(sum(np.prod(p.shape) for p in leaves)),
             "scaling": _scaling_to_json(scaling),
         }
-        _write_file(os.path.join(tmp, "params.msgpack"), flax.serialization.to_bytes(params))
-        _write_file(os.path.join(tmp, "config.yaml"), config_yaml.encode())
+        write_bytes(os.path.join(tmp, "params.msgpack"), flax.serialization.to_bytes(params))
+        write_bytes(os.path.join(tmp, "config.yaml"), config_yaml.encode())
         for name, data in (extra_files or {}).items():
-            _write_file(os.path.join(tmp, name), data)
+            write_bytes(os.path.join(tmp, name), data)
         write_json(os.path.join(tmp, "metrics.json"), dict(metrics or {}))
         # model.json last: a directory without it is recognisably incomplete
         write_json(os.path.join(tmp, "model.json"), meta)

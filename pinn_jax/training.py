@@ -24,6 +24,7 @@ from tqdm.auto import tqdm
 
 from pinn_jax import ntk, reference
 from pinn_jax._types import Array
+from pinn_jax.io import write_bytes
 from pinn_jax.nets import Scaling, init_module, make_module, make_scaling
 from pinn_jax.residuals import Batch, loss_terms, residuals, term_names, total_loss
 from pinn_jax.systems.base import System
@@ -248,12 +249,7 @@ def _first_bad(history_chunk: dict[str, np.ndarray], start_step: int) -> tuple[i
 
 def save_checkpoint(path: str, state: TrainState) -> None:
     """Write the train state atomically (temporary file, then rename)."""
-    tmp = f"{path}.tmp-{os.getpid()}"
-    with open(tmp, "wb") as fh:
-        fh.write(flax.serialization.to_bytes(state))
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    write_bytes(path, flax.serialization.to_bytes(state))
 
 
 def load_checkpoint(path: str, template: TrainState) -> TrainState:

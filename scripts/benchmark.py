@@ -22,14 +22,15 @@ import numpy as np
 from estimation_study import MEASURED as ESTIMATION_MEASURED  # scripts/, beside this file
 
 import pinn_jax as pj
-from pinn_jax.cli._env import configure_or_exit, runtime
+from pinn_jax.runtime import configure_or_exit, runtime
 
 configure_or_exit()  # the entry points' settings (one XLA thread, synchronous dispatch)
 
 from pinn_jax import closed_loop as CL  # noqa: E402
 from pinn_jax import mpc, nets, training  # noqa: E402
 from pinn_jax.cli import setup as S  # noqa: E402
-from pinn_jax.model import PINNModel, write_json  # noqa: E402
+from pinn_jax.io import write_json  # noqa: E402
+from pinn_jax.model import PINNModel  # noqa: E402
 
 
 def timeit(fn, *args, repeats: int = 7, min_time: float = 0.05) -> dict[str, float]:

@@ -32,7 +32,7 @@ import os
 import numpy as np
 
 from pinn_jax.cli import setup as S
-from pinn_jax.model import write_json
+from pinn_jax.io import write_json, write_text
 
 MEASURED = {"cstr": [1], "fourtank": [0, 1], "electrochem": [0]}
 KEYS = ("ise", "ise_per_output", "estimation_rmse", "fallbacks", "max_bound_violation",
@@ -186,16 +186,13 @@ def main(argv: list[str] | None = None) -> int:
     done = [json.load(open(os.path.join(args.out, f"{c}.json"))) for c in MEASURED
             if os.path.isfile(os.path.join(args.out, f"{c}.json"))]
     md = os.path.join(args.out, "estimation.md")
-    tmp = md + f".tmp-{os.getpid()}"
-    with open(tmp, "w") as fh:
-        fh.write(table(done))
-    os.replace(tmp, md)
+    write_text(md, table(done))
     print(open(md).read())
     return 0
 
 
 if __name__ == "__main__":
-    from pinn_jax.cli._env import configure_or_exit
+    from pinn_jax.runtime import configure_or_exit
 
     configure_or_exit()  # the entry points' settings: one XLA thread, synchronous dispatch
     raise SystemExit(main())

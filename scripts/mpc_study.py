@@ -24,7 +24,7 @@ import time
 import numpy as np
 
 from pinn_jax.cli import setup as S
-from pinn_jax.model import write_json
+from pinn_jax.io import write_json
 
 KEYS = ("ise", "solve_time_ms", "fallbacks", "not_converged", "max_bound_violation",
         "max_move_violation", "state_violation_max", "state_violation_steps",
@@ -138,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    from pinn_jax.cli._env import configure_or_exit
+    from pinn_jax.runtime import configure_or_exit
 
     configure_or_exit()  # the entry points' settings: one XLA thread, synchronous dispatch
     raise SystemExit(main())

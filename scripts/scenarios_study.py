@@ -148,7 +148,7 @@ def one_run(cfg, steady_cache: dict, out_dir: str) -> dict:
     from pinn_jax import scenarios as SC
     from pinn_jax.cli import scenarios as CS
     from pinn_jax.cli import setup as S
-    from pinn_jax.model import write_json
+    from pinn_jax.io import write_json, write_npz
 
     t0 = time.perf_counter()
     exp, ctrl = CS.prepare(cfg)
@@ -164,10 +164,8 @@ def one_run(cfg, steady_cache: dict, out_dir: str) -> dict:
                        plant=CS.plant_integrator(exp), progress=False)
     summary = dict(res["summary"], randomize=True, param_spread=spread, plant=str(sc.plant),
                    **S.provenance(cfg))
-    os.makedirs(out_dir, exist_ok=True)
-    tmp = os.path.join(out_dir, f".scenarios.tmp-{os.getpid()}.npz")
-    np.savez(tmp, **res["records"], **{f"param_{k}": v for k, v in scen.params.items()})
-    os.replace(tmp, os.path.join(out_dir, "scenarios.npz"))
+    write_npz(os.path.join(out_dir, "scenarios.npz"),
+              {**res["records"], **{f"param_{k}": v for k, v in scen.params.items()}})
     write_json(os.path.join(out_dir, "scenarios.json"), summary)
     if cfg.eval.figures:
         plots.scenarios_figure(sys_, res, os.path.join(out_dir, "fig_scenarios.png"))
@@ -445,10 +443,9 @@ def markdown(res: dict) -> str:
 
 
 def write_md(path: str, text: str) -> None:
-    tmp = path + f".tmp-{os.getpid()}"
-    with open(tmp, "w") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
+    from pinn_jax.io import write_text
+
+    write_text(path, text)
 
 
 def probe(case: str, args, config_dir: str | None) -> dict:
@@ -499,7 +496,7 @@ def main(argv: list[str] | None = None) -> int:
         fd = os.path.abspath(args.fourtank_config_dir)
         if "fourtank" in args.cases and fd not in map(os.path.abspath, sys.path):
             sys.path.insert(0, fd)  # the user plant's module (as PYTHONPATH=examples/fourtank)
-        from pinn_jax.model import write_json
+        from pinn_jax.io import write_json
 
         with compile_cache():
             for case in args.cases:
@@ -524,7 +521,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    from pinn_jax.cli._env import configure_or_exit
+    from pinn_jax.runtime import configure_or_exit
 
     configure_or_exit()  # the entry points' settings: one XLA thread, synchronous dispatch
     raise SystemExit(main())

@@ -14,7 +14,7 @@ import numpy as np
 
 from pinn_jax import closed_loop as CL
 from pinn_jax.cli import setup as S
-from pinn_jax.model import write_json
+from pinn_jax.io import write_json
 
 
 def reached(rec: dict, tracked: list[int], steps: list[int], tol: np.ndarray) -> list[bool]:
@@ -98,7 +98,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    from pinn_jax.cli._env import configure_or_exit
+    from pinn_jax.runtime import configure_or_exit
 
     configure_or_exit()  # the entry points' settings: one XLA thread, synchronous dispatch
     raise SystemExit(main())

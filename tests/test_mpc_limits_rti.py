@@ -241,26 +241,26 @@ def test_true_controller_rk4_and_bad_substeps():
 
 
 def test_runtime_configuration(monkeypatch):
-    from pinn_jax.cli import _env
+    from pinn_jax import runtime
 
     monkeypatch.delenv("XLA_FLAGS", raising=False)
     monkeypatch.delenv("PINN_JAX_THREADS", raising=False)
     monkeypatch.setenv("PINN_JAX_DISPATCH", "async")  # this process's backend is already up
-    assert _env.configure() == "1"
-    assert _env.SINGLE_THREAD_FLAGS in __import__("os").environ["XLA_FLAGS"]
+    assert runtime.configure() == "1"
+    assert runtime.SINGLE_THREAD_FLAGS in __import__("os").environ["XLA_FLAGS"]
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=true")
-    _env.configure()
+    runtime.configure()
     assert __import__("os").environ["XLA_FLAGS"] == "--xla_cpu_multi_thread_eigen=true"
     monkeypatch.setenv("XLA_FLAGS", "")
     monkeypatch.setenv("PINN_JAX_THREADS", "auto")
-    assert _env.configure() == "auto" and __import__("os").environ["XLA_FLAGS"] == ""
+    assert runtime.configure() == "auto" and __import__("os").environ["XLA_FLAGS"] == ""
     monkeypatch.setenv("PINN_JAX_THREADS", "8")
     with pytest.raises(ValueError, match="PINN_JAX_THREADS"):
-        _env.configure()
+        runtime.configure()
     monkeypatch.setenv("PINN_JAX_THREADS", "1")
     monkeypatch.setenv("PINN_JAX_DISPATCH", "later")
     with pytest.raises(ValueError, match="PINN_JAX_DISPATCH='later'"):
-        _env.configure()
+        runtime.configure()
 
 
 @pytest.mark.parametrize("setting, expected", [(None, False), ("async", True), ("sync", False)])
@@ -276,9 +276,9 @@ def test_entry_point_dispatch(setting, expected):
     env["JAX_PLATFORMS"] = "cpu"
     if setting is not None:
         env["PINN_JAX_DISPATCH"] = setting
-    code = ("from pinn_jax.cli import _env; _env.configure(); import jax, jax.numpy as jnp; "
+    code = ("from pinn_jax import runtime; runtime.configure(); import jax, jax.numpy as jnp; "
             "x = jax.jit(lambda a: a @ a)(jnp.ones((64, 64))); "
-            "print(float(x[0, 0]), _env.runtime()['cpu_async_dispatch'])")
+            "print(float(x[0, 0]), runtime.runtime()['cpu_async_dispatch'])")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0, out.stderr

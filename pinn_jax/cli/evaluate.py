@@ -9,7 +9,8 @@ import sys as _sys
 
 from pinn_jax import evaluate as E
 from pinn_jax.cli.config import EvalConfig
-from pinn_jax.model import ModelFileError, load_pinn, write_json
+from pinn_jax.io import write_json
+from pinn_jax.model import ModelFileError, load_pinn
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -71,7 +71,7 @@ def prepare(cfg: Any) -> tuple[S.Experiment, CL.Controller]:
 
 def finish(exp: S.Experiment, ctrl: CL.Controller, out_dir: str, progress: bool = True
            ) -> dict[str, Any]:
-    from pinn_jax.model import write_json
+    from pinn_jax.io import write_json, write_npz
 
     scen = scenario_set(exp)
     sc = exp.cfg.scenarios
@@ -83,10 +83,8 @@ def finish(exp: S.Experiment, ctrl: CL.Controller, out_dir: str, progress: bool 
     summary = dict(res["summary"], randomize=bool(sc.randomize),
                    param_spread=OmegaConf.to_container(sc.param_spread) if sc.param_spread
                    else {}, plant=str(sc.plant), **S.provenance(exp.cfg))
-    os.makedirs(out_dir, exist_ok=True)
-    tmp = os.path.join(out_dir, f".scenarios.tmp-{os.getpid()}.npz")
-    np.savez(tmp, **res["records"], **{f"param_{k}": v for k, v in scen.params.items()})
-    os.replace(tmp, os.path.join(out_dir, "scenarios.npz"))
+    write_npz(os.path.join(out_dir, "scenarios.npz"),
+              {**res["records"], **{f"param_{k}": v for k, v in scen.params.items()}})
     write_json(os.path.join(out_dir, "scenarios.json"), summary)
     if exp.cfg.eval.figures:
         from pinn_jax import plots

@@ -156,7 +156,7 @@ def has_limits(case: str, config_dir: str | None = None) -> bool:
 
 def provenance(cfg: Any) -> dict[str, Any]:
     """The package versions and the resolved config, for a summary.json."""
-    from pinn_jax.cli._env import runtime
+    from pinn_jax.runtime import runtime
 
     return {"versions": versions(), "runtime": runtime(),
             "config": OmegaConf.to_container(cfg, resolve=True)}

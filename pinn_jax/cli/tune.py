@@ -106,7 +106,7 @@ def overrides(values: dict[str, Any]) -> list[str]:
 def finish(prep: Prepared, out_dir: str, progress: bool = True) -> dict[str, Any]:
     """Tune, evaluate on the held-out scenarios, write ``tune.json``, ``tune.npz`` and
     ``fig_tune.png``; returns the summary."""
-    from pinn_jax.model import write_json
+    from pinn_jax.io import write_json, write_npz
 
     exp = prep.exp
     cfg, sys, t = exp.cfg, exp.system, exp.cfg.tune
@@ -159,11 +159,8 @@ def finish(prep: Prepared, out_dir: str, progress: bool = True) -> dict[str, Any
         "grad_s_median": float(np.median(opt["step_s"])), "tune_s": float(np.sum(opt["step_s"])),
         **S.provenance(cfg),
     }
-    os.makedirs(out_dir, exist_ok=True)
-    tmp = os.path.join(out_dir, f".tune.tmp-{os.getpid()}.npz")
-    np.savez(tmp, heldout_setpoint=prep.heldout.setpoint, train_cost=np.asarray(costs),
-             **recs)
-    os.replace(tmp, os.path.join(out_dir, "tune.npz"))
+    write_npz(os.path.join(out_dir, "tune.npz"),
+              dict(heldout_setpoint=prep.heldout.setpoint, train_cost=np.asarray(costs), **recs))
     write_json(os.path.join(out_dir, "tune.json"), summary)
     if cfg.eval.figures:
         from pinn_jax import plots

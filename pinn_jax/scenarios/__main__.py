@@ -1,7 +1,7 @@
 """``python -m pinn_jax.scenarios``: N closed loops in one jitted program
 (``pinn_jax.cli.scenarios``)."""
 
-from pinn_jax.cli._env import configure_or_exit
+from pinn_jax.runtime import configure_or_exit
 
 configure_or_exit()  # one XLA compute thread unless PINN_JAX_THREADS=auto or XLA_FLAGS say otherwise
 

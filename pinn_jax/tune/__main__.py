@@ -1,6 +1,6 @@
 """``python -m pinn_jax.tune``: gradient-based MPC tuning (``pinn_jax.cli.tune``)."""
 
-from pinn_jax.cli._env import configure_or_exit
+from pinn_jax.runtime import configure_or_exit
 
 configure_or_exit()  # one XLA compute thread unless PINN_JAX_THREADS=auto or XLA_FLAGS say otherwise
 

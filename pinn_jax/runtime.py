@@ -1,4 +1,5 @@
-"""Process settings that must be fixed before JAX starts its CPU backend.
+"""Process settings that must be fixed before JAX starts its CPU backend (public: scripts and
+user entry points call ``configure_or_exit()`` first).
 
 An MPC step is a long chain of tiny operations: XLA's multi-threaded CPU kernels only add
 synchronisation to it (the electrode's PINN-MPC step took a median 0.78 ms with XLA's default
