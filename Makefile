@@ -86,7 +86,7 @@ mpc: install
 	$(BIN)/python -m pinn_jax.mpc --config-dir $(FOURTANK) case=$(CASE) model=$(MODEL) seed=$(SEED)
 
 bench: install
-	$(PIN) $(BIN)/python scripts/benchmark.py --out results --quick --train-steps 500
+	$(PIN) $(BIN)/python scripts/benchmark --out results --quick --train-steps 500
 
 lint: install
 	$(BIN)/ruff check pinn_jax tests scripts examples

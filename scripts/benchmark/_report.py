@@ -1,0 +1,146 @@
+"""``benchmark.md`` (one table, a few rows per section and case) and
+``benchmark_scaling.png`` from the results."""
+
+from __future__ import annotations
+
+import io
+from typing import Any
+
+from pinn_jax.io import write_bytes
+
+from ._mpc import MPC_COMPARISONS
+from ._numerics import REFERENCES
+
+
+def _key(d: dict, k: Any) -> Any:
+    """``d[k]``, also after a JSON round trip (keys turned to strings)."""
+    return d[k] if k in d else d[str(k)]
+
+
+def _numerics_rows(case: str, r: dict) -> list[str]:
+    lines = []
+    p = r["prediction"]["batch_1"]
+    for ref in REFERENCES:
+        lines.append(f"| {case} | P-step rollout, batch 1 (ms) | "
+                     f"{p['pinn_float64_rollout']['median_ms']:.4g} | "
+                     f"{p[ref + '_rollout']['median_ms']:.4g} ({ref}) | "
+                     f"{p['speedup_rollout_vs_' + ref]:.3g}x |")
+    g = r["gradient"]
+    for ref in REFERENCES:
+        lines.append(f"| {case} | MPC objective + gradient (ms) | "
+                     f"{g['pinn_float64']['median_ms']:.4g} | {g[ref]['median_ms']:.4g} "
+                     f"({ref}) | {g['speedup_vs_' + ref]:.3g}x |")
+    return lines
+
+
+def _mpc_rows(case: str, r: dict) -> list[str]:
+    lines = []
+    m = r["mpc"]
+    for key, pinn_label, ref in MPC_COMPARISONS:
+        pinn_row = m[pinn_label]
+        if not isinstance(m.get(ref), dict):
+            lines.append(f"| {case} | MPC step median (ms) vs {ref} | "
+                         f"{pinn_row['solve_time_ms']['median']:.3g} | {m.get(ref)} | |")
+            continue
+        lines.append(f"| {case} | MPC step median, {pinn_row['solver']} {pinn_row['mode']} (ms), "
+                     f"{pinn_row['steps']} "
+                     f"steps | {pinn_row['solve_time_ms']['median']:.3g} | "
+                     f"{m[ref]['solve_time_ms']['median']:.3g} ({ref}) | "
+                     f"{m['speedup_median_' + key]:.1f}x (ISE ratio "
+                     f"{m['ise_ratio_' + key]:.3f}) |")
+    b = r["step_breakdown"]
+    lines.append(f"| {case} | one step, latency (ms): converged / rti / rollout / node "
+                 f"Jacobians / linearise | "
+                 f"{b['step_converged_after_setpoint_change']['latency_ms']:.3g} / "
+                 f"{b['step_rti_after_setpoint_change']['latency_ms']:.3g} / "
+                 f"{b['rollout_P_steps']['latency_ms']:.3g} / "
+                 f"{b['node_jacobians_batched']['latency_ms']:.3g} / "
+                 f"{b['linearise']['latency_ms']:.3g} | | |")
+    pc = r["plain_command"]
+    lines.append(f"| {case} | plain `python -m pinn_jax.mpc`, median ms (one thread / XLA "
+                 f"threads) | {pc['default_one_thread']['median_ms']:.3g} / "
+                 f"{pc['xla_default_threads']['median_ms']:.3g} | | |")
+    rk = r["rk4"]
+    lines.append(f"| {case} | RK4 x{rk['substeps']}: horizon error / box share off by "
+                 f"> 1e-3 | {_key(rk['horizon_max_rel_error_vs_accurate'], rk['substeps']):.2g} / "
+                 f"{rk['box_share_error_above_1e-3_of_range']:.3f} | | |")
+    return lines
+
+
+def _estimation_rows(case: str, r: dict) -> list[str]:
+    e = r.get("estimation")
+    return [f"| {case} | {kind.upper()} update, measuring "
+            f"{', '.join(e['measured_names'])} (ms) | "
+            f"{e[kind]['pinn']['latency_ms']:.3g} | "
+            f"{e[kind]['true_fast']['latency_ms']:.3g} (fast) / "
+            f"{e[kind]['true_rk4']['latency_ms']:.3g} (rk4) | "
+            f"{e[kind]['speedup_pinn_vs_true_fast']:.1f}x / "
+            f"{e[kind]['speedup_pinn_vs_true_rk4']:.1f}x |" for kind in (("ekf", "mhe") if e else ())]
+
+
+def _batch_rows(case: str, r: dict) -> list[str]:
+    lines = []
+    bt = dict(r.get("batch") or {})
+    if r.get("batch_rti"):
+        bt["pinn_rti"] = r["batch_rti"]
+    for kind in [k for k in ("pinn", "true", "pinn_rti") if k in bt]:
+        for pname in ("accurate", "rk4"):
+            cells = " / ".join(
+                f"N={n}: {bt[kind][f'{pname}_plant_N{n}']['speedup_vs_sequential']:.1f}x"
+                for n in bt["sizes"] if f"{pname}_plant_N{n}" in bt[kind])
+            base = bt[kind].get(f"sequential_{pname}_plant_steps_per_s")
+            label = (f"sequential, same plant ({base:.0f} steps/s)" if base else
+                     f"sequential, accurate plant ({bt[kind]['sequential_steps_per_s']:.0f} "
+                     "steps/s)")
+            lines.append(f"| {case} | batched closed loops, {kind}, {pname} plant: "
+                         f"throughput vs {label} | {cells} | | |")
+    cg = r.get("closed_loop_gradient")
+    if cg:
+        lines.append(f"| {case} | gradient of the mean closed-loop cost, {cg['n']} scenarios "
+                     f"x {cg['steps']} steps (s) | {cg['gradient_s']:.3g} | "
+                     f"{cg['forward_s']:.3g} (forward) / {cg['run_batch_s']:.3g} (run_batch) "
+                     f"| {cg['gradient_over_forward']:.2f}x / "
+                     f"{cg['gradient_over_run_batch']:.2f}x |")
+    return lines
+
+
+def markdown(results: dict) -> str:
+    """The benchmark's summary table (``benchmark.md``) from ``benchmark.json``'s content."""
+    lines = ["| case | quantity | PINN | reference | ratio |", "|---|---|---|---|---|"]
+    for case, r in results["cases"].items():
+        lines += _numerics_rows(case, r) + _mpc_rows(case, r) + _estimation_rows(case, r)
+        lines += _batch_rows(case, r)
+        t = r["training"]
+        lines.append(f"| {case} | Adam steps/s (float32 / float64) | "
+                     f"{t['float32']['adam_steps_per_s']:.0f} / "
+                     f"{t['float64']['adam_steps_per_s']:.0f} | | |")
+    return "\n".join(lines)
+
+
+def scaling_plot(results: dict, path: str) -> None:
+    """``benchmark_scaling.png``: the ``scaling`` rows of every case against horizon, width and
+    batch, log-log."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.5))
+    for case, r in results["cases"].items():
+        sc = r["scaling"]
+        for ax, key, xl in zip(axes, ("horizon", "width", "batch"),
+                               ("prediction horizon P", "network width", "batch size"),
+                               strict=True):
+            xs = [float(k) for k in sc[key]]
+            ax.loglog(xs, list(sc[key].values()), "o-", label=case)
+            ax.set_xlabel(xl)
+    axes[0].set_ylabel("ms per call")
+    axes[0].set_title("MPC objective + gradient")
+    axes[1].set_title("MPC objective + gradient (P=20)")
+    axes[2].set_title("20-step PINN rollout")
+    axes[0].legend()
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    write_bytes(path, buf.getvalue())

@@ -1,0 +1,43 @@
+"""Training throughput (``training``) and the shipped model's recorded accuracy
+(``accuracy``)."""
+
+from __future__ import annotations
+
+import json
+import os
+
+from pinn_jax import training
+from pinn_jax.cli import setup
+
+from ._case import Case
+
+
+def adam_throughput(case: Case) -> dict:
+    """Adam throughput at the case's default batch, float32 and float64: steps/s from the
+    chunk timestamps of one run of ``--train-steps`` steps, the first chunk (compilation)
+    excluded."""
+    out = {}
+    steps = case.args.train_steps
+    chunk = max(steps // 5, 1)
+    for prec in ("float32", "float64"):
+        c = setup.compose_case(case.name, [
+            f"train.precision={prec}", f"train.adam.steps={5 * chunk}", "train.lbfgs.steps=0",
+            f"train.chunk={chunk}", "train.ntk.every=100000",
+            "train.sampling.operating_fraction=0.0"],
+            config_name="train", config_dir=case.args.config_dir)
+        h = training.train(case.exp.system, c.train, seed=0, progress=False).history["adam"]
+        per = (h["time_s"][-1] - h["time_s"][0]) / (h["step"][-1] - h["step"][0])
+        out[prec] = {"adam_steps_per_s": 1.0 / per,
+                     "points_per_s": int(c.train.adam.batch) / per,
+                     "batch": int(c.train.adam.batch), "steps_timed": h["step"][-1] - h["step"][0]}
+    return out
+
+
+def accuracy(case: Case) -> dict:
+    """The ``accuracy`` block of the case model's ``metrics.json`` (``{"missing": path}``
+    without one)."""
+    path = os.path.join(str(case.model.path), "metrics.json")
+    if not os.path.exists(path):
+        return {"missing": path}
+    with open(path) as fh:
+        return json.load(fh).get("accuracy", {})
