@@ -55,29 +55,29 @@ def _casadi():
 # ----------------------------------------------------------------------------- models
 
 
-def model_functions(sys: System) -> tuple[Any, Any | None]:
-    """CasADi Functions ``f(x, z, u)`` and ``g(x, z, u)`` (None for an ODE) of ``sys``, traced
+def model_functions(system: System) -> tuple[Any, Any | None]:
+    """CasADi Functions ``f(x, z, u)`` and ``g(x, z, u)`` (None for an ODE) of ``system``, traced
     from its JAX physics (``pinn_jax.symbolic``: one definition serves JAX and the peer).
 
     Raises ``UnsupportedOperation`` (a ``ValueError``) naming the JAX operation the CasADi
     shim cannot express."""
     _casadi()
-    p = {k: float(v) for k, v in sys.params.items()}
-    shapes = (sys.n_diff, sys.n_alg, sys.nu)
-    f = symbolic.to_casadi(lambda x, z, u: sys.f(x, z, u, p), shapes, "f")
-    g = None if sys.g is None else symbolic.to_casadi(lambda x, z, u: sys.g(x, z, u, p), shapes, "g")
+    p = {k: float(v) for k, v in system.params.items()}
+    shapes = (system.n_diff, system.n_alg, system.nu)
+    f = symbolic.to_casadi(lambda x, z, u: system.f(x, z, u, p), shapes, "f")
+    g = None if system.g is None else symbolic.to_casadi(lambda x, z, u: system.g(x, z, u, p), shapes, "g")
     return f, g
 
 
-def unavailable_reason(sys: System) -> str | None:
-    """One line on why the peer cannot run on ``sys`` (CasADi missing, or physics the CasADi
+def unavailable_reason(system: System) -> str | None:
+    """One line on why the peer cannot run on ``system`` (CasADi missing, or physics the CasADi
     shim cannot express), or None when it can."""
     if not available():
         return f"CasADi with IPOPT is not installed ({INSTALL_HINT})"
     try:
-        model_functions(sys)
+        model_functions(system)
     except symbolic.UnsupportedOperation as err:
-        return f"the physics of {sys.name!r} cannot be expressed in CasADi: {err}"
+        return f"the physics of {system.name!r} cannot be expressed in CasADi: {err}"
     return None
 
 
@@ -112,18 +112,18 @@ class CasadiStep:
     unsuccessful IPOPT solve and falls back to the previous plan instead.
     """
 
-    def __init__(self, sys: System, s: MPCSettings, *, elements: int = 2, degree: int = 3,
+    def __init__(self, system: System, s: MPCSettings, *, elements: int = 2, degree: int = 3,
                  ipopt: dict[str, Any] | None = None) -> None:
         ca = _casadi()
         if elements < 1 or degree < 1:
             raise ValueError(f"casadi peer: elements={elements} and degree={degree} must be >= 1")
-        f, g = model_functions(sys)
-        nd, na, nu, nx = sys.n_diff, sys.n_alg, sys.nu, sys.nx
+        f, g = model_functions(system)
+        nd, na, nu, nx = system.n_diff, system.n_alg, system.nu, system.nx
         P, M = s.P, s.M
-        x_scale = np.asarray(sys.x_hi - sys.x_lo, float)
+        x_scale = np.asarray(system.x_hi - system.x_lo, float)
         u_lo, u_hi, du_max = (np.asarray(v, float) for v in (s.u_lo, s.u_hi, s.du_max))
         _, C = _radau(ca, degree)
-        h = sys.dt / elements
+        h = system.dt / elements
         n_pts = elements * degree  # collocation points per sampling step
         blk = n_pts * nx  # state variables per step (differential and algebraic at every point)
 
@@ -134,7 +134,7 @@ class CasadiStep:
         dist_p = ca.SX.sym("dist", nx)
         U = ca.SX.sym("U", M, nu)  # physical inputs (rows: moves)
         W = ca.SX.sym("W", P * blk)  # scaled states: x = x_lo + x_scale * w at every point
-        lo_x = np.asarray(sys.x_lo, float)
+        lo_x = np.asarray(system.x_lo, float)
 
         def state(k, e, r):  # physical (x_diff, z) at point r (1..degree) of element e of step k
             i = k * blk + (e * degree + r - 1) * nx
@@ -158,7 +158,7 @@ class CasadiStep:
                 for r in range(degree):
                     xr, zr = pts[r]
                     dx = C[0, r] * xd_start + sum(C[j + 1, r] * pts[j][0] for j in range(degree))
-                    eqs_k[k].append((dx - h * f(xr, zr, uk)) / (h * x_scale[:nd]) * sys.dt)
+                    eqs_k[k].append((dx - h * f(xr, zr, uk)) / (h * x_scale[:nd]) * system.dt)
                     if g is not None:
                         eqs_k[k].append(g(xr, zr, uk))
                     xfull = ca.vertcat(xr, zr)
@@ -261,10 +261,10 @@ class CasadiStep:
                           np.asarray(-np.inf), np.asarray(excess))
 
 
-def make_step(sys: System, s: MPCSettings, *, elements: int = 2, degree: int = 3,
+def make_step(system: System, s: MPCSettings, *, elements: int = 2, degree: int = 3,
               ipopt: dict[str, Any] | None = None) -> CasadiStep:
-    """The peer's MPC step for ``sys`` and settings ``s`` (see ``CasadiStep``)."""
-    return CasadiStep(sys, s, elements=elements, degree=degree, ipopt=ipopt)
+    """The peer's MPC step for ``system`` and settings ``s`` (see ``CasadiStep``)."""
+    return CasadiStep(system, s, elements=elements, degree=degree, ipopt=ipopt)
 
 
 __all__ = ["INSTALL_HINT", "CasadiStep", "available", "make_step", "model_functions",

@@ -147,27 +147,27 @@ class Scaling(NamedTuple):
 ANSATZES = ("plain", "exponential", "guided", "manifold")
 
 
-def make_scaling(sys: System, out_scale: Sequence[float] | None = None, ansatz: str = "plain"
+def make_scaling(system: System, out_scale: Sequence[float] | None = None, ansatz: str = "plain"
                  ) -> Scaling:
     """Scaling from the system's box; ``out_scale`` defaults to the state ranges (full range
     for differential states, half range for algebraic states)."""
     if ansatz not in ANSATZES:
         raise ValueError(f"ansatz must be one of {ANSATZES}, got {ansatz!r}")
-    if ansatz == "exponential" and sys.is_dae:
-        raise ValueError(f"ansatz 'exponential' needs an ODE; system {sys.name!r} is a DAE")
-    if ansatz == "manifold" and not sys.is_dae:
-        raise ValueError(f"ansatz 'manifold' needs a DAE; system {sys.name!r} is an ODE")
-    if ansatz == "guided" and (not sys.is_dae or sys.z_guess is None):
-        raise ValueError(f"ansatz 'guided' needs a DAE with a z_guess; {sys.name!r} has none")
-    rng = sys.x_hi - sys.x_lo
-    default = np.concatenate([rng[: sys.n_diff], 0.5 * rng[sys.n_diff :]])
+    if ansatz == "exponential" and system.is_dae:
+        raise ValueError(f"ansatz 'exponential' needs an ODE; system {system.name!r} is a DAE")
+    if ansatz == "manifold" and not system.is_dae:
+        raise ValueError(f"ansatz 'manifold' needs a DAE; system {system.name!r} is an ODE")
+    if ansatz == "guided" and (not system.is_dae or system.z_guess is None):
+        raise ValueError(f"ansatz 'guided' needs a DAE with a z_guess; {system.name!r} has none")
+    rng = system.x_hi - system.x_lo
+    default = np.concatenate([rng[: system.n_diff], 0.5 * rng[system.n_diff :]])
     scale = default if out_scale is None else np.asarray(out_scale, np.float64)
-    if scale.shape != (sys.nx,) or np.any(~np.isfinite(scale)) or np.any(scale <= 0):
-        raise ValueError(f"out_scale must be {sys.nx} positive numbers, got {out_scale}")
-    center = 0.5 * (sys.x_lo + sys.x_hi)
-    in_lo = np.concatenate([sys.x_lo[: sys.n_diff], sys.u_lo, [0.0]])
-    in_hi = np.concatenate([sys.x_hi[: sys.n_diff], sys.u_hi, [sys.t_max]])
-    return Scaling(in_lo, in_hi, scale, center, float(sys.t_max), sys.n_diff, ansatz)
+    if scale.shape != (system.nx,) or np.any(~np.isfinite(scale)) or np.any(scale <= 0):
+        raise ValueError(f"out_scale must be {system.nx} positive numbers, got {out_scale}")
+    center = 0.5 * (system.x_lo + system.x_hi)
+    in_lo = np.concatenate([system.x_lo[: system.n_diff], system.u_lo, [0.0]])
+    in_hi = np.concatenate([system.x_hi[: system.n_diff], system.u_hi, [system.t_max]])
+    return Scaling(in_lo, in_hi, scale, center, float(system.t_max), system.n_diff, ansatz)
 
 
 def network_input(scaling: Scaling, x: Array, u: Array, t: Array) -> Array:
@@ -177,17 +177,17 @@ def network_input(scaling: Scaling, x: Array, u: Array, t: Array) -> Array:
     return 2.0 * (v - lo) / (hi - lo) - 1.0
 
 
-def exponential_euler(sys: System, scaling: Scaling, x_k: Array, u: Array, t: Array) -> Array:
+def exponential_euler(system: System, scaling: Scaling, x_k: Array, u: Array, t: Array) -> Array:
     """S * sat(phi_1(t J) t f) (..., n_diff): the exponential-Euler displacement over t of the
     model linearised at (x_k, u), in physical units (ODE systems)."""
     dtype = x_k.dtype
-    p = {k: jnp.asarray(v, dtype) for k, v in sys.params.items()}
+    p = {k: jnp.asarray(v, dtype) for k, v in system.params.items()}
     s = jnp.asarray(scaling.out_scale[: scaling.n_diff], dtype)
     empty = jnp.zeros((0,), dtype)
     n = scaling.n_diff
 
     def one(xk, uk, tk):
-        fs = lambda y: sys.f(xk + s * y, empty, uk, p) / s  # noqa: E731
+        fs = lambda y: system.f(xk + s * y, empty, uk, p) / s  # noqa: E731
         zero = jnp.zeros((n,), dtype)
         f0, jac = fs(zero), jax.jacfwd(fs)(zero)
         a = tk * jac
@@ -224,9 +224,9 @@ def assemble(scaling: Scaling, x_k: Array, t: Array, out: Array, prior: Array | 
 
 
 def apply_pinn(net: nn.Module, params: Any, scaling: Scaling, x_k: Array, u: Array, t: Array,
-               sys: System | None = None, detach: bool = False) -> Array:
+               system: System | None = None, detach: bool = False) -> Array:
     """X(t) (..., nx) for the differential start state x_k (..., n_diff), input u (..., nu) and
-    time t (...); all arrays share their leading batch shape.  ``sys`` is needed by the
+    time t (...); all arrays share their leading batch shape.  ``system`` is needed by the
     exponential and guided ansatzes; ``detach`` (training, manifold ansatz) stops gradients
     from the algebraic head into the differential prediction."""
     if scaling.ansatz == "manifold":
@@ -246,27 +246,27 @@ def apply_pinn(net: nn.Module, params: Any, scaling: Scaling, x_k: Array, u: Arr
     out = net.apply(params, network_input(scaling, x_k, u, t))
     prior = None
     if scaling.ansatz == "exponential":
-        if sys is None:
+        if system is None:
             raise ValueError("the exponential ansatz needs the system")
-        prior = exponential_euler(sys, scaling, x_k, u, t)
+        prior = exponential_euler(system, scaling, x_k, u, t)
     guess = None
     if scaling.ansatz == "guided":
-        if sys is None:
+        if system is None:
             raise ValueError("the guided ansatz needs the system")
-        guess = _guess_fn(sys, u)
+        guess = _guess_fn(system, u)
     return assemble(scaling, x_k, t, out, prior, guess)
 
 
-def _guess_fn(sys: System, u: Array) -> Callable[[Array], Array]:
+def _guess_fn(system: System, u: Array) -> Callable[[Array], Array]:
     def guess(x: Array) -> Array:
-        p = {k: jnp.asarray(v, x.dtype) for k, v in sys.params.items()}
-        lo = jnp.asarray(sys.x_lo[: sys.n_diff], x.dtype)
-        hi = jnp.asarray(sys.x_hi[: sys.n_diff], x.dtype)
+        p = {k: jnp.asarray(v, x.dtype) for k, v in system.params.items()}
+        lo = jnp.asarray(system.x_lo[: system.n_diff], x.dtype)
+        hi = jnp.asarray(system.x_hi[: system.n_diff], x.dtype)
         xc = jnp.clip(x, lo, hi)
         batch = x.shape[:-1]
         fx = xc.reshape((-1, x.shape[-1]))
         fu = jnp.broadcast_to(u, batch + u.shape[-1:]).reshape((-1, u.shape[-1]))
-        out = jax.vmap(lambda a, b: sys.z_guess(a, None, b, p))(fx, fu)
-        return out.reshape(batch + (sys.n_alg,))
+        out = jax.vmap(lambda a, b: system.z_guess(a, None, b, p))(fx, fu)
+        return out.reshape(batch + (system.n_alg,))
 
     return guess

@@ -110,27 +110,33 @@ def _check_integrator(integrator: Integrator, fn: str) -> None:
         raise ValueError(f"{fn}: bad integrator settings {integrator}")
 
 
-def _params(sys: System, params: Mapping[str, Any] | None) -> dict[str, Array]:
-    p = dict(sys.params)
-    if params is not None:
-        unknown = set(params) - set(p)
+def params(system: System, overrides: Mapping[str, Any] | None = None) -> dict[str, Array]:
+    """The physical parameters of ``system`` as float64 scalars, with ``overrides`` (a mapping
+    of some of its parameter names to values) applied; the ``p`` that ``step`` and
+    ``solve_algebraic`` take.  Raises ``ValueError`` naming any unknown parameter."""
+    p = dict(system.params)
+    if overrides is not None:
+        unknown = set(overrides) - set(p)
         if unknown:
-            raise ValueError(f"unknown parameters {sorted(unknown)} for system {sys.name!r}")
-        p.update(params)
+            raise ValueError(f"unknown parameters {sorted(unknown)} for system {system.name!r}")
+        p.update(overrides)
     return {k: jnp.asarray(v, jnp.float64) for k, v in p.items()}
+
+
+_params = params
 
 
 # ----------------------------------------------------------------------------- algebraic states
 
 
-def _newton_z(sys: System, x: Array, u: Array, p: dict[str, Array], tol: float = 1e-14,
+def _newton_z(system: System, x: Array, u: Array, p: dict[str, Array], tol: float = 1e-14,
               max_iter: int = 100) -> Array:
     """Gradient-free safeguarded Newton solve of g(x, z, u) = 0 for z (n_alg,)."""
-    lo = jnp.array([b[0] for b in sys.z_bracket], jnp.float64)
-    hi = jnp.array([b[1] for b in sys.z_bracket], jnp.float64)
-    g = lambda z: sys.g(x, z, u, p)  # noqa: E731
-    if sys.z_guess is not None:
-        z0 = jnp.clip(sys.z_guess(x, None, u, p), lo, hi)
+    lo = jnp.array([b[0] for b in system.z_bracket], jnp.float64)
+    hi = jnp.array([b[1] for b in system.z_bracket], jnp.float64)
+    g = lambda z: system.g(x, z, u, p)  # noqa: E731
+    if system.z_guess is not None:
+        z0 = jnp.clip(system.z_guess(x, None, u, p), lo, hi)
     else:
         z0 = 0.5 * (lo + hi)
     z0 = jnp.where(jnp.isfinite(z0), z0, 0.5 * (lo + hi))
@@ -139,7 +145,7 @@ def _newton_z(sys: System, x: Array, u: Array, p: dict[str, Array], tol: float =
         z, lo_b, hi_b, _, it = state
         r = g(z)
         jac = jax.jacfwd(g)(z)
-        if sys.n_alg == 1:
+        if system.n_alg == 1:
             # Maintain a bracket (g is increasing in z for a well-posed index-1 problem at the
             # root; the sign of dg/dz decides which side moves) and bisect when Newton leaves it.
             inc = jac[0, 0] > 0
@@ -164,63 +170,63 @@ def _newton_z(sys: System, x: Array, u: Array, p: dict[str, Array], tol: float =
     return z
 
 
-def solve_algebraic(sys: System, x: Array, u: Array, p: dict[str, Array]) -> Array:
+def solve_algebraic(system: System, x: Array, u: Array, p: dict[str, Array]) -> Array:
     """The algebraic state z (n_alg,) with g(x, z, u, p) = 0, differentiable in (x, u, p).
 
     The root is found without gradients, then one Newton step carries the exact first
     derivatives dz = -(dg/dz)^-1 (dg/dx dx + dg/du du + dg/dp dp).
     """
-    if not sys.is_dae:
+    if not system.is_dae:
         return jnp.zeros((0,), jnp.float64)
     sg = lax.stop_gradient
-    z_star = sg(_newton_z(sys, sg(x), sg(u), jax.tree_util.tree_map(sg, p)))
-    r = sys.g(x, z_star, u, p)
-    jac = sg(jax.jacfwd(lambda z: sys.g(sg(x), z, sg(u), jax.tree_util.tree_map(sg, p)))(z_star))
+    z_star = sg(_newton_z(system, sg(x), sg(u), jax.tree_util.tree_map(sg, p)))
+    r = system.g(x, z_star, u, p)
+    jac = sg(jax.jacfwd(lambda z: system.g(sg(x), z, sg(u), jax.tree_util.tree_map(sg, p)))(z_star))
     return z_star - jnp.linalg.solve(jac, r)
 
 
-def consistent(sys: System, x0: Array, u: Array, *, params: Mapping[str, Any] | None = None
+def consistent(system: System, x0: Array, u: Array, *, params: Mapping[str, Any] | None = None
                ) -> Array:
     """``x0`` (nx,) with its algebraic states replaced by the solution of g = 0 at input ``u``.
 
     The analogue of MATLAB's ``decic``; for an ODE it returns ``x0`` unchanged.
     """
     fn = "consistent"
-    x0 = _check_vector(x0, sys.nx, "x0", fn)
-    u = _check_vector(u, sys.nu, "u", fn)
-    if not sys.is_dae:
+    x0 = _check_vector(x0, system.nx, "x0", fn)
+    u = _check_vector(u, system.nu, "u", fn)
+    if not system.is_dae:
         return x0
-    p = _params(sys, params)
-    return _consistent_jit(sys, x0, u, p)
+    p = _params(system, params)
+    return _consistent_jit(system, x0, u, p)
 
 
-def _consistent(sys: System, x0: Array, u: Array, p: dict[str, Array]) -> Array:
-    x, _ = sys.split(x0)
-    return jnp.concatenate([x, solve_algebraic(sys, x, u, p)])
+def _consistent(system: System, x0: Array, u: Array, p: dict[str, Array]) -> Array:
+    x, _ = system.split(x0)
+    return jnp.concatenate([x, solve_algebraic(system, x, u, p)])
 
 
 _consistent_jit = jax.jit(_consistent, static_argnums=0)
 
 
-def vector_field(sys: System, x: Array, u: Array, p: dict[str, Array]) -> Array:
+def vector_field(system: System, x: Array, u: Array, p: dict[str, Array]) -> Array:
     """dx/dt (n_diff,) of the differential states with the algebraic states eliminated."""
-    return sys.f(x, solve_algebraic(sys, x, u, p), u, p)
+    return system.f(x, solve_algebraic(system, x, u, p), u, p)
 
 
 # ----------------------------------------------------------------------------- integration
 
 
-def _integrate(sys: System, x: Array, u: Array, t: Array, p: dict[str, Array],
+def _integrate(system: System, x: Array, u: Array, t: Array, p: dict[str, Array],
                integrator: Integrator) -> Array:
     finite = jnp.asarray(True)
     if not integrator.throw:
         # a non-finite start (after a failed earlier step) is integrated from the nominal point
         # and returned as NaN: the implicit stages' linear solver would raise on it
         finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(u))
-        x = jnp.where(finite, x, jnp.asarray(sys.x_nominal[: sys.n_diff], x.dtype))
-        u = jnp.where(finite, u, jnp.asarray(sys.u_nominal, u.dtype))
+        x = jnp.where(finite, x, jnp.asarray(system.x_nominal[: system.n_diff], x.dtype))
+        u = jnp.where(finite, u, jnp.asarray(system.u_nominal, u.dtype))
     if integrator.solver == "rk4":
-        x_t = _rk4(sys, x, u, t, p, integrator.fixed_steps)
+        x_t = _rk4(system, x, u, t, p, integrator.fixed_steps)
         if integrator.throw:
             return x_t
         return jnp.where(finite & jnp.all(jnp.isfinite(x_t)), x_t, jnp.nan)
@@ -246,7 +252,7 @@ def _integrate(sys: System, x: Array, u: Array, t: Array, p: dict[str, Array],
         max_steps = integrator.max_steps
     scale = jnp.where(zero, 0.0, 1.0)
     term = diffrax.ODETerm(
-        lambda s, y, args: scale * vector_field(sys, y, args[0], args[1])
+        lambda s, y, args: scale * vector_field(system, y, args[0], args[1])
     )
     # fixed steps: DirectAdjoint supports forward mode too (the Gauss-Newton MPC uses jvp)
     adjoint = (diffrax.DirectAdjoint() if integrator.fixed_steps > 0
@@ -261,13 +267,13 @@ def _integrate(sys: System, x: Array, u: Array, t: Array, p: dict[str, Array],
     return jnp.where(finite & (sol.result == diffrax.RESULTS.successful), sol.ys[-1], jnp.nan)
 
 
-def _rk4(sys: System, x: Array, u: Array, t: Array, p: dict[str, Array], n: int) -> Array:
+def _rk4(system: System, x: Array, u: Array, t: Array, p: dict[str, Array], n: int) -> Array:
     """Classical RK4 over [0, t] in n equal steps (algebraic states eliminated at every
     stage)."""
     h = t / n
 
     def f(y):
-        return vector_field(sys, y, u, p)
+        return vector_field(system, y, u, p)
 
     def body(y, _):
         k1 = f(y)
@@ -280,71 +286,75 @@ def _rk4(sys: System, x: Array, u: Array, t: Array, p: dict[str, Array], n: int)
     return y
 
 
-def simulate(sys: System, x0: Array, u: Array, t: Array, *,
+def simulate(system: System, x0: Array, u: Array, t: Array, *,
              integrator: Integrator = ACCURATE, params: Mapping[str, Any] | None = None) -> Array:
-    """True state (nx,) at time ``t`` (>= 0, in ``sys.time_unit``) from ``x0`` under constant ``u``.
+    """True state (nx,) at time ``t`` (>= 0, in ``system.time_unit``) from ``x0`` under constant ``u``.
 
     For a DAE, the algebraic part of ``x0`` is ignored (the initial state is made consistent
     with ``u``) and the returned algebraic states are consistent with ``u`` at time ``t``.
 
     Args:
-        sys: the system.
+        system: the system.
         x0: (nx,) initial state.
         u: (nu,) input held over [0, t].
         t: scalar time.
         integrator: solver settings; ``ACCURATE`` by default.
-        params: optional overrides of ``sys.params`` (differentiable).
+        params: optional overrides of ``system.params`` (differentiable).
     """
     fn = "simulate"
-    x0 = _check_vector(x0, sys.nx, "x0", fn)
-    u = _check_vector(u, sys.nu, "u", fn)
+    x0 = _check_vector(x0, system.nx, "x0", fn)
+    u = _check_vector(u, system.nu, "u", fn)
     t = _check_time(t, fn)
     _check_integrator(integrator, fn)
-    p = _params(sys, params)
-    return _step_jit(sys, x0, u, t, p, integrator)
+    p = _params(system, params)
+    return _step_jit(system, x0, u, t, p, integrator)
 
 
-def _step(sys: System, x0: Array, u: Array, t: Array, p: dict[str, Array],
-          integrator: Integrator) -> Array:
-    x, _ = sys.split(x0)
-    x_t = _integrate(sys, x, u, t, p, integrator)
-    if not sys.is_dae:
+def step(system: System, x0: Array, u: Array, t: Array, p: dict[str, Array],
+         integrator: Integrator = ACCURATE) -> Array:
+    """``simulate`` without its checks, for traced code: the state (nx,) at time ``t`` from
+    ``x0`` (nx,) under ``u`` (nu,), with the full parameter dict ``p`` (``params(system)``).
+    Pure; jit with ``system`` and ``integrator`` static."""
+    x, _ = system.split(x0)
+    x_t = _integrate(system, x, u, t, p, integrator)
+    if not system.is_dae:
         return x_t
-    return jnp.concatenate([x_t, solve_algebraic(sys, x_t, u, p)])
+    return jnp.concatenate([x_t, solve_algebraic(system, x_t, u, p)])
 
 
-def rollout(sys: System, x0: Array, us: Array, *, integrator: Integrator = ACCURATE,
+def rollout(system: System, x0: Array, us: Array, *, integrator: Integrator = ACCURATE,
             params: Mapping[str, Any] | None = None) -> Array:
-    """States (N, nx) at the end of each of N sampling steps of length ``sys.dt``.
+    """States (N, nx) at the end of each of N sampling steps of length ``system.dt``.
 
     ``us`` (N, nu) holds the input applied over each step (piecewise constant).
     """
     fn = "rollout"
-    x0 = _check_vector(x0, sys.nx, "x0", fn)
+    x0 = _check_vector(x0, system.nx, "x0", fn)
     us = us if isinstance(us, jax.Array) else jnp.asarray(us)
-    if us.ndim != 2 or us.shape[1] != sys.nu or us.shape[0] < 1:
-        raise ValueError(f"{fn}: us must have shape (N, {sys.nu}) with N >= 1, got {us.shape}")
+    if us.ndim != 2 or us.shape[1] != system.nu or us.shape[0] < 1:
+        raise ValueError(f"{fn}: us must have shape (N, {system.nu}) with N >= 1, got {us.shape}")
     if _is_concrete(us) and not np.all(np.isfinite(np.asarray(us))):
         raise ValueError(f"{fn}: us must be finite")
     us = jnp.asarray(us, jnp.float64)
     _check_integrator(integrator, fn)
-    p = _params(sys, params)
-    return _rollout_jit(sys, x0, us, p, integrator)
+    p = _params(system, params)
+    return _rollout_jit(system, x0, us, p, integrator)
 
 
-def _rollout(sys: System, x0: Array, us: Array, p: dict[str, Array], integrator: Integrator
+def _rollout(system: System, x0: Array, us: Array, p: dict[str, Array], integrator: Integrator
              ) -> Array:
-    dt = jnp.float64(sys.dt)
+    dt = jnp.float64(system.dt)
 
     def body(x, u):
-        x_next = _step(sys, x, u, dt, p, integrator)
+        x_next = step(system, x, u, dt, p, integrator)
         return x_next, x_next
 
     _, xs = lax.scan(body, x0, us)
     return xs
 
 
-_step_jit = jax.jit(_step, static_argnums=(0, 5))
+_step = step
+_step_jit = jax.jit(step, static_argnums=(0, 5))
 _rollout_jit = jax.jit(_rollout, static_argnums=(0, 4))
 
 
@@ -352,8 +362,10 @@ __all__ = [
     "ACCURATE",
     "Integrator",
     "consistent",
+    "params",
     "rollout",
     "simulate",
     "solve_algebraic",
+    "step",
     "vector_field",
 ]

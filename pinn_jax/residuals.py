@@ -43,54 +43,54 @@ class Batch(NamedTuple):
     t: Array
 
 
-def term_names(sys: System) -> tuple[str, ...]:
+def term_names(system: System) -> tuple[str, ...]:
     """Loss term names: "res_<state>" per differential state, "alg_<state>" per algebraic one."""
-    nd = sys.n_diff
-    return tuple(f"res_{n}" for n in sys.state_names[:nd]) + tuple(
-        f"alg_{n}" for n in sys.state_names[nd:]
+    nd = system.n_diff
+    return tuple(f"res_{n}" for n in system.state_names[:nd]) + tuple(
+        f"alg_{n}" for n in system.state_names[nd:]
     )
 
 
 def predict_with_rate(net: nn.Module, params: Any, scaling: Scaling, batch: Batch,
-                      sys: System | None = None) -> tuple[Array, Array]:
+                      system: System | None = None) -> tuple[Array, Array]:
     """PINN states X(t) (B, nx) and their time derivatives dX/dt (B, nx) by ``jax.jvp`` in t
     (as seen by the loss: see ``apply_pinn(detach=True)``)."""
-    fn = lambda t: apply_pinn(net, params, scaling, batch.x, batch.u, t, sys,  # noqa: E731
+    fn = lambda t: apply_pinn(net, params, scaling, batch.x, batch.u, t, system,  # noqa: E731
                               detach=True)
     return jax.jvp(fn, (batch.t,), (jnp.ones_like(batch.t),))
 
 
-def _rate_fn(sys: System, dtype: Any, dae_residual: str):
+def _rate_fn(system: System, dtype: Any, dae_residual: str):
     """f(x, z, u) for one point, as the differential residual uses it."""
-    p: Mapping[str, Array] = {k: jnp.asarray(v, dtype) for k, v in sys.params.items()}
-    if not sys.is_dae or dae_residual == "coupled":
-        return lambda x, z, u: sys.f(x, z, u, p)
+    p: Mapping[str, Array] = {k: jnp.asarray(v, dtype) for k, v in system.params.items()}
+    if not system.is_dae or dae_residual == "coupled":
+        return lambda x, z, u: system.f(x, z, u, p)
     if dae_residual != "reduced":
         raise ValueError(f"dae_residual must be 'reduced' or 'coupled', got {dae_residual!r}")
-    p64 = {k: jnp.asarray(v, jnp.float64) for k, v in sys.params.items()}
-    lo, hi = sys.x_lo[: sys.n_diff], sys.x_hi[: sys.n_diff]
+    p64 = {k: jnp.asarray(v, jnp.float64) for k, v in system.params.items()}
+    lo, hi = system.x_lo[: system.n_diff], system.x_hi[: system.n_diff]
 
     def reduced(x, z, u):
         # z* at x clipped to the box: outside it (an untrained network) the root need not exist
         del z
         x64, u64 = x.astype(jnp.float64), u.astype(jnp.float64)
-        z_star = solve_algebraic(sys, jnp.clip(x64, lo, hi), u64, p64)
-        return sys.f(x64, z_star, u64, p64).astype(dtype)
+        z_star = solve_algebraic(system, jnp.clip(x64, lo, hi), u64, p64)
+        return system.f(x64, z_star, u64, p64).astype(dtype)
 
     return reduced
 
 
-def residuals(net: nn.Module, params: Any, scaling: Scaling, sys: System, batch: Batch,
+def residuals(net: nn.Module, params: Any, scaling: Scaling, system: System, batch: Batch,
               stiffness_weighting: bool = True, dae_residual: str = "reduced"
               ) -> dict[str, Array]:
-    """Scaled residuals per point, a dict of (B,) arrays keyed by ``term_names(sys)``."""
+    """Scaled residuals per point, a dict of (B,) arrays keyed by ``term_names(system)``."""
     dtype = batch.t.dtype
-    p: Mapping[str, Array] = {k: jnp.asarray(v, dtype) for k, v in sys.params.items()}
-    X, dX = predict_with_rate(net, params, scaling, batch, sys)
-    nd = sys.n_diff
+    p: Mapping[str, Array] = {k: jnp.asarray(v, dtype) for k, v in system.params.items()}
+    X, dX = predict_with_rate(net, params, scaling, batch, system)
+    nd = system.n_diff
     s = jnp.asarray(scaling.out_scale, dtype)
     x, z = X[:, :nd], X[:, nd:]
-    rate = _rate_fn(sys, dtype, dae_residual)
+    rate = _rate_fn(system, dtype, dae_residual)
     f = jax.vmap(rate)
     r = (dX[:, :nd] - f(x, z, batch.u)) * (scaling.t_max / s[:nd])
     if stiffness_weighting:
@@ -99,28 +99,28 @@ def residuals(net: nn.Module, params: Any, scaling: Scaling, sys: System, batch:
         jac = jac * s[None, None, :nd] / s[None, :nd, None]
         norm = jnp.sqrt(jnp.sum(jac**2, axis=(1, 2)))
         r = r / (1.0 + scaling.t_max * norm)[:, None]
-    names = term_names(sys)
+    names = term_names(system)
     out = {names[i]: r[:, i] for i in range(nd)}
-    if sys.is_dae:
+    if system.is_dae:
         # the algebraic equation is posed on the box: outside it (an untrained network) g(z)
         # need not be monotone and dg/dz may vanish
-        xc = jnp.clip(x, jnp.asarray(sys.x_lo[:nd], dtype), jnp.asarray(sys.x_hi[:nd], dtype))
-        g = jax.vmap(lambda xi, zi, ui: sys.g(xi, zi, ui, p))
+        xc = jnp.clip(x, jnp.asarray(system.x_lo[:nd], dtype), jnp.asarray(system.x_hi[:nd], dtype))
+        g = jax.vmap(lambda xi, zi, ui: system.g(xi, zi, ui, p))
         res = g(xc, z, batch.u)
-        dgdz = jax.vmap(jax.jacfwd(lambda xi, zi, ui: sys.g(xi, zi, ui, p), argnums=1))(
+        dgdz = jax.vmap(jax.jacfwd(lambda xi, zi, ui: system.g(xi, zi, ui, p), argnums=1))(
             jax.lax.stop_gradient(xc), jax.lax.stop_gradient(z), batch.u)
         diag = jnp.abs(jnp.diagonal(dgdz, axis1=1, axis2=2))
         res = res / (jax.lax.stop_gradient(diag) * s[nd:] + jnp.finfo(dtype).tiny)
-        for j in range(sys.n_alg):
+        for j in range(system.n_alg):
             out[names[nd + j]] = res[:, j]
     return out
 
 
-def loss_terms(net: nn.Module, params: Any, scaling: Scaling, sys: System, batch: Batch,
+def loss_terms(net: nn.Module, params: Any, scaling: Scaling, system: System, batch: Batch,
                stiffness_weighting: bool = True, dae_residual: str = "reduced"
                ) -> dict[str, Array]:
     """Mean squared scaled residual per term (dict of scalars)."""
-    res = residuals(net, params, scaling, sys, batch, stiffness_weighting, dae_residual)
+    res = residuals(net, params, scaling, system, batch, stiffness_weighting, dae_residual)
     return {k: jnp.mean(v**2) for k, v in res.items()}
 
 
