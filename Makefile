@@ -18,7 +18,7 @@ export PYTHONPATH := $(FOURTANK)$(if $(PYTHONPATH),:$(PYTHONPATH))
 PIN     := $(shell command -v taskset >/dev/null 2>&1 && echo taskset -c 0)
 PIN1    := $(shell command -v taskset >/dev/null 2>&1 && echo taskset -c 1)
 
-.PHONY: install test test-all lint demo train train-cstr train-electrochem train-fourtank evaluate mpc bench study estimation scenarios tune clean
+.PHONY: install test test-all lint docs demo train train-cstr train-electrochem train-fourtank evaluate mpc bench study estimation scenarios tune clean
 
 install: $(STAMP)
 
@@ -87,6 +87,17 @@ mpc: install
 
 bench: install
 	$(PIN) $(BIN)/python scripts/benchmark --out results --quick --train-steps 500
+
+# The documentation site: the results pages regenerated from results/ (scripts/docs_results), then
+# mkdocs with warnings as errors, into build/site/ (the docs extra installed into .venv first)
+DOCS_STAMP := $(VENV)/.docs-stamp
+$(DOCS_STAMP): pyproject.toml $(STAMP)
+	$(BIN)/pip install --quiet -e ".[docs]"
+	touch $(DOCS_STAMP)
+
+docs: install $(DOCS_STAMP)
+	$(BIN)/python scripts/docs_results
+	$(BIN)/mkdocs build --strict --quiet
 
 lint: install
 	$(BIN)/ruff check pinn_jax tests scripts examples
