@@ -96,6 +96,20 @@ def _plain_rows(case: str, pc: dict) -> list[list[str]]:
     return [[case, *[num(pc[k]["median_ms"], 2) if k in pc else "" for k in keys]]]
 
 
+def _plain_note(cases: dict) -> str:
+    pinned = [r["plain_command"]["ratio_rti_pinned_async_dispatch_over_sync"]
+              for r in cases.values() if "ratio_rti_pinned_async_dispatch_over_sync"
+              in r.get("plain_command", {})]
+    lbfgs = {c: (r["mpc"]["pinn_lbfgsb"]["solve_time_ms"]["median"],
+                 r["mpc"]["pinn_default"]["solve_time_ms"]["median"])
+             for c, r in cases.items() if "pinn_lbfgsb" in r["mpc"]}
+    return (f"With JAX's asynchronous dispatch a pinned rti step takes {span(pinned, times)} the "
+            "time of the synchronous default; unpinned, the converged rows move by as much "
+            "either way between runs. L-BFGS-B is no choice here: its median step takes "
+            + ", ".join(f"{c} {times(a / b)}" for c, (a, b) in lbfgs.items())
+            + " the Gauss-Newton step's (the `pinn_lbfgsb` rows above).")
+
+
 def _rk4_rows(case: str, rk: dict) -> list[list[str]]:
     h = rk["horizon_max_rel_error_vs_accurate"]
     return [[case, str(rk["substeps"]), ", ".join(f"{n}: {num(e, 2)}" for n, e in h.items()),
@@ -162,6 +176,7 @@ def render() -> str:
                  "`PINN_JAX_DISPATCH=async`", "rti, unpinned", "rti, pinned",
                  "rti, pinned, async"],
                 [row for c, r in cases.items() for row in _plain_rows(c, r["plain_command"])]),
+        _plain_note(cases),
         "## RK4: accuracy and stability\n\n"
         + table(["case", "shipped sub-steps", "horizon error by sub-step count",
                  "box share off by > 1e-3"],
