@@ -19,10 +19,9 @@ import time
 
 import numpy as np
 
-from pinn_jax import closed_loop as CL
-from pinn_jax import mpc, plots
-from pinn_jax.cli import setup as S
-from pinn_jax.io import write_json
+from pinn_jax import closed_loop, mpc, plots
+from pinn_jax.cli import setup
+from pinn_jax.io import write_json, write_text
 from pinn_jax.model import ModelFileError
 
 CASES = ("cstr", "electrochem", "fourtank")
@@ -30,32 +29,32 @@ CASES = ("cstr", "electrochem", "fourtank")
 
 def run_case(case: str, seed: int, out: str, models_dir: str, steps: int | None,
              progress: bool, config_dir: str | None = None) -> list[dict]:
-    limited = S.has_limits(case, config_dir)
+    limited = setup.has_limits(case, config_dir)
     # with a limits file, every row reports the plant's excess over the limits; the shipped
     # rows leave them unenforced (state_penalty 0), the "-limited" rows enforce them
     watch = [f"limits={case}", "mpc.state_penalty=0"] if limited else []
-    exp = S.experiment(S.compose_case(case, [f"seed={seed}", *watch], config_dir=config_dir),
+    exp = setup.experiment(setup.compose_case(case, [f"seed={seed}", *watch], config_dir=config_dir),
                        steps)
-    model = S.load_model(exp, os.path.join(models_dir, case))
-    runs = S.comparison_runs(exp, model)
-    why = S.peer_unavailable(exp)
+    model = setup.load_model(exp, os.path.join(models_dir, case))
+    runs = setup.comparison_runs(exp, model)
+    why = setup.peer_unavailable(exp)
     if why is not None:
         print(f"note: {case}: the CasADi + IPOPT peer row is skipped: {why}")
     results = []
     for label, ctrl, st in runs:
         res = exp.run(ctrl, st, progress=progress)
         res["label"] = label
-        CL.save(res, os.path.join(out, f"{case}-{label}"))
+        closed_loop.save(res, os.path.join(out, f"{case}-{label}"))
         results.append(res)
     if limited:
-        exp_l = S.experiment(S.compose_case(case, [f"seed={seed}", f"limits={case}"],
+        exp_l = setup.experiment(setup.compose_case(case, [f"seed={seed}", f"limits={case}"],
                                             config_dir=config_dir), steps)
         ctrls = {label: ctrl for label, ctrl, _ in runs}
         for label in ("pinn", "true", "casadi-ipopt"):
             if label in ctrls:
                 res = exp_l.run(ctrls[label], exp_l.settings, progress=progress)
                 res["label"] = f"{label}-limited"
-                CL.save(res, os.path.join(out, f"{case}-{label}-limited"))
+                closed_loop.save(res, os.path.join(out, f"{case}-{label}-limited"))
                 results.append(res)
     pinn, true = by_label(results, "pinn"), by_label(results, "true")
     plots.closed_loop_figure(exp.system, [pinn, true],
@@ -142,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
                for case, res in all_results.items()}
     for case, res in all_results.items():
         pinn, true = by_label(res, "pinn")["summary"], by_label(res, "true")["summary"]
-        alt = CL.other_offset_mode(mpc.MPCSettings(**pinn["mpc"]))[0]
+        alt = closed_loop.other_offset_mode(mpc.MPCSettings(**pinn["mpc"]))[0]
         med = pinn["solve_time_ms"]["median"]
         summary[case + "_comparison"] = {
             "offset_free": bool(pinn["mpc"]["offset_free"]),
@@ -174,8 +173,7 @@ def main(argv: list[str] | None = None) -> int:
                 speedup_median_vs_casadi=peer["summary"]["solve_time_ms"]["median"] / med)
     summary["wall_time_s"] = time.perf_counter() - t0
     write_json(os.path.join(args.out, "demo.json"), summary)
-    with open(os.path.join(args.out, "summary.md"), "w") as fh:
-        fh.write(md + "\n")
+    write_text(os.path.join(args.out, "summary.md"), md + "\n")
     print(md)
     for case in all_results:
         c = summary[case + "_comparison"]

@@ -23,22 +23,22 @@ import time
 
 import numpy as np
 
-from pinn_jax.cli import setup as S
-from pinn_jax.io import write_json
+from pinn_jax.cli import setup
+from pinn_jax.io import write_json, write_text
 
 KEYS = ("ise", "solve_time_ms", "fallbacks", "not_converged", "max_bound_violation",
         "max_move_violation", "state_violation_max", "state_violation_steps",
         "predicted_state_violation_max", "predicted_state_violation_steps", "state_limits")
 
 
-def run(exp: S.Experiment, kind: str, model, seed: int) -> dict:
-    r = exp.run(S.controller(exp, kind, model if kind == "pinn" else None), seed=seed,
+def run(exp: setup.Experiment, kind: str, model, seed: int) -> dict:
+    r = exp.run(setup.controller(exp, kind, model if kind == "pinn" else None), seed=seed,
                 progress=False)
     s = {k: r["summary"][k] for k in KEYS}
-    sys = exp.system
+    system = exp.system
     excess = r["records"]["state_excess"]  # (steps, nx), state units
     s["steps_beyond_limit_plus_3std"] = int(np.sum(np.any(
-        excess > 3.0 * np.asarray(sys.noise_std)[None, :], axis=1)))
+        excess > 3.0 * np.asarray(system.noise_std)[None, :], axis=1)))
     u = r["records"]["u"]
     s["inputs_finite"] = bool(np.all(np.isfinite(u)))
     return s
@@ -47,11 +47,11 @@ def run(exp: S.Experiment, kind: str, model, seed: int) -> dict:
 def study_case(case: str, seeds: list[int], models: str, config_dir: str | None,
                peer: bool) -> dict:
     out: dict = {"modes": {}, "limits": {}}
-    compose = lambda over: S.compose_case(case, over, config_dir=config_dir)  # noqa: E731
-    exp = S.experiment(compose([]))
-    model = S.load_model(exp, os.path.join(models, case))
+    compose = lambda over: setup.compose_case(case, over, config_dir=config_dir)  # noqa: E731
+    exp = setup.experiment(compose([]))
+    model = setup.load_model(exp, os.path.join(models, case))
     for mode in ("converged", "rti"):
-        e = S.experiment(compose([f"mpc.mode={mode}"]))
+        e = setup.experiment(compose([f"mpc.mode={mode}"]))
         out["modes"][mode] = {sd: run(e, "pinn", model, sd) for sd in seeds}
         print(case, mode, [round(v["ise"], 6) for v in out["modes"][mode].values()], flush=True)
     conv, rti = out["modes"]["converged"], out["modes"]["rti"]
@@ -60,12 +60,12 @@ def study_case(case: str, seeds: list[int], models: str, config_dir: str | None,
         sum(rti[s]["ise"] for s in seeds) / sum(conv[s]["ise"] for s in seeds))
     for mode, rows in (("converged", conv), ("rti", rti)):
         out["modes"][f"median_ms_{mode}"] = [rows[s]["solve_time_ms"]["median"] for s in seeds]
-    if S.has_limits(case, config_dir):
-        kinds = ["pinn", "true"] + (["casadi"] if peer and S.peer_unavailable(exp) is None
+    if setup.has_limits(case, config_dir):
+        kinds = ["pinn", "true"] + (["casadi"] if peer and setup.peer_unavailable(exp) is None
                                     else [])
         for enforced in (False, True):
             over = [f"limits={case}"] + ([] if enforced else ["mpc.state_penalty=0"])
-            e = S.experiment(compose(over))
+            e = setup.experiment(compose(over))
             for kind in kinds:
                 key = f"{kind}-{'enforced' if enforced else 'reported'}"
                 out["limits"][key] = {sd: run(e, kind, model, sd) for sd in seeds}
@@ -78,7 +78,7 @@ def study_case(case: str, seeds: list[int], models: str, config_dir: str | None,
             out["limits"][f"ise_ratio_pinn_vs_{ref}_enforced"] = [
                 lim["pinn-enforced"][s]["ise"] / lim[f"{ref}-enforced"][s]["ise"] for s in seeds]
     if case == "cstr":
-        e = S.experiment(compose(["mpc.x_max=[null,300.0]"]))
+        e = setup.experiment(compose(["mpc.x_max=[null,300.0]"]))
         out["unsatisfiable_T300"] = {sd: run(e, "pinn", model, sd) for sd in seeds[:1]}
     return out
 
@@ -126,12 +126,11 @@ def main(argv: list[str] | None = None) -> int:
                                 not args.no_peer) for case in args.cases}
     results["seeds"] = args.seeds
     results["wall_time_s"] = time.perf_counter() - t0
-    results["versions"] = S.versions()
+    results["versions"] = setup.versions()
     os.makedirs(args.out, exist_ok=True)
     write_json(os.path.join(args.out, "study.json"), results)
     md = table(results, args.seeds)
-    with open(os.path.join(args.out, "study.md"), "w") as fh:
-        fh.write(md + "\n")
+    write_text(os.path.join(args.out, "study.md"), md + "\n")
     print(md)
     print(f"({results['wall_time_s']:.0f} s)")
     return 0

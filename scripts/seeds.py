@@ -12,9 +12,9 @@ import time
 
 import numpy as np
 
-from pinn_jax import closed_loop as CL
-from pinn_jax.cli import setup as S
-from pinn_jax.io import write_json
+from pinn_jax import closed_loop
+from pinn_jax.cli import setup
+from pinn_jax.io import write_json, write_text
 
 
 def reached(rec: dict, tracked: list[int], steps: list[int], tol: np.ndarray) -> list[bool]:
@@ -45,16 +45,16 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     rows, results = [], {}
     for case in args.cases:
-        exp = S.experiment(S.compose_case(case, config_dir=args.config_dir))
-        sys, st = exp.system, exp.settings
-        sps = list(exp.cfg.closed_loop.setpoint_steps)
+        exp = setup.experiment(setup.compose_case(case, config_dir=args.config_dir))
+        system, st = exp.system, exp.settings
+        sps = list(exp.setpoint_steps)
         tr = list(exp.tracked)
         tol = (np.full(len(tr), args.tol) if args.tol is not None
-               else 3.0 * np.asarray(sys.noise_std)[tr])
-        model = S.load_model(exp, os.path.join(args.models, case))
-        ctrls = S.comparison_runs(exp, model)
-        alt = CL.other_offset_mode(st)[0]
-        results[case] = {"tracked": [sys.state_names[i] for i in tr],
+               else 3.0 * np.asarray(system.noise_std)[tr])
+        model = setup.load_model(exp, os.path.join(args.models, case))
+        ctrls = setup.comparison_runs(exp, model)
+        alt = closed_loop.other_offset_mode(st)[0]
+        results[case] = {"tracked": [system.state_names[i] for i in tr],
                          "reached_tolerance": tol.tolist()}
         for label, ctrl, s in ctrls:
             for seed in args.seeds:
@@ -91,8 +91,7 @@ def main(argv=None) -> int:
         for k, v in results[case].items():
             if k.startswith(("ise_ratio", "speedup")):
                 lines.append(f"\n{case} {k}: " + ", ".join(f"{x:.4f}" for x in v))
-    with open(os.path.join(args.out, "seeds.md"), "w") as fh:
-        fh.write("\n".join(lines) + "\n")
+    write_text(os.path.join(args.out, "seeds.md"), "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 

@@ -79,3 +79,104 @@ def test_limits_group_sets_the_state_limits():
     assert setup.has_limits("cstr") and not setup.has_limits("electrochem")
     plain = setup.experiment(config.compose("mpc", []))
     assert plain.settings.x_max == () and plain.settings.x_scale == ()
+
+
+def test_typed_settings_mirror_the_schema():
+    """``train_settings`` / ``eval_settings`` / ``scenario_settings`` carry every key of their
+    section (less the CLI's own: init_from, fine_tune, figures) with the schema's defaults."""
+    import dataclasses
+
+    from pinn_jax import evaluate, training
+
+    def fields(cls, skip=()):
+        out = {}
+        for f in dataclasses.fields(cls):
+            if f.name in skip:
+                continue
+            d = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+            out[f.name] = fields(type(d)) if dataclasses.is_dataclass(d) else d
+        return out
+
+    def tupled(d):
+        return {k: tupled(v) if isinstance(v, dict) else tuple(v) if isinstance(v, list) else v
+                for k, v in d.items()}
+
+    assert fields(training.TrainSettings) == tupled(fields(config.TrainConfig,
+                                                           ("init_from", "fine_tune")))
+    assert fields(evaluate.EvalSettings) == fields(config.EvalConfig, ("figures",))
+    assert set(fields(config.ScenarioSettings)) == set(fields(config.ScenariosConfig))
+    assert set(fields(config.TuneSettings)) == set(fields(config.TuneConfig))
+    c = config.compose("train", ["case=electrochem", "train.net.out_scale=[1.0,2.0]"])
+    run = config.train_run(c)
+    assert isinstance(run.train, training.TrainSettings) and run.train.net.out_scale == (1.0, 2.0)
+    assert run.train.sampling.points == 10000 and run.eval == evaluate.EvalSettings(
+        **{k: c.eval[k] for k in fields(evaluate.EvalSettings)})
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        run.train.adam.steps = 3  # type: ignore[misc]
+
+
+def test_the_experiment_is_built_in_one_pass_and_holds_no_raw_config(monkeypatch):
+    from pinn_jax import estimation, mpc, systems
+
+    counts = {"get": 0, "mpc": 0, "estimator": 0}
+    for mod, name, key in ((systems, "get", "get"), (mpc, "validate", "mpc"),
+                           (estimation, "default_settings", "estimator")):
+        real = getattr(mod, name)
+
+        def counted(*a, _real=real, _key=key, **k):
+            counts[_key] += 1
+            return _real(*a, **k)
+
+        monkeypatch.setattr(mod, name, counted)
+    cfg = config.compose("mpc", ["case=cstr", "closed_loop.measured=[1]", "estimator.kind=ekf",
+                                 "mpc.pinn_dtype=float64", "eval.figures=false"])
+    exp = config.experiment(cfg)
+    assert counts == {"get": 1, "mpc": 1, "estimator": 1}
+    assert not any(isinstance(v, type(cfg)) for v in exp) and "cfg" not in exp._fields
+    assert exp.setpoint_steps == (0, 10, 50, 90) and exp.model == "pinn"
+    assert exp.model_dir == "models/cstr" and exp.pinn_dtype == "float64" and not exp.figures
+    assert exp.estimator.kind == "ekf" and exp.measured == (1,)
+    assert exp.provenance["config"]["closed_loop"]["measured"] == [1]
+    assert exp.scenarios is None and exp.tune is None
+    batch = config.experiment(config.compose("tune", ["case=cstr", "scenarios.n=4"]), tune=True)
+    assert batch.scenarios.n == 4 and batch.tune.params == ("beta", "offset_filter")
+
+
+def _user_dir(tmp_path, *folders):
+    import shutil
+
+    (tmp_path / "case").mkdir()
+    shutil.copy(f"{config.CONF_DIR}/case/cstr.yaml", tmp_path / "case" / "mine.yaml")
+    for f in folders:
+        (tmp_path / f).mkdir()
+        (tmp_path / f / "model.json").write_text("{}")
+    return str(tmp_path)
+
+
+def test_a_config_dir_folder_that_shadows_a_config_key_is_named(tmp_path):
+    user = _user_dir(tmp_path, "model")
+    with pytest.raises(ValueError, match=r"holds a folder 'model' .*rename that folder"):
+        config.compose("mpc", ["case=mine", "model=pinn"], config_dir=user)
+    assert config.shadowed_keys(user, ["case=mine", "+model=true", "mpc.P=5"]) == ["model"]
+    # without an override of that key the folder is harmless
+    assert config.compose("mpc", ["case=mine"], config_dir=user).model == "pinn"
+    assert config.shadowed_keys(user, ["case=mine", "model_dir=model"]) == []
+    assert config.config_dir_of(["--config-dir", "x", "a=1"]) == "x"
+    assert config.config_dir_of(["--config-dir=y"]) == "y"
+    assert config.config_dir_of(["-cd", "z"]) == "z" and config.config_dir_of(["a=1"]) is None
+
+
+def test_mpc_cli_exits_2_naming_the_folder_to_rename(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    user = _user_dir(tmp_path, "model")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    p = subprocess.run([sys.executable, "-m", "pinn_jax.mpc", "--config-dir", ".", "case=mine",
+                        "model=pinn"], cwd=user, capture_output=True, text=True, timeout=300,
+                       env=dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=root))
+    assert p.returncode == 2, p.stderr[-2000:]
+    assert "holds a folder 'model'" in p.stderr and "rename that folder" in p.stderr
+    assert "No match in the defaults list" not in p.stderr
+    assert not (tmp_path / "outputs").exists()

@@ -29,16 +29,16 @@ import jax
 import numpy as np
 import pinn_jax as pj
 from pinn_jax import training
-from tests.helpers import tiny_cfg
+from tests.helpers import tiny_settings
 
 assert jax.device_count() == 2, jax.devices()
 out = {}
 for dev in (1, "all"):
-    cfg = tiny_cfg("cstr", devices=dev, chunk=50, **{
+    settings = tiny_settings("cstr", devices=dev, chunk=50, **{
         "adam.steps": 300, "adam.batch": 64, "ntk.every": 100, "ntk.points": 16,
         "sampling.resample_every": 100, "lbfgs.steps": 3, "lbfgs.points": 128})
     t = time.perf_counter()
-    res = training.train(pj.systems.get("cstr"), cfg.train, seed=0, progress=False)
+    res = training.train(pj.systems.get("cstr"), settings, seed=0, progress=False)
     leaf = jax.tree_util.tree_leaves(res.params)[0]
     out[str(dev)] = {"adam": res.history["adam"]["loss"], "lbfgs": res.history["lbfgs"]["loss"],
                      "weights": res.info["final_weights"], "info": res.info["data_parallel"],
@@ -87,13 +87,13 @@ def test_bad_devices_values_are_rejected(value, match):
     with pytest.raises(ValueError, match=match):
         config.validate_train(tiny_cfg("cstr", devices=value))
     with pytest.raises(ValueError, match=match):  # the library checks too
-        training.data_devices(tiny_cfg("cstr", devices=value).train)
+        training.data_devices(training.TrainSettings(devices=value))
 
 
 def test_one_device_and_all_are_accepted():
     for value in (1, "all"):
         config.validate_train(tiny_cfg("cstr", devices=value))
-    assert training.data_devices(tiny_cfg("cstr", devices="all").train) == jax.devices()
+    assert training.data_devices(training.TrainSettings(devices="all")) == jax.devices()
     assert config.compose("train", ["case=cstr"]).train.devices == 1
 
 

@@ -2,7 +2,7 @@
 
 import os
 
-from pinn_jax.cli._runs import discard_run_dir
+from pinn_jax.cli.runs import discard_run_dir
 
 
 def test_discard_removes_the_run_dir_and_its_new_parents_below_the_cwd(tmp_path, monkeypatch):

@@ -16,8 +16,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from pinn_jax.cli import config as C
-from pinn_jax.cli import train as T
+from pinn_jax.cli import config, train
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 
@@ -27,7 +26,7 @@ def test_joblib_launcher_runs_a_seed_sweep_in_parallel(tmp_path):
     sweep = tmp_path / "sweep"
     p = subprocess.run([sys.executable, "-m", "pinn_jax.mpc", "-m", "hydra/launcher=joblib",
                         "hydra.launcher.n_jobs=2", "case=cstr", "model=pinn",
-                        f"model_dir={os.path.join(ROOT, 'models', 'cstr')}", "seed=0,1",
+                        f"model_dir={os.path.join(ROOT, 'pinn_jax', 'models', 'cstr')}", "seed=0,1",
                         "closed_loop.steps=3", "eval.figures=false",
                         f"hydra.sweep.dir={sweep}"], cwd=str(tmp_path),
                        env=dict(os.environ, JAX_PLATFORMS="cpu"), capture_output=True,
@@ -40,20 +39,20 @@ def test_joblib_launcher_runs_a_seed_sweep_in_parallel(tmp_path):
 
 
 def test_submitit_launchers_compose_with_the_project_configs():
-    C.register()
-    with initialize_config_dir(version_base="1.3", config_dir=C.CONF_DIR):
+    config.register()
+    with initialize_config_dir(version_base="1.3", config_dir=config.CONF_DIR):
         slurm = compose("mpc", overrides=["case=cstr", "hydra/launcher=submitit_slurm",
                                           "hydra.launcher.partition=cpu",
                                           "hydra.launcher.timeout_min=30"],
                         return_hydra_config=True)
         local = compose("scenarios", overrides=["case=cstr", "hydra/launcher=submitit_local"],
                         return_hydra_config=True)
-        train = compose("train", overrides=["case=cstr", "hydra/launcher=joblib"],
-                        return_hydra_config=True)
+        train_cfg = compose("train", overrides=["case=cstr", "hydra/launcher=joblib"],
+                            return_hydra_config=True)
     assert slurm.hydra.launcher._target_.endswith("submitit_launcher.SlurmLauncher")
     assert slurm.hydra.launcher.partition == "cpu" and slurm.hydra.launcher.timeout_min == 30
     assert local.hydra.launcher._target_.endswith("submitit_launcher.LocalLauncher")
-    assert train.hydra.launcher._target_.endswith("joblib_launcher.JoblibLauncher")
+    assert train_cfg.hydra.launcher._target_.endswith("joblib_launcher.JoblibLauncher")
     assert slurm.mpc.P == 20 and local.scenarios.n == 16
 
 
@@ -73,8 +72,8 @@ def _train_multirun(tmp_path, *overrides, timeout=600):
 
 
 def test_optuna_recipe_sweep_composes_with_real_keys():
-    C.register()
-    with initialize_config_dir(version_base="1.3", config_dir=C.CONF_DIR):
+    config.register()
+    with initialize_config_dir(version_base="1.3", config_dir=config.CONF_DIR):
         cfg = compose("train", overrides=["case=cstr", "+sweep=optuna_recipe"],
                       return_hydra_config=True)
     sw = cfg.hydra.sweeper
@@ -90,11 +89,11 @@ def test_optuna_recipe_sweep_composes_with_real_keys():
 
 def test_near_operation_error_is_the_worst_state_median_and_never_a_stand_in():
     acc = {"near": {"CA": {"median": 0.02, "p95": 0.1}, "T": {"median": 0.005, "p95": 0.01}}}
-    assert T.near_operation_error({"accuracy": acc}) == 0.02
+    assert train.near_operation_error({"accuracy": acc}) == 0.02
     with pytest.raises(ValueError, match="no near-operation error"):
-        T.near_operation_error({"accuracy_error": "the evaluation failed"})
+        train.near_operation_error({"accuracy_error": "the evaluation failed"})
     with pytest.raises(ValueError, match="diverged"):
-        T.near_operation_error({"accuracy": {"near": {"CA": {"median": float("nan")}}}})
+        train.near_operation_error({"accuracy": {"near": {"CA": {"median": float("nan")}}}})
 
 
 def test_optuna_sweep_fails_loudly_when_a_trial_fails(tmp_path):
@@ -127,8 +126,8 @@ def test_optuna_sweep_minimises_the_near_operation_error(tmp_path):
 
 
 def test_ray_launcher_composes_without_the_plugin():
-    C.register()
-    with initialize_config_dir(version_base="1.3", config_dir=C.CONF_DIR):
+    config.register()
+    with initialize_config_dir(version_base="1.3", config_dir=config.CONF_DIR):
         cfg = compose("train", overrides=["case=cstr", "hydra/launcher=ray",
                                           "+hydra.launcher.ray.init.num_cpus=2"],
                       return_hydra_config=True)

@@ -1,3 +1,4 @@
+import dataclasses
 import os
 
 import jax
@@ -6,9 +7,8 @@ import numpy as np
 import pytest
 
 import pinn_jax as pj
-from pinn_jax import model as M
-from pinn_jax import training
-from tests.helpers import tiny_cfg
+from pinn_jax import model, training
+from tests.helpers import tiny_cfg, tiny_settings
 
 CSTR = pj.systems.get("cstr")
 DAE = pj.systems.get("electrochem")
@@ -25,13 +25,13 @@ def test_random_input_sequences_respect_bounds_and_moves():
 
 
 def test_sample_pool_box_operating_and_t0():
-    cfg = tiny_cfg(**{"sampling.operating_fraction": 0.5, "sampling.t0_fraction": 0.25})
+    sampling = tiny_settings(**{"sampling.operating_fraction": 0.5,
+                                "sampling.t0_fraction": 0.25}).sampling
     from pinn_jax.nets import make_scaling
 
     sc = make_scaling(CSTR)
     bank = (np.tile(CSTR.x_nominal, (10, 1)), np.tile(CSTR.u_nominal, (10, 1)))
-    b = training.sample_pool(jax.random.PRNGKey(0), CSTR, sc, 4000, cfg.train.sampling, bank,
-                             jnp.float32)
+    b = training.sample_pool(jax.random.PRNGKey(0), CSTR, sc, 4000, sampling, bank, jnp.float32)
     x, u, t = (np.asarray(a) for a in b)
     assert x.dtype == np.float32 and x.shape == (4000, 2)
     assert np.all(x >= CSTR.x_lo - 1e-4) and np.all(x <= CSTR.x_hi + 1e-4)
@@ -48,10 +48,10 @@ def test_sample_pool_jump_share_draws_operating_inputs_over_the_bounds():
     bank = (np.tile(CSTR.x_nominal, (10, 1)), np.tile(CSTR.u_nominal, (10, 1)))
     pools = {}
     for jump in (0.0, 0.5):
-        cfg = tiny_cfg(**{"sampling.operating_fraction": 1.0,
-                          "sampling.operating_jump_fraction": jump})
+        sampling = tiny_settings(**{"sampling.operating_fraction": 1.0,
+                                    "sampling.operating_jump_fraction": jump}).sampling
         pools[jump] = [np.asarray(a) for a in training.sample_pool(
-            jax.random.PRNGKey(0), CSTR, sc, 4000, cfg.train.sampling, bank, jnp.float64)]
+            jax.random.PRNGKey(0), CSTR, sc, 4000, sampling, bank, jnp.float64)]
     # without jumps every input lies within operating_u_spread max moves of the bank's
     spread = 1.5 * CSTR.du_max
     close = lambda u: np.all(np.abs(u - CSTR.u_nominal) <= spread + 1e-12, axis=1)  # noqa: E731
@@ -70,9 +70,9 @@ def test_sample_pool_jump_share_draws_operating_inputs_over_the_bounds():
 
 @pytest.mark.parametrize("name", ["cstr", "electrochem"])
 def test_tiny_training_reduces_loss_and_records_weights(name, tmp_path):
-    cfg = tiny_cfg(name, **{"adam.steps": 60})
+    settings = tiny_settings(name, **{"adam.steps": 60})
     ckpt = str(tmp_path / "ckpt.msgpack")
-    res = training.train(pj.systems.get(name), cfg.train, seed=0, checkpoint_path=ckpt,
+    res = training.train(pj.systems.get(name), settings, seed=0, checkpoint_path=ckpt,
                          progress=False)
     h = res.history["adam"]
     assert len(h["loss"]) == 6
@@ -85,26 +85,58 @@ def test_tiny_training_reduces_loss_and_records_weights(name, tmp_path):
     assert os.path.exists(ckpt)
 
 
-def test_lbfgs_stage_runs_and_does_not_increase_loss():
-    cfg = tiny_cfg(**{"lbfgs.steps": 20, "adam.steps": 20})
-    res = training.train(CSTR, cfg.train, seed=0, progress=False)
-    assert res.history["lbfgs"]["iter"] == [20]
-    assert np.isfinite(res.history["lbfgs"]["loss"][-1])
+def test_lbfgs_stage_lowers_the_loss_and_moves_the_parameters():
+    settings = tiny_settings(**{"lbfgs.steps": 20, "adam.steps": 20})
+    res = training.train(CSTR, settings, seed=0, progress=False)
+    h = res.history["lbfgs"]
+    assert h["iter"] == [20]
+    # on its pool, 20 iterations from the Adam parameters cut the loss by more than half
+    assert np.isfinite(h["loss"][-1]) and h["loss"][-1] < 0.5 * h["start_loss"][0], h
+    no_lbfgs = dataclasses.replace(settings, lbfgs=dataclasses.replace(settings.lbfgs, steps=0))
+    adam_only = training.train(CSTR, no_lbfgs, seed=0, progress=False)
+    assert adam_only.history["lbfgs"]["iter"] == []
+    moved = [not np.array_equal(a, b) for a, b in zip(jax.tree_util.tree_leaves(res.params),
+                                                      jax.tree_util.tree_leaves(adam_only.params),
+                                                      strict=True)]
+    assert all(moved)
+
+
+def test_train_and_evaluate_saves_the_model_it_evaluated(tmp_path):
+    """The chain train -> evaluate -> model directory, on a tiny network in a few seconds."""
+    import json
+
+    from pinn_jax import evaluate
+    from pinn_jax.cli import config, train
+
+    cfg = tiny_cfg("cstr", **{"adam.steps": 20})
+    out = tmp_path / "model"
+    metrics = train.train_and_evaluate(cfg, str(out), progress=False)
+    acc = metrics["accuracy"]
+    assert set(acc) >= {"box", "near", "rollout", "extrapolation"}
+    for part in ("box", "near", "rollout"):
+        for s in acc[part].values():
+            assert 0.0 < s["median"] <= s["max"] and np.isfinite(s["max"])
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["accuracy"] == acc and saved["history"]["adam"]["step"][-1] == 20
+    assert not (out / "checkpoint.msgpack").exists()
+    # the accuracy is that of the saved model: evaluating the directory again gives it back
+    again = evaluate.public(evaluate.evaluate(model.load_pinn(str(out)), config.eval_settings(cfg)))
+    assert json.loads(json.dumps(again)) == acc
 
 
 def test_training_is_reproducible():
-    cfg = tiny_cfg(**{"adam.steps": 20})
-    a = training.train(CSTR, cfg.train, seed=4, progress=False).params
-    b = training.train(CSTR, cfg.train, seed=4, progress=False).params
-    c = training.train(CSTR, cfg.train, seed=5, progress=False).params
+    settings = tiny_settings(**{"adam.steps": 20})
+    a = training.train(CSTR, settings, seed=4, progress=False).params
+    b = training.train(CSTR, settings, seed=4, progress=False).params
+    c = training.train(CSTR, settings, seed=5, progress=False).params
     la, lb, lc = (jax.tree_util.tree_leaves(p) for p in (a, b, c))
     assert all(np.array_equal(x, y) for x, y in zip(la, lb, strict=True))
     assert not all(np.array_equal(x, y) for x, y in zip(la, lc, strict=True))
 
 
 def test_resume_after_interruption_matches_uninterrupted_run(tmp_path):
-    cfg = tiny_cfg(**{"adam.steps": 40, "checkpoint_every": 20})
-    full = training.train(CSTR, cfg.train, seed=0, progress=False)
+    settings = tiny_settings(**{"adam.steps": 40, "checkpoint_every": 20})
+    full = training.train(CSTR, settings, seed=0, progress=False)
     ckpt = str(tmp_path / "ckpt.msgpack")
 
     def interrupt(step, history):
@@ -112,10 +144,10 @@ def test_resume_after_interruption_matches_uninterrupted_run(tmp_path):
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        training.train(CSTR, cfg.train, seed=0, checkpoint_path=ckpt, progress=False,
+        training.train(CSTR, settings, seed=0, checkpoint_path=ckpt, progress=False,
                        callback=interrupt)
-    cfg_resume = tiny_cfg(**{"adam.steps": 40, "checkpoint_every": 20, "resume": True})
-    resumed = training.train(CSTR, cfg_resume.train, seed=0, checkpoint_path=ckpt,
+    settings_resume = tiny_settings(**{"adam.steps": 40, "checkpoint_every": 20, "resume": True})
+    resumed = training.train(CSTR, settings_resume, seed=0, checkpoint_path=ckpt,
                              progress=False)
     assert resumed.history["adam"]["step"][0] == 30  # restarted from the step-20 checkpoint
     for a, b in zip(jax.tree_util.tree_leaves(full.params),
@@ -124,16 +156,16 @@ def test_resume_after_interruption_matches_uninterrupted_run(tmp_path):
 
 
 def test_nan_in_loss_stops_with_step_and_term(tmp_path, monkeypatch):
-    cfg = tiny_cfg(**{"adam.steps": 40, "adam.lr": 1e30, "adam.warmup": 0})
+    settings = tiny_settings(**{"adam.steps": 40, "adam.lr": 1e30, "adam.warmup": 0})
     ckpt = str(tmp_path / "ckpt.msgpack")
     with pytest.raises(training.TrainingDiverged, match=r"step \d+: .*'(loss|res_CA|res_T)'"):
-        training.train(CSTR, cfg.train, seed=0, checkpoint_path=ckpt, progress=False)
+        training.train(CSTR, settings, seed=0, checkpoint_path=ckpt, progress=False)
 
 
 def test_from_training_predictor():
-    cfg = tiny_cfg(**{"adam.steps": 10})
-    res = training.train(DAE, cfg.train, seed=0, progress=False)
-    m = M.from_training(res, DAE)
+    settings = tiny_settings(**{"adam.steps": 10})
+    res = training.train(DAE, settings, seed=0, progress=False)
+    m = model.from_training(res, DAE)
     out = m.predict(jnp.asarray(DAE.x_nominal), jnp.asarray(DAE.u_nominal), 0.0)
     assert out.dtype == jnp.float64 and float(out[0]) == DAE.x_nominal[0]
 
@@ -142,18 +174,16 @@ def test_from_training_predictor():
 def test_fine_tuning_starts_from_a_saved_model(tmp_path):
     import json
 
-    from pinn_jax.cli import config
-    from pinn_jax.cli import train as T
+    from pinn_jax.cli import config, train
 
     base_dir, tuned_dir = str(tmp_path / "base"), str(tmp_path / "tuned")
-    cfg = tiny_cfg("cstr", **{"adam.steps": 30})
-    T.train_and_evaluate(cfg, base_dir, progress=False)
-    base = M.load_pinn(base_dir, dtype=jnp.float32)
+    train.train_and_evaluate(tiny_cfg("cstr", **{"adam.steps": 30}), base_dir, progress=False)
+    base = model.load_pinn(base_dir, dtype=jnp.float32)
     # one Adam step at a tiny learning rate: the parameters stay next to the base model's
     tuned_cfg = tiny_cfg("cstr", **{"adam.steps": 1, "adam.warmup": 0, "adam.lr": 1e-9,
                                     "adam.lr_final": 1e-9, "init_from": base_dir})
-    metrics = T.train_and_evaluate(tuned_cfg, tuned_dir, progress=False)
-    tuned = M.load_pinn(tuned_dir, dtype=jnp.float32)
+    metrics = train.train_and_evaluate(tuned_cfg, tuned_dir, progress=False)
+    tuned = model.load_pinn(tuned_dir, dtype=jnp.float32)
     for a, b in zip(jax.tree_util.tree_leaves(base.params), jax.tree_util.tree_leaves(tuned.params),
                     strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
@@ -161,13 +191,13 @@ def test_fine_tuning_starts_from_a_saved_model(tmp_path):
     with open(os.path.join(tuned_dir, "metrics.json")) as fh:
         assert json.load(fh)["init_from"]["accuracy"]["box"]["CA"]["median"] > 0
     # a fresh start from the same config differs from the base model
-    fresh = training.train(CSTR, tiny_cfg("cstr", **{"adam.steps": 1}).train, seed=5,
+    fresh = training.train(CSTR, tiny_settings("cstr", **{"adam.steps": 1}), seed=5,
                            progress=False)
     assert not np.allclose(np.asarray(jax.tree_util.tree_leaves(fresh.params)[0]),
                            np.asarray(jax.tree_util.tree_leaves(base.params)[0]))
     # another network shape, a missing directory, and the finetune preset without a base
     with pytest.raises(ValueError, match="width"):
-        T.train_and_evaluate(tiny_cfg("cstr", **{"net.width": 16, "init_from": base_dir}),
+        train.train_and_evaluate(tiny_cfg("cstr", **{"net.width": 16, "init_from": base_dir}),
                              str(tmp_path / "bad"), progress=False)
     with pytest.raises(ValueError, match=r"train.init_from=.*nowhere.*not a model directory"):
         config.validate_train(tiny_cfg("cstr", init_from=str(tmp_path / "nowhere")))
@@ -176,5 +206,5 @@ def test_fine_tuning_starts_from_a_saved_model(tmp_path):
         config.validate_train(ft)
     assert not os.path.exists(str(tmp_path / "bad"))  # nothing written for a bad base
     with pytest.raises(ValueError, match="do not match the configured network"):
-        training.train(CSTR, tiny_cfg("cstr", **{"net.width": 16}).train, progress=False,
+        training.train(CSTR, tiny_settings("cstr", **{"net.width": 16}), progress=False,
                        init=base.params)

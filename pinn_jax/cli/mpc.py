@@ -15,34 +15,33 @@ from __future__ import annotations
 
 import json
 import os
-import sys as _sys
+import sys
 from typing import Any
 
 import hydra
 from omegaconf import DictConfig
 
-from pinn_jax import closed_loop as CL
-from pinn_jax.cli import config as C
-from pinn_jax.cli import setup as S
-from pinn_jax.cli._runs import discard_run_dir
+from pinn_jax import closed_loop
+from pinn_jax.cli import config, setup
+from pinn_jax.cli.runs import discard_run_dir
 
-C.register()
+config.register()
 
 
-def prepare(cfg: Any) -> tuple[S.Experiment, CL.Controller]:
-    """The validated experiment of ``cfg`` and its controller (the model loaded); raises
+def prepare(cfg: Any) -> tuple[config.Experiment, closed_loop.Controller]:
+    """The checked experiment of ``cfg`` and its controller (the model loaded); raises
     ``ValueError`` / ``ImportError`` before any work or file."""
-    exp = S.experiment(cfg)
-    return exp, S.controller(exp)
+    exp = setup.experiment(cfg)
+    return exp, setup.controller(exp)
 
 
-def finish(exp: S.Experiment, ctrl: CL.Controller, out_dir: str, progress: bool = True
-           ) -> dict[str, Any]:
+def finish(exp: config.Experiment, ctrl: closed_loop.Controller, out_dir: str,
+           progress: bool = True) -> dict[str, Any]:
     """Run the closed loop, save ``summary.json`` / ``closed_loop.npz`` (and the figure when
     ``eval.figures``) into ``out_dir``."""
     res = exp.run(ctrl, progress=progress)
-    CL.save(res, out_dir, S.provenance(exp.cfg))
-    if exp.cfg.eval.figures:
+    closed_loop.save(res, out_dir, exp.provenance)
+    if exp.figures:
         from pinn_jax import plots
 
         plots.closed_loop_figure(exp.system, [res], os.path.join(out_dir, "fig_closed_loop.png"))
@@ -52,11 +51,12 @@ def finish(exp: S.Experiment, ctrl: CL.Controller, out_dir: str, progress: bool 
 
 
 def run_from_config(cfg: Any, out_dir: str, progress: bool = True) -> dict[str, Any]:
-    """Validate ``cfg`` (AppConfig), run its closed loop, save the results into ``out_dir``."""
+    """Check ``cfg`` (AppConfig), run its closed loop, save the results into ``out_dir``."""
     return finish(*prepare(cfg), out_dir, progress)
 
 
-@hydra.main(version_base="1.3", config_path=C.CONF_DIR, config_name="mpc")
+@config.guard_config_dir
+@hydra.main(version_base="1.3", config_path=config.CONF_DIR, config_name="mpc")
 def main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 
@@ -65,7 +65,7 @@ def main(cfg: DictConfig) -> None:
         exp, ctrl = prepare(cfg)
     except (ValueError, ImportError) as err:  # ModelFileError is a ValueError
         discard_run_dir(out_dir)
-        print(f"error: {err}", file=_sys.stderr)
+        print(f"error: {err}", file=sys.stderr)
         raise SystemExit(2) from err
     res = finish(exp, ctrl, out_dir)
     print(json.dumps(res["summary"], indent=1, default=str))

@@ -1,0 +1,209 @@
+"""The config schema: structured dataclasses that OmegaConf fills from the YAML files of the
+packaged ``pinn_jax/conf/`` (and a user's ``--config-dir``); unknown keys and wrong types are
+rejected when the config is composed."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+
+@dataclass
+class NetConfig:
+    width: int = 64
+    depth: int = 4
+    activation: str = "tanh"
+    out_scale: list[float] | None = None  # S per state; None: the state ranges
+    ansatz: str = "plain"  # "plain" or "exponential" (ODE only; see pinn_jax.nets)
+
+
+@dataclass
+class SamplingConfig:
+    points: int = 12800  # collocation pool size
+    t0_fraction: float = 0.0  # share of pool points at t = 0
+    operating_fraction: float = 0.0  # share drawn near states visited in operation
+    operating_trajectories: int = 64
+    operating_steps: int = 100
+    operating_hold: int = 3  # steps between input moves in the operating trajectories
+    operating_level_fraction: float = 0.0  # share of trajectories under random input levels
+    operating_level_hold: int = 10  # steps each random level is held
+    operating_jitter: float = 0.02  # Gaussian jitter, fraction of each state range
+    operating_u_spread: float = 1.5  # inputs drawn within this many max moves of the trajectory's
+    operating_jump_fraction: float = 0.0  # share of operating points with inputs uniform in the bounds
+    resample_every: int = 0  # Adam steps between pool resamples; 0 keeps one pool
+
+
+@dataclass
+class AdamConfig:
+    steps: int = 20000
+    batch: int = 2048
+    lr: float = 1.0e-3
+    lr_final: float = 1.0e-5
+    warmup: int = 500
+
+
+@dataclass
+class LBFGSConfig:
+    steps: int = 0
+    points: int = 8192
+    memory: int = 20
+
+
+@dataclass
+class NTKConfig:
+    weighting: str = "ntk"  # "ntk" or "fixed" (all weights 1)
+    every: int = 500
+    points: int = 256
+    decay: float = 0.9
+
+
+@dataclass
+class TrainConfig:
+    precision: str = "float32"
+    stiffness_weighting: bool = True
+    dae_residual: str = "reduced"  # "reduced" (f with the exact z) or "coupled" (f with the net's z)
+    chunk: int = 100  # steps per jitted call (progress and NaN checks between chunks)
+    checkpoint_every: int = 5000
+    resume: bool = False
+    init_from: str | None = None  # a model directory whose parameters start the training
+    fine_tune: bool = False  # a fine-tuning recipe (preset=finetune): init_from is required
+    # data parallelism: 1 (one device), a count n (the first n of jax.devices()) or "all"; the
+    # collocation points (adam.batch, sampling.points, ntk.points, lbfgs.points) are split
+    # evenly over the devices, so each must be divisible by their count
+    devices: Any = 1
+    net: NetConfig = field(default_factory=NetConfig)
+    sampling: SamplingConfig = field(default_factory=SamplingConfig)
+    adam: AdamConfig = field(default_factory=AdamConfig)
+    lbfgs: LBFGSConfig = field(default_factory=LBFGSConfig)
+    ntk: NTKConfig = field(default_factory=NTKConfig)
+
+
+@dataclass
+class EvalConfig:
+    seed: int = 20_231
+    box_samples: int = 1000
+    near_trajectories: int = 20
+    near_steps: int = 50
+    near_samples: int = 1000
+    near_hold: int = 3
+    rollouts: int = 20
+    rollout_steps: int = 90
+    rollout_hold: int = 10
+    rollout_inputs: str = "levels"  # "levels": uniform in the bounds; "walk": moves from the last
+    rollout_walk_moves: float = 2.0  # walk: each level change up to this many max moves
+    extrapolation_steps: int = 90
+    figures: bool = True
+
+
+@dataclass
+class MPCConfig:
+    P: int = 20
+    M: int = 6
+    alpha: list[float] = field(default_factory=lambda: [1.0e4, 0.0])
+    beta: list[float] = field(default_factory=lambda: [1.0, 1.0])
+    solver: str = "gn"
+    maxiter: int = 100
+    tol: float = 1.0e-3  # on the projected gradient of J (max abs), decisions scaled to [-1, 1]
+    starts: int = 7
+    polish: int = 3
+    offset_free: bool = True
+    offset_filter: float = 0.1  # gain of the first-order filter on the disturbance estimate
+    true_integrator: str = "fast"
+    pinn_dtype: str = "float32"  # dtype of the PINN predictor inside the MPC
+    trust_region: float = 0.0
+    multistart: str = "on_bounds"  # or "always"; on_bounds: other starts only when the warm
+    # solution touches an input bound or fails
+    peer_elements: int = 2  # model=casadi: Radau finite elements per sampling step
+    peer_degree: int = 3  # model=casadi: collocation points per element
+    x_min: list[float | None] | None = None  # state limits, one entry per state (None: none)
+    x_max: list[float | None] | None = None
+    state_penalty: float = 1.0e4  # exact-penalty weight of the state limits (0: reported only)
+    state_penalty_width: float = 1.0e-3  # quadratic part of the penalty, fraction of the range
+    mode: str = "converged"  # or "rti": rti_iterations Gauss-Newton steps per sample
+    rti_iterations: int = 4  # at most; further steps only while a step moves a decision > rti_tol
+    rti_damping: float = 0.1
+    rti_tol: float = 0.05
+    rk4_substeps: int = 10  # true_integrator=rk4: explicit RK4 steps per sampling step
+
+
+@dataclass
+class ClosedLoopConfig:
+    steps: int = 130
+    setpoint_steps: list[int] = field(default_factory=lambda: [0])  # first step of each segment
+    # one list per tracked state (a flat list for one tracked state), sharing setpoint_steps
+    setpoint_values: list[Any] = field(default_factory=lambda: [0.265])
+    tracked: Any = field(default_factory=lambda: [0])  # state indices (an int: one state)
+    x0: list[float] | None = None
+    u_prev: list[float] | None = None
+    measured: Any = None  # measured state indices; None: every state (needs no estimator)
+
+
+@dataclass
+class EstimatorConfig:
+    kind: str = "none"  # none | ekf | mhe (required when closed_loop.measured is partial)
+    q: list[float] | None = None  # process-noise std per step, per differential state; None: 1e-3 range
+    q_dist: list[float] | None = None  # disturbance random-walk std per measured state; None: 1e-2 noise
+    r: list[float] | None = None  # measurement-noise std per measured state; None: system noise_std
+    p0: list[float] | None = None  # initial std per differential state; None: 10 noise std
+    p0_dist: list[float] | None = None  # initial std per disturbance; None: 1 noise std
+    window: int = 10  # mhe: samples in the window
+    maxiter: int = 20  # mhe: Gauss-Newton iterations per update, at most
+    tol: float = 1.0e-5  # mhe: on the projected gradient and the step (states scaled to [-1, 1])
+
+
+@dataclass
+class ScenariosConfig:
+    n: int = 16  # closed loops in the batch
+    randomize: bool = False  # false: scenario i is the closed loop of seed + i
+    chunk: int | None = None  # scenarios per jitted call (None: all n)
+    segments: int = 3  # randomize: setpoint segments per schedule
+    steady_samples: int = 256  # randomize: input samples of the steady-state map
+    param_spread: Any = None  # {name: s}: plant parameter uniform in nominal * [1 - s, 1 + s]
+    plant: str = "checked"  # plant integrator: checked | accurate | fast | rk4 (mpc.rk4_substeps)
+    capacity: int | None = None  # scenarios per multi-start block (None: chunk // 8)
+    plant_substeps: int = 64  # plant=checked: RK4 steps per sampling step
+    plant_check: int = 64  # visited steps checked against the accurate integrator (0: none)
+    plant_tol: float = 1.0e-6  # largest relative deviation per step the check accepts
+
+
+@dataclass
+class TuneSetConfig:
+    n: int = 16  # closed loops
+    seed: int = 0  # randomize=false: seeds seed .. seed + n - 1; true: the draw's seed
+
+
+@dataclass
+class TuneConfig:
+    params: list[str] = field(default_factory=lambda: ["beta", "offset_filter"])
+    steps: int = 20  # Adam steps
+    lr: float = 0.1  # Adam learning rate in the unconstrained coordinates (log / logit)
+    move_weight: float = 0.0  # closed-loop cost: ISE + move_weight * sum((du / du_max)^2)
+    grad_dtype: str = "float64"  # PINN dtype inside the differentiated closed loop
+    train: TuneSetConfig = field(default_factory=TuneSetConfig)
+    heldout: TuneSetConfig = field(default_factory=lambda: TuneSetConfig(seed=1000))
+
+
+@dataclass
+class AppConfig:
+    system: str = "cstr"
+    seed: int = 0
+    out_dir: str = "."
+    model: str = "pinn"
+    model_dir: str = "models/${system}"
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    mpc: MPCConfig = field(default_factory=MPCConfig)
+    closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    scenarios: ScenariosConfig = field(default_factory=ScenariosConfig)
+    tune: TuneConfig = field(default_factory=TuneConfig)
+
+
+def structured(overrides: dict | None = None) -> DictConfig:
+    """An AppConfig DictConfig (defaults), merged with ``overrides`` (type-checked)."""
+    base = OmegaConf.structured(AppConfig)
+    if overrides:
+        base = OmegaConf.merge(base, overrides)
+    return base

@@ -1,0 +1,124 @@
+"""The ``train`` and ``eval`` sections as typed settings (``training.TrainSettings``,
+``evaluate.EvalSettings``), every check where the settings are built."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Any, NamedTuple
+
+from omegaconf import OmegaConf
+
+from pinn_jax import evaluate, training
+from pinn_jax.cli.config import _checks
+from pinn_jax.cli.config._checks import fail, plain
+from pinn_jax.systems.base import System
+
+
+def _fill(cls: type, node: Any) -> Any:
+    """An instance of the frozen dataclass ``cls`` from the config node of the same fields
+    (nested dataclasses recursively, lists as tuples; keys ``cls`` lacks are left out)."""
+    values = {}
+    for f in dataclasses.fields(cls):
+        v = node[f.name]
+        if f.default_factory is not dataclasses.MISSING and dataclasses.is_dataclass(
+                f.default_factory):
+            values[f.name] = _fill(f.default_factory, v)
+            continue
+        v = plain(v)
+        values[f.name] = tuple(v) if isinstance(v, list) else v
+    return cls(**values)
+
+
+def _check_train(t: Any) -> None:
+    if t.precision not in ("float32", "float64"):
+        fail("train.precision", t.precision, "must be float32 or float64")
+    for key in ("net.width", "net.depth", "sampling.points", "adam.batch", "chunk",
+                "checkpoint_every", "ntk.every", "ntk.points", "lbfgs.points", "lbfgs.memory"):
+        v = OmegaConf.select(t, key)
+        if v <= 0:
+            fail(f"train.{key}", v, "must be > 0")
+    for key in ("adam.steps", "lbfgs.steps", "adam.warmup", "sampling.resample_every"):
+        v = OmegaConf.select(t, key)
+        if v < 0:
+            fail(f"train.{key}", v, "must be >= 0")
+    if t.adam.steps + t.lbfgs.steps == 0:
+        fail("train.adam.steps", t.adam.steps, "adam.steps + lbfgs.steps must be > 0")
+    if t.adam.batch > t.sampling.points:
+        fail("train.adam.batch", t.adam.batch, f"exceeds sampling.points={t.sampling.points}")
+    for key in ("sampling.t0_fraction", "sampling.operating_fraction",
+                "sampling.operating_level_fraction", "sampling.operating_jump_fraction"):
+        v = OmegaConf.select(t, key)
+        if not 0.0 <= v <= 1.0:
+            fail(f"train.{key}", v, "must be in [0, 1]")
+    if not (t.adam.lr > 0 and t.adam.lr_final > 0):
+        fail("train.adam.lr", t.adam.lr, "lr and lr_final must be > 0")
+    if t.dae_residual not in ("reduced", "coupled"):
+        fail("train.dae_residual", t.dae_residual, "must be 'reduced' or 'coupled'")
+    if t.ntk.weighting not in ("ntk", "fixed"):
+        fail("train.ntk.weighting", t.ntk.weighting, "must be 'ntk' or 'fixed'")
+    if not 0.0 <= t.ntk.decay < 1.0:
+        fail("train.ntk.decay", t.ntk.decay, "must be in [0, 1)")
+    if t.net.activation not in ("tanh", "sin", "gelu", "swish"):
+        fail("train.net.activation", t.net.activation, "must be tanh, sin, gelu or swish")
+    if t.sampling.operating_jitter < 0 or t.sampling.operating_u_spread < 0:
+        fail("train.sampling.operating_jitter", t.sampling.operating_jitter, "must be >= 0")
+
+
+def train_settings(cfg: Any) -> training.TrainSettings:
+    """The ``train`` section of ``cfg`` (an AppConfig) as ``training.TrainSettings``; a
+    meaningless value raises ``ValueError`` naming the key and the value (``train.devices``
+    is resolved against ``jax.devices()``)."""
+    t = cfg.train
+    _check_train(t)
+    settings = _fill(training.TrainSettings, t)
+    if isinstance(settings.devices, bool) or settings.devices != 1:
+        training.data_devices(settings)
+    return settings
+
+
+def eval_settings(cfg: Any) -> evaluate.EvalSettings:
+    """The ``eval`` section of ``cfg`` as ``evaluate.EvalSettings``, checked."""
+    ev = cfg.eval
+    if ev.rollout_inputs not in ("levels", "walk"):
+        fail("eval.rollout_inputs", ev.rollout_inputs, "must be 'levels' or 'walk'")
+    if not ev.rollout_walk_moves > 0:
+        fail("eval.rollout_walk_moves", ev.rollout_walk_moves, "must be > 0")
+    for key in ("box_samples", "near_trajectories", "near_steps", "near_samples", "near_hold",
+                "rollouts", "rollout_steps", "rollout_hold", "extrapolation_steps"):
+        if int(ev[key]) < 1:
+            fail(f"eval.{key}", ev[key], "must be >= 1")
+    return _fill(evaluate.EvalSettings, ev)
+
+
+class TrainRun(NamedTuple):
+    """One training run as the config defines it: the system, the typed training and
+    evaluation settings, the seed, the model whose parameters start the training (None: a
+    random start) and whether figures are drawn."""
+
+    system: System
+    train: training.TrainSettings
+    eval: evaluate.EvalSettings
+    seed: int
+    init_from: str | None
+    figures: bool
+
+
+def train_run(cfg: Any) -> TrainRun:
+    """Check ``cfg`` (an AppConfig) for training and build its ``TrainRun``; a meaningless
+    value raises ``ValueError`` naming the key and the value, before any work starts."""
+    system = _checks.system(cfg)
+    settings = train_settings(cfg)
+    ev = eval_settings(cfg)
+    t = cfg.train
+    if t.fine_tune and t.init_from is None:
+        fail("train.init_from", None, "preset=finetune needs train.init_from=<model directory>")
+    if t.init_from is not None and not os.path.isfile(os.path.join(str(t.init_from), "model.json")):
+        fail("train.init_from", t.init_from, "is not a model directory (no model.json)")
+    return TrainRun(system, settings, ev, int(cfg.seed),
+                    None if t.init_from is None else str(t.init_from), bool(cfg.eval.figures))
+
+
+def validate_train(cfg: Any) -> TrainRun:
+    """``train_run``: reject meaningless training settings, return the typed run."""
+    return train_run(cfg)

@@ -1,0 +1,126 @@
+"""The four evaluation sets: one step over the box, one step near operation, recursive
+rollouts that stay in the box, and the extrapolation sequence."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pinn_jax import reference
+from pinn_jax._types import Array
+from pinn_jax.evaluate._settings import EvalSettings
+from pinn_jax.systems.base import System
+from pinn_jax.training import random_input_sequences, random_level_sequences
+
+
+def true_step_fn(system: System) -> Callable[[Array, Array], Array]:
+    """jit(vmap) of the reference one step (t = dt): (x (n, nx), u (n, nu)) -> (n, nx)."""
+    return jax.jit(jax.vmap(lambda x, u: reference.simulate(system, x, u, system.dt)))
+
+
+def box_set(system: System, key: Array, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(n, nx) states uniform over the box (a DAE's algebraic states made consistent) and
+    (n, nu) inputs uniform in the bounds."""
+    kx, ku = jax.random.split(key)
+    x = np.asarray(jax.random.uniform(kx, (n, system.nx), jnp.float64, system.x_lo, system.x_hi))
+    u = np.asarray(jax.random.uniform(ku, (n, system.nu), jnp.float64, system.u_lo, system.u_hi))
+    if system.is_dae:
+        x = np.asarray(jax.vmap(lambda a, b: reference.consistent(system, a, b))(x, u))
+    return x, u
+
+
+def near_set(system: System, key: Array, n_traj: int, steps: int, n: int, hold: int
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """(n, nx) states visited in operation, inside the box, and (n, nu) next inputs (an
+    admissible move away)."""
+    k_seq, k_pick, k_move = jax.random.split(key, 3)
+    us = random_input_sequences(system, k_seq, n_traj, steps, hold)
+    x0 = reference.consistent(system, system.x_nominal, system.u_nominal)
+    xs = jax.jit(jax.vmap(lambda u: reference.rollout(system, x0, u)))(us)
+    xs, us = np.asarray(xs).reshape(-1, system.nx), np.asarray(us).reshape(-1, system.nu)
+    inside = _in_box(system, xs)
+    if not np.all(inside):  # the PINN is only defined in the box: pick states inside it
+        xs, us = xs[inside], us[inside]
+        if xs.shape[0] == 0:
+            raise ValueError(f"near set of system {system.name!r}: every visited state left the box")
+    idx = np.asarray(jax.random.choice(k_pick, xs.shape[0], (min(n, xs.shape[0]),), replace=False))
+    move = np.asarray(jax.random.uniform(k_move, (idx.size, system.nu), jnp.float64, -1.0, 1.0))
+    u_next = np.clip(us[idx] + move * system.du_max, system.u_lo, system.u_hi)
+    return xs[idx], u_next
+
+
+def rollout_inputs(system: System, key: Array, n: int, steps: int, hold: int, mode: str = "levels",
+                   walk_moves: float = 2.0) -> np.ndarray:
+    """(n, steps, nu) random input levels, each held ``hold`` steps; the first level is the
+    nominal input.  ``mode="levels"``: the others uniform in the bounds; ``"walk"``: each level
+    a uniform move of up to ``walk_moves`` max moves from the last, clipped to the bounds (for
+    plants whose input box reaches far beyond the state box)."""
+    if mode == "levels":
+        us = np.array(random_level_sequences(system, key, n, steps, hold))
+    elif mode == "walk":
+        us = np.array(random_input_sequences(system, key, n, steps, hold,
+                                             du_scale=float(walk_moves)))
+    else:
+        raise ValueError(f"config eval.rollout_inputs={mode!r}: must be 'levels' or 'walk'")
+    us[:, :hold] = system.u_nominal
+    return us
+
+
+def _in_box(system: System, xs: np.ndarray) -> np.ndarray:
+    """(...) whether each state (..., nx) lies in the box (to 1e-9 of each range)."""
+    tol = 1e-9 * (system.x_hi - system.x_lo)
+    return np.all((xs >= system.x_lo - tol) & (xs <= system.x_hi + tol), axis=-1)
+
+
+def rollout_set(system: System, key: Array, settings: EvalSettings, max_draws: int = 50
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+    """The rollout set: ``settings.rollouts`` input sequences whose true trajectories stay in
+    the box (a rollout that leaves it would test extrapolation; further candidates are drawn
+    in batches, ``fold_in(key, j)``, until enough stay inside).  Returns inputs (n, N, nu), true
+    trajectories (n, N, nx), the start state (nx,) and a record of the draw."""
+    n, steps = int(settings.rollouts), int(settings.rollout_steps)
+    hold = int(settings.rollout_hold)
+    mode, moves = str(settings.rollout_inputs), float(settings.rollout_walk_moves)
+    x0 = np.asarray(reference.consistent(system, system.x_nominal, system.u_nominal))
+    roll = jax.jit(jax.vmap(lambda v: reference.rollout(system, x0, v)))
+    kept_u, kept_x, drawn = [], [], 0
+    for j in range(max_draws):
+        us = rollout_inputs(system, key if j == 0 else jax.random.fold_in(key, j), n, steps, hold,
+                            mode, moves)
+        xs = np.asarray(roll(us))
+        ok = np.all(_in_box(system, xs), axis=1)
+        drawn += n
+        kept_u.extend(us[ok])
+        kept_x.extend(xs[ok])
+        if len(kept_u) >= n:
+            break
+    if len(kept_u) < n:
+        raise ValueError(f"rollout set of system {system.name!r}: only {len(kept_u)} of {drawn} "
+                         f"candidate rollouts (eval.rollout_inputs={mode!r}) stay in the box; "
+                         "use rollout_inputs=walk or a smaller eval.rollout_walk_moves")
+    info = {"mode": mode, "candidates": drawn, "left_box": drawn - len(kept_u)}
+    if mode == "walk":
+        info["walk_moves"] = moves
+    return np.asarray(kept_u[:n]), np.asarray(kept_x[:n]), x0, info
+
+
+def extrapolation_inputs(system: System, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """The Fig. 3-style sequence: inputs inside, then beyond, then back inside the trained
+    bounds, never beyond the system's physical input range (``System.physical_input_range``);
+    returns (steps, nu) inputs and a (steps,) mask of steps whose input is outside the bounds."""
+    lo, hi, nom = system.u_lo, system.u_hi, system.u_nominal
+    p_lo, p_hi = system.physical_input_range
+    seg = max(steps // 6, 1)
+    rng_u = hi - lo
+    levels = [nom, nom + 0.4 * (hi - nom), np.minimum(hi + 0.25 * rng_u, p_hi), nom,
+              np.maximum(lo - 0.25 * rng_u, p_lo), nom - 0.4 * (nom - lo)]
+    us = np.concatenate([np.tile(lv, (seg, 1)) for lv in levels])
+    us = np.concatenate([us, np.tile(nom, (steps - us.shape[0], 1))])[:steps]
+    outside = np.any((us < lo) | (us > hi), axis=1)
+    return us, outside
+
+

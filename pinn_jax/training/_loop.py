@@ -1,0 +1,250 @@
+"""``train``: the whole schedule (Adam with NTK weights, then L-BFGS) for one system."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from tqdm.auto import tqdm
+
+from pinn_jax._types import Array
+from pinn_jax.nets import Scaling, init_module, make_module, make_scaling
+from pinn_jax.residuals import term_names
+from pinn_jax.systems.base import System
+from pinn_jax.training._adam import adam_schedule, chunk_end, first_bad, make_chunk, make_traces, ntk_update
+from pinn_jax.training._lbfgs import lbfgs
+from pinn_jax.training._parallel import Placement, data_devices, placement
+from pinn_jax.training._sampling import operating_bank, sample_pool
+from pinn_jax.training._settings import NetSettings, TrainSettings, dtype_of
+from pinn_jax.training._state import (
+    TrainingDiverged,
+    TrainResult,
+    TrainState,
+    load_checkpoint,
+    save_checkpoint,
+)
+
+
+def make_net(system: System, net: NetSettings, dtype: Any) -> nn.Module:
+    """The network for ``system`` from the ``net`` settings."""
+    return make_module(system.n_diff, system.n_alg, str(net.ansatz), int(net.width),
+                       int(net.depth), str(net.activation), dtype)
+
+
+def init_params(net: nn.Module, scaling: Scaling, key: Array) -> Any:
+    """Random initial parameters of ``net``."""
+    return init_module(net, scaling, key)
+
+
+def _start_params(net: nn.Module, scaling: Scaling, key: Array, init: Any, settings: TrainSettings,
+                  dtype: Any) -> Any:
+    """The random initialisation, or ``init`` cast to ``dtype`` after checking its shapes."""
+    params = init_params(net, scaling, key)
+    if init is None:
+        return params
+    want = jax.tree_util.tree_structure(params)
+    if jax.tree_util.tree_structure(init) != want or any(
+            a.shape != b.shape for a, b in zip(jax.tree_util.tree_leaves(init),
+                                               jax.tree_util.tree_leaves(params), strict=True)):
+        raise ValueError("train: init parameters do not match the configured network "
+                         f"({settings.net.depth} x {settings.net.width})")
+    return jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), init)
+
+
+class _Run(NamedTuple):
+    """What the Adam loop works with (built once per ``train`` call)."""
+
+    system: System
+    settings: TrainSettings
+    names: list[str]
+    dtype: Any
+    place: Placement
+    pool_fn: Callable[[Array], Any]
+    k_pool: Array
+    n_pool: int
+    chunk_fn: Callable[..., Any]
+    traces_fn: Callable[..., Any]
+    schedule: Callable[[Array], Array]
+    checkpoint_path: str | None
+
+
+def _histories(names: list[str]) -> dict[str, dict[str, list]]:
+    return {"adam": {"step": [], "loss": [], "lr": [], "time_s": [], **{k: [] for k in names}},
+            "ntk_weights": {"step": [], **{k: [] for k in names}},
+            "ntk_traces": {"step": [], **{k: [] for k in names}}}
+
+
+def _record_weights(hists: dict[str, dict[str, list]], names: list[str], step: int,
+                    w: dict[str, Array], tr: dict[str, Array] | None = None) -> None:
+    hists["ntk_weights"]["step"].append(int(step))
+    for k in names:
+        hists["ntk_weights"][k].append(float(w[k]))
+    if tr is not None:
+        hists["ntk_traces"]["step"].append(int(step))
+        for k in names:
+            hists["ntk_traces"][k].append(float(tr[k]))
+
+
+def _record_chunk(history: dict[str, list], names: list[str], step: int, hist: dict[str, Any],
+                  lr: float, elapsed: float) -> None:
+    history["step"].append(step)
+    history["loss"].append(float(hist["loss"].mean()))
+    history["lr"].append(lr)
+    history["time_s"].append(elapsed)
+    for k in names:
+        history[k].append(float(hist[k].mean()))
+
+
+def _diverged(bad: tuple[int, str], system: System, checkpoint_path: str | None
+              ) -> TrainingDiverged:
+    return TrainingDiverged(
+        f"step {bad[0]}: loss term {bad[1]!r} is not finite; training stopped (is the "
+        f"model of system {system.name!r} finite, with finite derivatives, for every state "
+        "the network may predict, inside the box and around it?)"
+        + (f", last good checkpoint kept at {checkpoint_path}" if checkpoint_path else ""))
+
+
+def _adam_loop(run: _Run, state: TrainState, hists: dict[str, dict[str, list]], progress: bool,
+               callback: Callable[[int, dict[str, list]], None] | None) -> TrainState:
+    """Adam from ``state.step`` to ``settings.adam.steps`` in chunks, recording into ``hists``."""
+    settings, names, place = run.settings, run.names, run.place
+    history = hists["adam"]
+    n_adam, start = int(settings.adam.steps), int(state.step)
+    step = start
+    resample = int(settings.sampling.resample_every)
+    n_ntk = min(int(settings.ntk.points), run.n_pool)
+    pool = place.shard(run.pool_fn(jax.random.fold_in(
+        run.k_pool, (step // resample) * resample if resample else 0)))
+    t0 = time.perf_counter()
+    bar = tqdm(total=n_adam, initial=min(start, n_adam), desc=f"adam {run.system.name}",
+               disable=not progress, mininterval=2.0, dynamic_ncols=True)
+    _record_weights(hists, names, step, state.weights)
+    while step < n_adam:
+        if settings.ntk.weighting == "ntk" and step % int(settings.ntk.every) == 0:
+            sub = place.shard(jax.tree_util.tree_map(lambda a: a[:n_ntk], pool))
+            tr = run.traces_fn(state.params, sub)
+            w = ntk_update(state, tr, step, settings.ntk.decay, run.dtype, names)
+            state = state._replace(weights=place.replicate(w))
+            _record_weights(hists, names, step, w, tr)
+        chunk_len = chunk_end(step, settings, bool(run.checkpoint_path)) - step
+        state_new, hist = run.chunk_fn(state, pool, chunk_len)
+        hist = {k: np.asarray(v) for k, v in hist.items()}
+        bad = first_bad(hist, step)
+        if bad is not None:
+            raise _diverged(bad, run.system, run.checkpoint_path)
+        state = state_new
+        step = int(state.step)
+        _record_chunk(history, names, step, hist, float(run.schedule(step)),
+                      time.perf_counter() - t0)
+        bar.update(chunk_len)
+        bar.set_postfix_str(
+            f"loss {history['loss'][-1]:.2e} "
+            + " ".join(f"{k}={history[k][-1]:.1e}(w{float(state.weights[k]):.2g})" for k in names))
+        if resample > 0 and step % resample == 0 and step < n_adam:
+            pool = place.shard(run.pool_fn(jax.random.fold_in(run.k_pool, step)))
+        if run.checkpoint_path and step % int(settings.checkpoint_every) == 0:
+            save_checkpoint(run.checkpoint_path, state)
+        if callback is not None:
+            callback(step, history)
+    bar.close()
+    return state
+
+
+def _bank(system: System, settings: TrainSettings, key: Array) -> tuple[Any, float]:
+    """The operating bank (None without operating points) and the seconds it took."""
+    s = settings.sampling
+    t = time.perf_counter()
+    bank = None
+    if float(s.operating_fraction) > 0:
+        bank = operating_bank(system, key, int(s.operating_trajectories), int(s.operating_steps),
+                              int(s.operating_hold), float(s.operating_level_fraction),
+                              int(s.operating_level_hold))
+    return bank, time.perf_counter() - t
+
+
+def _info(settings: TrainSettings, params: Any, state: TrainState, names: list[str],
+          devices: list[Any], times: dict[str, float], adam_steps: int) -> dict[str, Any]:
+    t_adam = times["adam_time_s"]
+    return {
+        "n_params": sum(int(np.prod(p.shape)) for p in jax.tree_util.tree_leaves(params)),
+        "dtype": settings.precision,
+        **times,
+        "adam_steps_per_s": adam_steps / t_adam if t_adam > 0 else math.nan,
+        "final_weights": {k: float(state.weights[k]) for k in names},
+        "data_parallel": {"devices": len(devices), "kind": devices[0].device_kind,
+                          "platform": devices[0].platform,
+                          "batch_per_device": int(settings.adam.batch) // len(devices)},
+    }
+
+
+def train(system: System, settings: TrainSettings, *, seed: int = 0,
+          checkpoint_path: str | None = None, progress: bool = True,
+          callback: Callable[[int, dict[str, list]], None] | None = None,
+          init: Any | None = None) -> TrainResult:
+    """Train a PINN for ``system`` with the recipe ``settings``.
+
+    Adam (warm-up + cosine schedule) on minibatches drawn with replacement from a collocation
+    pool, NTK weights updated every ``ntk.every`` steps, then ``lbfgs.steps`` L-BFGS iterations
+    with frozen weights on a freshly drawn pool.  A non-finite loss or weight raises
+    ``TrainingDiverged`` naming the step and the term; the last checkpoint (if any) stays as it
+    was.  With ``settings.resume`` and an existing ``checkpoint_path`` training continues from
+    the checkpoint and reproduces the uninterrupted run.  ``callback(step, adam_history)`` runs
+    after every chunk.  ``init`` (parameters of the same network, e.g. a trained model's)
+    replaces the random initialisation: a fine-tuning run with its own schedule, pools and NTK
+    weights.
+
+    ``settings.devices`` (1, a count or ``"all"``) > 1 trains data-parallel: the collocation
+    pools and batches are split along their point axis over a 1-D mesh of the devices (axis
+    ``DATA_AXIS``), parameters, optimizer state and NTK weights are replicated, and the same
+    jitted steps run under GSPMD.  The batch stays global (same draws, same means), so the run
+    follows the one-device run up to float rounding; the parameters returned live on the first
+    device.
+    """
+    place = placement(data_devices(settings))
+    dtype = dtype_of(settings)
+    scaling = make_scaling(system, settings.net.out_scale, str(settings.net.ansatz))
+    net = make_net(system, settings.net, dtype)
+    names = term_names(system)
+    k_init, k_bank, k_pool, k_run = jax.random.split(jax.random.PRNGKey(seed), 4)
+    params = _start_params(net, scaling, k_init, init, settings, dtype)
+    bank, t_bank = _bank(system, settings, k_bank)
+    n_pool = int(settings.sampling.points)
+    pool_fn = jax.jit(lambda k: sample_pool(k, system, scaling, n_pool, settings.sampling, bank,
+                                            dtype))
+    schedule = adam_schedule(settings.adam)
+    optimizer = optax.adam(schedule)
+    weights = {k: jnp.asarray(1.0, dtype) for k in names}
+    state = TrainState(params, optimizer.init(params), weights, k_run, jnp.asarray(0))
+    if settings.resume and checkpoint_path and os.path.exists(checkpoint_path):
+        state = load_checkpoint(checkpoint_path, state)
+    state = place.replicate(state)
+    run = _Run(system, settings, names, dtype, place, pool_fn, k_pool, n_pool,
+               make_chunk(net, scaling, system, settings, optimizer, n_pool, place.data_sharding),
+               make_traces(net, scaling, system, settings), schedule, checkpoint_path)
+    hists = _histories(names)
+    start = int(state.step)
+    t0 = time.perf_counter()
+    state = _adam_loop(run, state, hists, progress, callback)
+    t_adam = time.perf_counter() - t0
+    params = state.params
+    t1 = time.perf_counter()
+    hists["lbfgs"] = {"iter": [], "loss": [], "start_loss": []}
+    if int(settings.lbfgs.steps) > 0:
+        params, hists["lbfgs"] = lbfgs(net, scaling, system, settings, params, state.weights,
+                                       jax.random.fold_in(k_pool, 10**9), bank, dtype, progress,
+                                       shard=place.shard)
+    t_lbfgs = time.perf_counter() - t1
+    if place.mesh is not None:  # the model is used on one device (evaluation, MPC)
+        params = jax.device_put(params, place.devices[0])
+    times = {"adam_time_s": t_adam, "lbfgs_time_s": t_lbfgs, "bank_time_s": t_bank}
+    info = _info(settings, params, state, names, place.devices, times,
+                 int(settings.adam.steps) - start)
+    return TrainResult(params, net, scaling, hists, info)

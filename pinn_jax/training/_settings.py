@@ -1,0 +1,104 @@
+"""The training settings: frozen dataclasses, one per part of the recipe (``train`` section of
+the config; ``pinn_jax.cli.config.train_settings`` builds and checks them from a config)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import jax.numpy as jnp
+
+
+@dataclass(frozen=True)
+class NetSettings:
+    """The network: ``depth`` hidden layers of ``width`` units; ``out_scale`` S per state
+    (None: the state ranges); ``ansatz`` ``"plain"`` or ``"exponential"`` (see ``pinn_jax.nets``)."""
+
+    width: int = 64
+    depth: int = 4
+    activation: str = "tanh"
+    out_scale: tuple[float, ...] | None = None
+    ansatz: str = "plain"
+
+
+@dataclass(frozen=True)
+class SamplingSettings:
+    """The collocation pool: ``points`` points, a share ``t0_fraction`` at t = 0 and a share
+    ``operating_fraction`` near states visited in operation (an operating bank of
+    ``operating_trajectories`` trajectories of ``operating_steps`` steps, inputs moved every
+    ``operating_hold`` steps, a share ``operating_level_fraction`` under random levels held
+    ``operating_level_hold`` steps; states jittered by ``operating_jitter`` of each range,
+    inputs within ``operating_u_spread`` max moves, a share ``operating_jump_fraction`` uniform
+    in the bounds); a fresh pool every ``resample_every`` Adam steps (0: one pool)."""
+
+    points: int = 12800
+    t0_fraction: float = 0.0
+    operating_fraction: float = 0.0
+    operating_trajectories: int = 64
+    operating_steps: int = 100
+    operating_hold: int = 3
+    operating_level_fraction: float = 0.0
+    operating_level_hold: int = 10
+    operating_jitter: float = 0.02
+    operating_u_spread: float = 1.5
+    operating_jump_fraction: float = 0.0
+    resample_every: int = 0
+
+
+@dataclass(frozen=True)
+class AdamSettings:
+    """Adam: ``steps`` steps on minibatches of ``batch`` points, learning rate warmed up over
+    ``warmup`` steps to ``lr`` and decayed (cosine) to ``lr_final``."""
+
+    steps: int = 20000
+    batch: int = 2048
+    lr: float = 1.0e-3
+    lr_final: float = 1.0e-5
+    warmup: int = 500
+
+
+@dataclass(frozen=True)
+class LBFGSSettings:
+    """L-BFGS after Adam: ``steps`` iterations (0: none) on pools of ``points`` points,
+    ``memory`` stored pairs."""
+
+    steps: int = 0
+    points: int = 8192
+    memory: int = 20
+
+
+@dataclass(frozen=True)
+class NTKSettings:
+    """Loss weights: ``weighting`` ``"ntk"`` (from NTK traces on ``points`` pool points every
+    ``every`` steps, moving average with ``decay``) or ``"fixed"`` (all 1)."""
+
+    weighting: str = "ntk"
+    every: int = 500
+    points: int = 256
+    decay: float = 0.9
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """The whole training recipe.  ``precision`` float32 | float64; ``dae_residual``
+    ``"reduced"`` (f with the exact z) or ``"coupled"`` (f with the net's z); ``chunk`` Adam
+    steps per jitted call; a checkpoint every ``checkpoint_every`` steps, ``resume`` from it;
+    ``devices`` 1, a count n (the first n of ``jax.devices()``) or ``"all"`` (data-parallel)."""
+
+    precision: str = "float32"
+    stiffness_weighting: bool = True
+    dae_residual: str = "reduced"
+    chunk: int = 100
+    checkpoint_every: int = 5000
+    resume: bool = False
+    devices: Any = 1
+    net: NetSettings = field(default_factory=NetSettings)
+    sampling: SamplingSettings = field(default_factory=SamplingSettings)
+    adam: AdamSettings = field(default_factory=AdamSettings)
+    lbfgs: LBFGSSettings = field(default_factory=LBFGSSettings)
+    ntk: NTKSettings = field(default_factory=NTKSettings)
+
+
+def dtype_of(settings: TrainSettings) -> Any:
+    """The network's dtype (``settings.precision``)."""
+    return jnp.float32 if settings.precision == "float32" else jnp.float64
