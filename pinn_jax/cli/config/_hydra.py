@@ -78,15 +78,18 @@ def check_config_dir(config_dir: str, overrides: Sequence[str]) -> None:
     """Raise ``ValueError`` naming the folder to rename when ``config_dir`` holds a folder that
     shadows a config key the ``overrides`` set (see ``shadowed_keys``)."""
     bad = shadowed_keys(config_dir, overrides)
-    if bad:
-        key = bad[0]
-        path = os.path.join(config_dir, key)
-        hint = (f" (e.g. to models/{key}, and pass model_dir=models/{key})" if key == "model"
-                else "")
-        raise ValueError(
-            f"--config-dir {config_dir!r} holds a folder {key!r} ({path}), which Hydra reads as "
-            f"a config group, so the override {key}=... cannot apply: rename that folder"
-            f"{hint}, or keep the config files in a directory of their own")
+    if not bad:
+        return
+    key = bad[0]
+    given = next(o for o in overrides if o.partition("=")[0].lstrip("+~") == key)
+    case = next((o.partition("=")[2] for o in overrides if o.startswith("case=")), "NAME")
+    path = os.path.join(config_dir, key)
+    hint = (f" (a trained model: move it to {os.path.join(config_dir, 'models', case)} and pass "
+            f"model_dir={os.path.join(config_dir, 'models', case)})" if key == "model" else "")
+    raise ValueError(
+        f"--config-dir {config_dir!r} holds a folder {key!r} ({path}) that Hydra takes for a "
+        f"config group, so the override {given} cannot apply: rename that folder{hint}, or "
+        "keep the config files (case/NAME.yaml) in a directory of their own")
 
 
 def config_dir_of(argv: Sequence[str]) -> str | None:
