@@ -31,17 +31,12 @@ class Case:
         """``mpc.rk4_substeps``: the RK4 sub-steps per sampling step of the true-model MPC."""
         return rk4_substeps(self.exp)
 
-    @property
-    def plant_module(self) -> str:
-        """The last part of the system's module name (``fourtank`` for ``fourtank:make``)."""
-        return str(self.exp.cfg.system).split(":")[0].split(".")[-1]
-
 
 def rk4_substeps(exp: setup.Experiment) -> int:
     """``mpc.rk4_substeps`` of an experiment."""
-    return int(exp.cfg.mpc.rk4_substeps)
+    return int(exp.rk4_substeps)
 
 
 def pinn_dtype(exp: setup.Experiment) -> str:
     """``mpc.pinn_dtype`` of an experiment: the PINN-MPC's shipped predictor dtype."""
-    return str(exp.cfg.mpc.pinn_dtype)
+    return str(exp.pinn_dtype)

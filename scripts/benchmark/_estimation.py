@@ -43,7 +43,7 @@ def estimation_update(case: Case, window: int = WINDOW, n: int = CALLS) -> dict:
     medians side by side, and the ratios."""
     exp = case.exp
     system = exp.system
-    meas = MEASURED.get(case.plant_module, list(range(min(1, system.nx))))
+    meas = MEASURED.get(case.name, list(range(min(1, system.nx))))
     predictors = {
         "pinn": setup.load_model(exp).step,
         "true_fast": closed_loop.true_controller(system, "fast").predictor,

@@ -7,7 +7,7 @@ import json
 import os
 
 from pinn_jax import training
-from pinn_jax.cli import setup
+from pinn_jax.cli import config, setup
 
 from ._case import Case
 
@@ -25,11 +25,12 @@ def adam_throughput(case: Case) -> dict:
             f"train.chunk={chunk}", "train.ntk.every=100000",
             "train.sampling.operating_fraction=0.0"],
             config_name="train", config_dir=case.args.config_dir)
-        h = training.train(case.exp.system, c.train, seed=0, progress=False).history["adam"]
+        settings = config.train_settings(c)
+        h = training.train(case.exp.system, settings, seed=0, progress=False).history["adam"]
         per = (h["time_s"][-1] - h["time_s"][0]) / (h["step"][-1] - h["step"][0])
-        out[prec] = {"adam_steps_per_s": 1.0 / per,
-                     "points_per_s": int(c.train.adam.batch) / per,
-                     "batch": int(c.train.adam.batch), "steps_timed": h["step"][-1] - h["step"][0]}
+        batch = int(settings.adam.batch)
+        out[prec] = {"adam_steps_per_s": 1.0 / per, "points_per_s": batch / per,
+                     "batch": batch, "steps_timed": h["step"][-1] - h["step"][0]}
     return out
 
 
