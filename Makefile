@@ -12,6 +12,8 @@ export TF_CPP_MIN_LOG_LEVEL ?= 2
 # and its case file through Hydra's --config-dir
 FOURTANK := examples/fourtank
 export PYTHONPATH := $(FOURTANK)$(if $(PYTHONPATH),:$(PYTHONPATH))
+# the shipped models live inside the package (package data): make train writes them there
+MODELS  := pinn_jax/models
 
 # timed jobs run pinned to one core (no thread migration between the JAX dispatch and compute
 # threads: a real-time controller is pinned too); without taskset they run unpinned
@@ -34,38 +36,39 @@ test: install
 test-all: install
 	$(BIN)/python -m pytest -q --runslow
 
-# Retrain the shipped models from the committed config: two single-threaded job chains, one per
-# core (the CSTR chain on one; the electrode, then the four-tank user plant, on the other).
-# The CSTR model is trained in two stages: the case recipe (models/cstr-base), then a short
+# Retrain the shipped models from the committed config into pinn_jax/models/, where the configs'
+# model_dir models/<case> finds them: two single-threaded job chains, one per core (the CSTR
+# chain on one; the electrode, then the four-tank user plant, on the other).
+# The CSTR model is trained in two stages: the case recipe (cstr-base), then a short
 # low-learning-rate fine-tuning run from it (preset=finetune).
-CSTR_FINETUNE := preset=finetune train.init_from=models/cstr-base
+CSTR_FINETUNE := preset=finetune train.init_from=$(MODELS)/cstr-base
 train: install
-	@mkdir -p models
-	(taskset -c 0 $(BIN)/python -m pinn_jax.train case=cstr out_dir=models/cstr-base \
+	@mkdir -p $(MODELS)
+	(taskset -c 0 $(BIN)/python -m pinn_jax.train case=cstr out_dir=$(MODELS)/cstr-base \
 		hydra.run.dir=outputs/train/cstr-base && \
-	 taskset -c 0 $(BIN)/python -m pinn_jax.train case=cstr $(CSTR_FINETUNE) out_dir=models/cstr \
-		hydra.run.dir=outputs/train/cstr) > models/train_cstr.log 2>&1 & \
-	(taskset -c 1 $(BIN)/python -m pinn_jax.train case=electrochem out_dir=models/electrochem \
+	 taskset -c 0 $(BIN)/python -m pinn_jax.train case=cstr $(CSTR_FINETUNE) out_dir=$(MODELS)/cstr \
+		hydra.run.dir=outputs/train/cstr) > $(MODELS)/train_cstr.log 2>&1 & \
+	(taskset -c 1 $(BIN)/python -m pinn_jax.train case=electrochem out_dir=$(MODELS)/electrochem \
 		hydra.run.dir=outputs/train/electrochem && \
 	 taskset -c 1 $(BIN)/python -m pinn_jax.train --config-dir $(FOURTANK) case=fourtank \
-		out_dir=models/fourtank hydra.run.dir=outputs/train/fourtank) \
-		> models/train_electrochem.log 2>&1 & \
-	wait; tail -n 14 models/train_cstr.log models/train_electrochem.log; \
-	test -f models/cstr/model.json && test -f models/electrochem/model.json && \
-	test -f models/fourtank/model.json
+		out_dir=$(MODELS)/fourtank hydra.run.dir=outputs/train/fourtank) \
+		> $(MODELS)/train_electrochem.log 2>&1 & \
+	wait; tail -n 14 $(MODELS)/train_cstr.log $(MODELS)/train_electrochem.log; \
+	test -f $(MODELS)/cstr/model.json && test -f $(MODELS)/electrochem/model.json && \
+	test -f $(MODELS)/fourtank/model.json
 
 train-cstr: install
-	$(BIN)/python -m pinn_jax.train case=cstr out_dir=models/cstr-base \
+	$(BIN)/python -m pinn_jax.train case=cstr out_dir=$(MODELS)/cstr-base \
 		hydra.run.dir=outputs/train/cstr-base
-	$(BIN)/python -m pinn_jax.train case=cstr $(CSTR_FINETUNE) out_dir=models/cstr \
+	$(BIN)/python -m pinn_jax.train case=cstr $(CSTR_FINETUNE) out_dir=$(MODELS)/cstr \
 		hydra.run.dir=outputs/train/cstr
 
 train-electrochem: install
-	$(BIN)/python -m pinn_jax.train case=electrochem out_dir=models/electrochem \
+	$(BIN)/python -m pinn_jax.train case=electrochem out_dir=$(MODELS)/electrochem \
 		hydra.run.dir=outputs/train/electrochem
 
 train-fourtank: install
-	$(BIN)/python -m pinn_jax.train --config-dir $(FOURTANK) case=fourtank out_dir=models/fourtank \
+	$(BIN)/python -m pinn_jax.train --config-dir $(FOURTANK) case=fourtank out_dir=$(MODELS)/fourtank \
 		hydra.run.dir=outputs/train/fourtank
 
 # The main job: closed-loop MPC with the shipped PINNs and with the true model, both cases.
@@ -74,9 +77,9 @@ demo: install
 
 # Accuracy of the shipped models against the reference (JSON and figures into results/eval/).
 evaluate: install
-	$(BIN)/python -m pinn_jax.evaluate models/cstr --out results/eval/cstr
-	$(BIN)/python -m pinn_jax.evaluate models/electrochem --out results/eval/electrochem
-	$(BIN)/python -m pinn_jax.evaluate models/fourtank --out results/eval/fourtank
+	$(BIN)/python -m pinn_jax.evaluate $(MODELS)/cstr --out results/eval/cstr
+	$(BIN)/python -m pinn_jax.evaluate $(MODELS)/electrochem --out results/eval/electrochem
+	$(BIN)/python -m pinn_jax.evaluate $(MODELS)/fourtank --system fourtank:make --out results/eval/fourtank
 
 # One closed loop: make mpc CASE=cstr MODEL=pinn SEED=0  (CASE=fourtank: the example plant)
 CASE  ?= cstr

@@ -22,7 +22,7 @@ solution for the next warm start, and ``reset()`` forgets it.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -100,6 +100,102 @@ def _radau(ca, degree: int) -> tuple[np.ndarray, np.ndarray]:
     return tau, C
 
 
+class _Transcription(NamedTuple):
+    """The collocation NLP's symbols: parameters, decisions, and per horizon step its model
+    equations and state-limit constraints."""
+
+    x0: Any  # (nx,) measured state
+    u_prev: Any  # (nu,) previous input
+    x_ref: Any  # (nx,) setpoint
+    dist: Any  # (nx,) output-disturbance estimate
+    U: Any  # (M, nu) physical inputs (rows: moves)
+    W: Any  # (P * blk,) scaled states: x = x_lo + x_scale * w at every point
+    slack: Any  # (P * n_b,) state-limit slacks
+    eqs: list[list[Any]]  # per horizon step: collocation (and algebraic) equations, = 0
+    cons: list[list[Any]]  # per horizon step: state-limit constraints, <= 0
+    X: Any  # (P, nx) predicted states at the step ends
+    n_pts: int  # collocation points per sampling step
+    blk: int  # state variables per step
+    n_b: int  # limited states (slacks per step)
+
+
+def _transcribe(ca: Any, system: System, s: MPCSettings, f: Any, g: Any, elements: int,
+                degree: int) -> _Transcription:
+    """Direct collocation of ``system`` over the horizon of ``s`` (Radau IIA, ``degree`` points
+    in each of ``elements`` elements per sampling step), with the state limits of ``s``."""
+    nd, nx = system.n_diff, system.nx
+    P, M = s.P, s.M
+    x_scale = np.asarray(system.x_hi - system.x_lo, float)
+    _, C = _radau(ca, degree)
+    h = system.dt / elements
+    n_pts = elements * degree  # collocation points per sampling step
+    blk = n_pts * nx  # state variables per step (differential and algebraic at every point)
+
+    # parameters: measured state, previous input, setpoint, disturbance
+    x0_p = ca.SX.sym("x0", nx)
+    up_p = ca.SX.sym("u_prev", system.nu)
+    ref_p = ca.SX.sym("x_ref", nx)
+    dist_p = ca.SX.sym("dist", nx)
+    U = ca.SX.sym("U", M, system.nu)
+    W = ca.SX.sym("W", P * blk)
+    lo_x = np.asarray(system.x_lo, float)
+
+    def state(k, e, r):  # physical (x_diff, z) at point r (1..degree) of element e of step k
+        i = k * blk + (e * degree + r - 1) * nx
+        w = W[i: i + nx]
+        return lo_x[:nd] + x_scale[:nd] * w[:nd], lo_x[nd:] + x_scale[nd:] * w[nd:]
+
+    # state limits: hard on every collocation point, each horizon step with a slack (in
+    # units of the state's range, >= 0) under the exact penalty of pinn_jax.mpc
+    x_lo_b, x_hi_b, _ = state_bounds(s, nx)
+    bounded = [i for i in range(nx) if np.isfinite(x_lo_b[i]) or np.isfinite(x_hi_b[i])]
+    n_b = len(bounded) if s.state_penalty > 0 else 0
+    Sg = ca.SX.sym("slack", P * n_b)
+    cons: list[list[Any]] = [[] for _ in range(P)]
+    eqs_k: list[list[Any]] = [[] for _ in range(P)]
+    x_end = []
+    xd_start = x0_p[:nd]
+    for k in range(P):
+        uk = U[min(k, M - 1), :].T
+        for e in range(elements):
+            pts = [state(k, e, r) for r in range(1, degree + 1)]
+            for r in range(degree):
+                xr, zr = pts[r]
+                dx = C[0, r] * xd_start + sum(C[j + 1, r] * pts[j][0] for j in range(degree))
+                eqs_k[k].append((dx - h * f(xr, zr, uk)) / (h * x_scale[:nd]) * system.dt)
+                if g is not None:
+                    eqs_k[k].append(g(xr, zr, uk))
+                xfull = ca.vertcat(xr, zr)
+                for jb, i in enumerate(bounded[:n_b]):
+                    xi = (xfull[i] + dist_p[i]) / x_scale[i]
+                    sl = Sg[k * n_b + jb]
+                    if np.isfinite(x_hi_b[i]):
+                        cons[k].append(xi - x_hi_b[i] / x_scale[i] - sl)
+                    if np.isfinite(x_lo_b[i]):
+                        cons[k].append(x_lo_b[i] / x_scale[i] - xi - sl)
+            xd_start = pts[-1][0]
+        xe, ze = state(k, elements - 1, degree)
+        x_end.append(ca.vertcat(xe, ze))
+    X = ca.horzcat(*x_end).T
+    return _Transcription(x0_p, up_p, ref_p, dist_p, U, W, Sg, eqs_k, cons, X, n_pts, blk, n_b)
+
+
+def _objective(ca: Any, s: MPCSettings, tr: _Transcription) -> tuple[Any, Any]:
+    """The tracking and move cost of ``pinn_jax.mpc`` (plus the exact state-limit penalty),
+    and the (M, nu) moves."""
+    P, M = s.P, s.M
+    alpha = ca.DM(np.asarray(s.alpha, float)).T
+    beta = ca.DM(np.asarray(s.beta, float)).T
+    err = ca.repmat(tr.x_ref.T, P, 1) - tr.X - ca.repmat(tr.dist.T, P, 1)
+    dU = tr.U - ca.vertcat(tr.u_prev.T, tr.U[:-1, :])
+    J = ca.sum1(ca.sum2(ca.repmat(alpha, P, 1) * err**2)) + ca.sum1(ca.sum2(
+        ca.repmat(beta, M, 1) * dU**2))
+    if tr.n_b:
+        rho, wid = s.state_penalty, s.state_penalty_width
+        J = J + rho * ca.sum1(tr.slack) + rho / (2.0 * wid) * ca.sumsqr(tr.slack)
+    return J, dU
+
+
 class CasadiStep:
     """A CasADi + IPOPT NMPC step, ``step(x, u_prev, x_ref, dist, U_warm) -> StepOutput``
     (NumPy arrays), the interface of ``pinn_jax.mpc.make_step``.
@@ -118,87 +214,30 @@ class CasadiStep:
         if elements < 1 or degree < 1:
             raise ValueError(f"casadi peer: elements={elements} and degree={degree} must be >= 1")
         f, g = model_functions(system)
-        nd, na, nu, nx = system.n_diff, system.n_alg, system.nu, system.nx
+        nd, na, nu = system.n_diff, system.n_alg, system.nu
         P, M = s.P, s.M
-        x_scale = np.asarray(system.x_hi - system.x_lo, float)
         u_lo, u_hi, du_max = (np.asarray(v, float) for v in (s.u_lo, s.u_hi, s.du_max))
-        _, C = _radau(ca, degree)
-        h = system.dt / elements
-        n_pts = elements * degree  # collocation points per sampling step
-        blk = n_pts * nx  # state variables per step (differential and algebraic at every point)
-
-        # parameters: measured state, previous input, setpoint, disturbance
-        x0_p = ca.SX.sym("x0", nx)
-        up_p = ca.SX.sym("u_prev", nu)
-        ref_p = ca.SX.sym("x_ref", nx)
-        dist_p = ca.SX.sym("dist", nx)
-        U = ca.SX.sym("U", M, nu)  # physical inputs (rows: moves)
-        W = ca.SX.sym("W", P * blk)  # scaled states: x = x_lo + x_scale * w at every point
-        lo_x = np.asarray(system.x_lo, float)
-
-        def state(k, e, r):  # physical (x_diff, z) at point r (1..degree) of element e of step k
-            i = k * blk + (e * degree + r - 1) * nx
-            w = W[i: i + nx]
-            return lo_x[:nd] + x_scale[:nd] * w[:nd], lo_x[nd:] + x_scale[nd:] * w[nd:]
-
-        # state limits: hard on every collocation point, each horizon step with a slack (in
-        # units of the state's range, >= 0) under the exact penalty of pinn_jax.mpc
-        x_lo_b, x_hi_b, _ = state_bounds(s, nx)
-        bounded = [i for i in range(nx) if np.isfinite(x_lo_b[i]) or np.isfinite(x_hi_b[i])]
-        n_b = len(bounded) if s.state_penalty > 0 else 0
-        Sg = ca.SX.sym("slack", P * n_b)
-        cons: list[list[Any]] = [[] for _ in range(P)]
-        eqs_k: list[list[Any]] = [[] for _ in range(P)]
-        x_end = []
-        xd_start = x0_p[:nd]
-        for k in range(P):
-            uk = U[min(k, M - 1), :].T
-            for e in range(elements):
-                pts = [state(k, e, r) for r in range(1, degree + 1)]
-                for r in range(degree):
-                    xr, zr = pts[r]
-                    dx = C[0, r] * xd_start + sum(C[j + 1, r] * pts[j][0] for j in range(degree))
-                    eqs_k[k].append((dx - h * f(xr, zr, uk)) / (h * x_scale[:nd]) * system.dt)
-                    if g is not None:
-                        eqs_k[k].append(g(xr, zr, uk))
-                    xfull = ca.vertcat(xr, zr)
-                    for jb, i in enumerate(bounded[:n_b]):
-                        xi = (xfull[i] + dist_p[i]) / x_scale[i]
-                        sl = Sg[k * n_b + jb]
-                        if np.isfinite(x_hi_b[i]):
-                            cons[k].append(xi - x_hi_b[i] / x_scale[i] - sl)
-                        if np.isfinite(x_lo_b[i]):
-                            cons[k].append(x_lo_b[i] / x_scale[i] - xi - sl)
-                xd_start = pts[-1][0]
-            xe, ze = state(k, elements - 1, degree)
-            x_end.append(ca.vertcat(xe, ze))
-        X = ca.horzcat(*x_end).T  # (P, nx) predicted states at the step ends
-        alpha = ca.DM(np.asarray(s.alpha, float)).T
-        beta = ca.DM(np.asarray(s.beta, float)).T
-        err = ca.repmat(ref_p.T, P, 1) - X - ca.repmat(dist_p.T, P, 1)
-        dU = U - ca.vertcat(up_p.T, U[:-1, :])
-        J = ca.sum1(ca.sum2(ca.repmat(alpha, P, 1) * err**2)) + ca.sum1(ca.sum2(
-            ca.repmat(beta, M, 1) * dU**2))
-        if n_b:
-            rho, wid = s.state_penalty, s.state_penalty_width
-            J = J + rho * ca.sum1(Sg) + rho / (2.0 * wid) * ca.sumsqr(Sg)
+        tr = _transcribe(ca, system, s, f, g, elements, degree)
+        J, dU = _objective(ca, s, tr)
+        n_pts, blk, n_b = tr.n_pts, tr.blk, tr.n_b
         moves = ca.reshape(dU.T, -1, 1)  # (M*nu,), step-major
         # inputs step-major, then per horizon step its states and slacks
-        w_all = ca.vertcat(ca.reshape(U.T, -1, 1), *[
-            ca.vertcat(W[k * blk:(k + 1) * blk], Sg[k * n_b:(k + 1) * n_b]) for k in range(P)])
-        g_all = ca.vertcat(moves, *[ca.vertcat(*eqs_k[k], *cons[k]) for k in range(P)])
+        w_all = ca.vertcat(ca.reshape(tr.U.T, -1, 1), *[
+            ca.vertcat(tr.W[k * blk:(k + 1) * blk], tr.slack[k * n_b:(k + 1) * n_b])
+            for k in range(P)])
+        g_all = ca.vertcat(moves, *[ca.vertcat(*tr.eqs[k], *tr.cons[k]) for k in range(P)])
         self._n_eq_blk = n_pts * (nd + (na if g is not None else 0))
-        n_con = len(cons[0])
+        n_con = len(tr.cons[0])
         eq_blk = np.concatenate([np.zeros(self._n_eq_blk), np.full(n_con, -np.inf)])
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                 "ipopt.tol": 1e-8, "ipopt.max_iter": int(s.maxiter) * 5,
                 "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-3,
                 "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_mult_bound_push": 1e-9}
         opts.update(ipopt or {})
+        params = ca.vertcat(tr.x0, tr.u_prev, tr.x_ref, tr.dist)
         self._solver = ca.nlpsol("peer", "ipopt",
-                                 {"x": w_all, "p": ca.vertcat(x0_p, up_p, ref_p, dist_p), "f": J,
-                                  "g": g_all}, opts)
-        self._pred = ca.Function("pred", [w_all], [X])
+                                 {"x": w_all, "p": params, "f": J, "g": g_all}, opts)
+        self._pred = ca.Function("pred", [w_all], [tr.X])
         x_blk_lo = np.concatenate([np.full(blk, -np.inf), np.zeros(n_b)])
         x_blk_hi = np.full(blk + n_b, np.inf)
         self._lbx = np.concatenate([np.tile(u_lo, M), np.tile(x_blk_lo, P)])
@@ -212,7 +251,8 @@ class CasadiStep:
         self._settings = s
         self._M = M
         self._u_lo, self._u_hi, self._du_max = u_lo, u_hi, du_max
-        self._lo_x, self._x_scale = lo_x, x_scale
+        self._lo_x = np.asarray(system.x_lo, float)
+        self._x_scale = np.asarray(system.x_hi - system.x_lo, float)
         self._memory: dict[str, np.ndarray] = {}
 
     def reset(self) -> None:

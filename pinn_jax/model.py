@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import os
 import shutil
 import tempfile
@@ -36,6 +37,7 @@ from pinn_jax.systems.base import System
 
 FORMAT_VERSION = 1
 _FILES = ("model.json", "params.msgpack")
+_log = logging.getLogger(__name__)
 
 
 class ModelFileError(ValueError):
@@ -74,12 +76,12 @@ class PINNModel:
         For a DAE only the differential part of ``x0`` is used (the algebraic states follow
         from it and ``u``).
         """
-        sys = self.system
+        system = self.system
         x0, u, t = (a if isinstance(a, jax.Array) else jnp.asarray(a) for a in (x0, u, t))
-        if x0.ndim < 1 or x0.shape[-1] != sys.nx:
-            raise ValueError(f"predict: x0 must have shape (..., {sys.nx}), got {x0.shape}")
-        if u.ndim < 1 or u.shape[-1] != sys.nu:
-            raise ValueError(f"predict: u must have shape (..., {sys.nu}), got {u.shape}")
+        if x0.ndim < 1 or x0.shape[-1] != system.nx:
+            raise ValueError(f"predict: x0 must have shape (..., {system.nx}), got {x0.shape}")
+        if u.ndim < 1 or u.shape[-1] != system.nu:
+            raise ValueError(f"predict: u must have shape (..., {system.nu}), got {u.shape}")
         for name, a in (("x0", x0), ("u", u), ("t", t)):
             if not jnp.issubdtype(a.dtype, jnp.number):
                 raise ValueError(f"predict: {name} must be numeric, got dtype {a.dtype}")
@@ -94,34 +96,34 @@ class PINNModel:
             if np.any(~np.isfinite(tv)) or np.any(tv < 0):
                 raise ValueError(f"predict: t must be finite and >= 0, got {tv.tolist()}")
         dt = self.dtype
-        x = jnp.broadcast_to(x0[..., : sys.n_diff], shape + (sys.n_diff,)).astype(dt)
-        u = jnp.broadcast_to(u, shape + (sys.nu,)).astype(dt)
+        x = jnp.broadcast_to(x0[..., : system.n_diff], shape + (system.n_diff,)).astype(dt)
+        u = jnp.broadcast_to(u, shape + (system.nu,)).astype(dt)
         t = jnp.broadcast_to(t, shape).astype(dt)
-        return apply_pinn(self.net, self.params, self.scaling, x, u, t, sys)
+        return apply_pinn(self.net, self.params, self.scaling, x, u, t, system)
 
     def step(self, x: Array, u: Array) -> Array:
-        """One sampling step: ``predict(x, u, sys.dt)``."""
+        """One sampling step: ``predict(x, u, system.dt)``."""
         return self.predict(x, u, jnp.asarray(self.system.dt, self.dtype))
 
     def rollout(self, x0: Array, us: Array) -> Array:
-        """Recursive (self-loop) prediction (..., N, nx) over N steps of ``sys.dt`` from x0
+        """Recursive (self-loop) prediction (..., N, nx) over N steps of ``system.dt`` from x0
         (..., nx) under the inputs us (..., N, nu), each held for one step."""
-        sys = self.system
+        system = self.system
         x0 = x0 if isinstance(x0, jax.Array) else jnp.asarray(x0)
         us = us if isinstance(us, jax.Array) else jnp.asarray(us)
-        if x0.ndim < 1 or x0.shape[-1] != sys.nx:
-            raise ValueError(f"rollout: x0 must have shape (..., {sys.nx}), got {x0.shape}")
-        if us.ndim < 2 or us.shape[-1] != sys.nu or us.shape[-2] < 1:
-            raise ValueError(f"rollout: us must have shape (..., N, {sys.nu}), got {us.shape}")
-        dt = jnp.asarray(sys.dt, self.dtype)
+        if x0.ndim < 1 or x0.shape[-1] != system.nx:
+            raise ValueError(f"rollout: x0 must have shape (..., {system.nx}), got {x0.shape}")
+        if us.ndim < 2 or us.shape[-1] != system.nu or us.shape[-2] < 1:
+            raise ValueError(f"rollout: us must have shape (..., N, {system.nu}), got {us.shape}")
+        dt = jnp.asarray(system.dt, self.dtype)
 
         def body(x, u):
-            x_next = apply_pinn(self.net, self.params, self.scaling, x[..., : sys.n_diff], u,
-                                jnp.broadcast_to(dt, u.shape[:-1]), sys)
+            x_next = apply_pinn(self.net, self.params, self.scaling, x[..., : system.n_diff], u,
+                                jnp.broadcast_to(dt, u.shape[:-1]), system)
             return x_next, x_next
 
         shape = jnp.broadcast_shapes(x0.shape[:-1], us.shape[:-2])
-        x0 = jnp.broadcast_to(x0, shape + (sys.nx,)).astype(self.dtype)
+        x0 = jnp.broadcast_to(x0, shape + (system.nx,)).astype(self.dtype)
         us = jnp.broadcast_to(us, shape + us.shape[-2:]).astype(self.dtype)
         _, xs = jax.lax.scan(body, x0, jnp.moveaxis(us, -2, 0))
         return jnp.moveaxis(xs, 0, -2)
@@ -131,13 +133,13 @@ class PINNModel:
     def domain_excess(self, x0: Array, u: Array, t: Array | None = None) -> Array:
         """How far (x0, u, t) lies outside the trained box, as a fraction of each range
         (max over variables; 0 inside).  Shapes as in ``predict``; returns (...)."""
-        sys, sc = self.system, self.scaling
+        system, sc = self.system, self.scaling
         x0, u = jnp.asarray(x0), jnp.asarray(u)
-        t = jnp.asarray(sys.dt if t is None else t)
+        t = jnp.asarray(system.dt if t is None else t)
         shape = jnp.broadcast_shapes(x0.shape[:-1], u.shape[:-1], t.shape)
         v = jnp.concatenate([
-            jnp.broadcast_to(x0[..., : sys.n_diff], shape + (sys.n_diff,)),
-            jnp.broadcast_to(u, shape + (sys.nu,)),
+            jnp.broadcast_to(x0[..., : system.n_diff], shape + (system.n_diff,)),
+            jnp.broadcast_to(u, shape + (system.nu,)),
             jnp.broadcast_to(t, shape)[..., None]], axis=-1)
         lo, hi = jnp.asarray(sc.in_lo), jnp.asarray(sc.in_hi)
         excess = jnp.maximum(lo - v, v - hi) / (hi - lo)
@@ -210,66 +212,98 @@ def save_model(path: str, system: System, net: nn.Module, params: Any, scaling: 
     return path
 
 
-def load_pinn(path: str, *, system: str | System | None = None,
-              net: Mapping[str, Any] | None = None, dtype: Any = jnp.float64) -> PINNModel:
-    """Load a model directory written by the train CLI.
+SHIPPED_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "models")
+"""The directory of the models shipped with the package (``make train`` writes them there)."""
 
-    Args:
-        path: the directory.
-        system: the system to load it for: a ``System``, or a spec for
-            ``pinn_jax.systems.get`` (registered name or ``module:function``); its name must be
-            the one the model was trained for.  ``None``: the spec recorded in ``model.json``
-            (a user's plant module must then be importable).
-        net: when given, the network shape ({width, depth, activation}) it must have.
-        dtype: dtype of the predictor's parameters (float64 by default).
 
-    Raises ``ModelFileError`` (a ``ValueError``) saying what is missing, corrupt or mismatched.
+def shipped_models() -> tuple[str, ...]:
+    """The names of the shipped model directories (``cstr``, ``electrochem``, ...)."""
+    if not os.path.isdir(SHIPPED_DIR):
+        return ()
+    return tuple(sorted(n for n in os.listdir(SHIPPED_DIR)
+                        if os.path.isfile(os.path.join(SHIPPED_DIR, n, "model.json"))))
+
+
+def find_model_dir(path: str) -> str:
+    """The model directory that ``path`` names, as an absolute path.
+
+    ``path`` itself when it is a directory; otherwise a relative ``models/NAME`` (the configs'
+    ``model_dir``) names the shipped model ``NAME`` in ``SHIPPED_DIR``, so that an installed
+    package finds its models from any working directory.  Raises ``ModelFileError`` naming
+    ``path`` when neither exists.
     """
-    if not os.path.isdir(path):
-        raise ModelFileError(f"model directory {path!r} does not exist")
+    if not isinstance(path, (str, os.PathLike)):
+        raise ModelFileError(f"model directory must be a path, got {path!r}")
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        return os.path.abspath(path)
+    parts = os.path.normpath(path).split(os.sep)
+    if not os.path.isabs(path) and len(parts) == 2 and parts[0] == "models":
+        shipped = os.path.join(SHIPPED_DIR, parts[1])
+        if os.path.isdir(shipped):
+            return shipped
+        raise ModelFileError(f"model directory {path!r} does not exist, and {parts[1]!r} is not "
+                             f"a shipped model ({', '.join(shipped_models()) or 'none'})")
+    raise ModelFileError(f"model directory {path!r} does not exist")
+
+
+def _read_meta(path: str) -> tuple[dict[str, Any], Scaling]:
     missing = [f for f in _FILES if not os.path.isfile(os.path.join(path, f))]
     if missing:
         raise ModelFileError(f"model directory {path!r} is incomplete: missing {missing}")
     try:
         with open(os.path.join(path, "model.json")) as fh:
             meta = json.load(fh)
-        name = meta["system"]
-        spec = meta.get("system_spec", name)
-        net_meta = meta["net"]
+        for key in ("system", "net", "scaling"):
+            if key not in meta:
+                raise KeyError(key)
         scaling = _scaling_from_json(meta["scaling"])
         fmt = meta["format"]
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
         raise ModelFileError(f"model.json in {path!r} is corrupt: {err}") from err
     if fmt != FORMAT_VERSION:
         raise ModelFileError(f"model in {path!r} has format {fmt}, expected {FORMAT_VERSION}")
-    if system is not None and not isinstance(system, (str, System)):
-        raise ModelFileError(f"load_pinn: system must be a System or a system spec (str), got "
-                             f"{type(system).__name__}")
+    return meta, scaling
+
+
+def _recorded_system(path: str, name: str, spec: str, trust: bool) -> System:
+    """The system that model.json records: a registered or shipped name (or a shipped module's
+    path) always; an import path only when ``trust``, since it would run the code it names."""
+    known = systems.names()
+    if not (trust or spec in known or systems.is_shipped(spec)):
+        if name in known:
+            return systems.get(name)
+        raise ModelFileError(
+            f"model in {path!r} names its system by the import path {spec!r}; load_pinn does "
+            "not import code named in a model file: pass system=<System or spec> (for example "
+            f"system={spec!r}) or trust_system_spec=True if you trust this model directory")
     try:
-        sys = system if isinstance(system, System) else systems.get(
-            spec if system is None else system)
+        return systems.get(spec)
     except ValueError as err:
-        hint = (" (pass system=<System or spec>, or make its module importable)"
-                if system is None else "")
-        raise ModelFileError(f"model in {path!r} (system {spec!r}): {err}{hint}") from err
-    if sys.name != name:
+        raise ModelFileError(f"model in {path!r} (system {spec!r}): {err} (pass "
+                             "system=<System or spec>, or make its module importable)") from err
+
+
+def _check_network(path: str, meta: Mapping[str, Any], scaling: Scaling, system: System,
+                   net: Mapping[str, Any] | None) -> None:
+    name, net_meta = meta["system"], meta["net"]
+    if system.name != name:
         raise ModelFileError(f"model in {path!r} was trained for system {name!r}, not "
-                             f"{sys.name!r}")
+                             f"{system.name!r}")
     if net is not None:
         for k in ("width", "depth", "activation"):
             if k in net and net[k] != net_meta[k]:
                 raise ModelFileError(
                     f"model in {path!r} has network {k}={net_meta[k]!r}, expected {net[k]!r}")
-    if sys.n_diff != scaling.n_diff:
+    if system.n_diff != scaling.n_diff:
         raise ModelFileError(f"model in {path!r} has {scaling.n_diff} differential states, system "
-                             f"{name!r} has {sys.n_diff}")
-    stored = jnp.float32 if meta.get("dtype") == "float32" else jnp.float64
-    if int(net_meta["out"]) != sys.nx:
+                             f"{name!r} has {system.n_diff}")
+    if int(net_meta["out"]) != system.nx:
         raise ModelFileError(f"model in {path!r} has {net_meta['out']} outputs, system {name!r} "
-                             f"has {sys.nx} states")
-    module = make_module(sys.n_diff, sys.n_alg, scaling.ansatz, int(net_meta["width"]),
-                         int(net_meta["depth"]), str(net_meta["activation"]), stored)
-    template = init_module(module, scaling, jax.random.PRNGKey(0))
+                             f"has {system.nx} states")
+
+
+def _read_params(path: str, template: Any, net_meta: Mapping[str, Any]) -> Any:
     try:
         with open(os.path.join(path, "params.msgpack"), "rb") as fh:
             raw = flax.serialization.msgpack_restore(fh.read())
@@ -291,11 +325,54 @@ def load_pinn(path: str, *, system: str | System | None = None,
                 f"{np.shape(r_flat[k])}, the network in model.json needs {v.shape}")
         if not np.all(np.isfinite(r_flat[k])):
             raise ModelFileError(f"params.msgpack in {path!r}: parameter {'/'.join(k)} is not finite")
-    params = flax.serialization.from_state_dict(template, raw)
+    return flax.serialization.from_state_dict(template, raw)
+
+
+def load_pinn(path: str, *, system: str | System | None = None,
+              net: Mapping[str, Any] | None = None, dtype: Any = jnp.float64,
+              trust_system_spec: bool = False) -> PINNModel:
+    """Load a model directory written by the train CLI.
+
+    Args:
+        path: the directory; a relative ``models/NAME`` that does not exist in the working
+            directory is the shipped model ``NAME`` (``find_model_dir``).
+        system: the system to load it for: a ``System``, or a spec for
+            ``pinn_jax.systems.get`` (registered name or ``module:function``); its name must be
+            the one the model was trained for.  ``None``: the system that ``model.json``
+            records, when that is a registered or shipped name.
+        net: when given, the network shape ({width, depth, activation}) it must have.
+        dtype: dtype of the predictor's parameters (float64 by default).
+        trust_system_spec: with ``system=None``, also import the ``module:function`` that
+            ``model.json`` records.  Off by default: a model directory is data, and importing
+            the module it names would run that module's code.
+
+    Raises ``ModelFileError`` (a ``ValueError``) saying what is missing, corrupt or mismatched,
+    or that the recorded system is an import path that needs ``system=`` or
+    ``trust_system_spec=True``.
+    """
+    path = find_model_dir(path)
+    meta, scaling = _read_meta(path)
+    if system is not None and not isinstance(system, (str, System)):
+        raise ModelFileError(f"load_pinn: system must be a System or a system spec (str), got "
+                             f"{type(system).__name__}")
+    if system is None:
+        system = _recorded_system(path, meta["system"], meta.get("system_spec", meta["system"]),
+                                  bool(trust_system_spec))
+    elif isinstance(system, str):
+        try:
+            system = systems.get(system)
+        except ValueError as err:
+            raise ModelFileError(f"model in {path!r} (system {system!r}): {err}") from err
+    _check_network(path, meta, scaling, system, net)
+    net_meta = meta["net"]
+    stored = jnp.float32 if meta.get("dtype") == "float32" else jnp.float64
+    module = make_module(system.n_diff, system.n_alg, scaling.ansatz, int(net_meta["width"]),
+                         int(net_meta["depth"]), str(net_meta["activation"]), stored)
+    params = _read_params(path, init_module(module, scaling, jax.random.PRNGKey(0)), net_meta)
     params = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), params)
-    module = module.clone(dtype=dtype)
-    return PINNModel(system=sys, net=module, params=params, scaling=scaling, meta=meta,
-                     path=os.path.abspath(path))
+    _log.info("model for %r loaded from %s", system.name, path)
+    return PINNModel(system=system, net=module.clone(dtype=dtype), params=params,
+                     scaling=scaling, meta=meta, path=path)
 
 
 def from_training(result: Any, system: System, dtype: Any = jnp.float64) -> PINNModel:

@@ -30,3 +30,8 @@ def tiny_cfg(system: str = "cstr", **train_overrides):
             node = node.setdefault(p, {})
         node[last] = v
     return config.structured(base)
+
+
+def tiny_settings(system: str = "cstr", **train_overrides):
+    """The ``training.TrainSettings`` of ``tiny_cfg(system, **train_overrides)``."""
+    return config.train_settings(tiny_cfg(system, **train_overrides))

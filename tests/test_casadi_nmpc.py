@@ -5,8 +5,7 @@ import numpy as np
 import pytest
 
 import pinn_jax as pj
-from pinn_jax import closed_loop as CL
-from pinn_jax import mpc
+from pinn_jax import closed_loop, mpc
 from pinn_jax.cli import config
 from pinn_jax.cli import mpc as cli_mpc
 from pinn_jax.cli.setup import mpc_settings
@@ -18,46 +17,46 @@ CSTR = pj.systems.get("cstr")
 DAE = pj.systems.get("electrochem")
 
 
-def _settings(sys, **kw):
-    cfg = config.compose("mpc", [f"case={sys.name}"])
-    return mpc_settings(sys, cfg.mpc)._replace(**kw)
+def _settings(system, **kw):
+    cfg = config.compose("mpc", [f"case={system.name}"])
+    return mpc_settings(system, cfg.mpc)._replace(**kw)
 
 
-@pytest.mark.parametrize("sys", [CSTR, DAE], ids=lambda s: s.name)
-def test_casadi_model_matches_jax_model(sys):
-    f, g = casadi_nmpc.model_functions(sys)
-    p = {k: jnp.float64(v) for k, v in sys.params.items()}
+@pytest.mark.parametrize("system", [CSTR, DAE], ids=lambda s: s.name)
+def test_casadi_model_matches_jax_model(system):
+    f, g = casadi_nmpc.model_functions(system)
+    p = {k: jnp.float64(v) for k, v in system.params.items()}
     rng = np.random.default_rng(1)
     for _ in range(25):
-        x = rng.uniform(sys.x_lo, sys.x_hi)
-        u = rng.uniform(sys.u_lo, sys.u_hi)
-        xd, z = x[: sys.n_diff], x[sys.n_diff:]
-        want = np.asarray(sys.f(jnp.asarray(xd), jnp.asarray(z), jnp.asarray(u), p))
+        x = rng.uniform(system.x_lo, system.x_hi)
+        u = rng.uniform(system.u_lo, system.u_hi)
+        xd, z = x[: system.n_diff], x[system.n_diff:]
+        want = np.asarray(system.f(jnp.asarray(xd), jnp.asarray(z), jnp.asarray(u), p))
         got = np.asarray(f(xd, z, u)).ravel()
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-300)
-        if sys.is_dae:
-            want_g = np.asarray(sys.g(jnp.asarray(xd), jnp.asarray(z), jnp.asarray(u), p))
+        if system.is_dae:
+            want_g = np.asarray(system.g(jnp.asarray(xd), jnp.asarray(z), jnp.asarray(u), p))
             np.testing.assert_allclose(np.asarray(g(xd, z, u)).ravel(), want_g, rtol=1e-10,
                                        atol=1e-12)
         else:
             assert g is None
 
 
-@pytest.mark.parametrize("sys,ref_value", [(CSTR, 0.30), (DAE, 0.30)], ids=["cstr", "dae"])
-def test_peer_step_is_feasible_and_predicts_like_the_reference(sys, ref_value):
-    s = _settings(sys)
-    step = casadi_nmpc.make_step(sys, s)
-    x0, u_prev = CL.initial_state(sys, None, None)
+@pytest.mark.parametrize("system,ref_value", [(CSTR, 0.30), (DAE, 0.30)], ids=["cstr", "dae"])
+def test_peer_step_is_feasible_and_predicts_like_the_reference(system, ref_value):
+    s = _settings(system)
+    step = casadi_nmpc.make_step(system, s)
+    x0, u_prev = closed_loop.initial_state(system, None, None)
     x_ref = x0.copy()
     x_ref[0] = ref_value
-    out = step(x0, u_prev, x_ref, np.zeros(sys.nx), np.tile(u_prev, (s.M, 1)))
+    out = step(x0, u_prev, x_ref, np.zeros(system.nx), np.tile(u_prev, (s.M, 1)))
     assert bool(out.converged)
-    assert out.plan.shape == (s.M, sys.nu) and out.x_pred.shape == (s.P, sys.nx)
-    b, m = mpc.feasibility(out.u, u_prev, sys)
+    assert out.plan.shape == (s.M, system.nu) and out.x_pred.shape == (s.P, system.nx)
+    b, m = mpc.feasibility(out.u, u_prev, system)
     assert b == 0.0 and m == 0.0
     # the collocation prediction of the returned plan agrees with the accurate integration,
     # and the peer's J is the objective of eq. 7 for that plan
-    acc = lambda x, u: pj.reference.simulate(sys, x, u, sys.dt)  # noqa: E731
+    acc = lambda x, u: pj.reference.simulate(system, x, u, system.dt)  # noqa: E731
     Up = mpc.horizon_inputs(jnp.asarray(out.plan), s.P)
     xs = np.asarray(mpc.predict_horizon(acc, jnp.asarray(x0), Up))
     np.testing.assert_allclose(out.x_pred, xs, rtol=1e-3)
@@ -71,17 +70,22 @@ def test_peer_step_is_feasible_and_predicts_like_the_reference(sys, ref_value):
 def test_peer_warm_start_and_reset():
     s = _settings(CSTR)
     step = casadi_nmpc.make_step(CSTR, s)
-    x0, u_prev = CL.initial_state(CSTR, None, None)
+    x0, u_prev = closed_loop.initial_state(CSTR, None, None)
     x_ref = x0.copy()
     x_ref[0] = 0.30
     plan = np.tile(u_prev, (s.M, 1))
-    cold = step(x0, u_prev, x_ref, np.zeros(2), plan)
-    warm = step(x0, u_prev, x_ref, np.zeros(2), plan)
-    assert int(warm.iters) <= int(cold.iters)
+    first = step(x0, u_prev, x_ref, np.zeros(2), plan)
+    x1 = np.asarray(pj.reference.simulate(CSTR, x0, first.u, CSTR.dt))
+    warm = step(x1, first.u, x_ref, np.zeros(2), plan)  # from the stored solution, shifted
+    step.reset()
+    cold = step(x1, first.u, x_ref, np.zeros(2), plan)  # from the hold plan
+    # measured: 4 IPOPT iterations warm against 9 cold, to the same solution
+    assert int(warm.iters) <= int(cold.iters) - 3
     np.testing.assert_allclose(warm.u, cold.u, rtol=1e-6)
     step.reset()
     again = step(x0, u_prev, x_ref, np.zeros(2), plan)
-    assert int(again.iters) == int(cold.iters)
+    assert int(again.iters) == int(first.iters)
+    np.testing.assert_array_equal(again.u, first.u)
 
 
 def test_peer_closed_loop_runs_through_the_cli_config(tmp_path):
@@ -108,7 +112,7 @@ def test_peer_bad_input_and_missing_dependency(monkeypatch):
     assert "'sorted' cannot be expressed in CasADi" in why and "sort" in why and "\n" not in why
     assert casadi_nmpc.unavailable_reason(CSTR) is None
     with pytest.raises(pj.symbolic.UnsupportedOperation, match="sort"):
-        CL.casadi_controller(bad)
+        closed_loop.casadi_controller(bad)
     import builtins
 
     real_import = builtins.__import__
@@ -123,11 +127,11 @@ def test_peer_bad_input_and_missing_dependency(monkeypatch):
     with pytest.raises(ImportError, match=r"pip install -e \.\[peers\]"):
         casadi_nmpc.make_step(CSTR, s)
     with pytest.raises(ImportError, match="peers"):
-        CL.casadi_controller(CSTR)
+        closed_loop.casadi_controller(CSTR)
 
 
 def test_peer_meets_state_limits_and_survives_an_unsatisfiable_one():
-    x0, u_prev = CL.initial_state(CSTR, None, None)
+    x0, u_prev = closed_loop.initial_state(CSTR, None, None)
     x_ref = np.array([0.22, 0.0])  # the unconstrained optimum runs above 404 K
     lim = dict(x_max=(np.inf, 400.0), x_scale=tuple(CSTR.x_hi - CSTR.x_lo))
     free = casadi_nmpc.make_step(CSTR, _settings(CSTR))(x0, u_prev, x_ref, np.zeros(2),

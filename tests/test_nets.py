@@ -10,9 +10,9 @@ CSTR = pj.systems.get("cstr")
 DAE = pj.systems.get("electrochem")
 
 
-def _tiny(sys, ansatz="plain"):
-    net = nets.make_module(sys.n_diff, sys.n_alg, ansatz, 8, 3, "tanh", jnp.float64)
-    sc = nets.make_scaling(sys, None, ansatz)
+def _tiny(system, ansatz="plain"):
+    net = nets.make_module(system.n_diff, system.n_alg, ansatz, 8, 3, "tanh", jnp.float64)
+    sc = nets.make_scaling(system, None, ansatz)
     params = nets.init_module(net, sc, jax.random.PRNGKey(0))
     return net, sc, params
 
@@ -45,17 +45,17 @@ def test_input_scaling_maps_box_to_unit_cube():
     assert nets.make_scaling(DAE).in_lo.shape == (3,)
 
 
-@pytest.mark.parametrize("sys,ansatz", [(CSTR, "plain"), (CSTR, "exponential"), (DAE, "plain"),
+@pytest.mark.parametrize("system,ansatz", [(CSTR, "plain"), (CSTR, "exponential"), (DAE, "plain"),
                                         (DAE, "guided"), (DAE, "manifold")])
-def test_hard_initial_condition(sys, ansatz):
-    net, sc, params = _tiny(sys, ansatz)
+def test_hard_initial_condition(system, ansatz):
+    net, sc, params = _tiny(system, ansatz)
     rng = np.random.default_rng(0)
-    x = jnp.asarray(rng.uniform(sys.x_lo, sys.x_hi, (5, sys.nx))[:, : sys.n_diff])
-    u = jnp.asarray(rng.uniform(sys.u_lo, sys.u_hi, (5, sys.nu)))
-    out = nets.apply_pinn(net, params, sc, x, u, jnp.zeros(5), sys)
-    np.testing.assert_array_equal(out[:, : sys.n_diff], x)
-    later = nets.apply_pinn(net, params, sc, x, u, jnp.full(5, sys.dt), sys)
-    assert np.all(np.abs(np.asarray(later[:, : sys.n_diff] - x)) > 0)
+    x = jnp.asarray(rng.uniform(system.x_lo, system.x_hi, (5, system.nx))[:, : system.n_diff])
+    u = jnp.asarray(rng.uniform(system.u_lo, system.u_hi, (5, system.nu)))
+    out = nets.apply_pinn(net, params, sc, x, u, jnp.zeros(5), system)
+    np.testing.assert_array_equal(out[:, : system.n_diff], x)
+    later = nets.apply_pinn(net, params, sc, x, u, jnp.full(5, system.dt), system)
+    assert np.all(np.abs(np.asarray(later[:, : system.n_diff] - x)) > 0)
 
 
 def test_exponential_prior_is_exact_for_a_linear_system():

@@ -1,3 +1,6 @@
+from typing import Any
+
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -10,15 +13,15 @@ CSTR = pj.systems.get("cstr")
 DAE = pj.systems.get("electrochem")
 
 
-def _setup(sys):
-    net = nets.ResMLP(width=8, depth=2, out=sys.nx, dtype=jnp.float64)
-    sc = nets.make_scaling(sys)
+def _setup(system):
+    net = nets.ResMLP(width=8, depth=2, out=system.nx, dtype=jnp.float64)
+    sc = nets.make_scaling(system)
     params = net.init(jax.random.PRNGKey(1), jnp.zeros((1, len(sc.in_lo))))
     rng = np.random.default_rng(0)
     b = residuals.Batch(
-        jnp.asarray(rng.uniform(sys.x_lo, sys.x_hi, (6, sys.nx))[:, : sys.n_diff]),
-        jnp.asarray(rng.uniform(sys.u_lo, sys.u_hi, (6, sys.nu))),
-        jnp.asarray(rng.uniform(0, sys.t_max, 6)))
+        jnp.asarray(rng.uniform(system.x_lo, system.x_hi, (6, system.nx))[:, : system.n_diff]),
+        jnp.asarray(rng.uniform(system.u_lo, system.u_hi, (6, system.nu))),
+        jnp.asarray(rng.uniform(0, system.t_max, 6)))
     return net, sc, params, b
 
 
@@ -27,13 +30,13 @@ def test_term_names():
     assert residuals.term_names(DAE) == ("res_y1", "alg_y2")
 
 
-@pytest.mark.parametrize("sys", [CSTR, DAE])
-def test_time_derivative_matches_finite_difference(sys):
-    net, sc, params, b = _setup(sys)
-    X, dX = residuals.predict_with_rate(net, params, sc, b, sys)
-    h = 1e-6 * sys.t_max
-    Xp = nets.apply_pinn(net, params, sc, b.x, b.u, b.t + h, sys)
-    Xm = nets.apply_pinn(net, params, sc, b.x, b.u, b.t - h, sys)
+@pytest.mark.parametrize("system", [CSTR, DAE])
+def test_time_derivative_matches_finite_difference(system):
+    net, sc, params, b = _setup(system)
+    X, dX = residuals.predict_with_rate(net, params, sc, b, system)
+    h = 1e-6 * system.t_max
+    Xp = nets.apply_pinn(net, params, sc, b.x, b.u, b.t + h, system)
+    Xm = nets.apply_pinn(net, params, sc, b.x, b.u, b.t - h, system)
     np.testing.assert_allclose(dX, (Xp - Xm) / (2 * h), rtol=1e-5, atol=1e-9)
 
 
@@ -57,18 +60,33 @@ def test_stiffness_weighting_shrinks_residuals_only_where_stiff():
     np.testing.assert_allclose(ratio, stiff["res_CA"] / plain["res_CA"], rtol=1e-10)
 
 
+class _OnTheManifold(nn.Module):
+    """A stand-in network for the DAE: no differential change, and the algebraic output that
+    puts X = (x_k, z*(x_k, u) + offset) with z* the consistent y2 of ``reference``."""
+
+    scaling: nets.Scaling
+    offset: float = 0.0
+    dtype: Any = jnp.float64
+
+    @nn.compact
+    def __call__(self, v):
+        sc, nd = self.scaling, self.scaling.n_diff
+        phys = sc.in_lo + 0.5 * (v + 1.0) * (sc.in_hi - sc.in_lo)
+        x, u = phys[:, :nd], phys[:, nd:-1]
+        p = pj.reference.params(DAE)
+        z = jax.vmap(lambda a, b: pj.reference.solve_algebraic(DAE, a, b, p))(x, u)
+        alg = (z + self.offset - sc.out_center[nd:]) / sc.out_scale[nd:]
+        return jnp.concatenate([jnp.zeros_like(x), alg], axis=-1)
+
+
 def test_dae_algebraic_residual_is_zero_on_the_true_manifold():
-    # a network output equal to the consistent y2 gives alg residual ~0
-    net, sc, params, b = _setup(DAE)
-    X, _ = residuals.predict_with_rate(net, params, sc, b, DAE)
-    X = X.at[:, 0].set(jnp.clip(X[:, 0], DAE.x_lo[0], DAE.x_hi[0]))  # the box the DAE is posed on
-    z = jax.vmap(lambda x, u: pj.reference.consistent(DAE, jnp.array([x[0], 0.4]), u))(X[:, :1],
-                                                                                        b.u)[:, 1]
-    p = {k: jnp.float64(v) for k, v in DAE.params.items()}
-    g = jax.vmap(lambda x, z, u: DAE.g(x, z, u, p))(X[:, :1], z[:, None], b.u)
-    assert np.max(np.abs(g)) < 1e-9
-    res = residuals.residuals(net, params, sc, DAE, b)
-    assert np.all(np.isfinite(res["alg_y2"]))
+    _, sc, _, b = _setup(DAE)
+    on = residuals.residuals(_OnTheManifold(sc), {}, sc, DAE, b)["alg_y2"]
+    assert np.max(np.abs(np.asarray(on))) < 1e-9
+    # 0.1 mV off the manifold: the residual is that error in units of the y2 half-range
+    delta = 1e-4
+    off = residuals.residuals(_OnTheManifold(sc, offset=delta), {}, sc, DAE, b)["alg_y2"]
+    np.testing.assert_allclose(np.abs(np.asarray(off)), delta / sc.out_scale[1], rtol=1e-2)
 
 
 def test_total_loss_needs_matching_keys():

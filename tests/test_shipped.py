@@ -1,4 +1,4 @@
-"""Checks on the shipped models in models/ (skipped when a model directory is absent)."""
+"""Checks on the models shipped in pinn_jax/models/ (skipped when a model directory is absent)."""
 
 import os
 
@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 import pinn_jax as pj
-from pinn_jax import closed_loop as CL
-from pinn_jax import evaluate
+from pinn_jax import closed_loop, evaluate
 from pinn_jax.cli import config
 from pinn_jax.cli.setup import mpc_settings
+from pinn_jax.model import SHIPPED_DIR, shipped_models
 
-ROOT = os.path.join(os.path.dirname(__file__), "..", "models")
+ROOT = os.path.join(os.path.dirname(__file__), "..", "pinn_jax", "models")
 
 
 def _model(name):
@@ -23,35 +23,42 @@ def _model(name):
     return pj.load_pinn(path, system=name)
 
 
+def test_the_package_finds_its_shipped_models():
+    assert os.path.samefile(SHIPPED_DIR, ROOT)
+    assert {"cstr", "cstr-base", "electrochem", "fourtank"} <= set(shipped_models())
+
+
 def test_cstr_one_step_accuracy_near_operation():
     m = _model("cstr")
-    sys = m.system
-    x, u = evaluate.near_set(sys, jax.random.PRNGKey(7), 4, 20, 60, 3)
-    true = evaluate._batched(evaluate.true_step_fn(sys), x, u)
-    err = np.abs(np.asarray(m.step(jnp.asarray(x), jnp.asarray(u))) - true) / np.abs(sys.x_nominal)
-    assert np.median(err[:, 0]) < 0.01 and np.median(err[:, 1]) < 0.001
+    system = m.system
+    x, u = evaluate.near_set(system, jax.random.PRNGKey(7), 4, 20, 60, 3)
+    true = np.asarray(evaluate.true_step_fn(system)(x, u))
+    err = np.abs(np.asarray(m.step(jnp.asarray(x), jnp.asarray(u))) - true) / np.abs(system.x_nominal)
+    # measured: medians 1.54e-3 (CA) and 1.80e-4 (T), relative to the nominal state
+    assert np.median(err[:, 0]) < 2.0e-3 and np.median(err[:, 1]) < 2.4e-4
 
 
 def test_electrochem_one_step_accuracy_over_box():
     m = _model("electrochem")
-    sys = m.system
-    x, u = evaluate.box_set(sys, jax.random.PRNGKey(8), 60)
-    true = evaluate._batched(evaluate.true_step_fn(sys), x, u)
+    system = m.system
+    x, u = evaluate.box_set(system, jax.random.PRNGKey(8), 60)
+    true = np.asarray(evaluate.true_step_fn(system)(x, u))
     err = np.abs(np.asarray(m.step(jnp.asarray(x), jnp.asarray(u))) - true)
-    assert np.median(err[:, 0]) < 5e-3 and np.median(err[:, 1]) < 2e-3
+    # measured: medians 4.36e-5 (y1) and 2.85e-5 V (y2)
+    assert np.median(err[:, 0]) < 5.7e-5 and np.median(err[:, 1]) < 3.7e-5
 
 
 @pytest.mark.slow
 def test_cstr_pinn_mpc_reaches_the_first_setpoint():
     m = _model("cstr")
-    sys = m.system
+    system = m.system
     cfg = config.compose("mpc", ["case=cstr"])
-    s = mpc_settings(sys, cfg.mpc)
+    s = mpc_settings(system, cfg.mpc)
     n = 40
-    sp = CL.setpoint_schedule([0, 10], [0.265, 0.30], n)
-    x0, u0 = CL.initial_state(sys, None, None)
-    res = CL.run(sys, CL.pinn_controller(m), s, steps=n, setpoint=sp, tracked=0, seed=0, x0=x0,
-                 u_prev=u0, progress=False)
+    sp = closed_loop.setpoint_schedule([0, 10], [0.265, 0.30], n)
+    x0, u0 = closed_loop.initial_state(system, None, None)
+    res = closed_loop.run(system, closed_loop.pinn_controller(m), s, steps=n, setpoint=sp,
+                          tracked=0, seed=0, x0=x0, u_prev=u0, progress=False)
     x = res["records"]["x_plant"]
     assert abs(x[-1, 0] - 0.30) < 0.005
     assert res["summary"]["max_move_violation"] <= 1e-9

@@ -1,6 +1,6 @@
 """pinn_jax.symbolic: JAX functions converted to CasADi functions through their jaxprs."""
 
-import sys as pysys
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -19,12 +19,12 @@ DAE = pj.systems.get("electrochem")
 N_POINTS = 50
 
 
-def _box_points(sys, n=N_POINTS, seed=0):
+def _box_points(system, n=N_POINTS, seed=0):
     """n random (x, z, u) rows in the system's box: arrays (n, n_diff), (n, n_alg), (n, nu)."""
     rng = np.random.default_rng(seed)
-    xz = rng.uniform(sys.x_lo, sys.x_hi, size=(n, sys.n_diff + sys.n_alg))
-    u = rng.uniform(sys.u_lo, sys.u_hi, size=(n, sys.nu))
-    return xz[:, :sys.n_diff], xz[:, sys.n_diff:], u
+    xz = rng.uniform(system.x_lo, system.x_hi, size=(n, system.n_diff + system.n_alg))
+    u = rng.uniform(system.u_lo, system.u_hi, size=(n, system.nu))
+    return xz[:, :system.n_diff], xz[:, system.n_diff:], u
 
 
 def _casadi_at(F, *args):
@@ -56,25 +56,26 @@ SHIPPED = [
 ]
 
 
-@pytest.mark.parametrize("sys,fn", [s[1:] for s in SHIPPED], ids=[s[0] for s in SHIPPED])
+@pytest.mark.parametrize("system,fn", [s[1:] for s in SHIPPED], ids=[s[0] for s in SHIPPED])
 @pytest.mark.parametrize("param_kind", ["float", "jnp"])
-def test_shipped_functions_match_jax(sys, fn, param_kind):
-    p = dict(sys.params) if param_kind == "float" else {k: jnp.float64(v) for k, v in sys.params.items()}
-    F = to_casadi(lambda x, z, u: fn(x, z, u, p), (sys.n_diff, sys.n_alg, sys.nu), "model")
-    assert F.n_in() == 3 and F.size1_in(1) == sys.n_alg
-    x, z, u = _box_points(sys)
+def test_shipped_functions_match_jax(system, fn, param_kind):
+    p = (dict(system.params) if param_kind == "float"
+         else {k: jnp.float64(v) for k, v in system.params.items()})
+    F = to_casadi(lambda x, z, u: fn(x, z, u, p), (system.n_diff, system.n_alg, system.nu), "model")
+    assert F.n_in() == 3 and F.size1_in(1) == system.n_alg
+    x, z, u = _box_points(system)
     want = _jax_at(lambda x, z, u: fn(x, z, u, p), x, z, u)
     got = _casadi_at(F, x, z, u)
     assert got.shape == want.shape
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=0)
 
 
-@pytest.mark.parametrize("sys,fn", [s[1:] for s in SHIPPED[:3]], ids=[s[0] for s in SHIPPED[:3]])
-def test_shipped_jacobians_match_jacfwd(sys, fn):
-    p = sys.params
-    F = to_casadi(lambda x, z, u: fn(x, z, u, p), (sys.n_diff, sys.n_alg, sys.nu))
-    x0 = np.asarray(sys.x_nominal, float)
-    x, z, u = x0[:sys.n_diff], x0[sys.n_diff:], np.asarray(sys.u_nominal, float)
+@pytest.mark.parametrize("system,fn", [s[1:] for s in SHIPPED[:3]], ids=[s[0] for s in SHIPPED[:3]])
+def test_shipped_jacobians_match_jacfwd(system, fn):
+    p = system.params
+    F = to_casadi(lambda x, z, u: fn(x, z, u, p), (system.n_diff, system.n_alg, system.nu))
+    x0 = np.asarray(system.x_nominal, float)
+    x, z, u = x0[:system.n_diff], x0[system.n_diff:], np.asarray(system.u_nominal, float)
     for i in range(3):
         if F.size1_in(i) == 0:
             continue
@@ -199,7 +200,7 @@ def test_bad_outputs_and_shapes():
 def test_casadi_module_injection_and_missing_casadi(monkeypatch):
     F = to_casadi(jnp.sin, (2,), casadi_module=casadi)
     assert isinstance(F, casadi.Function)
-    monkeypatch.setitem(pysys.modules, "casadi", None)  # import casadi now raises ImportError
+    monkeypatch.setitem(sys.modules, "casadi", None)  # import casadi now raises ImportError
     with pytest.raises(ImportError, match=r"pip install -e \.\[peers\]"):
         to_casadi(jnp.sin, (2,))
 

@@ -99,7 +99,7 @@ def test_system_arrays_are_read_only():
 
 def test_system_is_static_jit_argument():
     s = pj.systems.get("cstr")
-    f = jax.jit(lambda sys, x: sys.f(x, jnp.zeros(0), jnp.asarray(sys.u_nominal),
-                                     {k: jnp.float64(v) for k, v in sys.params.items()}),
+    f = jax.jit(lambda system, x: system.f(x, jnp.zeros(0), jnp.asarray(system.u_nominal),
+                                     {k: jnp.float64(v) for k, v in system.params.items()}),
                 static_argnums=0)
     assert f(s, jnp.asarray(s.x_nominal)).shape == (2,)

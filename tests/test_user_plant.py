@@ -12,12 +12,9 @@ import numpy as np
 import pytest
 
 import pinn_jax as pj
-from pinn_jax import closed_loop as CL
-from pinn_jax import model as M
-from pinn_jax import mpc, training
-from pinn_jax.cli import config
-from pinn_jax.cli import setup as S
-from tests.helpers import tiny_cfg
+from pinn_jax import closed_loop, model, mpc, training
+from pinn_jax.cli import config, setup
+from tests.helpers import tiny_settings
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SPEC = "tests.userplant:make"
@@ -79,58 +76,63 @@ def test_bad_specs_name_the_problem(plant_module, spec, why):
 
 
 def test_model_directory_finds_a_user_plant_again(tmp_path, plant_module):
-    sys_ = pj.systems.get(f"{plant_module}:make")
-    cfg = tiny_cfg(f"{plant_module}:make", **{"adam.steps": 20})
-    res = training.train(sys_, cfg.train, progress=False)
+    system = pj.systems.get(f"{plant_module}:make")
+    res = training.train(system, tiny_settings(f"{plant_module}:make", **{"adam.steps": 20}),
+                         progress=False)
     d = str(tmp_path / "m")
-    M.save_model(d, sys_, res.net, res.params, res.scaling)
+    model.save_model(d, system, res.net, res.params, res.scaling)
     with open(os.path.join(d, "model.json")) as fh:
         assert json.load(fh)["system_spec"] == f"{plant_module}:make"
-    a = pj.load_pinn(d)
-    b = pj.load_pinn(d, system=sys_)
+    with pytest.raises(model.ModelFileError, match="import path .*trust_system_spec=True"):
+        pj.load_pinn(d)
+    a = pj.load_pinn(d, trust_system_spec=True)
+    b = pj.load_pinn(d, system=system)
     c = pj.load_pinn(d, system=f"{plant_module}:make")
-    assert a.system is sys_ and b.system is sys_ and c.system is sys_
-    x = jnp.asarray(sys_.x_nominal)
-    np.testing.assert_array_equal(np.asarray(a.step(x, sys_.u_nominal)),
-                                  np.asarray(b.step(x, sys_.u_nominal)))
-    with pytest.raises(M.ModelFileError, match="trained for system 'tank1', not 'cstr'"):
+    assert a.system is system and b.system is system and c.system is system
+    x = jnp.asarray(system.x_nominal)
+    np.testing.assert_array_equal(np.asarray(a.step(x, system.u_nominal)),
+                                  np.asarray(b.step(x, system.u_nominal)))
+    with pytest.raises(model.ModelFileError, match="trained for system 'tank1', not 'cstr'"):
         pj.load_pinn(d, system="cstr")
-    with pytest.raises(M.ModelFileError, match="trained for system 'tank1', not 'cstr'"):
+    with pytest.raises(model.ModelFileError, match="trained for system 'tank1', not 'cstr'"):
         pj.load_pinn(d, system=pj.systems.get("cstr"))
-    with pytest.raises(M.ModelFileError, match="System or a system spec"):
+    with pytest.raises(model.ModelFileError, match="System or a system spec"):
         pj.load_pinn(d, system=3)
 
 
 def test_model_of_an_unimportable_plant_says_how_to_load_it(tmp_path):
-    sys_ = pj.systems.get(SPEC)
-    res = training.train(sys_, tiny_cfg(SPEC, **{"adam.steps": 10}).train, progress=False)
+    system = pj.systems.get(SPEC)
+    res = training.train(system, tiny_settings(SPEC, **{"adam.steps": 10}), progress=False)
     d = str(tmp_path / "m")
-    M.save_model(d, sys_, res.net, res.params, res.scaling)
+    model.save_model(d, system, res.net, res.params, res.scaling)
     path = os.path.join(d, "model.json")
     with open(path) as fh:
         meta = json.load(fh)
     meta["system_spec"] = "gone_module_xyz:make"
     with open(path, "w") as fh:
         json.dump(meta, fh)
-    with pytest.raises(M.ModelFileError, match="gone_module_xyz.*pass system="):
+    with pytest.raises(model.ModelFileError, match="gone_module_xyz.*pass system="):
         pj.load_pinn(d)
-    assert pj.load_pinn(d, system=sys_).system is sys_
+    with pytest.raises(model.ModelFileError, match="cannot import module 'gone_module_xyz'.*pass "
+                                               "system="):
+        pj.load_pinn(d, trust_system_spec=True)
+    assert pj.load_pinn(d, system=system).system is system
 
 
-def _two_output_settings(sys_, **kw):
-    return mpc.MPCSettings(P=8, M=3, alpha=(1.0, 1.0), beta=(0.01, 0.01), u_lo=tuple(sys_.u_lo),
-                           u_hi=tuple(sys_.u_hi), du_max=tuple(sys_.du_max), solver="gn",
+def _two_output_settings(system, **kw):
+    return mpc.MPCSettings(P=8, M=3, alpha=(1.0, 1.0), beta=(0.01, 0.01), u_lo=tuple(system.u_lo),
+                           u_hi=tuple(system.u_hi), du_max=tuple(system.du_max), solver="gn",
                            starts=3, polish=1, **kw)
 
 
 def test_closed_loop_tracks_two_outputs_and_reports_each():
-    sys_ = pj.systems.get(SPEC)
+    system = pj.systems.get(SPEC)
     n = 25
-    sp = CL.setpoint_schedule([0, 5], [[0.5, 0.8], [0.5, 0.3]], n)
+    sp = closed_loop.setpoint_schedule([0, 5], [[0.5, 0.8], [0.5, 0.3]], n)
     assert sp.shape == (n, 2) and np.all(sp[5:] == [0.8, 0.3]) and np.all(sp[:5] == 0.5)
-    ctrl = CL.true_controller(sys_, "fast")
-    x0, u0 = CL.initial_state(sys_, None, None)
-    res = CL.run(sys_, ctrl, _two_output_settings(sys_), steps=n, setpoint=sp, tracked=(0, 1),
+    ctrl = closed_loop.true_controller(system, "fast")
+    x0, u0 = closed_loop.initial_state(system, None, None)
+    res = closed_loop.run(system, ctrl, _two_output_settings(system), steps=n, setpoint=sp, tracked=(0, 1),
                  seed=0, x0=x0, u_prev=u0, progress=False)
     s, rec = res["summary"], res["records"]
     err = rec["x_plant"][1:] - rec["setpoint"]
@@ -144,13 +146,13 @@ def test_closed_loop_tracks_two_outputs_and_reports_each():
 
 
 def test_alpha_on_an_untracked_state_is_an_error():
-    sys_ = pj.systems.get(SPEC)
-    x0, u0 = CL.initial_state(sys_, None, None)
+    system = pj.systems.get(SPEC)
+    x0, u0 = closed_loop.initial_state(system, None, None)
     with pytest.raises(ValueError, match=r"mpc.alpha=\[1.0, 1.0\].*\['y2'\].*not tracked"):
-        CL.run(sys_, CL.true_controller(sys_), _two_output_settings(sys_), steps=3,
+        closed_loop.run(system, closed_loop.true_controller(system), _two_output_settings(system), steps=3,
                setpoint=np.full(3, 0.5), tracked=0, seed=0, x0=x0, u_prev=u0, progress=False)
     with pytest.raises(ValueError, match=r"setpoint must have shape \(3, 2\)"):
-        CL.run(sys_, CL.true_controller(sys_), _two_output_settings(sys_), steps=3,
+        closed_loop.run(system, closed_loop.true_controller(system), _two_output_settings(system), steps=3,
                setpoint=np.full(3, 0.5), tracked=(0, 1), seed=0, x0=x0, u_prev=u0,
                progress=False)
 
@@ -179,13 +181,13 @@ def case_dir(tmp_path):
 
 def test_config_dir_composes_a_user_case_and_validates_it(case_dir):
     cfg = config.compose("mpc", ["case=lags", "model=true"], config_dir=case_dir)
-    exp = S.experiment(cfg)
+    exp = setup.experiment(cfg)
     assert exp.tracked == (0, 1) and exp.setpoint.shape == (4, 2)
     np.testing.assert_array_equal(exp.setpoint[2], [0.8, 0.3])
     # a flat list stays valid for one tracked state
     one = config.compose("mpc", ["case=lags", "closed_loop.tracked=[1]", "mpc.alpha=[0.0,1.0]",
                                  "closed_loop.setpoint_values=[0.5,0.3]"], config_dir=case_dir)
-    assert S.experiment(one).setpoint.shape == (4, 1)
+    assert setup.experiment(one).setpoint.shape == (4, 1)
     bad = {
         "closed_loop.setpoint_values=[0.5,0.3]": "needs one list per tracked state",
         "closed_loop.setpoint_values=[[0.5,0.8],[0.5]]": "one value per segment",
@@ -249,9 +251,9 @@ def test_mpc_cli_runs_a_user_case_outside_the_checkout(tmp_path, case_dir):
 
 
 def test_operating_bank_stays_in_the_box_and_names_a_failure():
-    sys_ = pj.systems.get(SPEC)
-    x, u = training.operating_bank(sys_, __import__("jax").random.PRNGKey(0), 4, 40, 2)
-    assert np.all(x >= sys_.x_lo - 1e-12) and np.all(x <= sys_.x_hi + 1e-12)
+    system = pj.systems.get(SPEC)
+    x, u = training.operating_bank(system, __import__("jax").random.PRNGKey(0), 4, 40, 2)
+    assert np.all(x >= system.x_lo - 1e-12) and np.all(x <= system.x_hi + 1e-12)
     bad = pj.systems.get("tests.userplant:make_nan_above")
     with pytest.raises(ValueError, match=r"system 'lags_nan'.*state \{'y1'.*input \{'q1': 3\.\d"):
         training.operating_bank(bad, __import__("jax").random.PRNGKey(0), 4, 30, 1,
@@ -259,31 +261,31 @@ def test_operating_bank_stays_in_the_box_and_names_a_failure():
 
 
 def test_generic_evaluation_scales_by_the_box_and_keeps_inputs_physical():
-    from pinn_jax import evaluate as E
+    from pinn_jax import evaluate
 
-    sys_ = pj.systems.get(SPEC)
-    np.testing.assert_array_equal(E.error_scale(sys_), [2.0, 2.0])
-    assert "box range" in E.error_units(sys_)
-    us, outside = E.extrapolation_inputs(sys_, 60)
-    p_lo, p_hi = sys_.physical_input_range
+    system = pj.systems.get(SPEC)
+    np.testing.assert_array_equal(evaluate.error_scale(system), [2.0, 2.0])
+    assert "box range" in evaluate.error_units(system)
+    us, outside = evaluate.extrapolation_inputs(system, 60)
+    p_lo, p_hi = system.physical_input_range
     assert np.all(us >= p_lo) and np.all(us <= p_hi) and outside.any()
-    ft = pj.System(**{**{f: getattr(sys_, f) for f in sys_.__dataclass_fields__},
+    ft = pj.System(**{**{f: getattr(system, f) for f in system.__dataclass_fields__},
                       "u_phys_lo": (0.0, 0.0), "u_phys_hi": (4.0, 4.0), "source": ""})
-    us, outside = E.extrapolation_inputs(ft, 60)
+    us, outside = evaluate.extrapolation_inputs(ft, 60)
     assert np.all(us >= 0.0) and np.all(us <= 4.0) and not outside.any()
-    np.testing.assert_allclose(E.error_scale(pj.systems.get("cstr")),
+    np.testing.assert_allclose(evaluate.error_scale(pj.systems.get("cstr")),
                                np.abs(pj.systems.get("cstr").x_nominal))
 
 
 def test_mpc_integrator_turns_failures_into_nan_not_errors():
-    sys_ = pj.systems.get(SPEC)
-    integ = CL.TRUE_INTEGRATORS["fast"]
-    assert not integ.throw and not CL.TRUE_INTEGRATORS["accurate"].throw
+    system = pj.systems.get(SPEC)
+    integ = closed_loop.TRUE_INTEGRATORS["fast"]
+    assert not integ.throw and not closed_loop.TRUE_INTEGRATORS["accurate"].throw
     import jax
 
-    step = jax.jit(lambda x, u: pj.reference.simulate(sys_, x, u, sys_.dt, integrator=integ))
+    step = jax.jit(lambda x, u: pj.reference.simulate(system, x, u, system.dt, integrator=integ))
     assert np.all(np.isnan(np.asarray(step(jnp.array([np.nan, 0.5]), jnp.array([1.0, 1.0])))))
-    good = np.asarray(step(jnp.asarray(sys_.x_nominal), jnp.asarray(sys_.u_nominal)))
-    ref = np.asarray(pj.reference.simulate(sys_, sys_.x_nominal, sys_.u_nominal, sys_.dt,
+    good = np.asarray(step(jnp.asarray(system.x_nominal), jnp.asarray(system.u_nominal)))
+    ref = np.asarray(pj.reference.simulate(system, system.x_nominal, system.u_nominal, system.dt,
                                            integrator=integ._replace(throw=True)))
     np.testing.assert_array_equal(good, ref)

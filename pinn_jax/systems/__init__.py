@@ -28,6 +28,12 @@ def names() -> tuple[str, ...]:
     return tuple(_SHIPPED) + tuple(n for n in _REGISTERED if n not in _SHIPPED)
 
 
+def is_shipped(spec: str) -> bool:
+    """Whether ``spec`` names a system shipped with pinn_jax, by name (``"cstr"``) or by its
+    module path (``"pinn_jax.systems.cstr:make"``); resolving it imports nothing else."""
+    return spec in _SHIPPED or spec in _SHIPPED.values()
+
+
 def register(name: str, make: Callable[[], System], *, replace: bool = False) -> None:
     """Register ``make`` (no arguments, returns a ``System``) under ``name``.
 
@@ -82,13 +88,13 @@ def get(spec: str) -> System:
     if spec in _CACHE:
         return _CACHE[spec]
     make = _resolve(spec)
-    sys = make()
-    if not isinstance(sys, System):
-        raise ValueError(f"system {spec!r}: the function returned {type(sys).__name__}, not a "
+    system = make()
+    if not isinstance(system, System):
+        raise ValueError(f"system {spec!r}: the function returned {type(system).__name__}, not a "
                          "pinn_jax System")
-    sys = dataclasses.replace(sys, source=spec)
-    _CACHE[spec] = sys
-    return sys
+    system = dataclasses.replace(system, source=spec)
+    _CACHE[spec] = system
+    return system
 
 
-__all__ = ["System", "get", "names", "register"]
+__all__ = ["System", "get", "is_shipped", "names", "register"]
