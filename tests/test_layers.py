@@ -103,7 +103,7 @@ def test_one_array_alias():
     assert not hits, hits
 
 
-def test_packaged_configs_cover_every_yaml():
+def test_package_data_covers_every_config_and_shipped_model():
     with open(os.path.join(os.path.dirname(PKG), "pyproject.toml"), "rb") as fh:
         globs = tomllib.load(fh)["tool"]["setuptools"]["package-data"]["pinn_jax"]
     import glob
@@ -111,4 +111,8 @@ def test_packaged_configs_cover_every_yaml():
     covered = {os.path.normpath(p) for g in globs for p in glob.glob(os.path.join(PKG, g))}
     every = {os.path.normpath(os.path.join(r, f)) for r, _, fs in os.walk(os.path.join(PKG, "conf"))
              for f in fs if f.endswith(".yaml")}
-    assert every and every == covered
+    assert every and every == {p for p in covered if p.startswith(os.path.join(PKG, "conf"))}
+    models = os.path.join(PKG, "models")
+    needed = {os.path.join(models, d, f) for d in os.listdir(models)
+              if os.path.isdir(os.path.join(models, d)) for f in ("model.json", "params.msgpack")}
+    assert len(needed) == 8 and needed <= covered
