@@ -19,10 +19,10 @@ import numpy as np  # noqa: E402
 from pinn_jax import reference  # noqa: E402
 
 
-def _label(sys, i: int, kind: str = "state") -> str:
+def _label(system, i: int, kind: str = "state") -> str:
     if kind == "state":
-        return f"{sys.state_names[i]} [{sys.state_units[i]}]"
-    return f"{sys.input_names[i]} [{sys.input_units[i]}]"
+        return f"{system.state_names[i]} [{system.state_units[i]}]"
+    return f"{system.input_names[i]} [{system.input_units[i]}]"
 
 
 def _save(fig, path: str) -> str:
@@ -33,7 +33,7 @@ def _save(fig, path: str) -> str:
     return path
 
 
-def training_history(history: Mapping[str, Any], sys, path: str) -> str:
+def training_history(history: Mapping[str, Any], system, path: str) -> str:
     """Loss terms and NTK weights against the Adam step."""
     adam, w = history["adam"], history["ntk_weights"]
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
@@ -48,42 +48,42 @@ def training_history(history: Mapping[str, Any], sys, path: str) -> str:
     ax[1].set_xlabel("Adam step")
     ax[1].set_ylabel("NTK weight")
     ax[1].legend()
-    fig.suptitle(f"{sys.name}: training")
+    fig.suptitle(f"{system.name}: training")
     return _save(fig, path)
 
 
-def _prediction_axes(sys, true: np.ndarray, pinn: np.ndarray, us: np.ndarray):
+def _prediction_axes(system, true: np.ndarray, pinn: np.ndarray, us: np.ndarray):
     """States (reference vs PINN self-loop) over the steps, then every input with its trained
     bounds; returns (fig, axes)."""
     k = np.arange(1, us.shape[0] + 1)
-    n = sys.nx + sys.nu
+    n = system.nx + system.nu
     fig, axes = plt.subplots(n, 1, figsize=(8, 2.1 * n), sharex=True)
-    for i in range(sys.nx):
+    for i in range(system.nx):
         axes[i].plot(k, true[:, i], color="tab:purple", label="reference (diffrax)")
         axes[i].plot(k, pinn[:, i], "r--", label="PINN (self-loop)")
-        axes[i].set_ylabel(_label(sys, i))
-    for j in range(sys.nu):
-        ax = axes[sys.nx + j]
+        axes[i].set_ylabel(_label(system, i))
+    for j in range(system.nu):
+        ax = axes[system.nx + j]
         ax.step(np.arange(us.shape[0]), us[:, j], where="post", color="k")
-        ax.axhline(sys.u_lo[j], color="g", ls="--", lw=1)
-        ax.axhline(sys.u_hi[j], color="g", ls="--", lw=1, label="trained bounds")
-        ax.set_ylabel(_label(sys, j, "input"))
+        ax.axhline(system.u_lo[j], color="g", ls="--", lw=1)
+        ax.axhline(system.u_hi[j], color="g", ls="--", lw=1, label="trained bounds")
+        ax.set_ylabel(_label(system, j, "input"))
     axes[0].legend(loc="best", fontsize=8)
-    axes[-1].set_xlabel(f"step (dt = {sys.dt} {sys.time_unit})")
+    axes[-1].set_xlabel(f"step (dt = {system.dt} {system.time_unit})")
     return fig, axes
 
 
 def extrapolation_figure(model, res: Mapping[str, Any], path: str) -> str:
     """Fig. 3: recursive PINN vs reference under MV changes, trained bounds dashed green, steps
     with inputs beyond them shaded orange."""
-    sys = model.system
+    system = model.system
     arr = res["_arrays"]
-    fig, axes = _prediction_axes(sys, arr["extrap_true"], arr["extrap_pinn"], arr["extrap_us"])
+    fig, axes = _prediction_axes(system, arr["extrap_true"], arr["extrap_pinn"], arr["extrap_us"])
     for ax in axes:
         for s in np.flatnonzero(arr["extrap_outside"]):
             ax.axvspan(s, s + 1, color="orange", alpha=0.15, lw=0)
-    axes[sys.nx].legend(loc="best", fontsize=8)
-    fig.suptitle(f"{sys.name}: recursive PINN prediction; orange = inputs beyond trained bounds")
+    axes[system.nx].legend(loc="best", fontsize=8)
+    fig.suptitle(f"{system.name}: recursive PINN prediction; orange = inputs beyond trained bounds")
     return _save(fig, path)
 
 
@@ -95,15 +95,15 @@ def rollout_figure(model, res: Mapping[str, Any], path: str, which: int = 0) -> 
     return _save(fig, path)
 
 
-def _dae_hints(sys) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+def _dae_hints(system) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
     """(differential-state starts, inputs, input step) for the DAE figures: the system's
     ``plot_hints`` or, where it gives none, points spread over its box and twice its max move."""
-    h = sys.plot_hints
+    h = system.plot_hints
     fr = (0.05, 0.3, 0.6, 0.85)
-    lo_x, hi_x = sys.x_lo[: sys.n_diff], sys.x_hi[: sys.n_diff]
+    lo_x, hi_x = system.x_lo[: system.n_diff], system.x_hi[: system.n_diff]
     starts = h.get("dae_starts") or [lo_x + f * (hi_x - lo_x) for f in fr]
-    inputs = h.get("dae_inputs") or [sys.u_lo + f * (sys.u_hi - sys.u_lo) for f in fr]
-    step = h.get("dae_step") or 2.0 * sys.du_max
+    inputs = h.get("dae_inputs") or [system.u_lo + f * (system.u_hi - system.u_lo) for f in fr]
+    step = h.get("dae_step") or 2.0 * system.du_max
     return ([np.asarray(v, float) for v in starts], [np.asarray(v, float) for v in inputs],
             np.asarray(step, float))
 
@@ -115,33 +115,33 @@ def _fmt(v: np.ndarray) -> str:
 def dae_initial_conditions_figure(model, path: str) -> str:
     """Fig. 5: PINN vs reference within one step, for several initial differential states and
     inputs (``_dae_hints``)."""
-    sys = model.system
-    starts, inputs, _ = _dae_hints(sys)
-    ts = np.linspace(0.0, sys.t_max, 26)
-    fig, axes = plt.subplots(1, sys.nx, figsize=(5 * sys.nx, 3.8), squeeze=False)
+    system = model.system
+    starts, inputs, _ = _dae_hints(system)
+    ts = np.linspace(0.0, system.t_max, 26)
+    fig, axes = plt.subplots(1, system.nx, figsize=(5 * system.nx, 3.8), squeeze=False)
     axes = axes[0]
     colors = plt.cm.viridis(np.linspace(0, 1, len(starts) * len(inputs)))
-    z_mid = 0.5 * (sys.x_lo[sys.n_diff:] + sys.x_hi[sys.n_diff:])
+    z_mid = 0.5 * (system.x_lo[system.n_diff:] + system.x_hi[system.n_diff:])
     c = 0
     for xd in starts:
         for uv in inputs:
             u = jnp.asarray(uv)
-            x0 = reference.consistent(sys, jnp.concatenate([jnp.asarray(xd), jnp.asarray(z_mid)]), u)
-            ref = np.asarray(jax.vmap(lambda t, x0=x0, u=u: reference.simulate(sys, x0, u, t))(ts))
+            x0 = reference.consistent(system, jnp.concatenate([jnp.asarray(xd), jnp.asarray(z_mid)]), u)
+            ref = np.asarray(jax.vmap(lambda t, x0=x0, u=u: reference.simulate(system, x0, u, t))(ts))
             pin = np.asarray(model.predict(x0, u, ts))
-            for i in range(sys.nx):
+            for i in range(system.nx):
                 axes[i].plot(ts, ref[:, i], color=colors[c], lw=1.5)
                 axes[i].plot(ts, pin[:, i], "--", color="r", lw=0.8)
             c += 1
-    for i in range(sys.nx):
-        axes[i].set_xlabel(f"t [{sys.time_unit}]")
-        axes[i].set_ylabel(_label(sys, i))
+    for i in range(system.nx):
+        axes[i].set_xlabel(f"t [{system.time_unit}]")
+        axes[i].set_ylabel(_label(system, i))
     axes[0].plot([], [], color="k", label="reference (coloured by start and input)")
     axes[0].plot([], [], "r--", label="PINN")
     axes[0].legend(fontsize=8)
-    names = ", ".join(sys.state_names[: sys.n_diff])
-    fig.suptitle(f"{sys.name}: ({names})(0) in {', '.join(_fmt(v) for v in starts)}; "
-                 f"{', '.join(sys.input_names)} in {', '.join(_fmt(v) for v in inputs)}",
+    names = ", ".join(system.state_names[: system.n_diff])
+    fig.suptitle(f"{system.name}: ({names})(0) in {', '.join(_fmt(v) for v in starts)}; "
+                 f"{', '.join(system.input_names)} in {', '.join(_fmt(v) for v in inputs)}",
                  fontsize=9)
     return _save(fig, path)
 
@@ -149,27 +149,28 @@ def dae_initial_conditions_figure(model, path: str) -> str:
 def dae_step_figure(model, path: str, steps: int = 40) -> str:
     """Fig. 6: input steps of +-``dae_step`` around the nominal input; PINN fed with plant
     states, PINN in self-loop, reference."""
-    sys = model.system
-    nom = np.asarray(sys.u_nominal, float)
-    _, _, du = _dae_hints(sys)
+    system = model.system
+    nom = np.asarray(system.u_nominal, float)
+    _, _, du = _dae_hints(system)
     seq = [nom] * 5 + [nom + du] * 10 + [nom - du] * 10 + [nom + du] * 10 + [nom] * steps
-    us = np.clip(np.asarray(seq[:steps], float), sys.u_lo, sys.u_hi)
-    x0 = reference.consistent(sys, sys.x_nominal, sys.u_nominal)
-    true = np.asarray(reference.rollout(sys, x0, us))
+    us = np.clip(np.asarray(seq[:steps], float), system.u_lo, system.u_hi)
+    x0 = reference.consistent(system, system.x_nominal, system.u_nominal)
+    true = np.asarray(reference.rollout(system, x0, us))
     starts = np.concatenate([np.asarray(x0)[None], true[:-1]])
     fed = np.asarray(model.step(starts, us))
     loop = np.asarray(model.rollout(x0, us))
     k = np.arange(1, steps + 1)
-    fig, axes = plt.subplots(sys.nx + sys.nu, 1, figsize=(8, 2.2 * (sys.nx + sys.nu)), sharex=True)
-    for i in range(sys.nx):
+    fig, axes = plt.subplots(system.nx + system.nu, 1, figsize=(8, 2.2 * (system.nx + system.nu)),
+                             sharex=True)
+    for i in range(system.nx):
         axes[i].plot(k, true[:, i], color="tab:purple", label="DAE model (reference)")
         axes[i].plot(k, fed[:, i], "bo", ms=3, label="PINN (plant state at k)")
         axes[i].plot(k, loop[:, i], "r--", label="PINN (self-loop)")
-        axes[i].set_ylabel(_label(sys, i))
-    for j in range(sys.nu):
-        axes[sys.nx + j].step(np.arange(steps), us[:, j], where="post", color="k")
-        axes[sys.nx + j].set_ylabel(_label(sys, j, "input"))
-    axes[-1].set_xlabel(f"step (dt = {sys.dt:g} {sys.time_unit})")
+        axes[i].set_ylabel(_label(system, i))
+    for j in range(system.nu):
+        axes[system.nx + j].step(np.arange(steps), us[:, j], where="post", color="k")
+        axes[system.nx + j].set_ylabel(_label(system, j, "input"))
+    axes[-1].set_xlabel(f"step (dt = {system.dt:g} {system.time_unit})")
     axes[0].legend(fontsize=8)
     return _save(fig, path)
 
@@ -177,34 +178,34 @@ def dae_step_figure(model, path: str, steps: int = 40) -> str:
 def model_figures(model, res: Mapping[str, Any], out_dir: str,
                   history: Mapping[str, Any] | None = None) -> list[str]:
     """All prediction figures for a model into ``out_dir``."""
-    sys = model.system
+    system = model.system
     paths = [extrapolation_figure(model, res, os.path.join(out_dir, "fig_extrapolation.png")),
              rollout_figure(model, res, os.path.join(out_dir, "fig_rollout.png"))]
-    if sys.is_dae:
+    if system.is_dae:
         paths.append(dae_initial_conditions_figure(model, os.path.join(out_dir, "fig_dae_ics.png")))
         paths.append(dae_step_figure(model, os.path.join(out_dir, "fig_dae_steps.png")))
     if history is not None:
-        paths.append(training_history(history, sys, os.path.join(out_dir, "fig_training.png")))
+        paths.append(training_history(history, system, os.path.join(out_dir, "fig_training.png")))
     return paths
 
 
 _STYLES = [("r", "--"), ("tab:purple", "-"), ("tab:blue", ":"), ("tab:green", "-.")]
 
 
-def closed_loop_figure(sys, results: Sequence[Mapping[str, Any]], path: str,
+def closed_loop_figure(system, results: Sequence[Mapping[str, Any]], path: str,
                        labels: Sequence[str] | None = None) -> str:
-    """Figs. 4 / 7: closed loops of ``sys`` overlaid: every state (the tracked ones with their
+    """Figs. 4 / 7: closed loops of ``system`` overlaid: every state (the tracked ones with their
     setpoints, state limits when the runs have them), every MV with its bounds."""
     labels = labels or [r["summary"]["predictor"] for r in results]
-    n = sys.nx + sys.nu
+    n = system.nx + system.nu
     fig, axes = plt.subplots(n, 1, figsize=(8, 2.0 * n), sharex=True)
     for r, lab, (c, ls) in zip(results, labels, _STYLES, strict=False):
         rec = r["records"]
         k = np.arange(rec["x_plant"].shape[0])
-        for i in range(sys.nx):
+        for i in range(system.nx):
             axes[i].plot(k, rec["x_plant"][:, i], color=c, ls=ls, label=f"MPC on {lab}")
-        for j in range(sys.nu):
-            axes[sys.nx + j].step(np.arange(rec["u"].shape[0]), rec["u"][:, j], where="post",
+        for j in range(system.nu):
+            axes[system.nx + j].step(np.arange(rec["u"].shape[0]), rec["u"][:, j], where="post",
                                   color=c, ls=ls)
     rec = results[0]["records"]
     sp = np.asarray(rec["setpoint"]).reshape(rec["setpoint"].shape[0], -1)
@@ -218,30 +219,30 @@ def closed_loop_figure(sys, results: Sequence[Mapping[str, Any]], path: str,
             for i, v in enumerate(limits[key]):
                 if v is not None:
                     axes[i].axhline(v, color="r", ls=":", lw=1.0, label="state limit")
-    for i in range(sys.nx):
-        axes[i].set_ylabel(_label(sys, i))
-    for j in range(sys.nu):
-        ax = axes[sys.nx + j]
-        ax.axhline(sys.u_lo[j], color="g", ls="--", lw=0.8)
-        ax.axhline(sys.u_hi[j], color="g", ls="--", lw=0.8)
-        ax.set_ylabel(_label(sys, j, "input"))
+    for i in range(system.nx):
+        axes[i].set_ylabel(_label(system, i))
+    for j in range(system.nu):
+        ax = axes[system.nx + j]
+        ax.axhline(system.u_lo[j], color="g", ls="--", lw=0.8)
+        ax.axhline(system.u_hi[j], color="g", ls="--", lw=0.8)
+        ax.set_ylabel(_label(system, j, "input"))
     axes[results[0]["summary"]["tracked"][0]].legend(fontsize=8)
-    axes[-1].set_xlabel(f"step (dt = {sys.dt:g} {sys.time_unit})")
-    fig.suptitle(f"{sys.name}: closed-loop setpoint tracking")
+    axes[-1].set_xlabel(f"step (dt = {system.dt:g} {system.time_unit})")
+    fig.suptitle(f"{system.name}: closed-loop setpoint tracking")
     return _save(fig, path)
 
 
-def estimation_figure(sys, results: Sequence[Mapping[str, Any]], path: str,
+def estimation_figure(system, results: Sequence[Mapping[str, Any]], path: str,
                       labels: Sequence[str] | None = None) -> str:
     """The estimated state against the plant's true state, one panel per state, for each run
     (estimate dashed, with a band of two EKF std where the run has an estimator), and the
     measurements where they exist (dots)."""
     labels = labels or [r["summary"]["predictor"] for r in results]
-    fig, axes = plt.subplots(sys.nx, 1, figsize=(8, 2.2 * sys.nx), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(system.nx, 1, figsize=(8, 2.2 * system.nx), sharex=True, squeeze=False)
     axes = axes[:, 0]
     rec0 = results[0]["records"]
     k = np.arange(rec0["x_estimate"].shape[0])
-    for i in range(sys.nx):
+    for i in range(system.nx):
         ax = axes[i]
         meas = rec0["x_measured"][:, i]
         if np.any(np.isfinite(meas)):
@@ -256,28 +257,28 @@ def estimation_figure(sys, results: Sequence[Mapping[str, Any]], path: str,
             if sd is not None and np.any(sd[:, i] > 0):
                 ax.fill_between(k, est - 2 * sd[:, i], est + 2 * sd[:, i], color=c, alpha=0.15,
                                 lw=0)
-        ax.set_ylabel(_label(sys, i))
+        ax.set_ylabel(_label(system, i))
     axes[0].legend(fontsize=7)
-    axes[-1].set_xlabel(f"step (dt = {sys.dt:g} {sys.time_unit})")
+    axes[-1].set_xlabel(f"step (dt = {system.dt:g} {system.time_unit})")
     names = results[0]["summary"].get("estimator", {}).get("measured_names", [])
-    fig.suptitle(f"{sys.name}: state estimation (measured: {', '.join(names)})")
+    fig.suptitle(f"{system.name}: state estimation (measured: {', '.join(names)})")
     return _save(fig, path)
 
 
-def _setpoint_axis(ax, sys, i: int, k: np.ndarray, sp: np.ndarray, same: bool) -> None:
+def _setpoint_axis(ax, system, i: int, k: np.ndarray, sp: np.ndarray, same: bool) -> None:
     """Label the axis of tracked state ``i`` over steps ``k`` and draw its setpoint ``sp``
     (steps,) when the scenarios share it (``same``), else the zero line of the tracking
     error."""
     if same:
         ax.step(k, sp, where="pre", color="grey", ls="--", label="setpoint")
-        ax.set_ylabel(_label(sys, i))
+        ax.set_ylabel(_label(system, i))
     else:
         ax.axhline(0.0, color="grey", ls="--", lw=0.8, label="setpoint")
-        ax.set_ylabel(f"{sys.state_names[i]} - setpoint")
-    ax.set_xlabel(f"step (dt = {sys.dt:g} {sys.time_unit})")
+        ax.set_ylabel(f"{system.state_names[i]} - setpoint")
+    ax.set_xlabel(f"step (dt = {system.dt:g} {system.time_unit})")
 
 
-def scenarios_figure(sys, result: Mapping[str, Any], path: str) -> str:
+def scenarios_figure(system, result: Mapping[str, Any], path: str) -> str:
     """Batched closed loops: per tracked state the envelope over scenarios (min-max and
     5-95 %, median line) of the output with the setpoint, or of the tracking error when the
     setpoints differ between scenarios; and the histogram of the scenarios' ISE."""
@@ -295,7 +296,7 @@ def scenarios_figure(sys, result: Mapping[str, Any], path: str) -> str:
         lo, hi = np.percentile(y, [5, 95], axis=0)
         ax.fill_between(k, lo, hi, color="C0", alpha=0.35, lw=0, label="5-95 %")
         ax.plot(k, np.median(y, 0), color="C0", lw=1.0, label="median")
-        _setpoint_axis(ax, sys, i, k, sp[0, :, j], same)
+        _setpoint_axis(ax, system, i, k, sp[0, :, j], same)
     axes[0].legend(fontsize=7)
     ise = np.asarray(summ["ise"])
     ax = axes[-1]
@@ -306,11 +307,11 @@ def scenarios_figure(sys, result: Mapping[str, Any], path: str) -> str:
         ax.set_xscale("log")
     ax.set_xlabel("ISE per scenario")
     ax.set_ylabel("scenarios")
-    fig.suptitle(f"{sys.name}: {summ['n']} closed loops [{summ['predictor']}]")
+    fig.suptitle(f"{system.name}: {summ['n']} closed loops [{summ['predictor']}]")
     return _save(fig, path)
 
 
-def solve_time_figure(sys, results: Sequence[Mapping[str, Any]], path: str,
+def solve_time_figure(system, results: Sequence[Mapping[str, Any]], path: str,
                       labels: Sequence[str] | None = None) -> str:
     """Fig. 8: time per MPC step for several configurations (log scale), with the sampling
     time for reference."""
@@ -321,16 +322,16 @@ def solve_time_figure(sys, results: Sequence[Mapping[str, Any]], path: str,
         med = np.median(t)
         ax.semilogy(np.arange(t.size), t, color=c, ls=ls, marker=".", ms=3,
                     label=f"{lab} (median {med:.3g} ms)")
-    dt_ms = sys.dt * sys.seconds_per_time_unit * 1e3
-    ax.axhline(dt_ms, color="k", lw=0.8, ls="--", label=f"sampling time {sys.dt:g} {sys.time_unit}")
+    dt_ms = system.dt * system.seconds_per_time_unit * 1e3
+    ax.axhline(dt_ms, color="k", lw=0.8, ls="--", label=f"sampling time {system.dt:g} {system.time_unit}")
     ax.set_xlabel("closed-loop step")
     ax.set_ylabel("time per MPC step [ms]")
     ax.legend(fontsize=8)
-    fig.suptitle(f"{sys.name}: computational time per MPC step")
+    fig.suptitle(f"{system.name}: computational time per MPC step")
     return _save(fig, path)
 
 
-def tune_figure(sys, summary: Mapping[str, Any], records: Mapping[str, np.ndarray],
+def tune_figure(system, summary: Mapping[str, Any], records: Mapping[str, np.ndarray],
                 setpoint: np.ndarray, tracked: Sequence[int], path: str) -> str:
     """Gradient-based tuning: the training cost per Adam iterate (the held-out costs before
     and after as markers), and per tracked state the held-out closed loops before and after
@@ -365,8 +366,8 @@ def tune_figure(sys, summary: Mapping[str, Any], records: Mapping[str, np.ndarra
             lo, hi = np.percentile(y, [5, 95], axis=0)
             ax.fill_between(k, lo, hi, color=c, alpha=0.25, lw=0)
             ax.plot(k, np.median(y, 0), color=c, lw=1.0, label=f"{m0} {lab} (median, 5-95 %)")
-        _setpoint_axis(ax, sys, i, k, sp[0, :, j], same)
+        _setpoint_axis(ax, system, i, k, sp[0, :, j], same)
     axes[1].legend(fontsize=7)
-    fig.suptitle(f"{sys.name}: tuning {', '.join(summary['params'])} "
+    fig.suptitle(f"{system.name}: tuning {', '.join(summary['params'])} "
                  f"({summary['heldout']['n']} held-out closed loops)")
     return _save(fig, path)

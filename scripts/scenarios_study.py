@@ -111,9 +111,9 @@ def compile_cache():
 
 
 def compose(case: str, over: list[str], config_dir: str | None):
-    from pinn_jax.cli import setup as S
+    from pinn_jax.cli import setup
 
-    return S.compose_case(case, over, config_name="scenarios", config_dir=config_dir)
+    return setup.compose_case(case, over, config_name="scenarios", config_dir=config_dir)
 
 
 def case_steps(case: str, config_dir: str | None, quick: bool) -> int:
@@ -138,53 +138,57 @@ def overrides(case: str, model: str, plant: str, offset_free: bool, *, n: int, s
             "mpc.mode=converged", f"eval.figures={str(figures).lower()}"]
 
 
+# study.json keeps its own names for each run: {study name: scenarios.json name}
+RUN_FIELDS = {"predictor": "predictor", "n": "n", "steps": "steps", "steps_total": "steps_total",
+              "compile_s": "compile_time_s", "wall_s": "wall_s", "steps_per_s": "steps_per_s",
+              "bound_violation_max": "max_bound_violation",
+              "move_violation_max": "max_move_violation",
+              "state_violation_max": "state_violation_max", "fallbacks_total": "fallbacks",
+              "not_converged_total": "not_converged", "ise": "ise",
+              "fallbacks": "fallbacks_per_scenario", "not_converged": "not_converged_per_scenario"}
+
+
 def one_run(cfg, steady_cache: dict, out_dir: str) -> dict:
     """One batched run of ``cfg`` (the CLI's prepare, the scenario draw of
     ``pinn_jax.cli.scenarios.scenario_set`` with the steady-state map computed once per case,
     ``run_batch``); writes what ``python -m pinn_jax.scenarios`` writes into ``out_dir``."""
-    from omegaconf import OmegaConf
-
-    from pinn_jax import plots
-    from pinn_jax import scenarios as SC
-    from pinn_jax.cli import scenarios as CS
-    from pinn_jax.cli import setup as S
+    from pinn_jax import plots, scenarios
+    from pinn_jax.cli import scenarios as cli_scenarios
     from pinn_jax.io import write_json, write_npz
 
     t0 = time.perf_counter()
-    exp, ctrl = CS.prepare(cfg)
-    sc, sys_ = cfg.scenarios, exp.system
-    key = (sys_.name, int(sc.steady_samples), exp.seed)
+    exp, ctrl = cli_scenarios.prepare(cfg)
+    sc, system = exp.scenarios, exp.system
+    key = (system.name, sc.steady_samples, exp.seed)
     if key not in steady_cache:
-        steady_cache[key] = SC.steady_state_map(sys_, int(sc.steady_samples), seed=exp.seed)
-    spread = OmegaConf.to_container(sc.param_spread)
-    scen = SC.randomized(sys_, n=int(sc.n), steps=exp.steps, tracked=exp.tracked,
-                         segments=int(sc.segments), seed=exp.seed, steady=steady_cache[key],
-                         param_spread=spread)
-    res = SC.run_batch(sys_, ctrl, exp.settings, scen, tracked=exp.tracked, chunk=None,
-                       plant=CS.plant_integrator(exp), progress=False)
-    summary = dict(res["summary"], randomize=True, param_spread=spread, plant=str(sc.plant),
-                   **S.provenance(cfg))
+        steady_cache[key] = scenarios.steady_state_map(system, sc.steady_samples, seed=exp.seed)
+    spread = dict(sc.param_spread)
+    scen = scenarios.randomized(system, n=sc.n, steps=exp.steps, tracked=exp.tracked,
+                                segments=sc.segments, seed=exp.seed, steady=steady_cache[key],
+                                param_spread=spread)
+    res = scenarios.run_batch(system, ctrl, exp.settings, scen, tracked=exp.tracked, chunk=None,
+                              plant=cli_scenarios.plant_integrator(exp), progress=False,
+                              plant_check=sc.plant_check, plant_tol=sc.plant_tol)
+    summary = dict(res["summary"], randomize=True, param_spread=spread, plant=sc.plant,
+                   **exp.provenance)
     write_npz(os.path.join(out_dir, "scenarios.npz"),
               {**res["records"], **{f"param_{k}": v for k, v in scen.params.items()}})
     write_json(os.path.join(out_dir, "scenarios.json"), summary)
-    if cfg.eval.figures:
-        plots.scenarios_figure(sys_, res, os.path.join(out_dir, "fig_scenarios.png"))
+    if exp.figures:
+        plots.scenarios_figure(system, res, os.path.join(out_dir, "fig_scenarios.png"))
     rec = res["records"]
     tr = list(exp.tracked)
-    span = sys_.u_hi - sys_.u_lo
-    at_bound = np.any((rec["u"] <= sys_.u_lo + 1e-6 * span) | (rec["u"] >= sys_.u_hi - 1e-6 * span),
-                      axis=-1)
+    span = system.u_hi - system.u_lo
+    at_bound = np.any((rec["u"] <= system.u_lo + 1e-6 * span)
+                      | (rec["u"] >= system.u_hi - 1e-6 * span), axis=-1)
     not_conv = ~rec["converged"] & ~rec["fallback"]
-    dist = np.abs(rec["disturbance"][:, :, tr]) / np.asarray(sys_.noise_std)[tr]
-    keep = ("predictor", "n", "steps", "steps_total", "compile_s", "wall_s", "steps_per_s",
-            "bound_violation_max", "move_violation_max", "state_violation_max",
-            "fallbacks_total", "not_converged_total", "iterations_median", "ise", "fallbacks",
-            "not_converged")
-    out = {k: summary[k] for k in keep}
+    dist = np.abs(rec["disturbance"][:, :, tr]) / np.asarray(system.noise_std)[tr]
+    out = {k: summary[v] for k, v in RUN_FIELDS.items()}
     out.update({
+        "iterations_median": summary["iterations"]["median"],
         "offset_free": bool(exp.settings.offset_free), "param_spread": spread,
-        "true_integrator": str(cfg.mpc.true_integrator) if cfg.model == "true" else None,
-        "rk4_substeps": int(cfg.mpc.rk4_substeps),
+        "true_integrator": exp.true_integrator if exp.model == "true" else None,
+        "rk4_substeps": exp.rk4_substeps,
         "domain_excess_per_scenario": np.max(rec["domain_excess"], axis=1).tolist(),
         # the offset-free filter's estimate on the tracked states, in noise std: the model's
         # one-step error along the closed loop (zero with offset_free=false)
@@ -249,19 +253,20 @@ def compare(pinn: dict, true: dict, scen: dict, worst: int = 3) -> dict:
 
 def scenario_table(case: str, steady_cache: dict, cfg) -> dict:
     """Starts and setpoint segments of the drawn scenarios (the same for every run)."""
-    from pinn_jax import scenarios as SC
-    from pinn_jax.cli import config as C
+    from pinn_jax import scenarios
+    from pinn_jax.cli import config
 
-    sys_ = C.system(cfg)
-    tracked = C.tracked(cfg, sys_)
+    system = config.system(cfg)
+    tracked = config.tracked(cfg, system)
     steps, sc = int(cfg.closed_loop.steps), cfg.scenarios
-    key = (sys_.name, int(sc.steady_samples), int(cfg.seed))
-    scen = SC.randomized(sys_, n=int(sc.n), steps=steps, tracked=tracked,
-                         segments=int(sc.segments), seed=int(cfg.seed), steady=steady_cache[key])
+    key = (system.name, int(sc.steady_samples), int(cfg.seed))
+    scen = scenarios.randomized(system, n=int(sc.n), steps=steps, tracked=tracked,
+                                segments=int(sc.segments), seed=int(cfg.seed),
+                                steady=steady_cache[key])
     bounds = np.linspace(0, steps, int(sc.segments) + 1).round().astype(int)[:-1]
     return {"x0": scen.x0.tolist(), "u0": scen.u_prev.tolist(),
             "setpoints": scen.setpoint[:, bounds].tolist(), "segment_starts": bounds.tolist(),
-            "tracked": list(tracked), "tracked_names": [sys_.state_names[i] for i in tracked]}
+            "tracked": list(tracked), "tracked_names": [system.state_names[i] for i in tracked]}
 
 
 def study_case(case: str, args, config_dir: str | None) -> dict:

@@ -110,7 +110,7 @@ def test_quick_study_on_cstr(tmp_path):
     mod = _script()
     cache_dir = jax.config.jax_compilation_cache_dir
     assert mod.main(["--quick", "--cases", "cstr", "--out", str(tmp_path), "--no-progress",
-                     "--models", os.path.join(ROOT, "models")]) == 0
+                     "--models", os.path.join(ROOT, "pinn_jax", "models")]) == 0
     assert jax.config.jax_compilation_cache_dir == cache_dir  # the study's cache is gone
     d = tmp_path / "scenarios_cstr"
     res = json.loads((d / "study.json").read_text())

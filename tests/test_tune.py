@@ -12,11 +12,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pinn_jax import mpc
-from pinn_jax import tune as T
+from pinn_jax import mpc, tune
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
-MODEL_DIR = os.path.join(ROOT, "models", "cstr")
+MODEL_DIR = os.path.join(ROOT, "pinn_jax", "models", "cstr")
 
 
 def _settings(**kw):
@@ -26,18 +25,18 @@ def _settings(**kw):
 
 
 def test_the_parametrisation_keeps_the_tunables_feasible_and_zeros_at_zero():
-    init = T.initial_values(_settings(), ["alpha", "beta", "offset_filter"])
-    z = T.encode(init)
-    back = T.decode(z, init)
+    init = tune.initial_values(_settings(), ["alpha", "beta", "offset_filter"])
+    z = tune.encode(init)
+    back = tune.decode(z, init)
     for k in init:
         np.testing.assert_allclose(np.asarray(back[k]), init[k], rtol=1e-12)
     # any coordinates give feasible values: positive weights, a gain in (0, 1), zeros kept
     far = {k: v + 40.0 * (-1) ** i for i, (k, v) in enumerate(z.items())}
-    v = T.decode(far, init)
+    v = tune.decode(far, init)
     assert float(v["alpha"][1]) == 0.0 and float(v["alpha"][0]) > 0.0
     assert np.all(np.asarray(v["beta"]) > 0.0)
     assert 0.0 < float(v["offset_filter"]) <= 1.0
-    s = T.apply(_settings(), {"beta": [0.5, 0.25], "offset_filter": 0.3})
+    s = tune.apply(_settings(), {"beta": [0.5, 0.25], "offset_filter": 0.3})
     assert s.beta == (0.5, 0.25) and s.offset_filter == 0.3 and s.alpha == (1e4, 0.0)
 
 
@@ -48,25 +47,25 @@ def test_the_parametrisation_keeps_the_tunables_feasible_and_zeros_at_zero():
 ])
 def test_bad_tunable_names_are_rejected(names, match):
     with pytest.raises(ValueError, match=match):
-        T.initial_values(_settings(), names)
+        tune.initial_values(_settings(), names)
 
 
 def test_offset_filter_needs_offset_free_and_an_open_gain():
     with pytest.raises(ValueError, match="offset_free"):
-        T.initial_values(_settings()._replace(offset_free=False), ["offset_filter"])
+        tune.initial_values(_settings()._replace(offset_free=False), ["offset_filter"])
     with pytest.raises(ValueError, match="offset_filter=1.0"):
-        T.initial_values(_settings()._replace(offset_filter=1.0), ["offset_filter"])
+        tune.initial_values(_settings()._replace(offset_filter=1.0), ["offset_filter"])
 
 
 def test_adam_finds_the_minimum_of_a_known_cost_and_keeps_the_best_iterate():
     # cost minimal at beta = (0.5, 4.0) and a gain of 0.3, in the feasible coordinates
-    init = T.initial_values(_settings(), ["beta", "offset_filter"])
+    init = tune.initial_values(_settings(), ["beta", "offset_filter"])
 
     def cost(v):
         return (jnp.sum(jnp.log(v["beta"] / jnp.array([0.5, 4.0])) ** 2)
                 + (v["offset_filter"] - 0.3) ** 2)
 
-    out = T.optimise(cost, init, steps=300, lr=0.05, progress=False)
+    out = tune.optimise(cost, init, steps=300, lr=0.05, progress=False)
     costs = [h["cost"] for h in out["history"]]
     assert len(costs) == 301 and out["stopped"] is None
     assert costs[out["best"]] == min(costs) and min(costs) < 1e-6 < costs[0]
@@ -76,13 +75,13 @@ def test_adam_finds_the_minimum_of_a_known_cost_and_keeps_the_best_iterate():
 
 
 def test_a_non_finite_cost_stops_the_run_and_is_never_chosen():
-    init = T.initial_values(_settings(), ["beta"])
+    init = tune.initial_values(_settings(), ["beta"])
 
     def cost(v):  # finite for beta[0] > 0.9, NaN once the steps push it below
         b = v["beta"][0]
         return jnp.where(b > 0.9, (b - 0.5) ** 2, jnp.nan)
 
-    out = T.optimise(cost, init, steps=50, lr=0.05, progress=False)
+    out = tune.optimise(cost, init, steps=50, lr=0.05, progress=False)
     assert out["stopped"] is not None and "non-finite" in out["stopped"]
     assert np.isfinite(out["history"][out["best"]]["cost"])
     assert out["tuned"]["beta"][0] > 0.9
@@ -91,7 +90,7 @@ def test_a_non_finite_cost_stops_the_run_and_is_never_chosen():
 @pytest.mark.parametrize("steps, lr, match", [(0, 0.1, "tune.steps=0"), (3, 0.0, "tune.lr")])
 def test_optimise_rejects_bad_steps_and_rates(steps, lr, match):
     with pytest.raises(ValueError, match=match):
-        T.optimise(lambda v: jnp.sum(v["beta"]), {"beta": np.ones(2)}, steps=steps, lr=lr,
+        tune.optimise(lambda v: jnp.sum(v["beta"]), {"beta": np.ones(2)}, steps=steps, lr=lr,
                    progress=False)
 
 
@@ -107,20 +106,20 @@ def test_optimise_rejects_bad_steps_and_rates(steps, lr, match):
     ("tune.grad_dtype=float16", "tune.grad_dtype"),
 ])
 def test_config_rejects_bad_tuning_input(override, key):
-    from pinn_jax.cli import config as C
+    from pinn_jax.cli import config
 
-    cfg = C.compose("tune", ["case=cstr", override])
+    cfg = config.compose("tune", ["case=cstr", override])
     with pytest.raises(ValueError, match=key.replace(".", r"\.")):
-        C.validate_tune(cfg)
+        config.validate_tune(cfg)
 
 
 def test_randomized_heldout_draws_must_differ_from_the_training_draws():
-    from pinn_jax.cli import config as C
+    from pinn_jax.cli import config
 
-    cfg = C.compose("tune", ["case=cstr", "scenarios.randomize=true", "tune.heldout.seed=0"])
+    cfg = config.compose("tune", ["case=cstr", "scenarios.randomize=true", "tune.heldout.seed=0"])
     with pytest.raises(ValueError, match=r"tune\.heldout\.seed"):
-        C.validate_tune(cfg)
-    C.validate_tune(C.compose("tune", ["case=cstr", "scenarios.randomize=true"]))
+        config.validate_tune(cfg)
+    config.validate_tune(config.compose("tune", ["case=cstr", "scenarios.randomize=true"]))
 
 
 @pytest.mark.parametrize("override, key", [
@@ -155,8 +154,8 @@ def test_the_cli_tunes_and_reports_the_heldout_closed_loops(tmp_path):
     for m in ("pinn", "true"):
         for when in ("before", "after"):
             h = s["heldout"][m][when]
-            assert np.isfinite(h["cost_mean"]) and h["bound_violation_max"] <= 1e-9
-            assert h["move_violation_max"] <= 1e-9
+            assert np.isfinite(h["cost_mean"]) and h["max_bound_violation"] <= 1e-9
+            assert h["max_move_violation"] <= 1e-9
     # the tuned values reproduce in the mpc CLI's override syntax
     assert any(o.startswith("mpc.beta=[") for o in s["tuned_overrides"])
     assert (out / "fig_tune.png").stat().st_size > 10_000

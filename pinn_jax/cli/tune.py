@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import json
 import os
-import sys as _sys
+import sys
 from typing import Any, NamedTuple
 
 import hydra
@@ -29,26 +29,23 @@ import jax.numpy as jnp
 import numpy as np
 from omegaconf import DictConfig
 
-from pinn_jax import closed_loop as CL
-from pinn_jax import scenarios as SC
-from pinn_jax import tune as T
-from pinn_jax.cli import config as C
-from pinn_jax.cli import scenarios as CS
-from pinn_jax.cli import setup as S
-from pinn_jax.cli._runs import discard_run_dir
+from pinn_jax import closed_loop, scenarios, tune
+from pinn_jax.cli import config, setup
+from pinn_jax.cli import scenarios as cli_scenarios
+from pinn_jax.cli.runs import discard_run_dir
 
-C.register()
+config.register()
 
 
 class Prepared(NamedTuple):
     """What ``prepare`` builds: the experiment, the differentiated controller, the deployed
     controllers by name, the training and held-out scenarios, the tunable names."""
 
-    exp: S.Experiment
-    grad_ctrl: CL.Controller
-    deployed: dict[str, CL.Controller]
-    train: SC.ScenarioSet
-    heldout: SC.ScenarioSet
+    exp: setup.Experiment
+    grad_ctrl: closed_loop.Controller
+    deployed: dict[str, closed_loop.Controller]
+    train: scenarios.ScenarioSet
+    heldout: scenarios.ScenarioSet
     names: tuple[str, ...]
 
 
@@ -56,41 +53,63 @@ def prepare(cfg: Any) -> Prepared:
     """Validate ``cfg`` and build the experiment, the differentiated and the deployed
     controllers, and the training and held-out scenarios; raises ``ValueError`` /
     ``ImportError`` before any file is written."""
-    C.validate_tune(cfg)
-    exp = S.experiment(cfg)
-    kind = C.model_name(cfg)
-    t = cfg.tune
+    exp = setup.experiment(cfg, tune=True)
+    kind = exp.model
+    t = exp.tune
     if kind == "pinn":
         dtype = jnp.float64 if t.grad_dtype == "float64" else jnp.float32
-        grad_ctrl = CL.pinn_controller(S.load_model(exp, dtype=dtype))
-        deployed = {"pinn": S.controller(exp, "pinn"), "true": S.controller(exp, "true")}
+        grad_ctrl = closed_loop.pinn_controller(setup.load_model(exp, dtype=dtype))
+        deployed = {"pinn": setup.controller(exp, "pinn"), "true": setup.controller(exp, "true")}
     else:
-        grad_ctrl = S.controller(exp, "true")
+        grad_ctrl = setup.controller(exp, "true")
         deployed = {"true": grad_ctrl}
-    steady = CS.steady_map(exp) if cfg.scenarios.randomize else None
-    train = CS.scenario_set(exp, int(t.train.n), int(t.train.seed), steady)
-    heldout = CS.scenario_set(exp, int(t.heldout.n), int(t.heldout.seed), steady)
+    steady = cli_scenarios.steady_map(exp) if exp.scenarios.randomize else None
+    train = cli_scenarios.scenario_set(exp, int(t.train.n), int(t.train.seed), steady)
+    heldout = cli_scenarios.scenario_set(exp, int(t.heldout.n), int(t.heldout.seed), steady)
     return Prepared(exp, grad_ctrl, deployed, train, heldout, tuple(t.params))
 
 
-def evaluate(exp: S.Experiment, ctrl: CL.Controller, settings, scen: SC.ScenarioSet, plant,
-             move_weight: float, capacity: int | None, progress: bool) -> dict[str, Any]:
+def evaluate(exp: setup.Experiment, ctrl: closed_loop.Controller, settings,
+             scen: scenarios.ScenarioSet, plant, move_weight: float, capacity: int | None,
+             progress: bool) -> dict[str, Any]:
     """The held-out closed loops of ``ctrl`` under ``settings`` (``scenarios.run_batch``):
-    mean cost, ISE, move cost, violations, fallbacks and the records."""
-    res = SC.run_batch(exp.system, ctrl, settings, scen, tracked=exp.tracked, plant=plant,
-                       capacity=capacity, progress=progress)
+    mean cost, ISE, move cost, violations, fallbacks (the names of ``summary.json``; the old
+    names of ``scenarios.DEPRECATED`` beside them, deprecated) and the records."""
+    res = scenarios.run_batch(exp.system, ctrl, settings, scen, tracked=exp.tracked,
+                              plant=plant, capacity=capacity, progress=progress)
     s, rec = res["summary"], res["records"]
     ise = np.asarray(s["ise"])
     moves = np.asarray(s["move_cost"])
     cost = ise + move_weight * moves
+    figures = {k: s[k] for k in ("max_bound_violation", "max_move_violation",
+                                 "state_violation_max", "fallbacks", "not_converged")}
     return {"cost_mean": float(np.mean(cost)), "cost": cost.tolist(),
             "ise_mean": float(np.mean(ise)), "move_cost_mean": float(np.mean(moves)),
-            "bound_violation_max": s["bound_violation_max"],
-            "move_violation_max": s["move_violation_max"],
-            "state_violation_max": s["state_violation_max"],
-            "fallbacks_total": s["fallbacks_total"],
-            "not_converged_total": s["not_converged_total"], "wall_s": s["wall_s"],
-            "records": rec}
+            **scenarios.with_deprecated_names({**figures, "iterations": s["iterations"]}),
+            "wall_s": s["wall_s"], "records": rec}
+
+
+def heldout(prep: Prepared, values: dict[str, Any], plant, move_weight: float,
+            capacity: int | None, progress: bool
+            ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Each deployed controller on the held-out scenarios before and after tuning (the tuned
+    ``values``): the figures of ``evaluate`` and the relative change of the mean cost; and
+    the records (``x_plant``, ``u``, ``fallback``, ``converged``) by ``<name>_<when>_<key>``."""
+    exp = prep.exp
+    before_s, after_s = exp.settings, tune.apply(exp.settings, values)
+    held: dict[str, Any] = {}
+    recs: dict[str, np.ndarray] = {}
+    for name, c in prep.deployed.items():
+        held[name] = {}
+        for when, st in (("before", before_s), ("after", after_s)):
+            r = evaluate(exp, c, st, prep.heldout, plant, move_weight, capacity, progress)
+            for k, v in r.pop("records").items():
+                if k in ("x_plant", "u", "fallback", "converged"):
+                    recs[f"{name}_{when}_{k}"] = v
+            held[name][when] = r
+        b, a = held[name]["before"]["cost_mean"], held[name]["after"]["cost_mean"]
+        held[name]["change"] = (a - b) / b if b else float("nan")
+    return held, recs
 
 
 def overrides(values: dict[str, Any]) -> list[str]:
@@ -109,41 +128,29 @@ def finish(prep: Prepared, out_dir: str, progress: bool = True) -> dict[str, Any
     from pinn_jax.io import write_json, write_npz
 
     exp = prep.exp
-    cfg, sys, t = exp.cfg, exp.system, exp.cfg.tune
-    sc = cfg.scenarios
+    system, t = exp.system, exp.tune
+    sc = exp.scenarios
     capacity = None if sc.capacity is None else int(sc.capacity)
-    plant = CS.plant_integrator(exp)
+    plant = cli_scenarios.plant_integrator(exp)
     mw = float(t.move_weight)
     ctrl = prep.grad_ctrl
-    cost_fn = SC.make_closed_loop_cost(sys, ctrl.predictor, exp.settings, exp.tracked, plant,
-                                       ctrl.domain_fn, mw, capacity)
+    cost_fn = scenarios.make_closed_loop_cost(system, ctrl.predictor, exp.settings, exp.tracked,
+                                              plant, ctrl.domain_fn, mw, capacity)
     tr = prep.train
     args = tuple(jnp.asarray(a) for a in (tr.x0, tr.u_prev, tr.setpoint, tr.noise))
     pp = {k: jnp.asarray(v, jnp.float64) for k, v in tr.params.items()}
-    init = T.initial_values(exp.settings, prep.names)
+    init = tune.initial_values(exp.settings, prep.names)
 
     def cost(values):
         return cost_fn(values, *args, pp)
 
-    opt = T.optimise(cost, init, steps=int(t.steps), lr=float(t.lr), progress=progress,
-                     desc=f"tune {sys.name} [{ctrl.name}]")
+    opt = tune.optimise(cost, init, steps=int(t.steps), lr=float(t.lr), progress=progress,
+                        desc=f"tune {system.name} [{ctrl.name}]")
     tuned = opt["tuned"]
-    before_s, after_s = exp.settings, T.apply(exp.settings, tuned)
-    held: dict[str, Any] = {}
-    recs: dict[str, np.ndarray] = {}
-    for name, c in prep.deployed.items():
-        held[name] = {}
-        for when, st in (("before", before_s), ("after", after_s)):
-            r = evaluate(exp, c, st, prep.heldout, plant, mw, capacity, progress)
-            for k, v in r.pop("records").items():
-                if k in ("x_plant", "u", "fallback", "converged"):
-                    recs[f"{name}_{when}_{k}"] = v
-            held[name][when] = r
-        b, a = held[name]["before"]["cost_mean"], held[name]["after"]["cost_mean"]
-        held[name]["change"] = (a - b) / b if b else float("nan")
+    held, recs = heldout(prep, tuned, plant, mw, capacity, progress)
     costs = [h["cost"] for h in opt["history"]]
     summary = {
-        "case": sys.name, "model": C.model_name(cfg), "predictor": ctrl.name,
+        "case": system.name, "model": exp.model, "predictor": ctrl.name,
         "params": list(prep.names),
         "initial": {k: np.asarray(v).tolist() for k, v in init.items()},
         "tuned": tuned, "tuned_overrides": overrides(tuned),
@@ -157,20 +164,21 @@ def finish(prep: Prepared, out_dir: str, progress: bool = True) -> dict[str, Any
         "steps": exp.steps, "plant": str(sc.plant), "randomize": bool(sc.randomize),
         "grad_dtype": str(t.grad_dtype), "compile_s": opt["compile_s"],
         "grad_s_median": float(np.median(opt["step_s"])), "tune_s": float(np.sum(opt["step_s"])),
-        **S.provenance(cfg),
+        **exp.provenance,
     }
     write_npz(os.path.join(out_dir, "tune.npz"),
               dict(heldout_setpoint=prep.heldout.setpoint, train_cost=np.asarray(costs), **recs))
     write_json(os.path.join(out_dir, "tune.json"), summary)
-    if cfg.eval.figures:
+    if exp.figures:
         from pinn_jax import plots
 
-        plots.tune_figure(sys, summary, recs, prep.heldout.setpoint, exp.tracked,
+        plots.tune_figure(system, summary, recs, prep.heldout.setpoint, exp.tracked,
                           os.path.join(out_dir, "fig_tune.png"))
     return summary
 
 
-@hydra.main(version_base="1.3", config_path=C.CONF_DIR, config_name="tune")
+@config.guard_config_dir
+@hydra.main(version_base="1.3", config_path=config.CONF_DIR, config_name="tune")
 def main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 
@@ -179,7 +187,7 @@ def main(cfg: DictConfig) -> None:
         prep = prepare(cfg)
     except (ValueError, ImportError) as err:
         discard_run_dir(out_dir)
-        print(f"error: {err}", file=_sys.stderr)
+        print(f"error: {err}", file=sys.stderr)
         raise SystemExit(2) from err
     s = finish(prep, out_dir)
     brief = {"case": s["case"], "model": s["model"], "initial": s["initial"],
@@ -191,4 +199,4 @@ def main(cfg: DictConfig) -> None:
     print(json.dumps(brief, indent=1))
 
 
-__all__ = ["evaluate", "finish", "main", "overrides", "prepare"]
+__all__ = ["evaluate", "finish", "heldout", "main", "overrides", "prepare"]

@@ -11,7 +11,11 @@ scenarios:
   segments: 3             # randomize: setpoint segments of equal length per schedule
   steady_samples: 256     # randomize: inputs sampled once for the steady-state map of reachable setpoints
   param_spread: null      # e.g. {k0: 0.1}: plant parameter k0 drawn uniform in nominal * [0.9, 1.1]
-  plant: accurate         # plant integrator: accurate (the sequential loop's) | fast | rk4
+  plant: checked          # plant integrator: checked (RK4, checked against accurate) | accurate (the
+                          # sequential loop's; 3-20x slower in a batch) | fast | rk4 (mpc.rk4_substeps)
+  plant_substeps: 64      # plant=checked: RK4 steps per sampling step (the CSTR needs 64 for 1e-6 per step)
+  plant_check: 64         # visited steps integrated again with the accurate integrator after the run (0: none)
+  plant_tol: 1.0e-6       # the check fails above this relative deviation per step (checked: exit code 3)
   capacity: null          # scenarios per block of the other multi-starts (null: chunk // 8)
 
 hydra:
