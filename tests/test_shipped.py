@@ -48,19 +48,19 @@ def test_electrochem_one_step_accuracy_over_box():
     assert np.median(err[:, 0]) < 5.7e-5 and np.median(err[:, 1]) < 3.7e-5
 
 
-@pytest.mark.slow
 def test_cstr_pinn_mpc_reaches_the_first_setpoint():
     m = _model("cstr")
     system = m.system
     cfg = config.compose("mpc", ["case=cstr"])
     s = mpc_settings(system, cfg.mpc)
-    n = 40
-    sp = closed_loop.setpoint_schedule([0, 10], [0.265, 0.30], n)
+    n = 10
+    sp = closed_loop.setpoint_schedule([0, 2], [0.265, 0.30], n)
     x0, u0 = closed_loop.initial_state(system, None, None)
     res = closed_loop.run(system, closed_loop.pinn_controller(m), s, steps=n, setpoint=sp,
                           tracked=0, seed=0, x0=x0, u_prev=u0, progress=False)
     x = res["records"]["x_plant"]
-    assert abs(x[-1, 0] - 0.30) < 0.005
+    # measured: CA within 1.5e-3 of 0.30 from the third step after the change on (from 0.2645)
+    assert np.max(np.abs(x[5:, 0] - 0.30)) < 0.003
     assert res["summary"]["max_move_violation"] <= 1e-9
     assert res["summary"]["max_bound_violation"] <= 1e-9
     assert res["summary"]["solver_failures"] == 0
