@@ -10,6 +10,12 @@ A model directory holds
 
 Directories are written atomically: everything goes to a temporary sibling directory that is
 renamed into place, so an interrupted save never leaves a model that half-loads.
+
+Loading reads data only: the system comes from the caller (``system=``), or from a registered
+or shipped name in ``model.json``; an import path recorded there is imported only with
+``trust_system_spec=True``.  The trained models of the paper's cases ship inside the package
+(``SHIPPED_DIR``, ``pinn_jax/models/``): a relative ``models/NAME`` that is not a directory
+of the working directory names the shipped model ``NAME``.
 """
 
 from __future__ import annotations
