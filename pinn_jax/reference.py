@@ -353,7 +353,6 @@ def _rollout(system: System, x0: Array, us: Array, p: dict[str, Array], integrat
     return xs
 
 
-_step = step
 _step_jit = jax.jit(step, static_argnums=(0, 5))
 _rollout_jit = jax.jit(_rollout, static_argnums=(0, 4))
 
