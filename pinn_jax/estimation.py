@@ -22,7 +22,7 @@ that is not finite is skipped (the estimator predicts only) and flagged (``Estim
 
 The estimator is used in two phases per sample (the textbook filter's correct / predict):
 
-    est = make_estimator(predictor, sys, settings)
+    est = make_estimator(predictor, system, settings)
     state = est.init(x0_guess, u_prev)
     for k in ...:
         state, out = est.correct(state, y_k)       # out.x: the estimate at time k
@@ -50,7 +50,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pinn_jax import reference
+from pinn_jax import mpc, reference
 from pinn_jax._types import Array
 from pinn_jax.systems.base import System
 
@@ -90,18 +90,18 @@ class EstimatorSettings(NamedTuple):
     tol: float = 1e-5
 
 
-def default_settings(sys: System, kind: str = "ekf", measured: tuple[int, ...] | None = None,
+def default_settings(system: System, kind: str = "ekf", measured: tuple[int, ...] | None = None,
                      disturbance: bool = True, **kw: Any) -> EstimatorSettings:
     """Settings with the documented defaults: ``r`` the system's ``noise_std`` of the measured
     states, ``q`` 1e-3 of each differential state's range, ``q_dist`` 1e-2 of the measured
     states' noise std, ``p0`` ten noise std, ``p0_dist`` one noise std."""
-    meas = tuple(range(sys.nx)) if measured is None else tuple(int(i) for i in measured)
-    nd = sys.n_diff
-    noise = np.asarray(sys.noise_std, np.float64)
-    floor = 1e-6 * (sys.x_hi - sys.x_lo)  # a noise-free system still gets positive defaults
+    meas = tuple(range(system.nx)) if measured is None else tuple(int(i) for i in measured)
+    nd = system.n_diff
+    noise = np.asarray(system.noise_std, np.float64)
+    floor = 1e-6 * (system.x_hi - system.x_lo)  # a noise-free system still gets positive defaults
     n_m = np.maximum(noise, floor)[list(meas)]
     vals = dict(
-        q=tuple((1e-3 * (sys.x_hi - sys.x_lo)[:nd]).tolist()),
+        q=tuple((1e-3 * (system.x_hi - system.x_lo)[:nd]).tolist()),
         q_dist=tuple((1e-2 * n_m).tolist()),
         r=tuple(n_m.tolist()),
         p0=tuple((10.0 * np.maximum(noise, floor)[:nd]).tolist()),
@@ -112,18 +112,18 @@ def default_settings(sys: System, kind: str = "ekf", measured: tuple[int, ...] |
     return EstimatorSettings(kind=kind, measured=meas, disturbance=bool(disturbance), **vals)
 
 
-def check_measured(measured: Any, sys: System) -> tuple[int, ...]:
-    """``measured`` as a tuple of distinct state indices of ``sys``; anything else raises a
+def check_measured(measured: Any, system: System) -> tuple[int, ...]:
+    """``measured`` as a tuple of distinct state indices of ``system``; anything else raises a
     ``ValueError`` naming ``closed_loop.measured`` and the value."""
     m = [int(i) for i in measured]
-    if not m or any(not 0 <= i < sys.nx for i in m) or len(set(m)) != len(m):
+    if not m or any(not 0 <= i < system.nx for i in m) or len(set(m)) != len(m):
         raise ValueError(f"config closed_loop.measured={m!r}: needs distinct state indices in "
-                         f"0..{sys.nx - 1} ("
-                         f"{', '.join(f'{i}: {n}' for i, n in enumerate(sys.state_names))})")
+                         f"0..{system.nx - 1} ("
+                         f"{', '.join(f'{i}: {n}' for i, n in enumerate(system.state_names))})")
     return tuple(m)
 
 
-def validate(es: EstimatorSettings, sys: System) -> None:
+def validate(es: EstimatorSettings, system: System) -> None:
     """Reject meaningless settings with a ``ValueError`` naming the config key and the value."""
 
     def fail(key: str, value: Any, why: str) -> None:
@@ -131,8 +131,8 @@ def validate(es: EstimatorSettings, sys: System) -> None:
 
     if es.kind not in KINDS:
         fail("estimator.kind", es.kind, f"must be one of none, {', '.join(KINDS)}")
-    m = list(check_measured(es.measured, sys))
-    for key, n in (("q", sys.n_diff), ("q_dist", len(m)), ("r", len(m)), ("p0", sys.n_diff),
+    m = list(check_measured(es.measured, system))
+    for key, n in (("q", system.n_diff), ("q_dist", len(m)), ("r", len(m)), ("p0", system.n_diff),
                    ("p0_dist", len(m))):
         v = getattr(es, key)
         if len(v) != n:
@@ -191,12 +191,6 @@ class Estimator(NamedTuple):
     system: System
 
 
-class _GNSettings(NamedTuple):
-    tol: float
-    maxiter: int
-    step_tol: float
-
-
 class _Model(NamedTuple):
     """The augmented model's pieces as closures over the system and the predictor."""
 
@@ -211,16 +205,16 @@ class _Model(NamedTuple):
     R_std: Array
 
 
-def _model(predictor: Predictor, sys: System, es: EstimatorSettings) -> _Model:
-    nd, nx = sys.n_diff, sys.nx
+def _model(predictor: Predictor, system: System, es: EstimatorSettings) -> _Model:
+    nd, nx = system.n_diff, system.nx
     meas = np.asarray(es.measured)
     n_dist = len(meas) if es.disturbance else 0
-    p = reference._params(sys, None)
-    z_pad = jnp.asarray(sys.x_nominal[nd:], jnp.float64)
+    p = reference.params(system, None)
+    z_pad = jnp.asarray(system.x_nominal[nd:], jnp.float64)
 
     def full(a: Array, u_in: Array) -> Array:
         X = jnp.concatenate([a[:nd], z_pad])
-        return reference._consistent(sys, X, u_in, p) if sys.is_dae else X
+        return reference._consistent(system, X, u_in, p) if system.is_dae else X
 
     def F(a: Array, u: Array) -> Array:
         X = jnp.concatenate([a[:nd], z_pad])
@@ -234,17 +228,17 @@ def _model(predictor: Predictor, sys: System, es: EstimatorSettings) -> _Model:
     def dist(a: Array) -> Array:
         return jnp.zeros(nx, jnp.float64).at[meas].set(a[nd:]) if n_dist else jnp.zeros(nx)
 
-    span = sys.x_hi - sys.x_lo
-    lo = np.concatenate([sys.x_lo[:nd], -span[meas][:n_dist]])
-    hi = np.concatenate([sys.x_hi[:nd], span[meas][:n_dist]])
+    span = system.x_hi - system.x_lo
+    lo = np.concatenate([system.x_lo[:nd], -span[meas][:n_dist]])
+    hi = np.concatenate([system.x_hi[:nd], span[meas][:n_dist]])
     q = np.concatenate([np.asarray(es.q), np.asarray(es.q_dist)[:n_dist]])
     return _Model(nd + n_dist, F, full, h, dist, jnp.asarray(lo), jnp.asarray(hi),
                   jnp.asarray(np.diag(q**2)), jnp.asarray(np.asarray(es.r, np.float64)))
 
 
-def _prior0(sys: System, es: EstimatorSettings, m: _Model, x0: Array) -> tuple[Array, Array]:
-    n_dist = m.na - sys.n_diff
-    a0 = jnp.concatenate([jnp.asarray(x0, jnp.float64)[: sys.n_diff], jnp.zeros(n_dist)])
+def _prior0(system: System, es: EstimatorSettings, m: _Model, x0: Array) -> tuple[Array, Array]:
+    n_dist = m.na - system.n_diff
+    a0 = jnp.concatenate([jnp.asarray(x0, jnp.float64)[: system.n_diff], jnp.zeros(n_dist)])
     p0 = np.concatenate([np.asarray(es.p0), np.asarray(es.p0_dist)[:n_dist]])
     return a0, jnp.asarray(np.diag(p0**2))
 
@@ -283,9 +277,9 @@ def _propagate(m: _Model, a: Array, P: Array, u: Array) -> tuple[Array, Array]:
     return a_next, 0.5 * (P_next + P_next.T)
 
 
-def _out(sys: System, m: _Model, a: Array, P: Array, u_in: Array, skipped: Array, iters: Array,
+def _out(system: System, m: _Model, a: Array, P: Array, u_in: Array, skipped: Array, iters: Array,
          conv: Array) -> Estimate:
-    std = jnp.zeros(sys.nx).at[: sys.n_diff].set(jnp.sqrt(jnp.diag(P)[: sys.n_diff]))
+    std = jnp.zeros(system.nx).at[: system.n_diff].set(jnp.sqrt(jnp.diag(P)[: system.n_diff]))
     return Estimate(m.full(a, u_in), m.dist(a), std, skipped, jnp.asarray(iters),
                     jnp.asarray(conv))
 
@@ -293,8 +287,6 @@ def _out(sys: System, m: _Model, a: Array, P: Array, u_in: Array, skipped: Array
 def _mhe_solve(m: _Model, es: EstimatorSettings, st: EstimatorState, i0: Array
                ) -> tuple[Array, Any]:
     """The window's states (N, na) minimising the MHE cost; ``i0`` is the first active slot."""
-    from pinn_jax import mpc  # the projected Gauss-Newton solver
-
     N, na = st.Z.shape
     c, hs = 0.5 * (m.hi + m.lo), 0.5 * (m.hi - m.lo)
     slots = jnp.arange(N)
@@ -339,20 +331,21 @@ def _mhe_solve(m: _Model, es: EstimatorSettings, st: EstimatorState, i0: Array
         return jnp.concatenate([J_arr, J_proc, J_meas], axis=0)
 
     zv0 = jnp.clip(zw.reshape(-1), -1.0, 1.0)
-    zv, info = mpc._solve_gn(residual, jacobian, zv0, _GNSettings(es.tol, int(es.maxiter), es.tol))
+    zv, info = mpc.solve_gn(residual, jacobian, zv0,
+                            mpc.GNSettings(es.tol, int(es.maxiter), step_tol=es.tol))
     return unscale(zv), info
 
 
-def make_estimator(predictor: Predictor, sys: System, es: EstimatorSettings) -> Estimator:
+def make_estimator(predictor: Predictor, system: System, es: EstimatorSettings) -> Estimator:
     """The EKF or MHE of ``es`` on ``predictor`` (``(X (nx,), u (nu,)) -> X_next (nx,)``, e.g.
     the PINN's ``model.step`` or the reference integration); validates ``es`` first."""
-    validate(es, sys)
-    m = _model(predictor, sys, es)
+    validate(es, system)
+    m = _model(predictor, system, es)
     N = int(es.window) if es.kind == "mhe" else 1
     ny = len(es.measured)
 
     def init(x0: Array, u_prev: Array) -> EstimatorState:
-        a0, P0 = _prior0(sys, es, m, x0)
+        a0, P0 = _prior0(system, es, m, x0)
         u_prev = jnp.asarray(u_prev, jnp.float64)
         return EstimatorState(a0, P0, u_prev, jnp.zeros((N, ny)), jnp.zeros((N, ny), bool),
                               jnp.tile(u_prev, (N, 1)), jnp.tile(a0, (N, 1)),
@@ -364,7 +357,7 @@ def make_estimator(predictor: Predictor, sys: System, es: EstimatorSettings) -> 
         skipped = ~jnp.all(mask)
         if es.kind == "ekf":
             st = st._replace(a=a_post, P=P_post)
-            return st, _out(sys, m, a_post, P_post, st.u_in, skipped, 0, True)
+            return st, _out(system, m, a_post, P_post, st.u_in, skipped, 0, True)
         count = jnp.minimum(st.count + 1, N)
         st = st._replace(ys=st.ys.at[-1].set(jnp.where(mask, y, 0.0)),
                          valid=st.valid.at[-1].set(mask), count=count)
@@ -373,7 +366,7 @@ def make_estimator(predictor: Predictor, sys: System, es: EstimatorSettings) -> 
         Z = jnp.where(ok, Z, st.Z.at[-1].set(a_post))
         a = Z[-1]
         st = st._replace(a=a, P=P_post, Z=Z)
-        return st, _out(sys, m, a, P_post, st.u_in, skipped, info.iters, info.converged & ok)
+        return st, _out(system, m, a, P_post, st.u_in, skipped, info.iters, info.converged & ok)
 
     def predict(st: EstimatorState, u: Array) -> EstimatorState:
         u = jnp.asarray(u, jnp.float64)
@@ -387,17 +380,17 @@ def make_estimator(predictor: Predictor, sys: System, es: EstimatorSettings) -> 
                               push(st.prior_a, a_next), push(st.prior_P, P_next),
                               push(st.Z, a_next), st.count)
 
-    return Estimator(jax.jit(init), jax.jit(correct), jax.jit(predict), es, sys)
+    return Estimator(jax.jit(init), jax.jit(correct), jax.jit(predict), es, system)
 
 
-def observability(predictor: Predictor, sys: System, es: EstimatorSettings, x: Array,
+def observability(predictor: Predictor, system: System, es: EstimatorSettings, x: Array,
                   u: Array) -> dict[str, Any]:
     """The local observability of the augmented model at (x (nx,), u (nu,)): the singular values
     of the observability matrix [H; H A; ...; H A^(na-1)], states scaled by their box range and
     measurements by their noise std.  Returns ``observable`` (smallest / largest singular value
     above 1e-8), ``sigma_min_rel`` and the augmented dimension ``na``."""
-    m = _model(predictor, sys, es)
-    a = jnp.concatenate([jnp.asarray(x, jnp.float64)[: sys.n_diff], jnp.zeros(m.na - sys.n_diff)])
+    m = _model(predictor, system, es)
+    a = jnp.concatenate([jnp.asarray(x, jnp.float64)[: system.n_diff], jnp.zeros(m.na - system.n_diff)])
     u = jnp.asarray(u, jnp.float64)
     A = np.asarray(_jac(m.F, a, u))
     H = np.asarray(_jac(m.h, a, u))
@@ -410,21 +403,21 @@ def observability(predictor: Predictor, sys: System, es: EstimatorSettings, x: A
     sv = np.linalg.svd(np.concatenate(rows, axis=0), compute_uv=False)
     rel = float(sv[-1] / sv[0]) if sv[0] > 0 and len(sv) >= m.na else 0.0
     return {"observable": bool(len(sv) >= m.na and rel > 1e-8), "sigma_min_rel": rel,
-            "na": m.na, "disturbances": m.na - sys.n_diff}
+            "na": m.na, "disturbances": m.na - system.n_diff}
 
 
-def check_observable(predictor: Predictor, sys: System, es: EstimatorSettings, x: Array,
+def check_observable(predictor: Predictor, system: System, es: EstimatorSettings, x: Array,
                      u: Array) -> dict[str, Any]:
     """``observability`` at (x, u), raising ``ValueError`` naming ``closed_loop.measured`` when
     the augmented model is not observable there."""
-    validate(es, sys)
-    obs = observability(predictor, sys, es, x, u)
+    validate(es, system)
+    obs = observability(predictor, system, es, x, u)
     if not obs["observable"]:
-        names = [sys.state_names[i] for i in es.measured]
+        names = [system.state_names[i] for i in es.measured]
         extra = (f" with {obs['disturbances']} output disturbance(s) (mpc.offset_free=true)"
                  if obs["disturbances"] else "")
         raise ValueError(f"config closed_loop.measured={list(es.measured)}: the states "
-                         f"{list(sys.state_names)}{extra} are not observable from {names} at the "
+                         f"{list(system.state_names)}{extra} are not observable from {names} at the "
                          f"start point (smallest relative singular value of the observability "
                          f"matrix {obs['sigma_min_rel']:.2e}); measure more states"
                          + (" or set mpc.offset_free=false" if obs["disturbances"] else ""))

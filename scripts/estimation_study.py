@@ -31,7 +31,7 @@ import os
 
 import numpy as np
 
-from pinn_jax.cli import setup as S
+from pinn_jax.cli import setup
 from pinn_jax.io import write_json, write_text
 
 MEASURED = {"cstr": [1], "fourtank": [0, 1], "electrochem": [0]}
@@ -39,13 +39,12 @@ KEYS = ("ise", "ise_per_output", "estimation_rmse", "fallbacks", "max_bound_viol
         "max_move_violation", "solve_time_ms")
 
 
-def reached(exp: S.Experiment, rec: dict) -> dict:
+def reached(exp: setup.Experiment, rec: dict) -> dict:
     """Setpoint reaching, per segment of the schedule, in units of the tracked states' noise
     std: ``reached`` when every tracked state comes within 3 noise std of its setpoint before
     its segment ends (the segment starting at step 0, on the start state, included), and
     ``settled`` when it is within 3 noise std at the segment's last step."""
-    cl = exp.cfg.closed_loop
-    bounds = list(cl.setpoint_steps) + [exp.steps]
+    bounds = list(exp.setpoint_steps) + [exp.steps]
     tr = list(exp.tracked)
     sd = np.asarray(exp.system.noise_std)[tr]
     closest, at_end = [], []
@@ -57,8 +56,8 @@ def reached(exp: S.Experiment, rec: dict) -> dict:
             "closest_approach_std": closest, "segment_end_error_std": at_end}
 
 
-def run(exp: S.Experiment, kind: str, model, seed: int) -> dict:
-    r = exp.run(S.controller(exp, kind, model if kind == "pinn" else None), seed=seed,
+def run(exp: setup.Experiment, kind: str, model, seed: int) -> dict:
+    r = exp.run(setup.controller(exp, kind, model if kind == "pinn" else None), seed=seed,
                 progress=False)
     s = {k: r["summary"][k] for k in KEYS}
     noise = np.asarray(exp.system.noise_std)
@@ -73,21 +72,21 @@ def run(exp: S.Experiment, kind: str, model, seed: int) -> dict:
 
 
 def study_case(case: str, seeds: list[int], models: str, config_dir: str | None) -> dict:
-    compose = lambda over: S.compose_case(case, over, config_dir=config_dir)  # noqa: E731
-    exp_full = S.experiment(compose([]))
-    model = S.load_model(exp_full, os.path.join(models, case))
+    compose = lambda over: setup.compose_case(case, over, config_dir=config_dir)  # noqa: E731
+    exp_full = setup.experiment(compose([]))
+    model = setup.load_model(exp_full, os.path.join(models, case))
     meas = MEASURED[case]
-    sys = exp_full.system
+    system = exp_full.system
     out: dict = {"case": case, "measured": meas,
-                 "measured_names": [sys.state_names[i] for i in meas],
-                 "noise_std": sys.noise_std.tolist(), "state_names": list(sys.state_names),
+                 "measured_names": [system.state_names[i] for i in meas],
+                 "noise_std": system.noise_std.tolist(), "state_names": list(system.state_names),
                  "seeds": seeds, "runs": {}}
     configs = {"full": []}
     for kind in ("ekf", "mhe"):
         configs[kind] = [f"closed_loop.measured=[{','.join(map(str, meas))}]",
                          f"estimator.kind={kind}"]
     for label, over in configs.items():
-        exp = S.experiment(compose(over))
+        exp = setup.experiment(compose(over))
         if label != "full":
             out["estimator_settings"] = exp.estimator._asdict()
         for pred in ("pinn", "true"):
@@ -118,14 +117,14 @@ def figures(case: str, seed: int, models: str, config_dir: str | None, out: str)
     the EKF, true model with the EKF, PINN with every state measured) for one seed."""
     from pinn_jax import plots
 
-    compose = lambda over: S.compose_case(case, over, config_dir=config_dir)  # noqa: E731
-    full = S.experiment(compose([]))
-    model = S.load_model(full, os.path.join(models, case))
-    part = S.experiment(compose([f"closed_loop.measured=[{','.join(map(str, MEASURED[case]))}]",
-                                 "estimator.kind=ekf"]))
-    runs = [part.run(S.controller(part, "pinn", model), seed=seed, progress=False),
-            part.run(S.controller(part, "true"), seed=seed, progress=False)]
-    ref = full.run(S.controller(full, "pinn", model), seed=seed, progress=False)
+    compose = lambda over: setup.compose_case(case, over, config_dir=config_dir)  # noqa: E731
+    full = setup.experiment(compose([]))
+    model = setup.load_model(full, os.path.join(models, case))
+    measured = ",".join(map(str, MEASURED[case]))
+    part = setup.experiment(compose([f"closed_loop.measured=[{measured}]", "estimator.kind=ekf"]))
+    runs = [part.run(setup.controller(part, "pinn", model), seed=seed, progress=False),
+            part.run(setup.controller(part, "true"), seed=seed, progress=False)]
+    ref = full.run(setup.controller(full, "pinn", model), seed=seed, progress=False)
     names = ", ".join(part.system.state_names[i] for i in MEASURED[case])
     return [plots.estimation_figure(part.system, runs,
                                     os.path.join(out, f"fig_estimation_{case}.png"),

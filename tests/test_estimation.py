@@ -8,9 +8,7 @@ import numpy as np
 import pytest
 
 import pinn_jax as pj
-from pinn_jax import closed_loop as CL
-from pinn_jax import estimation as E
-from pinn_jax import mpc, reference
+from pinn_jax import closed_loop, estimation, mpc, reference
 from pinn_jax.systems.base import System
 
 AD = np.array([[0.9, 0.1], [-0.05, 0.8]])
@@ -30,7 +28,7 @@ def _linear_predictor(x, u):
     return jnp.asarray(AD) @ x + jnp.asarray(BD) @ u
 
 
-def _kalman(es: E.EstimatorSettings, x0, u_prev, ys, us):
+def _kalman(es: estimation.EstimatorSettings, x0, u_prev, ys, us):
     """Textbook linear Kalman filter on the augmented model (numpy)."""
     meas = list(es.measured)
     nd = len(meas) if es.disturbance else 0
@@ -84,12 +82,12 @@ def _run(est, x0, u_prev, ys, us):
 
 @pytest.mark.parametrize("disturbance", [False, True])
 def test_ekf_on_a_linear_system_is_the_kalman_filter(disturbance):
-    sys = _linear_system()
-    es = E.default_settings(sys, "ekf", (0,), disturbance, q=[0.02, 0.03], r=[0.1],
+    system = _linear_system()
+    es = estimation.default_settings(system, "ekf", (0,), disturbance, q=[0.02, 0.03], r=[0.1],
                             p0=[1.0, 1.0], q_dist=[0.01], p0_dist=[0.5])
     _, us, ys = _data()
     x0 = np.array([0.3, 0.2])
-    outs = _run(E.make_estimator(_linear_predictor, sys, es), x0, np.zeros(1), ys, us)
+    outs = _run(estimation.make_estimator(_linear_predictor, system, es), x0, np.zeros(1), ys, us)
     ref = _kalman(es, x0, None, ys, us)
     got = np.array([np.r_[np.asarray(o.x), np.asarray(o.dist)[:1] if disturbance else []]
                     for o in outs])
@@ -101,16 +99,16 @@ def test_ekf_on_a_linear_system_is_the_kalman_filter(disturbance):
 def test_mhe_on_a_linear_system_equals_the_ekf(window):
     # window 1: one MHE update is the EKF update; with the EKF's (filtering) arrival cost an
     # unconstrained linear-Gaussian MHE equals the Kalman filter for any window
-    sys = _linear_system()
+    system = _linear_system()
     kw = dict(q=[0.02, 0.03], r=[0.1], p0=[1.0, 1.0], q_dist=[0.01], p0_dist=[0.5])
     _, us, ys = _data(n=20, seed=1)
     x0 = np.array([0.3, 0.2])
-    ekf = _run(E.make_estimator(_linear_predictor, sys, E.default_settings(sys, "ekf", (0,), True,
-                                                                           **kw)),
-               x0, np.zeros(1), ys, us)
-    mhe = _run(E.make_estimator(_linear_predictor, sys,
-                                E.default_settings(sys, "mhe", (0,), True, window=window, tol=1e-12, **kw)),
-               x0, np.zeros(1), ys, us)
+    es_ekf = estimation.default_settings(system, "ekf", (0,), True, **kw)
+    es_mhe = estimation.default_settings(system, "mhe", (0,), True, window=window, tol=1e-12, **kw)
+    ekf = _run(estimation.make_estimator(_linear_predictor, system, es_ekf), x0, np.zeros(1), ys,
+               us)
+    mhe = _run(estimation.make_estimator(_linear_predictor, system, es_mhe), x0, np.zeros(1), ys,
+               us)
     for a, b in zip(ekf, mhe, strict=True):
         np.testing.assert_allclose(np.asarray(b.x), np.asarray(a.x), rtol=1e-7, atol=1e-8)
         np.testing.assert_allclose(np.asarray(b.dist), np.asarray(a.dist), rtol=1e-7, atol=1e-8)
@@ -120,23 +118,23 @@ def test_mhe_on_a_linear_system_equals_the_ekf(window):
 
 @pytest.mark.parametrize("kind", ["ekf", "mhe"])
 def test_estimates_stay_in_the_box(kind):
-    sys = _linear_system(nx_box=2.0)
-    es = E.default_settings(sys, kind, (0, 1), False, window=3)
-    est = E.make_estimator(_linear_predictor, sys, es)
+    system = _linear_system(nx_box=2.0)
+    es = estimation.default_settings(system, kind, (0, 1), False, window=3)
+    est = estimation.make_estimator(_linear_predictor, system, es)
     st = est.init(np.zeros(2), np.zeros(1))
     for y in ([50.0, -50.0], [40.0, -3.0], [1.0, 1.0]):
         st, o = est.correct(st, np.asarray(y))
         x = np.asarray(o.x)
-        assert np.all(x >= sys.x_lo - 1e-12) and np.all(x <= sys.x_hi + 1e-12), x
+        assert np.all(x >= system.x_lo - 1e-12) and np.all(x <= system.x_hi + 1e-12), x
         st = est.predict(st, np.ones(1))
     assert np.all(np.isfinite(np.asarray(st.P)))
 
 
 @pytest.mark.parametrize("kind", ["ekf", "mhe"])
 def test_a_nan_measurement_is_skipped_and_flagged(kind):
-    sys = _linear_system()
-    es = E.default_settings(sys, kind, (0, 1), True, window=4, tol=1e-12)
-    est = E.make_estimator(_linear_predictor, sys, es)
+    system = _linear_system()
+    es = estimation.default_settings(system, kind, (0, 1), True, window=4, tol=1e-12)
+    est = estimation.make_estimator(_linear_predictor, system, es)
     st = est.init(np.array([1.0, 1.0]), np.zeros(1))
     st, o = est.correct(st, np.array([1.1, 0.9]))
     st = est.predict(st, np.array([0.5]))
@@ -145,35 +143,43 @@ def test_a_nan_measurement_is_skipped_and_flagged(kind):
     assert bool(o.skipped)
     np.testing.assert_allclose(np.asarray(o.x), prior[:2], rtol=1e-8, atol=1e-10)
     st = est.predict(st, np.array([0.5]))
+    prior_a, prior_P = np.asarray(st.a), np.asarray(st.P)
     st, o = est.correct(st, np.array([np.nan, 0.7]))  # partly missing: the rest is used
     assert bool(o.skipped) and np.all(np.isfinite(np.asarray(o.x)))
+    # the Kalman update with the finite entry alone (y_2 = x_2 + d_2)
+    H = np.array([[0.0, 1.0, 0.0, 1.0]])
+    K = prior_P @ H.T / (H @ prior_P @ H.T + es.r[1] ** 2)
+    expect = prior_a + K[:, 0] * (0.7 - H @ prior_a)
+    assert abs(expect[1] - prior_a[1]) > 0.05  # the finite entry moves the estimate
+    np.testing.assert_allclose(np.asarray(o.x), expect[:2], rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(o.dist), expect[2:], rtol=1e-7, atol=1e-9)
     assert abs(float(o.x[1]) - float(st.a[1])) < 1e-12  # posterior recorded in the state
     st2, o2 = est.correct(est.predict(st, np.zeros(1)), np.array([0.8, 0.7]))
     assert not bool(o2.skipped)
 
 
 def test_dae_estimate_keeps_the_algebraic_state_consistent():
-    sys = pj.systems.get("electrochem")
-    pred = CL.true_controller(sys, "rk4", 2).predictor
-    es = E.default_settings(sys, "ekf", (0,), True)
-    est = E.make_estimator(pred, sys, es)
-    x0 = np.asarray(sys.x_nominal)
-    u = np.asarray(sys.u_nominal)
+    system = pj.systems.get("electrochem")
+    pred = closed_loop.true_controller(system, "rk4", 2).predictor
+    es = estimation.default_settings(system, "ekf", (0,), True)
+    est = estimation.make_estimator(pred, system, es)
+    x0 = np.asarray(system.x_nominal)
+    u = np.asarray(system.u_nominal)
     st = est.init(x0 * np.array([1.2, 1.0]), u)
     x_true = x0
     for _ in range(3):
         st, o = est.correct(st, x_true[:1] + 1e-3)
         st = est.predict(st, u)
-        x_true = np.asarray(reference.simulate(sys, x_true, u, sys.dt))
+        x_true = np.asarray(reference.simulate(system, x_true, u, system.dt))
     x = np.asarray(o.x)
-    g = np.asarray(sys.g(jnp.asarray(x[:1]), jnp.asarray(x[1:]), jnp.asarray(u),
-                         reference._params(sys, None)))
+    g = np.asarray(system.g(jnp.asarray(x[:1]), jnp.asarray(x[1:]), jnp.asarray(u),
+                         reference.params(system, None)))
     assert np.max(np.abs(g)) < 1e-9
     assert float(o.std[1]) == 0.0 and float(o.std[0]) > 0.0
 
 
 def test_unobservable_measurement_is_rejected():
-    sys = System(
+    system = System(
         name="decoupled", state_names=("a", "b"), state_units=("-", "-"), input_names=("u",),
         input_units=("-",), n_diff=2, f=lambda x, z, u, p: -x + u[0], g=None, params={},
         x_lo=(-5.0, -5.0), x_hi=(5.0, 5.0), u_lo=(-1.0,), u_hi=(1.0,), du_max=(0.5,), dt=1.0,
@@ -182,18 +188,18 @@ def test_unobservable_measurement_is_rejected():
     def pred(x, u):
         return jnp.array([0.5 * x[0] + u[0], 0.7 * x[1]])
 
-    es = E.default_settings(sys, "ekf", (0,), False)
+    es = estimation.default_settings(system, "ekf", (0,), False)
     with pytest.raises(ValueError, match=r"closed_loop.measured=\[0\].*not observable"):
-        E.check_observable(pred, sys, es, np.zeros(2), np.zeros(1))
-    assert E.check_observable(pred, sys, es._replace(measured=(0, 1), q_dist=(1.0, 1.0),
+        estimation.check_observable(pred, system, es, np.zeros(2), np.zeros(1))
+    assert estimation.check_observable(pred, system, es._replace(measured=(0, 1), q_dist=(1.0, 1.0),
                                                      r=(0.1, 0.1), p0_dist=(1.0, 1.0)),
                               np.zeros(2), np.zeros(1))["observable"]
     # an output disturbance on a state that integrates (A = 1) is not observable
-    es_i = E.default_settings(sys, "ekf", (0, 1), True)
-    assert E.check_observable(lambda x, u: jnp.array([0.5 * x[0], 0.7 * x[1]]), sys, es_i,
+    es_i = estimation.default_settings(system, "ekf", (0, 1), True)
+    assert estimation.check_observable(lambda x, u: jnp.array([0.5 * x[0], 0.7 * x[1]]), system, es_i,
                               np.zeros(2), np.zeros(1))["observable"]
     with pytest.raises(ValueError, match="offset_free=false"):
-        E.check_observable(lambda x, u: jnp.array([0.5 * x[0], x[1]]), sys, es_i, np.zeros(2),
+        estimation.check_observable(lambda x, u: jnp.array([0.5 * x[0], x[1]]), system, es_i, np.zeros(2),
                            np.zeros(1))
 
 
@@ -205,10 +211,10 @@ def test_unobservable_measurement_is_rejected():
     ("measured", (2,), "closed_loop.measured"),
 ])
 def test_validate_names_the_key(key, value, match):
-    sys = _linear_system()
-    es = E.default_settings(sys, "mhe", (0,), True)._replace(**{key: value})
+    system = _linear_system()
+    es = estimation.default_settings(system, "mhe", (0,), True)._replace(**{key: value})
     with pytest.raises(ValueError, match=match):
-        E.validate(es, sys)
+        estimation.validate(es, system)
 
 
 CSTR = pj.systems.get("cstr")
@@ -222,10 +228,10 @@ def _cstr_settings(**kw):
 
 @pytest.mark.parametrize("kind", ["ekf", "mhe"])
 def test_closed_loop_with_only_temperature_measured(kind, tmp_path):
-    x0, u0 = CL.initial_state(CSTR, None, None)
-    ctrl = CL.true_controller(CSTR, "rk4", 16)
+    x0, u0 = closed_loop.initial_state(CSTR, None, None)
+    ctrl = closed_loop.true_controller(CSTR, "rk4", 16)
     n = 12
-    es = E.default_settings(CSTR, kind, (1,), True, window=4)
+    es = estimation.default_settings(CSTR, kind, (1,), True, window=4)
     nan_at = 6
 
     def hook(k, xm):
@@ -233,7 +239,7 @@ def test_closed_loop_with_only_temperature_measured(kind, tmp_path):
             xm[1] = np.nan
         return xm
 
-    res = CL.run(CSTR, ctrl, _cstr_settings(), steps=n, setpoint=np.full(n, 0.3), tracked=0,
+    res = closed_loop.run(CSTR, ctrl, _cstr_settings(), steps=n, setpoint=np.full(n, 0.3), tracked=0,
                  seed=0, x0=x0, u_prev=u0, progress=False, measured=(1,), estimator=es,
                  measurement_hook=hook)
     s, r = res["summary"], res["records"]
@@ -258,9 +264,9 @@ def test_study_setpoint_reached_criterion():
     sys.path.insert(0, str(__import__("pathlib").Path(__file__).parents[1] / "scripts"))
     import estimation_study as study
 
-    from pinn_jax.cli import setup as S
+    from pinn_jax.cli import setup
 
-    exp = S.experiment(S.compose_case("cstr"))
+    exp = setup.experiment(setup.compose_case("cstr"))
     x = np.tile(exp.x0, (exp.steps + 1, 1))
     x[1:, 0] = exp.setpoint[:, 0]
     r = study.reached(exp, {"x_plant": x})
@@ -276,17 +282,17 @@ def test_study_setpoint_reached_criterion():
 
 
 def test_closed_loop_needs_an_estimator_for_a_partial_measurement():
-    x0, u0 = CL.initial_state(CSTR, None, None)
+    x0, u0 = closed_loop.initial_state(CSTR, None, None)
     with pytest.raises(ValueError, match="estimator"):
-        CL.run(CSTR, CL.true_controller(CSTR, "rk4", 16), _cstr_settings(), steps=2,
+        closed_loop.run(CSTR, closed_loop.true_controller(CSTR, "rk4", 16), _cstr_settings(), steps=2,
                setpoint=np.full(2, 0.3), tracked=0, seed=0, x0=x0, u_prev=u0, progress=False,
                measured=(1,))
 
 
 def test_full_measurement_without_estimator_reports_the_noise_as_rmse():
-    x0, u0 = CL.initial_state(CSTR, None, None)
+    x0, u0 = closed_loop.initial_state(CSTR, None, None)
     n = 30
-    res = CL.run(CSTR, CL.true_controller(CSTR, "rk4", 16), _cstr_settings(), steps=n,
+    res = closed_loop.run(CSTR, closed_loop.true_controller(CSTR, "rk4", 16), _cstr_settings(), steps=n,
                  setpoint=np.full(n, 0.265), tracked=0, seed=3, x0=x0, u_prev=u0,
                  progress=False)
     s, r = res["summary"], res["records"]
@@ -306,21 +312,21 @@ def test_full_measurement_without_estimator_reports_the_noise_as_rmse():
     (["closed_loop.measured=[1]", "estimator.kind=ukf"], "estimator.kind"),
 ])
 def test_config_rejects_bad_estimator_settings(overrides, key):
-    from pinn_jax.cli import setup as S
+    from pinn_jax.cli import setup
 
-    cfg = S.compose_case("cstr", overrides)
+    cfg = setup.compose_case("cstr", overrides)
     with pytest.raises(ValueError, match=key.replace(".", r"\.")):
-        S.experiment(cfg)
+        setup.experiment(cfg)
 
 
 def test_config_builds_the_estimator():
-    from pinn_jax.cli import setup as S
+    from pinn_jax.cli import setup
 
-    exp = S.experiment(S.compose_case("cstr", ["closed_loop.measured=[1]", "estimator.kind=mhe",
+    exp = setup.experiment(setup.compose_case("cstr", ["closed_loop.measured=[1]", "estimator.kind=mhe",
                                                "estimator.window=7"]))
     assert exp.measured == (1,) and exp.estimator.kind == "mhe" and exp.estimator.window == 7
     assert exp.estimator.r == (CSTR.noise_std[1],)
-    assert S.experiment(S.compose_case("cstr")).estimator is None
+    assert setup.experiment(setup.compose_case("cstr")).estimator is None
 
 
 def test_mpc_cli_exits_2_on_a_partial_measurement_without_estimator(tmp_path):

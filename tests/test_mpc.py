@@ -101,24 +101,27 @@ def test_solvers_agree_on_the_optimum():
         assert v <= best * 1.01 + 1e-9, vals
 
 
-def test_multistart_escapes_a_trapped_warm_start():
-    # a warm start pinned at the wrong corner must not trap the solve when other starts run
-    s1 = _settings(starts=1)
-    s4 = _settings(starts=4)
-    x0, u_prev = jnp.asarray(CSTR.x_nominal), jnp.asarray(CSTR.u_nominal)
-    ref = jnp.array([0.31, 0.0])
-    bad = jnp.array([[CSTR.u_hi[0], CSTR.u_hi[1]]] * 3)
-    one = mpc.make_step(_linear_predictor, s1)(x0, u_prev, ref, jnp.zeros(2), bad)
-    four = mpc.make_step(_linear_predictor, s4)(x0, u_prev, ref, jnp.zeros(2), bad)
-    assert float(four.value) <= float(one.value) + 1e-12
-
-
 def _wavy_predictor(x, u):
     # CA settles at 0.3 + 0.1 cos(2 pi (F - 0.6) / 0.8): a local optimum of the CA = 0.2
     # setpoint at the bound F = 0.5, the global one inside the box at F = 1.0
     h = 0.3 + 0.1 * jnp.cos(2 * jnp.pi * (u[1] - 0.6) / 0.8)
     a = jnp.array([0.5, 0.9])
     return a * x + (1 - a) * jnp.array([h, 390.0 + 0.5 * (u[0] - 15.0)])
+
+
+def test_multistart_escapes_a_trapped_warm_start():
+    # the warm plan sits in the wavy plant's local optimum at the bound F = 0.5: a single start
+    # keeps it, the other starts (the ramp toward the centre of the box) reach the global one
+    x0, u_prev = jnp.array([0.37, 390.0]), jnp.array([15.0, 0.5])
+    ref = jnp.array([0.2, 0.0])
+    trapped = jnp.tile(u_prev, (3, 1))
+    one = mpc.make_step(_wavy_predictor, _settings(starts=1, polish=1))(
+        x0, u_prev, ref, jnp.zeros(2), trapped)
+    four = mpc.make_step(_wavy_predictor, _settings(starts=4))(
+        x0, u_prev, ref, jnp.zeros(2), trapped)
+    np.testing.assert_array_equal(one.plan, trapped)  # one start: trapped at the bound
+    assert float(four.value) < 0.5 * float(one.value)
+    assert float(four.plan[-1, 1]) > 0.9  # toward the interior optimum at F = 1.0
 
 
 def test_on_bounds_multistart_escapes_a_bound_optimum_and_skips_interior_ones():

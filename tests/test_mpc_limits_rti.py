@@ -40,7 +40,7 @@ def test_linearisation_matches_rollout_and_forward_mode(pred):
     s = _settings()
     d = jnp.array([[0.3, -0.2], [0.9, 0.1], [-0.4, 0.5]])
     U, _, xs = mpc.plan_horizon(d, X0, U0, pred, s)
-    lin = mpc.linearise(pred, d, X0, U0, mpc._step_starts(X0, xs), s)
+    lin = mpc.linearise(pred, d, X0, U0, mpc.step_starts(X0, xs), s)
     np.testing.assert_allclose(lin.xs, xs, rtol=1e-12)
     np.testing.assert_allclose(lin.U, U, rtol=1e-12)
     ref = jax.jacfwd(lambda d: mpc.plan_horizon(d, X0, U0, pred, s)[2])(d)
@@ -48,7 +48,7 @@ def test_linearisation_matches_rollout_and_forward_mode(pred):
     # the long-horizon chain (a scan) agrees with the rollout too
     s_long = _settings(P=130, M=3)  # P nx > 256: the scan
     _, _, xl = mpc.plan_horizon(d, X0, U0, pred, s_long)
-    lin_l = mpc.linearise(pred, d, X0, U0, mpc._step_starts(X0, xl), s_long)
+    lin_l = mpc.linearise(pred, d, X0, U0, mpc.step_starts(X0, xl), s_long)
     np.testing.assert_allclose(lin_l.xs, xl, rtol=1e-10)
     ref_l = jax.jacfwd(lambda d: mpc.plan_horizon(d, X0, U0, pred, s_long)[2])(d)
     np.testing.assert_allclose(lin_l.dxs, ref_l.reshape(130, 2, -1), rtol=1e-8, atol=1e-8)
@@ -60,7 +60,7 @@ def test_multiple_shooting_linearisation_closes_the_gaps():
     s = _settings()
     d = jnp.zeros((3, 2)) + 0.2
     xs = mpc.plan_horizon(d, X0, U0, _linear, s)[2]
-    nodes = mpc._step_starts(X0, xs) + jnp.array([0.05, 3.0])
+    nodes = mpc.step_starts(X0, xs) + jnp.array([0.05, 3.0])
     nodes = nodes.at[0].set(X0)
     lin = mpc.linearise(_linear, d, X0, U0, nodes, s)
     np.testing.assert_allclose(lin.xs, xs, rtol=1e-12)
@@ -116,7 +116,7 @@ def test_penalty_is_exact_l1_plus_quadratic():
     s = _settings(x_max=(np.inf, 391.0), x_scale=(1.0, 120.0), state_penalty=10.0,
                   state_penalty_width=0.01)
     xs = jnp.tile(jnp.array([0.3, 391.0 + 1.2]), (6, 1))
-    r = mpc._residual(jnp.tile(U0, (3, 1)), xs, U0, jnp.array([0.3, 0.0]), jnp.zeros(2), s)
+    r = mpc.tracking_residual(jnp.tile(U0, (3, 1)), xs, U0, jnp.array([0.3, 0.0]), jnp.zeros(2), s)
     e = 1.2 / 120.0
     pen = np.sum(np.asarray(r[-6:]) ** 2) - mpc.penalty_offset(s, 2)
     assert pen == pytest.approx(6 * 10.0 * (e + e**2 / (2 * 0.01)), rel=1e-9)
@@ -230,14 +230,14 @@ def test_rk4_integrator_matches_the_reference_and_differentiates():
 
 
 def test_true_controller_rk4_and_bad_substeps():
-    from pinn_jax import closed_loop as CL
+    from pinn_jax import closed_loop
 
-    ctrl = CL.true_controller(CSTR, "rk4", 16)
+    ctrl = closed_loop.true_controller(CSTR, "rk4", 16)
     assert ctrl.name == "true[rk4x16]"
     with pytest.raises(ValueError, match="rk4_substeps"):
-        CL.true_controller(CSTR, "rk4", 0)
+        closed_loop.true_controller(CSTR, "rk4", 0)
     with pytest.raises(ValueError, match="true_integrator"):
-        CL.true_controller(CSTR, "euler")
+        closed_loop.true_controller(CSTR, "euler")
 
 
 def test_runtime_configuration(monkeypatch):

@@ -12,8 +12,7 @@ import numpy as np
 import pytest
 
 import pinn_jax as pj
-from pinn_jax import closed_loop as CL
-from pinn_jax import mpc
+from pinn_jax import closed_loop, mpc
 
 A = jnp.array([[0.9, 0.1], [0.0, 0.8]])
 B = jnp.array([[0.1], [0.3]])
@@ -148,24 +147,24 @@ def test_bad_tunables_are_rejected():
 
 def test_cstr_solution_map_matches_finite_differences():
     # the shipped CSTR model (float64 predictor), shipped weights, a tight tolerance
-    from pinn_jax.cli import setup as S
+    from pinn_jax.cli import setup
 
-    sys = pj.systems.get("cstr")
-    model = pj.load_pinn(os.path.join(os.path.dirname(__file__), "..", "models", "cstr"),
-                         system=sys, dtype=jnp.float64)
-    exp = S.experiment(S.compose_case("cstr", []))
+    system = pj.systems.get("cstr")
+    model = pj.load_pinn(os.path.join(os.path.dirname(__file__), "..", "pinn_jax", "models", "cstr"),
+                         system=system, dtype=jnp.float64)
+    exp = setup.experiment(setup.compose_case("cstr", []))
     s = exp.settings._replace(tol=1e-10, maxiter=300, multistart="on_bounds")
-    ctrl = CL.pinn_controller(model)
+    ctrl = closed_loop.pinn_controller(model)
     solve = mpc.make_solution(ctrl.predictor, s, ctrl.domain_fn)
     x, up = jnp.asarray(exp.x0), jnp.asarray(exp.u_prev)
-    xr = jnp.zeros(sys.nx).at[jnp.asarray(exp.tracked)].set(jnp.asarray(exp.setpoint[0]) * 1.02)
-    Uw = jnp.broadcast_to(up, (s.M, sys.nu))
+    xr = jnp.zeros(system.nx).at[jnp.asarray(exp.tracked)].set(jnp.asarray(exp.setpoint[0]) * 1.02)
+    Uw = jnp.broadcast_to(up, (s.M, system.nu))
     p = {"alpha": jnp.asarray(s.alpha), "beta": jnp.asarray(s.beta)}
-    f_ref = lambda z: solve(x, up, z, jnp.zeros(sys.nx), Uw, p).ravel()  # noqa: E731
-    f_beta = lambda z: solve(x, up, xr, jnp.zeros(sys.nx), Uw, {**p, "beta": z}).ravel()  # noqa: E731
-    h_ref = 1e-4 * (sys.x_hi - sys.x_lo)
+    f_ref = lambda z: solve(x, up, z, jnp.zeros(system.nx), Uw, p).ravel()  # noqa: E731
+    f_beta = lambda z: solve(x, up, xr, jnp.zeros(system.nx), Uw, {**p, "beta": z}).ravel()  # noqa: E731
+    h_ref = 1e-4 * (system.x_hi - system.x_lo)
     fd_ref = jnp.stack([(f_ref(xr.at[i].add(h_ref[i])) - f_ref(xr.at[i].add(-h_ref[i])))
-                        / (2 * h_ref[i]) for i in range(sys.nx)], axis=-1)
+                        / (2 * h_ref[i]) for i in range(system.nx)], axis=-1)
     _close(jax.jacfwd(f_ref)(xr), fd_ref)
     hb = 1e-4 * float(np.max(np.asarray(p["beta"])))
     _close(jax.jacrev(f_beta)(p["beta"]), _fd(f_beta, p["beta"], hb))
@@ -223,21 +222,21 @@ def test_closed_loop_cost_equals_the_batch_and_its_gradient_matches_differences(
     # the differentiable closed loop (scenarios.make_closed_loop_cost) on the shipped CSTR
     # model: its cost is the batched loop's mean ISE, its gradient in beta and the offset
     # filter gain matches central differences
-    from pinn_jax import scenarios as SC
-    from pinn_jax.cli import setup as S
+    from pinn_jax import scenarios
+    from pinn_jax.cli import setup
 
-    sys = pj.systems.get("cstr")
-    model = pj.load_pinn(os.path.join(os.path.dirname(__file__), "..", "models", "cstr"),
-                         system=sys, dtype=jnp.float64)
-    exp = S.experiment(S.compose_case("cstr", ["closed_loop.steps=6"]))
-    ctrl = CL.pinn_controller(model)
+    system = pj.systems.get("cstr")
+    model = pj.load_pinn(os.path.join(os.path.dirname(__file__), "..", "pinn_jax", "models", "cstr"),
+                         system=system, dtype=jnp.float64)
+    exp = setup.experiment(setup.compose_case("cstr", ["closed_loop.steps=6"]))
+    ctrl = closed_loop.pinn_controller(model)
     s = exp.settings._replace(tol=1e-9, maxiter=200)
-    plant = CL.true_integrator("rk4", 4 * int(exp.cfg.mpc.rk4_substeps))
-    cost = SC.make_closed_loop_cost(sys, ctrl.predictor, s, exp.tracked, plant, ctrl.domain_fn)
-    scen = SC.from_seeds(sys, exp.x0, exp.u_prev, exp.setpoint, [0, 1])
+    plant = closed_loop.true_integrator("rk4", 4 * exp.rk4_substeps)
+    cost = scenarios.make_closed_loop_cost(system, ctrl.predictor, s, exp.tracked, plant, ctrl.domain_fn)
+    scen = scenarios.from_seeds(system, exp.x0, exp.u_prev, exp.setpoint, [0, 1])
     args = tuple(jnp.asarray(a) for a in (scen.x0, scen.u_prev, scen.setpoint, scen.noise))
     params = {"beta": jnp.asarray(s.beta), "offset_filter": jnp.asarray(s.offset_filter)}
-    batch = SC.run_batch(sys, ctrl, s, scen, tracked=exp.tracked, plant=plant, progress=False)
+    batch = scenarios.run_batch(system, ctrl, s, scen, tracked=exp.tracked, plant=plant, progress=False)
     assert float(cost(params, *args)) == pytest.approx(np.mean(batch["summary"]["ise"]),
                                                        rel=1e-6)
     g = jax.grad(cost)(params, *args)
