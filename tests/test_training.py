@@ -101,13 +101,21 @@ def test_lbfgs_stage_lowers_the_loss_and_moves_the_parameters():
     assert all(moved)
 
 
-def test_train_and_evaluate_saves_the_model_it_evaluated(tmp_path):
-    """The chain train -> evaluate -> model directory, on a tiny network in a few seconds."""
+def test_train_and_evaluate_saves_the_model_it_evaluated(tmp_path, monkeypatch):
+    """The chain train -> evaluate -> model directory, on a tiny network."""
     import json
 
     from pinn_jax import evaluate
     from pinn_jax.cli import config, train
 
+    seen = []
+    real = evaluate.evaluate
+
+    def recorded(m, settings):
+        seen.append((m, settings, real(m, settings)))
+        return seen[-1][2]
+
+    monkeypatch.setattr(evaluate, "evaluate", recorded)
     cfg = tiny_cfg("cstr", **{"adam.steps": 20})
     out = tmp_path / "model"
     metrics = train.train_and_evaluate(cfg, str(out), progress=False)
@@ -117,11 +125,16 @@ def test_train_and_evaluate_saves_the_model_it_evaluated(tmp_path):
         for s in acc[part].values():
             assert 0.0 < s["median"] <= s["max"] and np.isfinite(s["max"])
     saved = json.loads((out / "metrics.json").read_text())
-    assert saved["accuracy"] == acc and saved["history"]["adam"]["step"][-1] == 20
+    assert saved["accuracy"] == json.loads(json.dumps(acc))
+    assert saved["history"]["adam"]["step"][-1] == 20
     assert not (out / "checkpoint.msgpack").exists()
-    # the accuracy is that of the saved model: evaluating the directory again gives it back
-    again = evaluate.public(evaluate.evaluate(model.load_pinn(str(out)), config.eval_settings(cfg)))
-    assert json.loads(json.dumps(again)) == acc
+    # one evaluation, with the config's settings, of the very parameters that were saved
+    [(evaluated, settings, result)] = seen
+    assert settings == config.eval_settings(cfg) and evaluate.public(result) == acc
+    loaded = model.load_pinn(str(out), dtype=jnp.float32)
+    for a, b in zip(jax.tree_util.tree_leaves(evaluated.params),
+                    jax.tree_util.tree_leaves(loaded.params), strict=True):
+        np.testing.assert_array_equal(np.asarray(a, np.float32), np.asarray(b))
 
 
 def test_training_is_reproducible():
