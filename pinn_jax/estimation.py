@@ -209,12 +209,11 @@ def _model(predictor: Predictor, system: System, es: EstimatorSettings) -> _Mode
     nd, nx = system.n_diff, system.nx
     meas = np.asarray(es.measured)
     n_dist = len(meas) if es.disturbance else 0
-    p = reference.params(system, None)
     z_pad = jnp.asarray(system.x_nominal[nd:], jnp.float64)
 
     def full(a: Array, u_in: Array) -> Array:
         X = jnp.concatenate([a[:nd], z_pad])
-        return reference._consistent(system, X, u_in, p) if system.is_dae else X
+        return reference.consistent(system, X, u_in) if system.is_dae else X
 
     def F(a: Array, u: Array) -> Array:
         X = jnp.concatenate([a[:nd], z_pad])
