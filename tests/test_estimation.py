@@ -262,22 +262,22 @@ def test_study_setpoint_reached_criterion():
     import sys
 
     sys.path.insert(0, str(__import__("pathlib").Path(__file__).parents[1] / "scripts"))
-    import estimation_study as study
+    import estimation_study
 
     from pinn_jax.cli import setup
 
     exp = setup.experiment(setup.compose_case("cstr"))
     x = np.tile(exp.x0, (exp.steps + 1, 1))
     x[1:, 0] = exp.setpoint[:, 0]
-    r = study.reached(exp, {"x_plant": x})
+    r = estimation_study.reached(exp, {"x_plant": x})
     assert r["setpoints_reached"] and r["settled_at_segment_ends"]
     assert max(r["segment_end_error_std"]) == 0.0
     x[50, 0] += 4 * CSTR.noise_std[0]  # the end of the 0.30 segment (steps 10-49)
-    r = study.reached(exp, {"x_plant": x})
+    r = estimation_study.reached(exp, {"x_plant": x})
     assert r["setpoints_reached"] and not r["settled_at_segment_ends"]
     assert r["segment_end_error_std"][1] == pytest.approx(4.0)
     x[11:51, 0] = 0.29  # never within 3 std of 0.30 in that segment
-    r = study.reached(exp, {"x_plant": x})
+    r = estimation_study.reached(exp, {"x_plant": x})
     assert not r["setpoints_reached"] and r["closest_approach_std"][1] > 3.0
 
 

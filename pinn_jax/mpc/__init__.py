@@ -41,6 +41,11 @@ to ``rti_iterations`` while a step still moves a decision by more than ``rti_tol
 solving to convergence: from the previous plan shifted by one step,
 linearised around the previous prediction shifted the same way (multiple-shooting nodes, the
 gaps closed over the following samples), with the same multi-start safeguard.
+
+The parts live in private submodules (settings, input map, objective, linearisation, solvers,
+multi-start, step, batch, solution map) and their public names are re-exported here.
+``Problem`` is one problem's data (x, u_prev, x_ref, dist) as a pytree; ``solve_gn`` is the
+projected Gauss-Newton solve on its own, which ``pinn_jax.estimation``'s MHE uses too.
 """
 
 from pinn_jax.mpc._batch import make_batch_step
