@@ -406,10 +406,12 @@ def observability(predictor: Predictor, system: System, es: EstimatorSettings, x
 
 
 def check_observable(predictor: Predictor, system: System, es: EstimatorSettings, x: Array,
-                     u: Array) -> dict[str, Any]:
+                     u: Array, *, checked: bool = False) -> dict[str, Any]:
     """``observability`` at (x, u), raising ``ValueError`` naming ``closed_loop.measured`` when
-    the augmented model is not observable there."""
-    validate(es, system)
+    the augmented model is not observable there.  ``checked=True``: ``es`` has just passed
+    ``validate`` (or ``make_estimator``) and is not checked again."""
+    if not checked:
+        validate(es, system)
     obs = observability(predictor, system, es, x, u)
     if not obs["observable"]:
         names = [system.state_names[i] for i in es.measured]

@@ -118,9 +118,10 @@ def test_typed_settings_mirror_the_schema():
 def test_the_experiment_is_built_in_one_pass_and_holds_no_raw_config(monkeypatch):
     from pinn_jax import estimation, mpc, systems
 
-    counts = {"get": 0, "mpc": 0, "estimator": 0}
+    counts = {"get": 0, "mpc": 0, "estimator": 0, "estimator_check": 0}
     for mod, name, key in ((systems, "get", "get"), (mpc, "validate", "mpc"),
-                           (estimation, "default_settings", "estimator")):
+                           (estimation, "default_settings", "estimator"),
+                           (estimation, "validate", "estimator_check")):
         real = getattr(mod, name)
 
         def counted(*a, _real=real, _key=key, **k):
@@ -131,7 +132,7 @@ def test_the_experiment_is_built_in_one_pass_and_holds_no_raw_config(monkeypatch
     cfg = config.compose("mpc", ["case=cstr", "closed_loop.measured=[1]", "estimator.kind=ekf",
                                  "mpc.pinn_dtype=float64", "eval.figures=false"])
     exp = config.experiment(cfg)
-    assert counts == {"get": 1, "mpc": 1, "estimator": 1}
+    assert counts == {"get": 1, "mpc": 1, "estimator": 1, "estimator_check": 1}
     assert not any(isinstance(v, type(cfg)) for v in exp) and "cfg" not in exp._fields
     assert exp.setpoint_steps == (0, 10, 50, 90) and exp.model == "pinn"
     assert exp.model_dir == "models/cstr" and exp.pinn_dtype == "float64" and not exp.figures

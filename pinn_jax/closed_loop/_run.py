@@ -131,8 +131,9 @@ def _build(system: System, controller: Controller, settings: mpc.MPCSettings, x0
     est = observ = None
     if estimator is not None:
         estimator = estimator._replace(measured=meas_idx, disturbance=bool(settings.offset_free))
-        observ = estimation.check_observable(controller.predictor, system, estimator, x0, u_prev)
         est = estimation.make_estimator(controller.predictor, system, estimator)
+        observ = estimation.check_observable(controller.predictor, system, estimator, x0, u_prev,
+                                             checked=True)
     if controller.make_step is not None:
         step_fn = controller.make_step(settings)
     else:

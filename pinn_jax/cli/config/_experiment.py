@@ -99,7 +99,7 @@ def _observable(system: System, est: estimation.EstimatorSettings, x0: np.ndarra
     integrator = closed_loop.true_integrator("fast")
     estimation.check_observable(
         lambda x, u: reference.simulate(system, x, u, system.dt, integrator=integrator),
-        system, est, x0, u_prev)
+        system, est, x0, u_prev, checked=True)
 
 
 def experiment(cfg: Any, steps: int | None = None, *, batch: bool = False, tune: bool = False
