@@ -216,6 +216,12 @@ def test_the_plant_check_passes_the_checked_plant_and_fails_a_coarse_one():
     assert not bad["ok"] and bad["max_rel_error"] > scenarios.CHECK_TOL
     assert [w.category for w in reports[4][1]] == [scenarios.PlantCheckWarning]
     assert "plant check FAILED" in str(reports[4][1][0].message)
+    # the CLI's banner (and exit code 3 for the checked plant) says the same
+    from pinn_jax.cli import scenarios as cli_scenarios
+
+    assert cli_scenarios.plant_check_failed({"plant_check": good}) is None
+    assert "PLANT CHECK FAILED: the rk4x4 plant" in cli_scenarios.plant_check_failed(
+        {"plant_check": bad})
     with pytest.raises(ValueError, match="scenarios.plant='euler'"):
         scenarios.plant_integrator("euler")
 
