@@ -188,7 +188,7 @@ def _biased_true_controller(bias):
 def test_offset_free_estimate_is_the_filtered_innovation(gain):
     n = 5
     x0, u0 = closed_loop.initial_state(CSTR, None, None)
-    ctrl = _biased_true_controller([0.004, 0.0])
+    ctrl = _biased_linear_controller([0.004, 0.0])  # any predictor: the cheap one
     res = closed_loop.run(CSTR, ctrl, _settings(CSTR, P=4, M=2, offset_free=True, offset_filter=gain),
                  steps=n, setpoint=np.full(n, 0.27), tracked=0, seed=2, x0=x0, u_prev=u0,
                  progress=False)
