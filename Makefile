@@ -30,11 +30,17 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e ".[dev,peers,sweeps]"
 	touch $(STAMP)
 
+# the tests run in TEST_JOBS single-threaded worker processes (pytest-xdist), one per core; the
+# workers and the CLIs the tests start share one persistent XLA compilation cache in .venv/ (a
+# program two tests build is compiled once; a fresh clone starts with an empty cache)
+TEST_JOBS ?= 2
+TEST_ENV  := JAX_COMPILATION_CACHE_DIR=$(abspath $(VENV))/jax-cache \
+	JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0.05
 test: install
-	$(BIN)/python -m pytest -q
+	$(TEST_ENV) $(BIN)/python -m pytest -q -n $(TEST_JOBS)
 
 test-all: install
-	$(BIN)/python -m pytest -q --runslow
+	$(TEST_ENV) $(BIN)/python -m pytest -q -n $(TEST_JOBS) --runslow
 
 # Retrain the shipped models from the committed config into pinn_jax/models/, where the configs'
 # model_dir models/<case> finds them: two single-threaded job chains, one per core (the CSTR

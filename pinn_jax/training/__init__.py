@@ -1,4 +1,6 @@
-"""PINN training: collocation sampling, jitted Adam steps with NTK weights, then L-BFGS.
+"""PINN training: collocation sampling and the stages of a recipe (jitted Adam steps with NTK
+weights, L-BFGS, damped Gauss-Newton), steered by a wall-clock budget or a target validation
+error.
 
 ``train(system, settings)`` runs the whole schedule for a ``TrainSettings`` recipe and returns
 a ``TrainResult``; the Hydra entry point (``pinn_jax.train``) builds the settings from the
@@ -6,8 +8,14 @@ config (``pinn_jax.cli.config.train_settings``) and writes the model files.
 """
 
 from pinn_jax.training._adam import adam_schedule
+from pinn_jax.training._gauss_newton import (
+    GNStep,
+    gauss_newton,
+    gauss_newton_direction,
+    gauss_newton_iteration,
+)
 from pinn_jax.training._lbfgs import lbfgs
-from pinn_jax.training._loop import init_params, make_net, train
+from pinn_jax.training._loop import init_params, make_net, n_params, train
 from pinn_jax.training._parallel import DATA_AXIS, Placement, data_devices, placement, resolve_devices
 from pinn_jax.training._sampling import (
                                          box_walk,
@@ -18,11 +26,13 @@ from pinn_jax.training._sampling import (
 )
 from pinn_jax.training._settings import (
                                          AdamSettings,
+                                         GaussNewtonSettings,
                                          LBFGSSettings,
                                          NetSettings,
                                          NTKSettings,
                                          SamplingSettings,
                                          TrainSettings,
+                                         ValidationSettings,
                                          dtype_of,
 )
 from pinn_jax.training._state import (
@@ -32,10 +42,13 @@ from pinn_jax.training._state import (
                                          load_checkpoint,
                                          save_checkpoint,
 )
+from pinn_jax.training._steer import STAGES, Steer, make_validation, validation_set
 
-__all__ = ["DATA_AXIS", "AdamSettings", "LBFGSSettings", "NTKSettings", "NetSettings", "Placement",
-           "SamplingSettings", "TrainResult", "TrainSettings", "TrainState", "TrainingDiverged",
-           "adam_schedule", "box_walk", "data_devices", "dtype_of", "init_params",
-           "lbfgs", "load_checkpoint", "make_net", "operating_bank", "placement",
-           "random_input_sequences", "random_level_sequences", "resolve_devices", "sample_pool",
-           "save_checkpoint", "train"]
+__all__ = ["DATA_AXIS", "STAGES", "AdamSettings", "GNStep", "GaussNewtonSettings", "LBFGSSettings",
+           "NTKSettings", "NetSettings", "Placement", "SamplingSettings", "Steer", "TrainResult",
+           "TrainSettings", "TrainState", "TrainingDiverged", "ValidationSettings",
+           "adam_schedule", "box_walk", "data_devices", "dtype_of", "gauss_newton",
+           "gauss_newton_direction", "gauss_newton_iteration", "init_params", "lbfgs",
+           "load_checkpoint", "make_net", "make_validation", "n_params", "operating_bank",
+           "placement", "random_input_sequences", "random_level_sequences", "resolve_devices",
+           "sample_pool", "save_checkpoint", "train", "validation_set"]

@@ -29,14 +29,17 @@ def _same(tree: Any) -> Any:
 
 def lbfgs(net: nn.Module, scaling: Scaling, system: System, settings: TrainSettings, params: Any,
           weights: dict[str, Array], key: Array, bank: tuple[Array, Array] | None, dtype: Any,
-          progress: bool, shard: Callable[[Any], Any] = _same) -> tuple[Any, dict[str, list]]:
+          progress: bool, shard: Callable[[Any], Any] = _same,
+          stop: Callable[[str, int, Any, float], str | None] | None = None
+          ) -> tuple[Any, dict[str, list]]:
     """``settings.lbfgs.steps`` L-BFGS iterations from ``params`` with the loss ``weights``
     frozen; each round draws its pool (``settings.lbfgs.points`` points, ``fold_in(key, r)``),
     placed by ``shard`` (data-parallel training: split over the devices; params and weights
     arrive replicated).  A step to non-finite parameters is not taken; a non-finite loss raises
     ``TrainingDiverged``.  Returns the parameters and ``{"iter": [...], "loss": [...],
     "start_loss": [...]}``, one entry per round: the iterations so far, the loss at the last
-    iteration and at the first (on the round's pool)."""
+    iteration and at the first (on the round's pool).  ``stop(stage, round, params, loss)`` is
+    asked after every round and ends the stage when it returns a reason."""
     stiff, dae_res = bool(settings.stiffness_weighting), str(settings.dae_residual)
     n_pts = int(settings.lbfgs.points)
     total = int(settings.lbfgs.steps)
@@ -82,7 +85,10 @@ def lbfgs(net: nn.Module, scaling: Scaling, system: System, settings: TrainSetti
         hist["iter"].append(it)
         hist["loss"].append(float(values[-1]))
         hist["start_loss"].append(float(values[0]))
+        reason = None if stop is None else stop("lbfgs", r + 1, params, float(values[-1]))
         bar.update(per_round)
-        bar.set_postfix_str(f"loss {values[-1]:.2e}")
+        bar.set_postfix_str(f"loss {values[-1]:.2e}" + getattr(stop, "postfix", str)())
+        if reason is not None:
+            break
     bar.close()
     return params, hist

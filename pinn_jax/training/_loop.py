@@ -1,4 +1,5 @@
-"""``train``: the whole schedule (Adam with NTK weights, then L-BFGS) for one system."""
+"""``train``: the whole schedule (its stages: Adam with NTK weights, L-BFGS, Gauss-Newton) for
+one system."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from pinn_jax.nets import Scaling, init_module, make_module, make_scaling
 from pinn_jax.residuals import term_names
 from pinn_jax.systems.base import System
 from pinn_jax.training._adam import adam_schedule, chunk_end, first_bad, make_chunk, make_traces, ntk_update
+from pinn_jax.training._gauss_newton import gauss_newton
 from pinn_jax.training._lbfgs import lbfgs
 from pinn_jax.training._parallel import Placement, data_devices, placement
 from pinn_jax.training._sampling import operating_bank, sample_pool
@@ -31,6 +33,7 @@ from pinn_jax.training._state import (
     load_checkpoint,
     save_checkpoint,
 )
+from pinn_jax.training._steer import Steer
 
 
 def make_net(system: System, net: NetSettings, dtype: Any) -> nn.Module:
@@ -42,6 +45,14 @@ def make_net(system: System, net: NetSettings, dtype: Any) -> nn.Module:
 def init_params(net: nn.Module, scaling: Scaling, key: Array) -> Any:
     """Random initial parameters of ``net``."""
     return init_module(net, scaling, key)
+
+
+def n_params(system: System, settings: TrainSettings) -> int:
+    """The number of parameters of the network ``settings.net`` builds for ``system``."""
+    scaling = make_scaling(system, settings.net.out_scale, str(settings.net.ansatz))
+    shapes = jax.eval_shape(lambda: init_params(make_net(system, settings.net, jnp.float32),
+                                                scaling, jax.random.PRNGKey(0)))
+    return sum(int(np.prod(a.shape)) for a in jax.tree_util.tree_leaves(shapes))
 
 
 def _start_params(net: nn.Module, scaling: Scaling, key: Array, init: Any, settings: TrainSettings,
@@ -113,8 +124,10 @@ def _diverged(bad: tuple[int, str], system: System, checkpoint_path: str | None
 
 
 def _adam_loop(run: _Run, state: TrainState, hists: dict[str, dict[str, list]], progress: bool,
-               callback: Callable[[int, dict[str, list]], None] | None) -> TrainState:
-    """Adam from ``state.step`` to ``settings.adam.steps`` in chunks, recording into ``hists``."""
+               callback: Callable[[int, dict[str, list]], None] | None,
+               steer: Steer | None = None) -> TrainState:
+    """Adam from ``state.step`` to ``settings.adam.steps`` in chunks, recording into ``hists``;
+    ``steer`` (if any) is asked after every chunk and may end the stage early."""
     settings, names, place = run.settings, run.names, run.place
     history = hists["adam"]
     n_adam, start = int(settings.adam.steps), int(state.step)
@@ -145,15 +158,19 @@ def _adam_loop(run: _Run, state: TrainState, hists: dict[str, dict[str, list]], 
         _record_chunk(history, names, step, hist, float(run.schedule(step)),
                       time.perf_counter() - t0)
         bar.update(chunk_len)
+        stop = None if steer is None else steer("adam", step, state.params, history["loss"][-1])
         bar.set_postfix_str(
             f"loss {history['loss'][-1]:.2e} "
-            + " ".join(f"{k}={history[k][-1]:.1e}(w{float(state.weights[k]):.2g})" for k in names))
+            + " ".join(f"{k}={history[k][-1]:.1e}(w{float(state.weights[k]):.2g})" for k in names)
+            + ("" if steer is None else steer.postfix()))
         if resample > 0 and step % resample == 0 and step < n_adam:
             pool = place.shard(run.pool_fn(jax.random.fold_in(run.k_pool, step)))
         if run.checkpoint_path and step % int(settings.checkpoint_every) == 0:
             save_checkpoint(run.checkpoint_path, state)
         if callback is not None:
             callback(step, history)
+        if stop is not None:
+            break
     bar.close()
     return state
 
@@ -185,15 +202,51 @@ def _info(settings: TrainSettings, params: Any, state: TrainState, names: list[s
     }
 
 
+def _run_stages(run: _Run, net: nn.Module, scaling: Scaling, state: TrainState, bank: Any,
+                hists: dict[str, Any], progress: bool, callback: Callable | None,
+                steer: Steer | None) -> tuple[TrainState, Any, dict[str, float]]:
+    """Run ``settings.stages`` in order from ``state`` (until ``steer`` stops the run); the
+    final Adam state, the parameters and the seconds per stage (``<stage>_time_s``)."""
+    settings, system, dtype = run.settings, run.system, run.dtype
+    params = state.params
+    times = {f"{name}_time_s": 0.0 for name in ("adam", "lbfgs", "gauss_newton")}
+    hists["lbfgs"] = {"iter": [], "loss": [], "start_loss": []}
+    hists["gauss_newton"] = {"iter": [], "loss": [], "time_s": [], "damping": [], "eta": [],
+                             "nonfinite_steps": 0, "stopped": None}
+    key = jax.random.fold_in(run.k_pool, 10**9)
+    for i, stage in enumerate(settings.stages):
+        if steer is not None and steer.stopped is not None:
+            break
+        t0 = time.perf_counter()
+        if stage == "adam":
+            state = _adam_loop(run, state._replace(params=params), hists, progress, callback,
+                               steer)
+            params = state.params
+        elif stage == "lbfgs" and int(settings.lbfgs.steps) > 0:
+            params, hists["lbfgs"] = lbfgs(net, scaling, system, settings, params,
+                                           state.weights, key, bank, dtype, progress,
+                                           shard=run.place.shard, stop=steer)
+        elif stage == "gauss_newton" and int(settings.gauss_newton.steps) > 0:
+            params, hists["gauss_newton"] = gauss_newton(
+                net, scaling, system, settings, params, state.weights,
+                jax.random.fold_in(key, i + 1), bank, dtype, progress, stop=steer)
+        times[f"{stage}_time_s"] += time.perf_counter() - t0
+    return state, params, times
+
+
 def train(system: System, settings: TrainSettings, *, seed: int = 0,
           checkpoint_path: str | None = None, progress: bool = True,
           callback: Callable[[int, dict[str, list]], None] | None = None,
           init: Any | None = None) -> TrainResult:
     """Train a PINN for ``system`` with the recipe ``settings``.
 
-    Adam (warm-up + cosine schedule) on minibatches drawn with replacement from a collocation
-    pool, NTK weights updated every ``ntk.every`` steps, then ``lbfgs.steps`` L-BFGS iterations
-    with frozen weights on a freshly drawn pool.  A non-finite loss or weight raises
+    The ``settings.stages`` in order: ``adam`` (warm-up + cosine schedule) on minibatches drawn
+    with replacement from a collocation pool, NTK weights updated every ``ntk.every`` steps;
+    ``lbfgs``: ``lbfgs.steps`` L-BFGS iterations with frozen weights on a freshly drawn pool;
+    ``gauss_newton``: ``gauss_newton.steps`` damped Gauss-Newton iterations with frozen weights
+    (``pinn_jax.training.gauss_newton``).  ``time_budget_s`` and ``target_error`` end the run
+    early (``info["stopped"]`` says where and why; ``history["validation"]`` holds the
+    validation error over time when it is computed).  A non-finite loss or weight raises
     ``TrainingDiverged`` naming the step and the term; the last checkpoint (if any) stays as it
     was.  With ``settings.resume`` and an existing ``checkpoint_path`` training continues from
     the checkpoint and reproduces the uninterrupted run.  ``callback(step, adam_history)`` runs
@@ -231,20 +284,18 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
                make_traces(net, scaling, system, settings), schedule, checkpoint_path)
     hists = _histories(names)
     start = int(state.step)
-    t0 = time.perf_counter()
-    state = _adam_loop(run, state, hists, progress, callback)
-    t_adam = time.perf_counter() - t0
-    params = state.params
-    t1 = time.perf_counter()
-    hists["lbfgs"] = {"iter": [], "loss": [], "start_loss": []}
-    if int(settings.lbfgs.steps) > 0:
-        params, hists["lbfgs"] = lbfgs(net, scaling, system, settings, params, state.weights,
-                                       jax.random.fold_in(k_pool, 10**9), bank, dtype, progress,
-                                       shard=place.shard)
-    t_lbfgs = time.perf_counter() - t1
+    steer = None
+    if settings.time_budget_s is not None or settings.target_error is not None \
+            or settings.validation.record:
+        steer = Steer(net, scaling, system, settings)
+    state, params, times = _run_stages(run, net, scaling, state, bank, hists, progress, callback,
+                                       steer)
     if place.mesh is not None:  # the model is used on one device (evaluation, MPC)
         params = jax.device_put(params, place.devices[0])
-    times = {"adam_time_s": t_adam, "lbfgs_time_s": t_lbfgs, "bank_time_s": t_bank}
+    times["bank_time_s"] = t_bank
     info = _info(settings, params, state, names, place.devices, times,
-                 int(settings.adam.steps) - start)
+                 int(state.step) - start)
+    info["stages"] = list(settings.stages)
+    info["stopped"] = None if steer is None else steer.stopped
+    hists["validation"] = {} if steer is None else steer.history
     return TrainResult(params, net, scaling, hists, info)

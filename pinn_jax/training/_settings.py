@@ -68,6 +68,36 @@ class LBFGSSettings:
 
 
 @dataclass(frozen=True)
+class GaussNewtonSettings:
+    """The Gauss-Newton (Levenberg-Marquardt) stage: ``steps`` iterations on pools of
+    ``points`` points, a fresh pool every ``resample_every`` iterations; initial ``damping``
+    (relative to the mean diagonal of J^T J) and ``line_search`` step sizes 1, 1/2, ...;
+    ``max_params``: the largest network it accepts (J^T J or J J^T is formed explicitly)."""
+
+    steps: int = 0
+    points: int = 1024
+    resample_every: int = 25
+    damping: float = 1.0e-3
+    line_search: int = 10
+    max_params: int = 6000
+
+
+@dataclass(frozen=True)
+class ValidationSettings:
+    """The held-out validation error against the reference integrator: ``samples`` one-step
+    samples near operation drawn with ``seed`` (not the evaluation's), computed every
+    ``adam_every`` Adam steps, ``lbfgs_every`` L-BFGS rounds and ``gauss_newton_every``
+    Gauss-Newton iterations when ``target_error`` is set or ``record`` is true."""
+
+    samples: int = 256
+    seed: int = 7919
+    adam_every: int = 5000
+    lbfgs_every: int = 1
+    gauss_newton_every: int = 10
+    record: bool = False
+
+
+@dataclass(frozen=True)
 class NTKSettings:
     """Loss weights: ``weighting`` ``"ntk"`` (from NTK traces on ``points`` pool points every
     ``every`` steps, moving average with ``decay``) or ``"fixed"`` (all 1)."""
@@ -80,7 +110,10 @@ class NTKSettings:
 
 @dataclass(frozen=True)
 class TrainSettings:
-    """The whole training recipe.  ``precision`` float32 | float64; ``dae_residual``
+    """The whole training recipe: the ``stages`` in order (``adam``, ``lbfgs``,
+    ``gauss_newton``), each with its section.  ``time_budget_s`` stops the run (any stage) once
+    its wall time reaches it; ``target_error`` once the validation error (``validation``) is at
+    most it; None: no limit.  ``precision`` float32 | float64; ``dae_residual``
     ``"reduced"`` (f with the exact z) or ``"coupled"`` (f with the net's z); ``chunk`` Adam
     steps per jitted call; a checkpoint every ``checkpoint_every`` steps, ``resume`` from it;
     ``devices`` 1, a count n (the first n of ``jax.devices()``) or ``"all"`` (data-parallel)."""
@@ -92,11 +125,16 @@ class TrainSettings:
     checkpoint_every: int = 5000
     resume: bool = False
     devices: Any = 1
+    stages: tuple[str, ...] = ("adam", "lbfgs")
+    time_budget_s: float | None = None
+    target_error: float | None = None
     net: NetSettings = field(default_factory=NetSettings)
     sampling: SamplingSettings = field(default_factory=SamplingSettings)
     adam: AdamSettings = field(default_factory=AdamSettings)
     lbfgs: LBFGSSettings = field(default_factory=LBFGSSettings)
+    gauss_newton: GaussNewtonSettings = field(default_factory=GaussNewtonSettings)
     ntk: NTKSettings = field(default_factory=NTKSettings)
+    validation: ValidationSettings = field(default_factory=ValidationSettings)
 
 
 def dtype_of(settings: TrainSettings) -> Any:

@@ -52,6 +52,26 @@ class LBFGSConfig:
 
 
 @dataclass
+class GaussNewtonConfig:
+    steps: int = 0  # damped Gauss-Newton iterations (stage gauss_newton)
+    points: int = 1024  # collocation points per pool
+    resample_every: int = 25  # iterations between pools
+    damping: float = 1.0e-3  # initial damping, relative to the mean diagonal of J^T J
+    line_search: int = 10  # step sizes 1, 1/2, ..., 2^(1 - line_search)
+    max_params: int = 6000  # the largest network the stage accepts
+
+
+@dataclass
+class ValidationConfig:
+    samples: int = 256  # held-out one-step samples near operation
+    seed: int = 7919
+    adam_every: int = 5000  # Adam steps between validation errors
+    lbfgs_every: int = 1  # L-BFGS rounds between validation errors
+    gauss_newton_every: int = 10  # Gauss-Newton iterations between validation errors
+    record: bool = False  # record the validation error without a target
+
+
+@dataclass
 class NTKConfig:
     weighting: str = "ntk"  # "ntk" or "fixed" (all weights 1)
     every: int = 500
@@ -73,11 +93,17 @@ class TrainConfig:
     # collocation points (adam.batch, sampling.points, ntk.points, lbfgs.points) are split
     # evenly over the devices, so each must be divisible by their count
     devices: Any = 1
+    # the stages in order: adam, lbfgs, gauss_newton
+    stages: list[str] = field(default_factory=lambda: ["adam", "lbfgs"])
+    time_budget_s: float | None = None  # stop the run at this wall time (s)
+    target_error: float | None = None  # stop once the validation error is at most this
     net: NetConfig = field(default_factory=NetConfig)
     sampling: SamplingConfig = field(default_factory=SamplingConfig)
     adam: AdamConfig = field(default_factory=AdamConfig)
     lbfgs: LBFGSConfig = field(default_factory=LBFGSConfig)
+    gauss_newton: GaussNewtonConfig = field(default_factory=GaussNewtonConfig)
     ntk: NTKConfig = field(default_factory=NTKConfig)
+    validation: ValidationConfig = field(default_factory=ValidationConfig)
 
 
 @dataclass

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from typing import Any, NamedTuple
 
@@ -30,6 +31,34 @@ def _fill(cls: type, node: Any) -> Any:
     return cls(**values)
 
 
+def _check_stages(t: Any) -> None:
+    """``train.stages``, the Gauss-Newton and validation sections, the budget and the target."""
+    stages = list(plain(t.stages))
+    for name in stages:
+        if name not in training.STAGES:
+            fail("train.stages", stages, f"unknown stage {name!r}; the stages are "
+                 f"{list(training.STAGES)}")
+    if not stages or len(set(stages)) != len(stages):
+        fail("train.stages", stages, "must list each stage at most once, at least one")
+    if sum(int(t[name].steps) for name in stages) == 0:
+        fail("train.stages", stages, "the listed stages have no steps (every <stage>.steps is 0)")
+    for key in ("gauss_newton.points", "gauss_newton.resample_every", "gauss_newton.line_search",
+                "gauss_newton.damping", "gauss_newton.max_params", "validation.samples"):
+        v = OmegaConf.select(t, key)
+        if not v > 0:
+            fail(f"train.{key}", v, "must be > 0")
+    for key in ("gauss_newton.steps", "validation.adam_every", "validation.lbfgs_every",
+                "validation.gauss_newton_every"):
+        v = OmegaConf.select(t, key)
+        if v < 0:
+            fail(f"train.{key}", v, "must be >= 0")
+    for key in ("time_budget_s", "target_error"):
+        v = t[key]
+        if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                                  and math.isfinite(v) and v > 0):
+            fail(f"train.{key}", v, "must be a finite number > 0 (or null: none)")
+
+
 def _check_train(t: Any) -> None:
     if t.precision not in ("float32", "float64"):
         fail("train.precision", t.precision, "must be float32 or float64")
@@ -42,8 +71,7 @@ def _check_train(t: Any) -> None:
         v = OmegaConf.select(t, key)
         if v < 0:
             fail(f"train.{key}", v, "must be >= 0")
-    if t.adam.steps + t.lbfgs.steps == 0:
-        fail("train.adam.steps", t.adam.steps, "adam.steps + lbfgs.steps must be > 0")
+    _check_stages(t)
     if t.adam.batch > t.sampling.points:
         fail("train.adam.batch", t.adam.batch, f"exceeds sampling.points={t.sampling.points}")
     for key in ("sampling.t0_fraction", "sampling.operating_fraction",
@@ -115,6 +143,14 @@ def train_run(cfg: Any) -> TrainRun:
         fail("train.init_from", None, "preset=finetune needs train.init_from=<model directory>")
     if t.init_from is not None and not os.path.isfile(os.path.join(str(t.init_from), "model.json")):
         fail("train.init_from", t.init_from, "is not a model directory (no model.json)")
+    gn = settings.gauss_newton
+    if "gauss_newton" in settings.stages and gn.steps > 0:
+        n = training.n_params(system, settings)
+        if n > gn.max_params:
+            fail("train.gauss_newton.max_params", gn.max_params,
+                 f"the {settings.net.depth} x {settings.net.width} network has {n} parameters; "
+                 "the Gauss-Newton stage forms J^T J explicitly: use a smaller network or "
+                 "raise the limit")
     return TrainRun(system, settings, ev, int(cfg.seed),
                     None if t.init_from is None else str(t.init_from), bool(cfg.eval.figures))
 

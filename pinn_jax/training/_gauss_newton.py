@@ -1,0 +1,177 @@
+"""The Gauss-Newton stage: damped Gauss-Newton (Levenberg-Marquardt) steps on the weighted
+residual least-squares loss, with a line search along each step.
+
+The loss of the Adam stage is a sum of mean squares, L = sum_k w_k mean_i r_ki^2, so it is
+||r||^2 for the stacked residual r (sqrt(w_k / B) r_ki): for such a loss the energy natural
+gradient is the Gauss-Newton step (Mueller & Zeinhofer 2023).  Each iteration forms the
+Jacobian J = dr/dtheta on the pool (one reverse pass per point and residual), solves
+
+    (J^T J + mu I) delta = J^T r,      mu = lam * mean(diag(J^T J)),
+
+in parameter space, or in sample space (J J^T + mu I) when the pool has fewer rows than the
+network parameters (the Woodbury form), and takes the best of the step sizes
+1, 1/2, ..., 2^(1 - line_search) by the loss on the pool.  The damping lam shrinks after a full
+step and grows after a short one or a failure.  A step to a non-finite loss is never taken: the
+parameters stay the last finite ones, and the count is recorded.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+from tqdm.auto import tqdm
+
+from pinn_jax._types import Array
+from pinn_jax.nets import Scaling
+from pinn_jax.residuals import Batch, residuals, term_names
+from pinn_jax.systems.base import System
+from pinn_jax.training._sampling import sample_pool
+from pinn_jax.training._settings import TrainSettings
+
+LAM_MIN, LAM_MAX = 1e-9, 1e6
+
+
+class GNStep(NamedTuple):
+    """One Gauss-Newton iteration's outcome: the step to add, the loss before and after it
+    (inf: no finite trial), the step size taken and whether any trial was not finite."""
+
+    delta: Array
+    loss: Array
+    loss_new: Array
+    eta: Array
+    nonfinite: Array
+
+
+def stacked_residual(net: nn.Module, scaling: Scaling, system: System, settings: TrainSettings,
+                     weights: dict[str, Array], unravel: Callable[[Array], Any]
+                     ) -> Callable[[Array, Array, Array, Array], Array]:
+    """``r(theta, x, u, t) -> (n_terms,)``: one collocation point's residuals, each scaled by
+    the square root of its loss weight (the flat parameters ``theta``)."""
+    names = term_names(system)
+    stiff, dae = bool(settings.stiffness_weighting), str(settings.dae_residual)
+
+    def one(theta, x, u, t):
+        res = residuals(net, unravel(theta), scaling, system, Batch(x[None], u[None], t[None]),
+                        stiff, dae)
+        return jnp.stack([jnp.sqrt(weights[k]) * res[k][0] for k in names])
+
+    return one
+
+
+def gauss_newton_direction(J: Array, r: Array, lam: Array) -> Array:
+    """The damped Gauss-Newton step delta (n,) with (J^T J + mu I) delta = J^T r, mu = lam *
+    mean(diag(J^T J)) = lam ||J||_F^2 / n; computed in sample space, J^T (J J^T + mu I)^-1 r
+    (the same vector), when J (m, n) has fewer rows than columns."""
+    m, n = J.shape
+    mu = lam * jnp.sum(J**2) / n + jnp.finfo(J.dtype).tiny
+    if m >= n:
+        chol = jax.scipy.linalg.cho_factor(J.T @ J + mu * jnp.eye(n, dtype=J.dtype))
+        return jax.scipy.linalg.cho_solve(chol, J.T @ r)
+    chol = jax.scipy.linalg.cho_factor(J @ J.T + mu * jnp.eye(m, dtype=J.dtype))
+    return J.T @ jax.scipy.linalg.cho_solve(chol, r)
+
+
+def gauss_newton_iteration(point_res: Callable, n_search: int
+                           ) -> Callable[[Array, Batch, Array], GNStep]:
+    """The jitted iteration ``(theta, batch, lam) -> GNStep`` for the point residual
+    ``point_res(theta, x, u, t) -> (k,)`` and ``n_search`` step sizes.  Trial points whose loss
+    is not finite are never chosen; with none finite, ``loss_new`` is inf (the step is not
+    taken) and ``nonfinite`` is set."""
+    etas = 2.0 ** -np.arange(n_search)
+
+    def resid(theta, b):
+        r = jax.vmap(point_res, in_axes=(None, 0, 0, 0))(theta, b.x, b.u, b.t)
+        return r.reshape(-1) / jnp.sqrt(b.t.shape[0])
+
+    @jax.jit
+    def iteration(theta, b, lam):
+        r = resid(theta, b)
+        J = jax.vmap(jax.jacrev(point_res), in_axes=(None, 0, 0, 0))(theta, b.x, b.u, b.t)
+        J = J.reshape(-1, theta.shape[0]) / jnp.sqrt(b.t.shape[0])
+        delta = gauss_newton_direction(J, r, lam)
+        eta = jnp.asarray(etas, theta.dtype)
+        trials = jax.vmap(lambda e: jnp.sum(resid(theta - e * delta, b) ** 2))(eta)
+        bad = ~jnp.isfinite(trials) | ~jnp.all(jnp.isfinite(delta))
+        trials = jnp.where(bad, jnp.inf, trials)
+        k = jnp.argmin(trials)
+        return GNStep(-eta[k] * delta, jnp.sum(r**2), trials[k], eta[k], jnp.any(bad))
+
+    return iteration
+
+
+def next_damping(lam: float, accepted: bool, eta: float) -> float:
+    """The damping after an iteration: smaller after a full accepted step, larger after a
+    short one (step size below 1/4) or a rejected one."""
+    if not accepted:
+        lam *= 10.0
+    elif eta >= 1.0:
+        lam /= 3.0
+    elif eta < 0.25:
+        lam *= 3.0
+    return float(min(max(lam, LAM_MIN), LAM_MAX))
+
+
+def gauss_newton(net: nn.Module, scaling: Scaling, system: System, settings: TrainSettings,
+                 params: Any, weights: dict[str, Array], key: Array,
+                 bank: tuple[Array, Array] | None, dtype: Any, progress: bool,
+                 stop: Callable[[str, int, Any, float], str | None] | None = None
+                 ) -> tuple[Any, dict[str, list]]:
+    """``settings.gauss_newton.steps`` Gauss-Newton iterations from ``params`` with the loss
+    ``weights`` frozen, on pools of ``gauss_newton.points`` points drawn every
+    ``gauss_newton.resample_every`` iterations (``fold_in(key, i)``).  ``stop(stage, step,
+    params, loss)`` is asked after every iteration and ends the stage when it returns a reason.
+    Returns the parameters and the history ``{"iter", "loss", "time_s", "damping", "eta"}``
+    plus ``nonfinite_steps`` (iterations whose trials were not finite: not taken) and
+    ``stopped`` (the reason, or None)."""
+    gs = settings.gauss_newton
+    theta, unravel = ravel_pytree(params)
+    iteration = gauss_newton_iteration(stacked_residual(net, scaling, system, settings, weights, unravel),
+                               int(gs.line_search))
+    pool = jax.jit(lambda k: sample_pool(k, system, scaling, int(gs.points), settings.sampling,
+                                         bank, dtype))
+    hist: dict[str, Any] = {"iter": [], "loss": [], "time_s": [], "damping": [], "eta": [],
+                            "nonfinite_steps": 0, "stopped": None}
+    lam, total, every = float(gs.damping), int(gs.steps), max(1, int(gs.resample_every))
+    bar = tqdm(total=total, desc=f"gauss-newton {system.name}", disable=not progress,
+               mininterval=2.0, dynamic_ncols=True)
+    t0 = time.perf_counter()
+    batch = None
+    for i in range(total):
+        if i % every == 0:
+            batch = pool(jax.random.fold_in(key, i))
+        out = iteration(theta, batch, jnp.asarray(lam, theta.dtype))
+        loss, loss_new, eta = float(out.loss), float(out.loss_new), float(out.eta)
+        accepted = np.isfinite(loss_new) and loss_new < loss
+        if bool(out.nonfinite):
+            hist["nonfinite_steps"] += 1
+        if accepted:
+            theta = theta + out.delta
+        lam = next_damping(lam, accepted, eta)
+        now = time.perf_counter() - t0
+        for k, v in (("iter", i + 1), ("loss", min(loss, loss_new)), ("time_s", now),
+                     ("damping", lam), ("eta", eta if accepted else 0.0)):
+            hist[k].append(v)
+        reason = None if stop is None else stop("gauss_newton", i + 1, unravel(theta),
+                                                hist["loss"][-1])
+        bar.update(1)
+        bar.set_postfix_str(f"loss {hist['loss'][-1]:.2e} damping {lam:.1e}"
+                            + getattr(stop, "postfix", str)())
+        if reason is not None:
+            hist["stopped"] = reason
+            break
+    bar.close()
+    if hist["nonfinite_steps"]:
+        import logging
+
+        logging.getLogger(__name__).warning(
+            "gauss-newton %s: %d iteration(s) gave a non-finite trial step; those steps were not "
+            "taken and the parameters stayed the last finite ones", system.name,
+            hist["nonfinite_steps"])
+    return unravel(theta), hist

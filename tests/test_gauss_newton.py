@@ -1,0 +1,127 @@
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pinn_jax as pj
+from pinn_jax import training
+from pinn_jax.cli import config
+from tests.helpers import tiny_cfg, tiny_settings
+
+CSTR = pj.systems.get("cstr")
+
+
+def test_direction_solves_the_damped_normal_equations_in_both_spaces():
+    rng = np.random.default_rng(0)
+    for m, n in ((30, 12), (12, 30)):  # parameter space, then sample space
+        J, r = rng.standard_normal((m, n)), rng.standard_normal(m)
+        lam = 0.1
+        mu = lam * np.sum(J**2) / n
+        want = np.linalg.solve(J.T @ J + mu * np.eye(n), J.T @ r)
+        got = np.asarray(training.gauss_newton_direction(jnp.asarray(J), jnp.asarray(r), lam))
+        np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12)
+
+
+def test_gauss_newton_stage_lowers_the_loss_far_below_adam_alone():
+    base = {"adam.steps": 40, "precision": "float64", "stages": ["adam", "gauss_newton"],
+            "gauss_newton.steps": 15, "gauss_newton.points": 64}
+    res = training.train(CSTR, tiny_settings(**base), seed=0, progress=False)
+    h = res.history["gauss_newton"]
+    assert h["iter"] == list(range(1, 16)) and h["nonfinite_steps"] == 0
+    # the stage's loss on its pools: 15 iterations cut the loss of the Adam parameters tenfold
+    adam_only = training.train(CSTR, tiny_settings(**{**base, "stages": ["adam"]}), seed=0,
+                               progress=False)
+    assert adam_only.history["gauss_newton"]["iter"] == []
+    assert h["loss"][-1] < 0.1 * h["loss"][0], h["loss"]
+    assert res.info["gauss_newton_time_s"] > 0 and res.info["stages"] == ["adam", "gauss_newton"]
+    moved = [not np.array_equal(a, b) for a, b in zip(jax.tree_util.tree_leaves(res.params),
+                                                      jax.tree_util.tree_leaves(adam_only.params),
+                                                      strict=True)]
+    assert all(moved)
+
+
+def test_a_nonfinite_trial_is_never_taken():
+    """r(theta) = sqrt(theta) + 3 from theta = 1: the Gauss-Newton step (8) overshoots into
+    theta < 0, where r is NaN; the line search takes the largest finite trial (1/8 of it), and
+    with the full step as the only trial nothing is taken."""
+    from pinn_jax.residuals import Batch
+
+    def point_res(theta, x, u, t):
+        return jnp.sqrt(theta[:1]) + 3.0
+
+    b = Batch(jnp.zeros((1, 1)), jnp.zeros((1, 1)), jnp.zeros(1))
+    theta, lam = jnp.ones(1), jnp.asarray(1e-12)
+    out = training.gauss_newton_iteration(point_res, 6)(theta, b, lam)
+    assert bool(out.nonfinite) and float(out.eta) == 0.125
+    np.testing.assert_allclose(float(out.loss), 16.0)
+    np.testing.assert_allclose(float(out.loss_new), 9.0, rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(theta + out.delta), [0.0], atol=1e-9)
+    only_full = training.gauss_newton_iteration(point_res, 1)(theta, b, lam)
+    assert bool(only_full.nonfinite) and not np.isfinite(float(only_full.loss_new))
+
+
+def test_time_budget_and_target_error_stop_the_run():
+    budget = tiny_settings(**{"adam.steps": 100_000, "time_budget_s": 1.0,
+                              "validation.adam_every": 20, "validation.samples": 16})
+    res = training.train(CSTR, budget, seed=0, progress=False)
+    stop = res.info["stopped"]
+    assert stop["reason"] == "time_budget_s" and stop["stage"] == "adam"
+    assert 0 < stop["step"] < 100_000 and stop["time_s"] >= 1.0
+    assert res.history["adam"]["step"][-1] == stop["step"]
+    # the budget also skips the stages after the one it stopped
+    later = dataclasses.replace(budget, stages=("adam", "gauss_newton"),
+                                gauss_newton=dataclasses.replace(budget.gauss_newton, steps=5))
+    assert training.train(CSTR, later, seed=0, progress=False).history["gauss_newton"]["iter"] == []
+    target = tiny_settings(**{"adam.steps": 400, "target_error": 1e3,
+                              "validation.adam_every": 20, "validation.samples": 16})
+    res = training.train(CSTR, target, seed=0, progress=False)
+    v = res.history["validation"]
+    assert res.info["stopped"]["reason"] == "target_error" and v["step"] == [20]
+    assert res.history["adam"]["step"][-1] == 20
+    # the validation error: the worst state's median one-step error against the reference
+    # integrator on a held-out set (another seed than the evaluation's)
+    x, u, true = training.validation_set(CSTR, 16, target.validation.seed)
+    pred = np.asarray(pj.model.from_training(res, CSTR, jnp.float32).step(x, u))
+    want = np.max(np.median(np.abs(pred - true) / CSTR.accuracy_scale, axis=0))
+    np.testing.assert_allclose(v["error"][0], want, rtol=1e-5)
+    assert target.validation.seed != config.eval_settings(tiny_cfg()).seed
+
+
+@pytest.mark.parametrize("key, value, words", [
+    ("stages", ["adam", "sgd"], "unknown stage 'sgd'"),
+    ("stages", ["adam", "adam"], "at most once"),
+    ("time_budget_s", 0, "must be a finite number > 0"),
+    ("time_budget_s", -5.0, "must be a finite number > 0"),
+    ("target_error", 0.0, "must be a finite number > 0"),
+    ("gauss_newton.points", 0, "must be > 0"),
+])
+def test_bad_stage_budget_or_target_is_rejected(key, value, words):
+    with pytest.raises(ValueError, match=f"train.{key}") as err:
+        config.train_run(tiny_cfg(**{key: value}))
+    assert words in str(err.value)
+
+
+def test_a_network_too_large_for_gauss_newton_is_rejected_before_training():
+    cfg = tiny_cfg(**{"stages": ["adam", "gauss_newton"], "gauss_newton.steps": 5,
+                      "gauss_newton.max_params": 50})
+    with pytest.raises(ValueError, match="train.gauss_newton.max_params=50.*138 parameters"):
+        config.train_run(cfg)
+
+
+def test_train_cli_rejects_an_unknown_stage_with_exit_2_and_writes_nothing(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    root = os.path.join(os.path.dirname(__file__), "..")
+    run_dir, out = tmp_path / "run", tmp_path / "model"
+    p = subprocess.run([sys.executable, "-m", "pinn_jax.train", "case=cstr",
+                        "train.stages=[adam,newton]", f"out_dir={out}",
+                        f"hydra.run.dir={run_dir}"], cwd=root,
+                       env=dict(os.environ, JAX_PLATFORMS="cpu"), capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 2, p.stderr[-2000:]
+    assert "train.stages" in p.stderr and "unknown stage 'newton'" in p.stderr
+    assert not run_dir.exists() and not out.exists()
