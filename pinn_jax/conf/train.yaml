@@ -18,6 +18,11 @@ train:
   # stays global, so the run follows the one-device run up to float rounding.  On CPU, test with
   # XLA_FLAGS=--xla_force_host_platform_device_count=2 train.devices=all.
   devices: 1
+  # the held-out validation error against the reference integrator, recorded over time in
+  # metrics.json (history.validation) and shown in the progress bar; train.target_error and
+  # train.time_budget_s stop a run on it or on its wall time (docs: usage, training stages)
+  validation:
+    record: true
 
 hydra:
   job:

@@ -26,13 +26,13 @@ from pinn_jax.evaluate._report import error_scale, error_units, format_table, pu
 from pinn_jax.evaluate._sets import (
     box_set,
     extrapolation_inputs,
-    near_set,
     rollout_inputs,
     rollout_set,
     true_step_fn,
 )
 from pinn_jax.evaluate._settings import EvalSettings
 from pinn_jax.model import PINNModel
+from pinn_jax.training import near_set
 
 
 def _batched(fn: Any, *arrays: np.ndarray, size: int = 256) -> np.ndarray:

@@ -14,7 +14,7 @@ from pinn_jax import reference
 from pinn_jax._types import Array
 from pinn_jax.evaluate._settings import EvalSettings
 from pinn_jax.systems.base import System
-from pinn_jax.training import random_input_sequences, random_level_sequences
+from pinn_jax.training import in_box, random_input_sequences, random_level_sequences
 
 
 def true_step_fn(system: System) -> Callable[[Array, Array], Array]:
@@ -31,26 +31,6 @@ def box_set(system: System, key: Array, n: int) -> tuple[np.ndarray, np.ndarray]
     if system.is_dae:
         x = np.asarray(jax.vmap(lambda a, b: reference.consistent(system, a, b))(x, u))
     return x, u
-
-
-def near_set(system: System, key: Array, n_traj: int, steps: int, n: int, hold: int
-             ) -> tuple[np.ndarray, np.ndarray]:
-    """(n, nx) states visited in operation, inside the box, and (n, nu) next inputs (an
-    admissible move away)."""
-    k_seq, k_pick, k_move = jax.random.split(key, 3)
-    us = random_input_sequences(system, k_seq, n_traj, steps, hold)
-    x0 = reference.consistent(system, system.x_nominal, system.u_nominal)
-    xs = jax.jit(jax.vmap(lambda u: reference.rollout(system, x0, u)))(us)
-    xs, us = np.asarray(xs).reshape(-1, system.nx), np.asarray(us).reshape(-1, system.nu)
-    inside = _in_box(system, xs)
-    if not np.all(inside):  # the PINN is only defined in the box: pick states inside it
-        xs, us = xs[inside], us[inside]
-        if xs.shape[0] == 0:
-            raise ValueError(f"near set of system {system.name!r}: every visited state left the box")
-    idx = np.asarray(jax.random.choice(k_pick, xs.shape[0], (min(n, xs.shape[0]),), replace=False))
-    move = np.asarray(jax.random.uniform(k_move, (idx.size, system.nu), jnp.float64, -1.0, 1.0))
-    u_next = np.clip(us[idx] + move * system.du_max, system.u_lo, system.u_hi)
-    return xs[idx], u_next
 
 
 def rollout_inputs(system: System, key: Array, n: int, steps: int, hold: int, mode: str = "levels",
@@ -70,12 +50,6 @@ def rollout_inputs(system: System, key: Array, n: int, steps: int, hold: int, mo
     return us
 
 
-def _in_box(system: System, xs: np.ndarray) -> np.ndarray:
-    """(...) whether each state (..., nx) lies in the box (to 1e-9 of each range)."""
-    tol = 1e-9 * (system.x_hi - system.x_lo)
-    return np.all((xs >= system.x_lo - tol) & (xs <= system.x_hi + tol), axis=-1)
-
-
 def rollout_set(system: System, key: Array, settings: EvalSettings, max_draws: int = 50
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
     """The rollout set: ``settings.rollouts`` input sequences whose true trajectories stay in
@@ -92,7 +66,7 @@ def rollout_set(system: System, key: Array, settings: EvalSettings, max_draws: i
         us = rollout_inputs(system, key if j == 0 else jax.random.fold_in(key, j), n, steps, hold,
                             mode, moves)
         xs = np.asarray(roll(us))
-        ok = np.all(_in_box(system, xs), axis=1)
+        ok = np.all(in_box(system, xs), axis=1)
         drawn += n
         kept_u.extend(us[ok])
         kept_x.extend(xs[ok])

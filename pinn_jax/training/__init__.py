@@ -19,6 +19,8 @@ from pinn_jax.training._loop import init_params, make_net, n_params, train
 from pinn_jax.training._parallel import DATA_AXIS, Placement, data_devices, placement, resolve_devices
 from pinn_jax.training._sampling import (
                                          box_walk,
+                                         in_box,
+                                         near_set,
                                          operating_bank,
                                          random_input_sequences,
                                          random_level_sequences,
@@ -48,7 +50,7 @@ __all__ = ["DATA_AXIS", "STAGES", "AdamSettings", "GNStep", "GaussNewtonSettings
            "NTKSettings", "NetSettings", "Placement", "SamplingSettings", "Steer", "TrainResult",
            "TrainSettings", "TrainState", "TrainingDiverged", "ValidationSettings",
            "adam_schedule", "box_walk", "data_devices", "dtype_of", "gauss_newton",
-           "gauss_newton_direction", "gauss_newton_iteration", "init_params", "lbfgs",
-           "load_checkpoint", "make_net", "make_validation", "n_params", "operating_bank",
+           "gauss_newton_direction", "gauss_newton_iteration", "in_box", "init_params", "lbfgs",
+           "load_checkpoint", "make_net", "make_validation", "n_params", "near_set", "operating_bank",
            "placement", "random_input_sequences", "random_level_sequences", "resolve_devices",
            "sample_pool", "save_checkpoint", "train", "validation_set"]

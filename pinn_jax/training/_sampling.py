@@ -133,3 +133,27 @@ def sample_pool(key: Array, system: System, scaling: Scaling, n: int, sampling: 
     return Batch(x.astype(dtype), u.astype(dtype), t.astype(dtype))
 
 
+def in_box(system: System, xs: np.ndarray) -> np.ndarray:
+    """(...) whether each state (..., nx) lies in the box (to 1e-9 of each range)."""
+    tol = 1e-9 * (system.x_hi - system.x_lo)
+    return np.all((xs >= system.x_lo - tol) & (xs <= system.x_hi + tol), axis=-1)
+
+
+def near_set(system: System, key: Array, n_traj: int, steps: int, n: int, hold: int
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """(n, nx) states visited in operation, inside the box, and (n, nu) next inputs (an
+    admissible move away)."""
+    k_seq, k_pick, k_move = jax.random.split(key, 3)
+    us = random_input_sequences(system, k_seq, n_traj, steps, hold)
+    x0 = reference.consistent(system, system.x_nominal, system.u_nominal)
+    xs = jax.jit(jax.vmap(lambda u: reference.rollout(system, x0, u)))(us)
+    xs, us = np.asarray(xs).reshape(-1, system.nx), np.asarray(us).reshape(-1, system.nu)
+    inside = in_box(system, xs)
+    if not np.all(inside):  # the PINN is only defined in the box: pick states inside it
+        xs, us = xs[inside], us[inside]
+        if xs.shape[0] == 0:
+            raise ValueError(f"near set of system {system.name!r}: every visited state left the box")
+    idx = np.asarray(jax.random.choice(k_pick, xs.shape[0], (min(n, xs.shape[0]),), replace=False))
+    move = np.asarray(jax.random.uniform(k_move, (idx.size, system.nu), jnp.float64, -1.0, 1.0))
+    u_next = np.clip(us[idx] + move * system.du_max, system.u_lo, system.u_hi)
+    return xs[idx], u_next

@@ -12,8 +12,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pinn_jax import reference
 from pinn_jax.nets import Scaling, apply_pinn
 from pinn_jax.systems.base import System
+from pinn_jax.training._sampling import near_set
 from pinn_jax.training._settings import TrainSettings
 
 STAGES = ("adam", "lbfgs", "gauss_newton")
@@ -21,13 +23,12 @@ STAGES = ("adam", "lbfgs", "gauss_newton")
 
 
 def validation_set(system: System, samples: int, seed: int) -> tuple[np.ndarray, ...]:
-    """``samples`` one-step samples near operation (``evaluate.near_set`` drawn with ``seed``):
-    states (n, nx), inputs (n, nu) and the reference integrator's next states (n, nx)."""
-    from pinn_jax import evaluate
-
-    x, u = evaluate.near_set(system, jax.random.PRNGKey(int(seed)), 16, 50, int(samples), 3)
-    true = np.asarray(evaluate.true_step_fn(system)(x, u))
-    return x, u, true
+    """``samples`` one-step samples near operation (``near_set`` drawn with ``seed``: the
+    evaluation's kind of set, another draw): states (n, nx), inputs (n, nu) and the reference
+    integrator's next states (n, nx)."""
+    x, u = near_set(system, jax.random.PRNGKey(int(seed)), 16, 50, int(samples), 3)
+    true = jax.jit(jax.vmap(lambda a, b: reference.simulate(system, a, b, system.dt)))(x, u)
+    return x, u, np.asarray(true)
 
 
 def make_validation(net: nn.Module, scaling: Scaling, system: System, settings: TrainSettings
