@@ -190,12 +190,14 @@ def test_inputs_and_jacobian_equal_jacfwd_of_the_input_map_ties_included():
     the max / min, where JAX's derivative is 1/2)."""
     rng = np.random.default_rng(0)
     lo, hi, du = jnp.array([0.0, -1.0]), jnp.array([1.0, 2.0]), jnp.array([0.3, 0.5])
+    carried = jax.jit(mpc.inputs_and_jacobian)
+    ref_jac = jax.jit(jax.jacfwd(mpc.decision_to_inputs))
+    inputs = jax.jit(mpc.decision_to_inputs)
     for _ in range(40):
         d = rng.uniform(-1.5, 1.5, (5, 2))
         d = np.where(rng.random((5, 2)) < 0.3, np.sign(d), d)
         u_prev = jnp.array([rng.choice([0.0, 0.3, 0.7, 1.0]), rng.choice([-1.0, 1.5, 2.0])])
-        U, dU = mpc.inputs_and_jacobian(jnp.asarray(d), u_prev, lo, hi, du)
-        ref = jax.jacfwd(mpc.decision_to_inputs)(jnp.asarray(d), u_prev, lo, hi, du)
-        np.testing.assert_array_equal(U, mpc.decision_to_inputs(jnp.asarray(d), u_prev, lo, hi,
-                                                                 du))
+        U, dU = carried(jnp.asarray(d), u_prev, lo, hi, du)
+        ref = ref_jac(jnp.asarray(d), u_prev, lo, hi, du)
+        np.testing.assert_array_equal(U, inputs(jnp.asarray(d), u_prev, lo, hi, du))
         np.testing.assert_allclose(dU, ref.reshape(5, 2, 10), rtol=0, atol=1e-15)

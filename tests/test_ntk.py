@@ -18,7 +18,10 @@ def test_ntk_diagonal_matches_brute_force_jacobian():
     b = residuals.Batch(jnp.asarray(rng.uniform(0.01, 1, (7, 1))),
                         jnp.asarray(rng.uniform(273, 343, (7, 1))),
                         jnp.asarray(rng.uniform(0, 500, 7)))
-    res_fn = lambda p, bb: residuals.residuals(net, p, sc, DAE, bb)  # noqa: E731
+    # the coupled DAE residual (no Newton solve for z inside: the same terms, a far smaller
+    # program to differentiate twice)
+    res_fn = lambda p, bb: residuals.residuals(net, p, sc, DAE, bb,  # noqa: E731
+                                               dae_residual="coupled")
     diag = ntk.ntk_diagonals(res_fn, params, b)
     flat, unravel = ravel_pytree(params)
     for k in ("res_y1", "alg_y2"):
