@@ -125,3 +125,35 @@ def test_train_cli_rejects_an_unknown_stage_with_exit_2_and_writes_nothing(tmp_p
     assert p.returncode == 2, p.stderr[-2000:]
     assert "train.stages" in p.stderr and "unknown stage 'newton'" in p.stderr
     assert not run_dir.exists() and not out.exists()
+
+
+def test_residual_pool_moves_collocation_to_large_residuals():
+    """Candidates with x > 0.9 have a residual 30x the others': RAR-D (p ~ e / mean(e) + 1)
+    picks them at about (1 + 30 / m) / (1 + 1 / m) times their share, m the mean."""
+    from pinn_jax.residuals import Batch
+
+    def point_res(theta, x, u, t):
+        return jnp.where(x[:1] > 0.9, 30.0, 1.0) * theta[:1]
+
+    def draw(key):
+        x = jax.random.uniform(key, (4000, 1))
+        return Batch(x, jnp.zeros((4000, 1)), jnp.zeros(4000))
+
+    chosen = training.residual_pool(point_res, draw, 400)(jax.random.PRNGKey(0), jnp.ones(1))
+    share = float(np.mean(np.asarray(chosen.x[:, 0]) > 0.9))
+    e_mean = 0.9 * 1.0 + 0.1 * 900.0  # the mean squared residual of the candidates
+    want = 0.1 * (900 / e_mean + 1) / 2  # their probability mass, without replacement ~
+    assert share > 0.3 and abs(share - want) < 0.1, (share, want)
+    assert np.unique(np.asarray(chosen.x[:, 0])).size == 400  # no point twice
+
+
+def test_the_gauss_newton_stage_runs_on_residual_chosen_pools():
+    settings = tiny_settings(**{"adam.steps": 20, "precision": "float64",
+                                "stages": ["adam", "gauss_newton"], "gauss_newton.steps": 4,
+                                "gauss_newton.points": 32, "gauss_newton.rar_candidates": 128,
+                                "gauss_newton.resample_every": 2})
+    h = training.train(CSTR, settings, seed=0, progress=False).history["gauss_newton"]
+    assert h["iter"] == [1, 2, 3, 4] and np.isfinite(h["loss"][-1]) and h["loss"][-1] < h["loss"][0]
+    with pytest.raises(ValueError, match="train.gauss_newton.rar_candidates=16"):
+        config.train_run(tiny_cfg(**{"gauss_newton.rar_candidates": 16,
+                                     "gauss_newton.points": 32}))

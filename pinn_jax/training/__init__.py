@@ -13,6 +13,7 @@ from pinn_jax.training._gauss_newton import (
     gauss_newton,
     gauss_newton_direction,
     gauss_newton_iteration,
+    residual_pool,
 )
 from pinn_jax.training._lbfgs import lbfgs
 from pinn_jax.training._loop import init_params, make_net, n_params, train
@@ -51,6 +52,7 @@ __all__ = ["DATA_AXIS", "STAGES", "AdamSettings", "GNStep", "GaussNewtonSettings
            "TrainSettings", "TrainState", "TrainingDiverged", "ValidationSettings",
            "adam_schedule", "box_walk", "data_devices", "dtype_of", "gauss_newton",
            "gauss_newton_direction", "gauss_newton_iteration", "in_box", "init_params", "lbfgs",
-           "load_checkpoint", "make_net", "make_validation", "n_params", "near_set", "operating_bank",
-           "placement", "random_input_sequences", "random_level_sequences", "resolve_devices",
-           "sample_pool", "save_checkpoint", "train", "validation_set"]
+           "load_checkpoint", "make_net", "make_validation", "n_params", "near_set",
+           "operating_bank", "placement", "random_input_sequences", "random_level_sequences",
+           "residual_pool", "resolve_devices", "sample_pool", "save_checkpoint", "train",
+           "validation_set"]

@@ -106,6 +106,27 @@ def gauss_newton_iteration(point_res: Callable, n_search: int
     return iteration
 
 
+def residual_pool(point_res: Callable, draw: Callable[[Array], Batch], n: int
+                  ) -> Callable[[Array, Array], Batch]:
+    """``pool(key, theta) -> Batch``: ``n`` points chosen from the candidates ``draw(key)``
+    with probability proportional to e / mean(e) + 1, e the point's squared residual at
+    ``theta`` (RAR-D with k = 1, c = 1, Wu et al. 2023): collocation moves to where the
+    residual is large (the ignition region, input jumps) and keeps covering the rest."""
+
+    @jax.jit
+    def pool(key, theta):
+        k_draw, k_pick = jax.random.split(key)
+        cand = draw(k_draw)
+        r = jax.vmap(point_res, in_axes=(None, 0, 0, 0))(theta, cand.x, cand.u, cand.t)
+        e = jnp.sum(r**2, axis=-1)
+        e = jnp.where(jnp.isfinite(e), e, 0.0)
+        p = e / (jnp.mean(e) + jnp.finfo(e.dtype).tiny) + 1.0
+        idx = jax.random.choice(k_pick, e.shape[0], (n,), replace=False, p=p / jnp.sum(p))
+        return jax.tree_util.tree_map(lambda a: a[idx], cand)
+
+    return pool
+
+
 def next_damping(lam: float, accepted: bool, eta: float) -> float:
     """The damping after an iteration: smaller after a full accepted step, larger after a
     short one (step size below 1/4) or a rejected one."""
@@ -132,10 +153,16 @@ def gauss_newton(net: nn.Module, scaling: Scaling, system: System, settings: Tra
     ``stopped`` (the reason, or None)."""
     gs = settings.gauss_newton
     theta, unravel = ravel_pytree(params)
-    iteration = gauss_newton_iteration(stacked_residual(net, scaling, system, settings, weights, unravel),
-                               int(gs.line_search))
-    pool = jax.jit(lambda k: sample_pool(k, system, scaling, int(gs.points), settings.sampling,
-                                         bank, dtype))
+    point_res = stacked_residual(net, scaling, system, settings, weights, unravel)
+    iteration = gauss_newton_iteration(point_res, int(gs.line_search))
+    n_draw = int(gs.points) if int(gs.rar_candidates) == 0 else int(gs.rar_candidates)
+    draw = jax.jit(lambda k: sample_pool(k, system, scaling, n_draw, settings.sampling, bank,
+                                         dtype))
+    if int(gs.rar_candidates) > 0:
+        chosen = residual_pool(point_res, draw, int(gs.points))
+        pool = lambda k, th: chosen(k, th)  # noqa: E731
+    else:
+        pool = lambda k, th: draw(k)  # noqa: E731
     hist: dict[str, Any] = {"iter": [], "loss": [], "time_s": [], "damping": [], "eta": [],
                             "nonfinite_steps": 0, "stopped": None}
     lam, total, every = float(gs.damping), int(gs.steps), max(1, int(gs.resample_every))
@@ -145,7 +172,7 @@ def gauss_newton(net: nn.Module, scaling: Scaling, system: System, settings: Tra
     batch = None
     for i in range(total):
         if i % every == 0:
-            batch = pool(jax.random.fold_in(key, i))
+            batch = pool(jax.random.fold_in(key, i), theta)
         out = iteration(theta, batch, jnp.asarray(lam, theta.dtype))
         loss, loss_new, eta = float(out.loss), float(out.loss_new), float(out.eta)
         accepted = np.isfinite(loss_new) and loss_new < loss

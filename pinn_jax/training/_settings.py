@@ -72,7 +72,9 @@ class GaussNewtonSettings:
     """The Gauss-Newton (Levenberg-Marquardt) stage: ``steps`` iterations on pools of
     ``points`` points, a fresh pool every ``resample_every`` iterations; initial ``damping``
     (relative to the mean diagonal of J^T J) and ``line_search`` step sizes 1, 1/2, ...;
-    ``max_params``: the largest network it accepts (J^T J or J J^T is formed explicitly)."""
+    ``max_params``: the largest network it accepts (J^T J or J J^T is formed explicitly);
+    ``rar_candidates`` > 0: each pool is chosen by residual from that many candidate points
+    (RAR-D), 0: drawn like the Adam pool."""
 
     steps: int = 0
     points: int = 1024
@@ -80,6 +82,7 @@ class GaussNewtonSettings:
     damping: float = 1.0e-3
     line_search: int = 10
     max_params: int = 6000
+    rar_candidates: int = 0
 
 
 @dataclass(frozen=True)

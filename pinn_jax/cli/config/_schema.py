@@ -59,6 +59,7 @@ class GaussNewtonConfig:
     damping: float = 1.0e-3  # initial damping, relative to the mean diagonal of J^T J
     line_search: int = 10  # step sizes 1, 1/2, ..., 2^(1 - line_search)
     max_params: int = 6000  # the largest network the stage accepts
+    rar_candidates: int = 0  # > 0: each pool chosen by residual from this many candidates (RAR-D)
 
 
 @dataclass

@@ -47,11 +47,15 @@ def _check_stages(t: Any) -> None:
         v = OmegaConf.select(t, key)
         if not v > 0:
             fail(f"train.{key}", v, "must be > 0")
-    for key in ("gauss_newton.steps", "validation.adam_every", "validation.lbfgs_every",
-                "validation.gauss_newton_every"):
+    for key in ("gauss_newton.steps", "gauss_newton.rar_candidates", "validation.adam_every",
+                "validation.lbfgs_every", "validation.gauss_newton_every"):
         v = OmegaConf.select(t, key)
         if v < 0:
             fail(f"train.{key}", v, "must be >= 0")
+    gn = t.gauss_newton
+    if 0 < gn.rar_candidates < gn.points:
+        fail("train.gauss_newton.rar_candidates", gn.rar_candidates,
+             f"must be 0 (off) or at least gauss_newton.points={gn.points}")
     for key in ("time_budget_s", "target_error"):
         v = t[key]
         if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool)
