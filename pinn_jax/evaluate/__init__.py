@@ -28,11 +28,10 @@ from pinn_jax.evaluate._sets import (
     extrapolation_inputs,
     rollout_inputs,
     rollout_set,
-    true_step_fn,
 )
 from pinn_jax.evaluate._settings import EvalSettings
 from pinn_jax.model import PINNModel
-from pinn_jax.training import near_set
+from pinn_jax.training import near_set, true_step_fn
 
 
 def _batched(fn: Any, *arrays: np.ndarray, size: int = 256) -> np.ndarray:

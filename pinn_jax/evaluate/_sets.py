@@ -3,7 +3,6 @@ rollouts that stay in the box, and the extrapolation sequence."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -15,11 +14,6 @@ from pinn_jax._types import Array
 from pinn_jax.evaluate._settings import EvalSettings
 from pinn_jax.systems.base import System
 from pinn_jax.training import in_box, random_input_sequences, random_level_sequences
-
-
-def true_step_fn(system: System) -> Callable[[Array, Array], Array]:
-    """jit(vmap) of the reference one step (t = dt): (x (n, nx), u (n, nu)) -> (n, nx)."""
-    return jax.jit(jax.vmap(lambda x, u: reference.simulate(system, x, u, system.dt)))
 
 
 def box_set(system: System, key: Array, n: int) -> tuple[np.ndarray, np.ndarray]:

@@ -26,6 +26,7 @@ from pinn_jax.training._sampling import (
                                          random_input_sequences,
                                          random_level_sequences,
                                          sample_pool,
+                                         true_step_fn,
 )
 from pinn_jax.training._settings import (
                                          AdamSettings,
@@ -54,5 +55,5 @@ __all__ = ["DATA_AXIS", "STAGES", "AdamSettings", "GNStep", "GaussNewtonSettings
            "gauss_newton_direction", "gauss_newton_iteration", "in_box", "init_params", "lbfgs",
            "load_checkpoint", "make_net", "make_validation", "n_params", "near_set",
            "operating_bank", "placement", "random_input_sequences", "random_level_sequences",
-           "residual_pool", "resolve_devices", "sample_pool", "save_checkpoint", "train",
+           "residual_pool", "resolve_devices", "sample_pool", "save_checkpoint", "train", "true_step_fn",
            "validation_set"]

@@ -17,6 +17,7 @@ parameters stay the last finite ones, and the count is recorded.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -127,6 +128,11 @@ def residual_pool(point_res: Callable, draw: Callable[[Array], Batch], n: int
     return pool
 
 
+def empty_history() -> dict[str, Any]:
+    """The history of a Gauss-Newton stage before its first iteration."""
+    return {"iter": [], "loss": [], "time_s": [], "damping": [], "eta": [], "nonfinite_steps": 0}
+
+
 def next_damping(lam: float, accepted: bool, eta: float) -> float:
     """The damping after an iteration: smaller after a full accepted step, larger after a
     short one (step size below 1/4) or a rejected one."""
@@ -149,8 +155,8 @@ def gauss_newton(net: nn.Module, scaling: Scaling, system: System, settings: Tra
     ``gauss_newton.resample_every`` iterations (``fold_in(key, i)``).  ``stop(stage, step,
     params, loss)`` is asked after every iteration and ends the stage when it returns a reason.
     Returns the parameters and the history ``{"iter", "loss", "time_s", "damping", "eta"}``
-    plus ``nonfinite_steps`` (iterations whose trials were not finite: not taken) and
-    ``stopped`` (the reason, or None)."""
+    plus ``nonfinite_steps`` (iterations whose trials were not finite: not taken); where
+    ``stop`` ended it is the caller's to record."""
     gs = settings.gauss_newton
     theta, unravel = ravel_pytree(params)
     point_res = stacked_residual(net, scaling, system, settings, weights, unravel)
@@ -159,12 +165,10 @@ def gauss_newton(net: nn.Module, scaling: Scaling, system: System, settings: Tra
     draw = jax.jit(lambda k: sample_pool(k, system, scaling, n_draw, settings.sampling, bank,
                                          dtype))
     if int(gs.rar_candidates) > 0:
-        chosen = residual_pool(point_res, draw, int(gs.points))
-        pool = lambda k, th: chosen(k, th)  # noqa: E731
+        pool = residual_pool(point_res, draw, int(gs.points))
     else:
         pool = lambda k, th: draw(k)  # noqa: E731
-    hist: dict[str, Any] = {"iter": [], "loss": [], "time_s": [], "damping": [], "eta": [],
-                            "nonfinite_steps": 0, "stopped": None}
+    hist = empty_history()
     lam, total, every = float(gs.damping), int(gs.steps), max(1, int(gs.resample_every))
     bar = tqdm(total=total, desc=f"gauss-newton {system.name}", disable=not progress,
                mininterval=2.0, dynamic_ncols=True)
@@ -191,12 +195,9 @@ def gauss_newton(net: nn.Module, scaling: Scaling, system: System, settings: Tra
         bar.set_postfix_str(f"loss {hist['loss'][-1]:.2e} damping {lam:.1e}"
                             + getattr(stop, "postfix", str)())
         if reason is not None:
-            hist["stopped"] = reason
             break
     bar.close()
     if hist["nonfinite_steps"]:
-        import logging
-
         logging.getLogger(__name__).warning(
             "gauss-newton %s: %d iteration(s) gave a non-finite trial step; those steps were not "
             "taken and the parameters stayed the last finite ones", system.name,

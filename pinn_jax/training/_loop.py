@@ -21,7 +21,7 @@ from pinn_jax.nets import Scaling, init_module, make_module, make_scaling
 from pinn_jax.residuals import term_names
 from pinn_jax.systems.base import System
 from pinn_jax.training._adam import adam_schedule, chunk_end, first_bad, make_chunk, make_traces, ntk_update
-from pinn_jax.training._gauss_newton import gauss_newton
+from pinn_jax.training._gauss_newton import empty_history, gauss_newton
 from pinn_jax.training._lbfgs import lbfgs
 from pinn_jax.training._parallel import Placement, data_devices, placement
 from pinn_jax.training._sampling import operating_bank, sample_pool
@@ -211,8 +211,7 @@ def _run_stages(run: _Run, net: nn.Module, scaling: Scaling, state: TrainState, 
     params = state.params
     times = {f"{name}_time_s": 0.0 for name in ("adam", "lbfgs", "gauss_newton")}
     hists["lbfgs"] = {"iter": [], "loss": [], "start_loss": []}
-    hists["gauss_newton"] = {"iter": [], "loss": [], "time_s": [], "damping": [], "eta": [],
-                             "nonfinite_steps": 0, "stopped": None}
+    hists["gauss_newton"] = empty_history()
     key = jax.random.fold_in(run.k_pool, 10**9)
     for i, stage in enumerate(settings.stages):
         if steer is not None and steer.stopped is not None:

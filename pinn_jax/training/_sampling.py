@@ -3,6 +3,7 @@ operation) and the collocation pool over the box and near the bank."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -157,3 +158,8 @@ def near_set(system: System, key: Array, n_traj: int, steps: int, n: int, hold: 
     move = np.asarray(jax.random.uniform(k_move, (idx.size, system.nu), jnp.float64, -1.0, 1.0))
     u_next = np.clip(us[idx] + move * system.du_max, system.u_lo, system.u_hi)
     return xs[idx], u_next
+
+
+def true_step_fn(system: System) -> Callable[[Array, Array], Array]:
+    """jit(vmap) of the reference one step (t = dt): (x (n, nx), u (n, nu)) -> (n, nx)."""
+    return jax.jit(jax.vmap(lambda x, u: reference.simulate(system, x, u, system.dt)))

@@ -12,10 +12,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pinn_jax import reference
 from pinn_jax.nets import Scaling, apply_pinn
 from pinn_jax.systems.base import System
-from pinn_jax.training._sampling import near_set
+from pinn_jax.training._sampling import near_set, true_step_fn
 from pinn_jax.training._settings import TrainSettings
 
 STAGES = ("adam", "lbfgs", "gauss_newton")
@@ -27,8 +26,7 @@ def validation_set(system: System, samples: int, seed: int) -> tuple[np.ndarray,
     evaluation's kind of set, another draw): states (n, nx), inputs (n, nu) and the reference
     integrator's next states (n, nx)."""
     x, u = near_set(system, jax.random.PRNGKey(int(seed)), 16, 50, int(samples), 3)
-    true = jax.jit(jax.vmap(lambda a, b: reference.simulate(system, a, b, system.dt)))(x, u)
-    return x, u, np.asarray(true)
+    return x, u, np.asarray(true_step_fn(system)(x, u))
 
 
 def make_validation(net: nn.Module, scaling: Scaling, system: System, settings: TrainSettings
