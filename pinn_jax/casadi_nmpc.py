@@ -13,6 +13,11 @@ state (with the disturbance estimate), each horizon step with one slack per limi
 nonnegative and weighted by the exact penalty of ``pinn_jax.mpc``: the limits hold wherever
 they can, and the NLP stays feasible where they cannot.
 
+With a trained PINN (``make_step(..., model=pinn)``, ``model=casadi_pinn`` in the config) the
+same NLP takes the PINN's sampling step as its model (exported to CasADi by ``pinn_jax.export``)
+and is transcribed by multiple shooting: one state per horizon step, x_k = PINN(x_{k-1}, u_k),
+the state limits on those states; IPOPT on the PINN against IPOPT on the physics.
+
 Optional dependency: ``pip install -e .[peers]``.  ``available()`` says whether CasADi (with
 IPOPT) can be imported; ``make_step`` raises ``ImportError`` with the install command otherwise.
 The returned ``CasadiStep`` is called like the step of ``pinn_jax.mpc.make_step``, so the closed
@@ -117,6 +122,30 @@ class _Transcription(NamedTuple):
     n_pts: int  # collocation points per sampling step
     blk: int  # state variables per step
     n_b: int  # limited states (slacks per step)
+    w: Any = None  # the decision vector in the solver's order, when built as one symbol (MX)
+    p: Any = None  # the parameter vector (x0, u_prev, x_ref, dist), when built as one symbol
+
+
+def _limited(s: MPCSettings, nx: int) -> tuple[list[int], int, np.ndarray, np.ndarray]:
+    """The limited states, the slacks per horizon step, and the lower and upper limits (nx,)."""
+    x_lo_b, x_hi_b, _ = state_bounds(s, nx)
+    bounded = [i for i in range(nx) if np.isfinite(x_lo_b[i]) or np.isfinite(x_hi_b[i])]
+    return bounded, (len(bounded) if s.state_penalty > 0 else 0), x_lo_b, x_hi_b
+
+
+def _limit_rows(xfull: Any, dist: Any, slack: Any, limits: tuple, x_scale: np.ndarray
+                ) -> list[Any]:
+    """State-limit constraints (<= 0) at the state ``xfull`` (with the disturbance estimate),
+    in units of each state's range, relaxed by the step's ``slack`` (one per limited state)."""
+    bounded, n_b, x_lo_b, x_hi_b = limits
+    rows = []
+    for jb, i in enumerate(bounded[:n_b]):
+        xi = (xfull[i] + dist[i]) / x_scale[i]
+        if np.isfinite(x_hi_b[i]):
+            rows.append(xi - x_hi_b[i] / x_scale[i] - slack[jb])
+        if np.isfinite(x_lo_b[i]):
+            rows.append(x_lo_b[i] / x_scale[i] - xi - slack[jb])
+    return rows
 
 
 def _transcribe(ca: Any, system: System, s: MPCSettings, f: Any, g: Any, elements: int,
@@ -147,9 +176,8 @@ def _transcribe(ca: Any, system: System, s: MPCSettings, f: Any, g: Any, element
 
     # state limits: hard on every collocation point, each horizon step with a slack (in
     # units of the state's range, >= 0) under the exact penalty of pinn_jax.mpc
-    x_lo_b, x_hi_b, _ = state_bounds(s, nx)
-    bounded = [i for i in range(nx) if np.isfinite(x_lo_b[i]) or np.isfinite(x_hi_b[i])]
-    n_b = len(bounded) if s.state_penalty > 0 else 0
+    limits = _limited(s, nx)
+    n_b = limits[1]
     Sg = ca.SX.sym("slack", P * n_b)
     cons: list[list[Any]] = [[] for _ in range(P)]
     eqs_k: list[list[Any]] = [[] for _ in range(P)]
@@ -165,19 +193,49 @@ def _transcribe(ca: Any, system: System, s: MPCSettings, f: Any, g: Any, element
                 eqs_k[k].append((dx - h * f(xr, zr, uk)) / (h * x_scale[:nd]) * system.dt)
                 if g is not None:
                     eqs_k[k].append(g(xr, zr, uk))
-                xfull = ca.vertcat(xr, zr)
-                for jb, i in enumerate(bounded[:n_b]):
-                    xi = (xfull[i] + dist_p[i]) / x_scale[i]
-                    sl = Sg[k * n_b + jb]
-                    if np.isfinite(x_hi_b[i]):
-                        cons[k].append(xi - x_hi_b[i] / x_scale[i] - sl)
-                    if np.isfinite(x_lo_b[i]):
-                        cons[k].append(x_lo_b[i] / x_scale[i] - xi - sl)
+                cons[k] += _limit_rows(ca.vertcat(xr, zr), dist_p, Sg[k * n_b:(k + 1) * n_b],
+                                       limits, x_scale)
             xd_start = pts[-1][0]
         xe, ze = state(k, elements - 1, degree)
         x_end.append(ca.vertcat(xe, ze))
     X = ca.horzcat(*x_end).T
     return _Transcription(x0_p, up_p, ref_p, dist_p, U, W, Sg, eqs_k, cons, X, n_pts, blk, n_b)
+
+
+def _transcribe_steps(ca: Any, system: System, s: MPCSettings, step: Any) -> _Transcription:
+    """Multiple shooting of a discrete-time model ``step(x (nx,), u (nu,)) -> x_next`` (the
+    PINN) over the horizon of ``s``: one state per horizon step, x_k = step(x_{k-1}, u_k), with
+    the state limits of ``s`` on every predicted state; MX symbols, so that the network is one
+    call per step rather than its scalar expansion."""
+    nx, nu, P, M = system.nx, system.nu, s.P, s.M
+    x_scale = np.asarray(system.x_hi - system.x_lo, float)
+    lo_x = np.asarray(system.x_lo, float)
+    limits = _limited(s, nx)
+    n_b = limits[1]
+    # MX symbols, so that the network stays one call per step (its weights dense matrices);
+    # the decisions and parameters are one symbol each, sliced (the solver's order: inputs
+    # step-major, then per horizon step its states and slacks)
+    w = ca.MX.sym("w", M * nu + P * (nx + n_b))
+    par = ca.MX.sym("p", 3 * nx + nu)
+    x0_p, up_p = par[:nx], par[nx:nx + nu]
+    ref_p, dist_p = par[nx + nu:2 * nx + nu], par[2 * nx + nu:]
+    U = ca.reshape(w[:M * nu], nu, M).T
+    blocks = [w[M * nu + k * (nx + n_b):M * nu + (k + 1) * (nx + n_b)] for k in range(P)]
+    W = ca.vertcat(*[b[:nx] for b in blocks])
+    Sg = ca.vertcat(*[b[nx:] for b in blocks]) if n_b else ca.MX(0, 1)
+    eqs_k: list[list[Any]] = []
+    cons: list[list[Any]] = []
+    x_end = []
+    x_prev = x0_p
+    for k in range(P):
+        xk = lo_x + x_scale * W[k * nx:(k + 1) * nx]
+        eqs_k.append([(xk - step(x_prev, U[min(k, M - 1), :].T)) / x_scale])
+        cons.append(_limit_rows(xk, dist_p, Sg[k * n_b:(k + 1) * n_b], limits, x_scale))
+        x_end.append(xk)
+        x_prev = xk
+    X = ca.horzcat(*x_end).T
+    return _Transcription(x0_p, up_p, ref_p, dist_p, U, W, Sg, eqs_k, cons, X, 1, nx, n_b, w,
+                          par)
 
 
 def _objective(ca: Any, s: MPCSettings, tr: _Transcription) -> tuple[Any, Any]:
@@ -209,24 +267,30 @@ class CasadiStep:
     """
 
     def __init__(self, system: System, s: MPCSettings, *, elements: int = 2, degree: int = 3,
-                 ipopt: dict[str, Any] | None = None) -> None:
+                 ipopt: dict[str, Any] | None = None, model: Any = None) -> None:
         ca = _casadi()
         if elements < 1 or degree < 1:
             raise ValueError(f"casadi peer: elements={elements} and degree={degree} must be >= 1")
-        f, g = model_functions(system)
         nd, na, nu = system.n_diff, system.n_alg, system.nu
         P, M = s.P, s.M
         u_lo, u_hi, du_max = (np.asarray(v, float) for v in (s.u_lo, s.u_hi, s.du_max))
-        tr = _transcribe(ca, system, s, f, g, elements, degree)
+        if model is None:
+            f, g = model_functions(system)
+            tr = _transcribe(ca, system, s, f, g, elements, degree)
+            self._n_eq_blk = tr.n_pts * (nd + (na if g is not None else 0))
+        else:
+            from pinn_jax import export
+
+            tr = _transcribe_steps(ca, system, s, export.casadi_functions(model)["step"])
+            self._n_eq_blk = system.nx
         J, dU = _objective(ca, s, tr)
         n_pts, blk, n_b = tr.n_pts, tr.blk, tr.n_b
         moves = ca.reshape(dU.T, -1, 1)  # (M*nu,), step-major
         # inputs step-major, then per horizon step its states and slacks
-        w_all = ca.vertcat(ca.reshape(tr.U.T, -1, 1), *[
+        w_all = tr.w if tr.w is not None else ca.vertcat(ca.reshape(tr.U.T, -1, 1), *[
             ca.vertcat(tr.W[k * blk:(k + 1) * blk], tr.slack[k * n_b:(k + 1) * n_b])
             for k in range(P)])
         g_all = ca.vertcat(moves, *[ca.vertcat(*tr.eqs[k], *tr.cons[k]) for k in range(P)])
-        self._n_eq_blk = n_pts * (nd + (na if g is not None else 0))
         n_con = len(tr.cons[0])
         eq_blk = np.concatenate([np.zeros(self._n_eq_blk), np.full(n_con, -np.inf)])
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
@@ -234,7 +298,7 @@ class CasadiStep:
                 "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-3,
                 "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_mult_bound_push": 1e-9}
         opts.update(ipopt or {})
-        params = ca.vertcat(tr.x0, tr.u_prev, tr.x_ref, tr.dist)
+        params = tr.p if tr.p is not None else ca.vertcat(tr.x0, tr.u_prev, tr.x_ref, tr.dist)
         self._solver = ca.nlpsol("peer", "ipopt",
                                  {"x": w_all, "p": params, "f": J, "g": g_all}, opts)
         self._pred = ca.Function("pred", [w_all], [tr.X])
@@ -302,9 +366,11 @@ class CasadiStep:
 
 
 def make_step(system: System, s: MPCSettings, *, elements: int = 2, degree: int = 3,
-              ipopt: dict[str, Any] | None = None) -> CasadiStep:
-    """The peer's MPC step for ``system`` and settings ``s`` (see ``CasadiStep``)."""
-    return CasadiStep(system, s, elements=elements, degree=degree, ipopt=ipopt)
+              ipopt: dict[str, Any] | None = None, model: Any = None) -> CasadiStep:
+    """The peer's MPC step for ``system`` and settings ``s`` (see ``CasadiStep``); with a
+    ``model`` (a ``PINNModel``) the prediction model is the PINN's step (``pinn_jax.export``),
+    transcribed by multiple shooting, instead of the collocated physics."""
+    return CasadiStep(system, s, elements=elements, degree=degree, ipopt=ipopt, model=model)
 
 
 __all__ = ["INSTALL_HINT", "CasadiStep", "available", "make_step", "model_functions",

@@ -3,13 +3,15 @@ to disk, then renamed into place, so an interrupted write never leaves a half-wr
 an existing file is either kept whole or replaced whole.
 
 ``write_json`` (numbers, NumPy and JAX arrays), ``write_npz`` (named arrays), ``write_text``
-and ``write_bytes``; each creates the parent directory if needed.
+and ``write_bytes``; each creates the parent directory if needed.  ``replace_dir`` does the same
+for a whole directory.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
 from collections.abc import Callable
 from typing import IO, Any
@@ -64,3 +66,28 @@ def write_npz(path: str, arrays: dict[str, Any]) -> None:
     """Write named arrays to ``path`` (``np.savez``, uncompressed) atomically."""
     _atomic(path, "wb", lambda fh: np.savez(fh, **{k: np.asarray(v) for k, v in arrays.items()}),
             ".npz")
+
+
+def replace_dir(path: str, fill: Callable[[str], None]) -> str:
+    """Build a directory by ``fill(tmp)`` in a temporary sibling of ``path``, then rename it into
+    place (replacing any previous ``path`` whole); on any error nothing is left behind and a
+    previous ``path`` is kept.  Returns the absolute path."""
+    path = os.path.abspath(path)
+    parent = os.path.dirname(path)
+    os.makedirs(parent, exist_ok=True)
+    tmp = tempfile.mkdtemp(dir=parent, prefix=f".{os.path.basename(path)}.tmp-")
+    os.chmod(tmp, 0o755)
+    try:
+        fill(tmp)
+        old = None
+        if os.path.exists(path):
+            old = tempfile.mkdtemp(dir=parent, prefix=f".{os.path.basename(path)}.old-")
+            os.rmdir(old)
+            os.replace(path, old)
+        os.replace(tmp, path)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return path

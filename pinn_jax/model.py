@@ -24,8 +24,6 @@ import dataclasses
 import json
 import logging
 import os
-import shutil
-import tempfile
 from collections.abc import Mapping
 from typing import Any
 
@@ -37,7 +35,7 @@ import numpy as np
 
 from pinn_jax import systems
 from pinn_jax._types import Array
-from pinn_jax.io import write_bytes, write_json
+from pinn_jax.io import replace_dir, write_bytes, write_json
 from pinn_jax.nets import Scaling, apply_pinn, init_module, make_module
 from pinn_jax.systems.base import System
 
@@ -180,23 +178,19 @@ def save_model(path: str, system: System, net: nn.Module, params: Any, scaling: 
                config_yaml: str = "", metrics: Mapping[str, Any] | None = None,
                extra_files: Mapping[str, bytes] | None = None) -> str:
     """Write a model directory at ``path`` atomically (replacing any previous one)."""
-    path = os.path.abspath(path)
-    parent = os.path.dirname(path)
-    os.makedirs(parent, exist_ok=True)
-    tmp = tempfile.mkdtemp(dir=parent, prefix=f".{os.path.basename(path)}.tmp-")
-    os.chmod(tmp, 0o755)
-    try:
-        leaves = jax.tree_util.tree_leaves(params)
-        meta = {
-            "format": FORMAT_VERSION,
-            "system": system.name,
-            "system_spec": system.source or system.name,
-            "net": {"width": net.width, "depth": net.depth, "out": net.out,
-                    "activation": net.activation},
-            "dtype": str(leaves[0].dtype),
-            "n_params": int(sum(np.prod(p.shape) for p in leaves)),
-            "scaling": _scaling_to_json(scaling),
-        }
+    leaves = jax.tree_util.tree_leaves(params)
+    meta = {
+        "format": FORMAT_VERSION,
+        "system": system.name,
+        "system_spec": system.source or system.name,
+        "net": {"width": net.width, "depth": net.depth, "out": net.out,
+                "activation": net.activation},
+        "dtype": str(leaves[0].dtype),
+        "n_params": int(sum(np.prod(p.shape) for p in leaves)),
+        "scaling": _scaling_to_json(scaling),
+    }
+
+    def fill(tmp: str) -> None:
         write_bytes(os.path.join(tmp, "params.msgpack"), flax.serialization.to_bytes(params))
         write_bytes(os.path.join(tmp, "config.yaml"), config_yaml.encode())
         for name, data in (extra_files or {}).items():
@@ -204,18 +198,8 @@ def save_model(path: str, system: System, net: nn.Module, params: Any, scaling: 
         write_json(os.path.join(tmp, "metrics.json"), dict(metrics or {}))
         # model.json last: a directory without it is recognisably incomplete
         write_json(os.path.join(tmp, "model.json"), meta)
-        old = None
-        if os.path.exists(path):
-            old = tempfile.mkdtemp(dir=parent, prefix=f".{os.path.basename(path)}.old-")
-            os.rmdir(old)
-            os.replace(path, old)
-        os.replace(tmp, path)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return path
+
+    return replace_dir(path, fill)
 
 
 SHIPPED_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "models")

@@ -7,7 +7,10 @@ For a batch of collocation points (x_k, U, t) with the PINN prediction X(t) = (x
   (1 + t_max * ||J||_F), J = diag(1/S) df/dx diag(S) at the prediction (gradient stopped): a
   residual r at a point with local rate lambda moves the state by about r / (lambda + 1/t_max),
   so the weighted residual measures the state error it causes, and the stiff (igniting) part of
-  the box does not drown the slow part.
+  the box does not drown the slow part.  ``stiffness_weighting="start"`` takes J at the start
+  state x_k (a fixed weight per collocation point, so that the loss is exactly the sum of
+  squares whose Jacobian the Gauss-Newton stage forms); ``True`` or ``"prediction"`` at the
+  prediction x(t).
 * DAE, ``dae_residual="reduced"`` (default): the differential residual uses f(x, z*(x, U), U)
   with z* the exact root of g = 0 (Newton, float64), not the network's z: the rate dy1/dt of the
   electrode is so sensitive to y2 (a 1 mV error changes it by ~17 %) that the coupled residual
@@ -81,7 +84,7 @@ def _rate_fn(system: System, dtype: Any, dae_residual: str):
 
 
 def residuals(net: nn.Module, params: Any, scaling: Scaling, system: System, batch: Batch,
-              stiffness_weighting: bool = True, dae_residual: str = "reduced"
+              stiffness_weighting: bool | str = True, dae_residual: str = "reduced"
               ) -> dict[str, Array]:
     """Scaled residuals per point, a dict of (B,) arrays keyed by ``term_names(system)``."""
     dtype = batch.t.dtype
@@ -94,8 +97,9 @@ def residuals(net: nn.Module, params: Any, scaling: Scaling, system: System, bat
     f = jax.vmap(rate)
     r = (dX[:, :nd] - f(x, z, batch.u)) * (scaling.t_max / s[:nd])
     if stiffness_weighting:
+        at = batch.x if stiffness_weighting == "start" else x
         jac = jax.vmap(jax.jacfwd(rate))(
-            jax.lax.stop_gradient(x), jax.lax.stop_gradient(z), batch.u)
+            jax.lax.stop_gradient(at), jax.lax.stop_gradient(z), batch.u)
         jac = jac * s[None, None, :nd] / s[None, :nd, None]
         norm = jnp.sqrt(jnp.sum(jac**2, axis=(1, 2)))
         r = r / (1.0 + scaling.t_max * norm)[:, None]
@@ -117,7 +121,7 @@ def residuals(net: nn.Module, params: Any, scaling: Scaling, system: System, bat
 
 
 def loss_terms(net: nn.Module, params: Any, scaling: Scaling, system: System, batch: Batch,
-               stiffness_weighting: bool = True, dae_residual: str = "reduced"
+               stiffness_weighting: bool | str = True, dae_residual: str = "reduced"
                ) -> dict[str, Array]:
     """Mean squared scaled residual per term (dict of scalars)."""
     res = residuals(net, params, scaling, system, batch, stiffness_weighting, dae_residual)

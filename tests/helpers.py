@@ -9,6 +9,7 @@ def tiny_cfg(system: str = "cstr", **train_overrides):
     base = {
         "system": system,
         "train": {
+            "stages": ["adam", "lbfgs"],
             "precision": "float32",
             "chunk": 10,
             "checkpoint_every": 20,

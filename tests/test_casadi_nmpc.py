@@ -67,6 +67,31 @@ def test_peer_step_is_feasible_and_predicts_like_the_reference(system, ref_value
     assert np.max(np.abs(out.u - u_prev)) > 1e-3
 
 
+@pytest.mark.parametrize("system,ref_value", [(CSTR, 0.30), (DAE, 0.30)], ids=["cstr", "dae"])
+def test_ipopt_on_the_pinn_predicts_with_the_pinn_and_solves_like_the_pinn_mpc(system,
+                                                                               ref_value):
+    model = pj.load_pinn(f"models/{system.name}")
+    s = _settings(system)
+    step = casadi_nmpc.make_step(system, s, model=model)
+    x0, u_prev = closed_loop.initial_state(system, None, None)
+    x_ref = x0.copy()
+    x_ref[0] = ref_value
+    out = step(x0, u_prev, x_ref, np.zeros(system.nx), np.tile(u_prev, (s.M, 1)))
+    assert bool(out.converged) and out.x_pred.shape == (s.P, system.nx)
+    b, m = mpc.feasibility(out.u, u_prev, system)
+    assert b == 0.0 and m == 0.0
+    # the NLP's states are the PINN's own rollout of the returned plan (to IPOPT's tolerance)
+    Up = mpc.horizon_inputs(jnp.asarray(out.plan), s.P)
+    xs = np.asarray(mpc.predict_horizon(model.step, jnp.asarray(x0), Up))
+    scale = system.x_hi - system.x_lo
+    assert np.max(np.abs(out.x_pred - xs) / scale) <= 1e-6
+    # and the plan is as good as pinn_jax's own PINN-MPC finds on the same PINN
+    own = mpc.make_step(model.step, s)(jnp.asarray(x0), jnp.asarray(u_prev),
+                                               jnp.asarray(x_ref), jnp.zeros(system.nx),
+                                               jnp.tile(jnp.asarray(u_prev), (s.M, 1)))
+    assert float(out.value) <= float(own.value) * (1 + 1e-3) + 1e-12
+
+
 def test_peer_warm_start_and_reset():
     s = _settings(CSTR)
     step = casadi_nmpc.make_step(CSTR, s)

@@ -35,7 +35,8 @@ def casadi_controller(exp: Experiment) -> closed_loop.Controller:
 def controller(exp: Experiment, kind: str | None = None, model: PINNModel | None = None
                ) -> closed_loop.Controller:
     """The controller ``kind`` (default: the config's ``model``): ``pinn`` (``model`` or the one
-    in ``model_dir``), ``true`` (``mpc.true_integrator``) or ``casadi``."""
+    in ``model_dir``), ``true`` (``mpc.true_integrator``), ``casadi`` (IPOPT on the physics) or
+    ``casadi_pinn`` (IPOPT on the PINN)."""
     kind = exp.model if kind is None else kind
     if kind == "pinn":
         return closed_loop.pinn_controller(model if model is not None else load_model(exp))
@@ -43,7 +44,10 @@ def controller(exp: Experiment, kind: str | None = None, model: PINNModel | None
         return closed_loop.true_controller(exp.system, exp.true_integrator, exp.rk4_substeps)
     if kind == "casadi":
         return casadi_controller(exp)
-    raise ValueError(f"config model={kind!r}: must be 'pinn', 'true' or 'casadi'")
+    if kind == "casadi_pinn":
+        return closed_loop.casadi_pinn_controller(model if model is not None
+                                                  else load_model(exp))
+    raise ValueError(f"config model={kind!r}: must be one of {config.MODELS}")
 
 
 def peer_unavailable(exp: Experiment) -> str | None:

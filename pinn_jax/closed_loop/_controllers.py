@@ -78,3 +78,15 @@ def casadi_controller(system: System, elements: int = 2, degree: int = 3) -> Con
                       f"casadi[radau{degree}x{elements}]",
                       lambda s: casadi_nmpc.make_step(system, s, elements=elements,
                                                       degree=degree))
+
+
+def casadi_pinn_controller(model) -> Controller:
+    """The peer NMPC on the PINN: CasADi + IPOPT with the PINN's step as the model, by multiple
+    shooting (``pinn_jax.casadi_nmpc.make_step(model=...)``); its one-step predictor is the
+    PINN's.  Raises ``ImportError`` without CasADi."""
+    from pinn_jax import casadi_nmpc
+
+    if not casadi_nmpc.available():
+        raise ImportError(f"model=casadi_pinn needs CasADi with IPOPT: {casadi_nmpc.INSTALL_HINT}")
+    return Controller(model.step, model.domain_excess, "casadi[pinn]",
+                      lambda s: casadi_nmpc.make_step(model.system, s, model=model))

@@ -1,5 +1,6 @@
 # Closed-loop MPC: python -m pinn_jax.mpc case=cstr model=pinn seed=0   (model=true: the
-# nonlinear model; model=casadi: the CasADi + IPOPT peer NMPC, pip install -e .[peers]).
+# nonlinear model; model=casadi: the CasADi + IPOPT peer NMPC, pip install -e .[peers];
+# model=casadi_pinn: the same IPOPT NMPC on the PINN).
 # MPC settings (table S4) come from conf/case/<name>.yaml.
 defaults:
   - app_schema

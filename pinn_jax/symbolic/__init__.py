@@ -101,5 +101,6 @@ def to_casadi(fn: Callable[..., Any], arg_shapes: Sequence[int], name: str = "f"
     return ca.Function(name, syms, [expr])
 
 
-__all__ = ["INSTALL_HINT", "MAX_WHILE_ITERATIONS", "UnsupportedOperation", "supported_primitives",
+__all__ = ["INSTALL_HINT", "MAX_WHILE_ITERATIONS", "UnsupportedOperation", "import_casadi",
+           "supported_primitives",
            "to_casadi"]

@@ -18,7 +18,7 @@ from pinn_jax._types import Array
 from pinn_jax.nets import Scaling
 from pinn_jax.residuals import Batch, loss_terms, residuals, total_loss
 from pinn_jax.systems.base import System
-from pinn_jax.training._settings import AdamSettings, TrainSettings
+from pinn_jax.training._settings import AdamSettings, TrainSettings, stiffness_mode
 from pinn_jax.training._state import TrainingDiverged, TrainState
 
 
@@ -37,7 +37,7 @@ def make_chunk(net: nn.Module, scaling: Scaling, system: System, settings: Train
     """``chunk(state, pool, n) -> (state, history)``: ``n`` jitted Adam steps, each on a batch
     of ``settings.adam.batch`` points drawn with replacement from ``pool``; ``history`` holds
     the loss and each term per step (n,)."""
-    stiff = bool(settings.stiffness_weighting)
+    stiff = stiffness_mode(settings)
     dae_res = str(settings.dae_residual)
     batch_size = int(settings.adam.batch)
 
@@ -72,7 +72,7 @@ def make_chunk(net: nn.Module, scaling: Scaling, system: System, settings: Train
 def make_traces(net: nn.Module, scaling: Scaling, system: System, settings: TrainSettings
                 ) -> Callable[[Any, Batch], dict[str, Array]]:
     """jit of the NTK trace per loss term at the parameters, on a batch of points."""
-    stiff = bool(settings.stiffness_weighting)
+    stiff = stiffness_mode(settings)
     dae_res = str(settings.dae_residual)
     res_fn = lambda p, b: residuals(net, p, scaling, system, b, stiff, dae_res)  # noqa: E731
     return jax.jit(lambda p, b: ntk.ntk_traces(res_fn, p, b))

@@ -34,7 +34,7 @@ from pinn_jax.nets import Scaling
 from pinn_jax.residuals import Batch, residuals, term_names
 from pinn_jax.systems.base import System
 from pinn_jax.training._sampling import sample_pool
-from pinn_jax.training._settings import TrainSettings
+from pinn_jax.training._settings import TrainSettings, stiffness_mode
 
 LAM_MIN, LAM_MAX = 1e-9, 1e6
 
@@ -56,7 +56,7 @@ def stacked_residual(net: nn.Module, scaling: Scaling, system: System, settings:
     """``r(theta, x, u, t) -> (n_terms,)``: one collocation point's residuals, each scaled by
     the square root of its loss weight (the flat parameters ``theta``)."""
     names = term_names(system)
-    stiff, dae = bool(settings.stiffness_weighting), str(settings.dae_residual)
+    stiff, dae = stiffness_mode(settings), str(settings.dae_residual)
 
     def one(theta, x, u, t):
         res = residuals(net, unravel(theta), scaling, system, Batch(x[None], u[None], t[None]),

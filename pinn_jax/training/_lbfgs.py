@@ -19,7 +19,7 @@ from pinn_jax.nets import Scaling
 from pinn_jax.residuals import loss_terms, total_loss
 from pinn_jax.systems.base import System
 from pinn_jax.training._sampling import sample_pool
-from pinn_jax.training._settings import TrainSettings
+from pinn_jax.training._settings import TrainSettings, stiffness_mode
 from pinn_jax.training._state import TrainingDiverged
 
 
@@ -40,7 +40,7 @@ def lbfgs(net: nn.Module, scaling: Scaling, system: System, settings: TrainSetti
     "start_loss": [...]}``, one entry per round: the iterations so far, the loss at the last
     iteration and at the first (on the round's pool).  ``stop(stage, round, params, loss)`` is
     asked after every round and ends the stage when it returns a reason."""
-    stiff, dae_res = bool(settings.stiffness_weighting), str(settings.dae_residual)
+    stiff, dae_res = stiffness_mode(settings), str(settings.dae_residual)
     n_pts = int(settings.lbfgs.points)
     total = int(settings.lbfgs.steps)
     rounds = max(1, math.ceil(total / 500))

@@ -14,8 +14,8 @@ class NetSettings:
     """The network: ``depth`` hidden layers of ``width`` units; ``out_scale`` S per state
     (None: the state ranges); ``ansatz`` ``"plain"`` or ``"exponential"`` (see ``pinn_jax.nets``)."""
 
-    width: int = 64
-    depth: int = 4
+    width: int = 24
+    depth: int = 3
     activation: str = "tanh"
     out_scale: tuple[float, ...] | None = None
     ansatz: str = "plain"
@@ -33,16 +33,16 @@ class SamplingSettings:
 
     points: int = 12800
     t0_fraction: float = 0.0
-    operating_fraction: float = 0.0
+    operating_fraction: float = 0.7
     operating_trajectories: int = 64
     operating_steps: int = 100
     operating_hold: int = 3
-    operating_level_fraction: float = 0.0
+    operating_level_fraction: float = 0.5
     operating_level_hold: int = 10
     operating_jitter: float = 0.02
     operating_u_spread: float = 1.5
     operating_jump_fraction: float = 0.0
-    resample_every: int = 0
+    resample_every: int = 1000
 
 
 @dataclass(frozen=True)
@@ -50,10 +50,10 @@ class AdamSettings:
     """Adam: ``steps`` steps on minibatches of ``batch`` points, learning rate warmed up over
     ``warmup`` steps to ``lr`` and decayed (cosine) to ``lr_final``."""
 
-    steps: int = 20000
-    batch: int = 2048
+    steps: int = 3000
+    batch: int = 1024
     lr: float = 1.0e-3
-    lr_final: float = 1.0e-5
+    lr_final: float = 1.0e-4
     warmup: int = 500
 
 
@@ -76,8 +76,8 @@ class GaussNewtonSettings:
     ``rar_candidates`` > 0: each pool is chosen by residual from that many candidate points
     (RAR-D), 0: drawn like the Adam pool."""
 
-    steps: int = 0
-    points: int = 1024
+    steps: int = 200
+    points: int = 2048
     resample_every: int = 25
     damping: float = 1.0e-3
     line_search: int = 10
@@ -121,14 +121,15 @@ class TrainSettings:
     steps per jitted call; a checkpoint every ``checkpoint_every`` steps, ``resume`` from it;
     ``devices`` 1, a count n (the first n of ``jax.devices()``) or ``"all"`` (data-parallel)."""
 
-    precision: str = "float32"
+    precision: str = "float64"
     stiffness_weighting: bool = True
+    stiffness_state: str = "start"
     dae_residual: str = "reduced"
     chunk: int = 100
     checkpoint_every: int = 5000
     resume: bool = False
     devices: Any = 1
-    stages: tuple[str, ...] = ("adam", "lbfgs")
+    stages: tuple[str, ...] = ("adam", "gauss_newton")
     time_budget_s: float | None = None
     target_error: float | None = None
     net: NetSettings = field(default_factory=NetSettings)
@@ -138,6 +139,12 @@ class TrainSettings:
     gauss_newton: GaussNewtonSettings = field(default_factory=GaussNewtonSettings)
     ntk: NTKSettings = field(default_factory=NTKSettings)
     validation: ValidationSettings = field(default_factory=ValidationSettings)
+
+
+def stiffness_mode(settings: TrainSettings) -> bool | str:
+    """The residuals' ``stiffness_weighting`` argument: False, or where J is taken
+    (``settings.stiffness_state``: ``"start"`` or ``"prediction"``)."""
+    return str(settings.stiffness_state) if settings.stiffness_weighting else False
 
 
 def dtype_of(settings: TrainSettings) -> Any:

@@ -25,6 +25,7 @@ from pinn_jax.io import write_json, write_text
 from ._batch import batch, batch_rti, closed_loop_gradient
 from ._case import Case
 from ._estimation import estimation_update
+from ._export import export_section
 from ._mpc import mpc_runs, plain_command, step_breakdown
 from ._numerics import gradient, prediction, rk4, scaling
 from ._report import markdown, scaling_plot
@@ -47,6 +48,7 @@ SECTIONS: dict[str, Callable[[Case], Any]] = {
     "batch": batch,
     "batch_rti": batch_rti,
     "closed_loop_gradient": closed_loop_gradient,
+    "export": export_section,
 }
 
 

@@ -5,34 +5,7 @@
 system: fourtank:make
 model_dir: models/fourtank
 
-train:
-  precision: float32
-  stiffness_weighting: true
-  net:
-    width: 64
-    depth: 4
-    activation: tanh
-    ansatz: plain
-  sampling:
-    points: 12800
-    t0_fraction: 0.0
-    operating_fraction: 0.7
-    operating_level_fraction: 0.5
-    resample_every: 1000
-  adam:
-    steps: 60000
-    batch: 1024
-    lr: 1.0e-3
-    lr_final: 1.0e-6
-    warmup: 1000
-  lbfgs:
-    steps: 0
-    points: 8192
-  ntk:
-    weighting: ntk
-    every: 1000
-    points: 256
-    decay: 0.9
+# no train: section: the four-tank trains on the default recipe (pinn_jax.training.TrainSettings)
 
 eval:
   # rollouts under a walk of input levels (each change up to one max move): uniform levels over

@@ -27,6 +27,7 @@ from pinn_jax.cli.config._closed_loop import (
                                         tracked,
 )
 from pinn_jax.cli.config._experiment import (
+                                        MODELS,
                                         Experiment,
                                         experiment,
                                         validate_closed_loop,
@@ -64,7 +65,8 @@ from pinn_jax.cli.config._schema import (
 from pinn_jax.cli.config._train import TrainRun, eval_settings, train_run, train_settings, validate_train
 
 __all__ = ["CONFIG_KEYS", "CONF_DIR", "AdamConfig", "AppConfig", "ClosedLoopConfig",
-           "EstimatorConfig", "EvalConfig", "Experiment", "LBFGSConfig", "MPCConfig", "NTKConfig",
+           "EstimatorConfig", "EvalConfig", "Experiment", "LBFGSConfig", "MODELS", "MPCConfig",
+           "NTKConfig",
            "NetConfig", "RayLauncherFallback", "SamplingConfig", "ScenarioSettings",
            "ScenariosConfig", "TrainConfig", "TrainRun", "TuneConfig", "TuneSet", "TuneSetConfig",
            "TuneSettings", "check_config_dir", "check_mpc_extras", "compose", "config_dir_of",

@@ -97,7 +97,7 @@ def scenario_settings(cfg: Any, system: System) -> ScenarioSettings:
     if not float(sc.plant_tol) > 0.0:
         fail("scenarios.plant_tol", sc.plant_tol, "must be > 0")
     spread = _spread(sc, system)
-    if model_name(cfg) == "casadi":
+    if model_name(cfg) in ("casadi", "casadi_pinn"):
         fail("model", cfg.model, "the batched loop runs JAX predictors only: pinn or true")
     if cfg.estimator.kind != "none" or cfg.closed_loop.measured is not None:
         fail("estimator.kind", cfg.estimator.kind, "the batched loop measures every state "

@@ -28,7 +28,7 @@ class Experiment(NamedTuple):
 
     ``setpoint`` is (steps, n_tracked), segments starting at ``setpoint_steps``; ``tracked``
     the tracked and ``measured`` the measured state indices; ``model`` the controller kind
-    (pinn | true | casadi), the PINN read from ``model_dir`` in ``pinn_dtype`` (float32 |
+    (pinn | true | casadi | casadi_pinn), the PINN read from ``model_dir`` in ``pinn_dtype`` (float32 |
     float64); the true-model MPC integrates with ``true_integrator`` (``rk4_substeps`` RK4
     steps per sampling step for rk4); the CasADi peer collocates with ``peer_elements`` x
     ``peer_degree``; ``figures`` whether the CLIs draw figures; ``provenance`` the versions,
@@ -72,13 +72,17 @@ class Experiment(NamedTuple):
                                   **kwargs})
 
 
+MODELS = ("pinn", "true", "casadi", "casadi_pinn")
+"""The controllers of ``model=``: MPC on the PINN or the physics, IPOPT on the physics or the PINN."""
+
+
 def _check_model(cfg: Any) -> str:
     """The model name, after the checks of ``closed_loop.steps`` and ``model``."""
     if cfg.closed_loop.steps < 1:
         fail("closed_loop.steps", cfg.closed_loop.steps, "must be > 0")
     model = model_name(cfg)
-    if model not in ("pinn", "true", "casadi"):
-        fail("model", cfg.model, "must be 'pinn', 'true' or 'casadi'")
+    if model not in MODELS:
+        fail("model", cfg.model, f"must be one of {', '.join(MODELS)}")
     return model
 
 

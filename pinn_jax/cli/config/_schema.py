@@ -9,93 +9,101 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from pinn_jax import training
+
+# The train section's defaults are those of the typed settings (pinn_jax.training): one place.
+_NET, _SAMPLING, _ADAM = training.NetSettings, training.SamplingSettings, training.AdamSettings
+_LBFGS, _GN, _VAL = training.LBFGSSettings, training.GaussNewtonSettings, training.ValidationSettings
+_NTK, _TRAIN = training.NTKSettings, training.TrainSettings
+
 
 @dataclass
 class NetConfig:
-    width: int = 64
-    depth: int = 4
-    activation: str = "tanh"
+    width: int = _NET.width
+    depth: int = _NET.depth
+    activation: str = _NET.activation
     out_scale: list[float] | None = None  # S per state; None: the state ranges
-    ansatz: str = "plain"  # "plain" or "exponential" (ODE only; see pinn_jax.nets)
+    ansatz: str = _NET.ansatz  # "plain" or "exponential" (ODE only; see pinn_jax.nets)
 
 
 @dataclass
 class SamplingConfig:
-    points: int = 12800  # collocation pool size
-    t0_fraction: float = 0.0  # share of pool points at t = 0
-    operating_fraction: float = 0.0  # share drawn near states visited in operation
-    operating_trajectories: int = 64
-    operating_steps: int = 100
-    operating_hold: int = 3  # steps between input moves in the operating trajectories
-    operating_level_fraction: float = 0.0  # share of trajectories under random input levels
-    operating_level_hold: int = 10  # steps each random level is held
-    operating_jitter: float = 0.02  # Gaussian jitter, fraction of each state range
-    operating_u_spread: float = 1.5  # inputs drawn within this many max moves of the trajectory's
-    operating_jump_fraction: float = 0.0  # share of operating points with inputs uniform in the bounds
-    resample_every: int = 0  # Adam steps between pool resamples; 0 keeps one pool
+    points: int = _SAMPLING.points  # collocation pool size
+    t0_fraction: float = _SAMPLING.t0_fraction  # share of pool points at t = 0
+    operating_fraction: float = _SAMPLING.operating_fraction  # share near states met in operation
+    operating_trajectories: int = _SAMPLING.operating_trajectories
+    operating_steps: int = _SAMPLING.operating_steps
+    operating_hold: int = _SAMPLING.operating_hold  # steps between input moves
+    operating_level_fraction: float = _SAMPLING.operating_level_fraction  # under random levels
+    operating_level_hold: int = _SAMPLING.operating_level_hold  # steps each level is held
+    operating_jitter: float = _SAMPLING.operating_jitter  # Gaussian, fraction of each range
+    operating_u_spread: float = _SAMPLING.operating_u_spread  # inputs within this many moves
+    operating_jump_fraction: float = _SAMPLING.operating_jump_fraction  # inputs uniform in bounds
+    resample_every: int = _SAMPLING.resample_every  # Adam steps between pools; 0: one pool
 
 
 @dataclass
 class AdamConfig:
-    steps: int = 20000
-    batch: int = 2048
-    lr: float = 1.0e-3
-    lr_final: float = 1.0e-5
-    warmup: int = 500
+    steps: int = _ADAM.steps
+    batch: int = _ADAM.batch
+    lr: float = _ADAM.lr
+    lr_final: float = _ADAM.lr_final
+    warmup: int = _ADAM.warmup
 
 
 @dataclass
 class LBFGSConfig:
-    steps: int = 0
-    points: int = 8192
-    memory: int = 20
+    steps: int = _LBFGS.steps
+    points: int = _LBFGS.points
+    memory: int = _LBFGS.memory
 
 
 @dataclass
 class GaussNewtonConfig:
-    steps: int = 0  # damped Gauss-Newton iterations (stage gauss_newton)
-    points: int = 1024  # collocation points per pool
-    resample_every: int = 25  # iterations between pools
-    damping: float = 1.0e-3  # initial damping, relative to the mean diagonal of J^T J
-    line_search: int = 10  # step sizes 1, 1/2, ..., 2^(1 - line_search)
-    max_params: int = 6000  # the largest network the stage accepts
-    rar_candidates: int = 0  # > 0: each pool chosen by residual from this many candidates (RAR-D)
+    steps: int = _GN.steps  # damped Gauss-Newton iterations (stage gauss_newton)
+    points: int = _GN.points  # collocation points per pool
+    resample_every: int = _GN.resample_every  # iterations between pools
+    damping: float = _GN.damping  # initial damping, relative to the mean diagonal of J^T J
+    line_search: int = _GN.line_search  # step sizes 1, 1/2, ..., 2^(1 - line_search)
+    max_params: int = _GN.max_params  # the largest network the stage accepts
+    rar_candidates: int = _GN.rar_candidates  # > 0: pools chosen by residual (RAR-D)
 
 
 @dataclass
 class ValidationConfig:
-    samples: int = 256  # held-out one-step samples near operation
-    seed: int = 7919
-    adam_every: int = 5000  # Adam steps between validation errors
-    lbfgs_every: int = 1  # L-BFGS rounds between validation errors
-    gauss_newton_every: int = 10  # Gauss-Newton iterations between validation errors
-    record: bool = False  # record the validation error without a target
+    samples: int = _VAL.samples  # held-out one-step samples near operation
+    seed: int = _VAL.seed
+    adam_every: int = _VAL.adam_every  # Adam steps between validation errors
+    lbfgs_every: int = _VAL.lbfgs_every  # L-BFGS rounds between validation errors
+    gauss_newton_every: int = _VAL.gauss_newton_every  # Gauss-Newton iterations between them
+    record: bool = _VAL.record  # record the validation error without a target
 
 
 @dataclass
 class NTKConfig:
-    weighting: str = "ntk"  # "ntk" or "fixed" (all weights 1)
-    every: int = 500
-    points: int = 256
-    decay: float = 0.9
+    weighting: str = _NTK.weighting  # "ntk" or "fixed" (all weights 1)
+    every: int = _NTK.every
+    points: int = _NTK.points
+    decay: float = _NTK.decay
 
 
 @dataclass
 class TrainConfig:
-    precision: str = "float32"
-    stiffness_weighting: bool = True
-    dae_residual: str = "reduced"  # "reduced" (f with the exact z) or "coupled" (f with the net's z)
-    chunk: int = 100  # steps per jitted call (progress and NaN checks between chunks)
-    checkpoint_every: int = 5000
-    resume: bool = False
+    precision: str = _TRAIN.precision
+    stiffness_weighting: bool = _TRAIN.stiffness_weighting
+    stiffness_state: str = _TRAIN.stiffness_state  # J of the weighting at "start" or "prediction"
+    dae_residual: str = _TRAIN.dae_residual  # "reduced" (f with the exact z) or "coupled"
+    chunk: int = _TRAIN.chunk  # steps per jitted call (progress and NaN checks between chunks)
+    checkpoint_every: int = _TRAIN.checkpoint_every
+    resume: bool = _TRAIN.resume
     init_from: str | None = None  # a model directory whose parameters start the training
     fine_tune: bool = False  # a fine-tuning recipe (preset=finetune): init_from is required
     # data parallelism: 1 (one device), a count n (the first n of jax.devices()) or "all"; the
     # collocation points (adam.batch, sampling.points, ntk.points, lbfgs.points) are split
     # evenly over the devices, so each must be divisible by their count
-    devices: Any = 1
+    devices: Any = _TRAIN.devices
     # the stages in order: adam, lbfgs, gauss_newton
-    stages: list[str] = field(default_factory=lambda: ["adam", "lbfgs"])
+    stages: list[str] = field(default_factory=lambda: list(_TRAIN.stages))
     time_budget_s: float | None = None  # stop the run at this wall time (s)
     target_error: float | None = None  # stop once the validation error is at most this
     net: NetConfig = field(default_factory=NetConfig)

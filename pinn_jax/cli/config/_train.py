@@ -66,6 +66,8 @@ def _check_stages(t: Any) -> None:
 def _check_train(t: Any) -> None:
     if t.precision not in ("float32", "float64"):
         fail("train.precision", t.precision, "must be float32 or float64")
+    if t.stiffness_state not in ("start", "prediction"):
+        fail("train.stiffness_state", t.stiffness_state, "must be 'start' or 'prediction'")
     for key in ("net.width", "net.depth", "sampling.points", "adam.batch", "chunk",
                 "checkpoint_every", "ntk.every", "ntk.points", "lbfgs.points", "lbfgs.memory"):
         v = OmegaConf.select(t, key)

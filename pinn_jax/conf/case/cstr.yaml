@@ -3,8 +3,12 @@
 system: cstr
 
 train:
+  # the shipped model's own recipe (Adam, then L-BFGS where it has steps), not the default
+  # Gauss-Newton recipe
+  stages: [adam, lbfgs]
   precision: float32
   stiffness_weighting: true
+  stiffness_state: prediction  # the shipped model's residual weighting
   net:
     width: 64
     depth: 4

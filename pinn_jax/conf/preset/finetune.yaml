@@ -4,6 +4,7 @@
 # The pools put more points on the operating bank (0.9) and give 15 % of those an input drawn
 # uniform over the bounds (the pairs a jump of the input levels visits); docs/ablations.md.
 train:
+  stages: [adam]
   adam:
     steps: 30000
     lr: 1.0e-4

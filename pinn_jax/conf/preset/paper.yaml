@@ -3,6 +3,8 @@
 # file), 4x64 tanh ResNet, Adam only, uniform sampling over the box, residuals without
 # stiffness weighting; NTK weights kept (the paper's NTK update).
 train:
+  stages: [adam]
+  precision: float32
   stiffness_weighting: false
   sampling:
     operating_fraction: 0.0

@@ -1,0 +1,118 @@
+"""The trained network as CasADi SX functions, and their generated C source."""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import numpy as np
+
+from pinn_jax.model import PINNModel
+from pinn_jax.symbolic import import_casadi, to_casadi
+
+C_FUNCTIONS = ("step", "step_jacobian")
+"""The functions of the generated C source, by their C names."""
+
+
+GRAPHS = ("auto", "mx", "sx")
+"""How the network is expressed: ``mx`` dense matrix products (compact generated C, plain
+ansatz), ``sx`` the traced scalar expressions (any ansatz), ``auto`` mx where it applies."""
+
+
+def _dense_layers(model: PINNModel) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(kernel (n_in, n_out), bias (n_out,)) of the ResMLP's dense layers, in order, float64."""
+    dense = model.params["params"]
+    names = sorted(dense, key=lambda k: int(k.split("_")[-1]))
+    return [(np.asarray(dense[k]["kernel"], np.float64), np.asarray(dense[k]["bias"], np.float64))
+            for k in names]
+
+
+def _predict_mx(model: PINNModel, ca: Any) -> Any:
+    """``predict`` as an MX function of dense matrix products (plain ansatz, as ``nets``)."""
+    s, sc = model.system, model.scaling
+    nd, nx, nu = s.n_diff, s.nx, s.nu
+    act = {"tanh": ca.tanh, "sin": ca.sin}[model.net.activation]
+    x, u, t = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("t", 1)
+    lo, hi = ca.DM(np.asarray(sc.in_lo, float)), ca.DM(np.asarray(sc.in_hi, float))
+    h = 2.0 * (ca.vertcat(x[:nd], u, t) - lo) / (hi - lo) - 1.0
+    layers = _dense_layers(model)
+    for i, (w, b) in enumerate(layers):
+        a = ca.mtimes(ca.DM(w.T), h) + ca.DM(b)
+        h = a if i == len(layers) - 1 else act(a) if i == 0 else h + act(a)
+    scale, centre = np.asarray(sc.out_scale, float), np.asarray(sc.out_center, float)
+    diff = x[:nd] + (t / sc.t_max) * ca.DM(scale[:nd]) * h[:nd]
+    out = diff if nx == nd else ca.vertcat(diff, ca.DM(centre[nd:]) + ca.DM(scale[nd:]) * h[nd:])
+    return ca.Function("predict", [x, u, t], [out], ["x", "u", "t"], ["x_t"])
+
+
+def casadi_functions(model: PINNModel, graph: str = "auto", casadi_module: Any = None
+                     ) -> dict[str, Any]:
+    """The model as CasADi functions (float64, no callbacks, derivatives exact):
+
+    * ``step(x (nx,), u (nu,)) -> x_next (nx,)``: one sampling step ``model.step``;
+    * ``predict(x (nx,), u (nu,), t (1,)) -> X(t) (nx,)``: the state a time t into the step;
+    * ``step_jacobian(x, u) -> (x_next (nx,), dx_next/dx (nx, nx), dx_next/du (nx, nu))``.
+
+    ``graph`` (``GRAPHS``): ``mx`` builds the network from its weight matrices (plain ansatz,
+    tanh or sin), ``sx`` traces ``model.predict`` to scalar SX expressions
+    (``symbolic.to_casadi``; any ansatz, ``UnsupportedOperation`` naming an operation without a
+    CasADi rule), ``auto`` takes mx where it applies.  ``Function.expand()`` turns an mx
+    function into SX.  For a DAE only the differential part of ``x`` is read, as in
+    ``model.predict``.
+    """
+    ca = casadi_module if casadi_module is not None else import_casadi()
+    if graph not in GRAPHS:
+        raise ValueError(f"casadi export: graph {graph!r} is not one of {GRAPHS}")
+    mx_ok = getattr(model, "scaling", None) is not None and model.scaling.ansatz == "plain" \
+        and model.net.activation in ("tanh", "sin")
+    if graph == "mx" and not mx_ok:
+        raise ValueError("casadi export: graph 'mx' needs the plain ansatz with tanh or sin; "
+                         "use graph='sx'")
+    nx, nu = model.system.nx, model.system.nu
+    if graph == "sx" or (graph == "auto" and not mx_ok):
+        sym, traced = ca.SX, to_casadi(lambda x, u, t: model.predict(x, u, t[0]), [nx, nu, 1],
+                                       "predict", casadi_module=ca)
+    else:
+        sym, traced = ca.MX, _predict_mx(model, ca)
+    x, u, t = sym.sym("x", nx), sym.sym("u", nu), sym.sym("t", 1)
+    predict = ca.Function("predict", [x, u, t], [traced(x, u, t)], ["x", "u", "t"], ["x_t"])
+    y = traced(x, u, float(model.system.dt))
+    step = ca.Function("step", [x, u], [y], ["x", "u"], ["x_next"])
+    jac = ca.Function("step_jacobian", [x, u], [y, ca.jacobian(y, x), ca.jacobian(y, u)],
+                      ["x", "u"], ["x_next", "dx_next_dx", "dx_next_du"])
+    return {"step": step, "predict": predict, "step_jacobian": jac}
+
+
+def write_casadi(functions: dict[str, Any], out: str) -> list[str]:
+    """Serialize each function to ``out/<name>.casadi`` (``casadi.Function.load`` reads it);
+    the file names written."""
+    names = []
+    for name, fn in functions.items():
+        fn.save(os.path.join(out, f"{name}.casadi"))
+        names.append(f"{name}.casadi")
+    return names
+
+
+def write_c(functions: dict[str, Any], out: str, basename: str, casadi_module: Any = None
+            ) -> list[str]:
+    """CasADi-generated C source ``out/<basename>.c`` and header ``<basename>.h`` of
+    ``step`` and ``step_jacobian`` (CasADi's C API: ``step``, ``step_work``, ...); the file
+    names written."""
+    ca = casadi_module if casadi_module is not None else import_casadi()
+    gen = ca.CodeGenerator(f"{basename}.c", {"with_header": True, "casadi_real": "double"})
+    for name in C_FUNCTIONS:
+        gen.add(functions[name])
+    cwd = os.getcwd()
+    try:  # CodeGenerator.generate writes into a directory given with a trailing separator
+        gen.generate(os.path.join(out, ""))
+    finally:
+        os.chdir(cwd)
+    return [f"{basename}.c", f"{basename}.h"]
+
+
+def evaluate_map(fn: Any, *args: np.ndarray) -> np.ndarray:
+    """``fn`` on N stacked points at once (``Function.map``): args (N, n_i), returns (N, m)."""
+    n = args[0].shape[0]
+    mapped = fn.map(n)
+    out = mapped(*[np.asarray(a, float).T for a in args])
+    return np.asarray(out).T
