@@ -68,6 +68,7 @@ nav:
       - pinn_jax.estimation: api/estimation.md
       - pinn_jax.tune: api/tune.md
       - pinn_jax.casadi_nmpc: api/casadi_nmpc.md
+      - pinn_jax.export: api/export.md
       - pinn_jax.symbolic: api/symbolic.md
       - pinn_jax.plots: api/plots.md
       - pinn_jax.runtime: api/runtime.md

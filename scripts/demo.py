@@ -71,10 +71,12 @@ def run_case(case: str, seed: int, out: str, models_dir: str, steps: int | None,
                                  os.path.join(out, f"fig_closed_loop_{case}_limits.png"),
                                  labels=[names[r["label"]] for r in shown])
     timed, names = [pinn, true], ["PINN-MPC", "true-model MPC"]
-    peer = by_label(results, "casadi-ipopt")
-    if peer is not None:
-        timed.append(peer)
-        names.append("CasADi + IPOPT (collocation)")
+    for label, name in (("casadi-ipopt", "CasADi + IPOPT (collocation)"),
+                        ("casadi-ipopt-pinn", "CasADi + IPOPT on the PINN")):
+        peer = by_label(results, label)
+        if peer is not None:
+            timed.append(peer)
+            names.append(name)
     plots.solve_time_figure(exp.system, timed, os.path.join(out, f"fig_solve_time_{case}.png"),
                             labels=names)
     return results
@@ -171,6 +173,13 @@ def main(argv: list[str] | None = None) -> int:
             summary[case + "_comparison"].update(
                 ise_ratio_pinn_vs_casadi=pinn["ise"] / peer["summary"]["ise"],
                 speedup_median_vs_casadi=peer["summary"]["solve_time_ms"]["median"] / med)
+        on_pinn = by_label(res, "casadi-ipopt-pinn")
+        if peer is not None and on_pinn is not None:
+            summary[case + "_comparison"].update(
+                ise_ratio_ipopt_pinn_vs_ipopt_true=on_pinn["summary"]["ise"] / peer["summary"]["ise"],
+                speedup_median_ipopt_pinn_vs_ipopt_true=(
+                    peer["summary"]["solve_time_ms"]["median"]
+                    / on_pinn["summary"]["solve_time_ms"]["median"]))
     summary["wall_time_s"] = time.perf_counter() - t0
     write_json(os.path.join(args.out, "demo.json"), summary)
     write_text(os.path.join(args.out, "summary.md"), md + "\n")

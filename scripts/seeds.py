@@ -70,6 +70,8 @@ def main(argv=None) -> int:
         pairs = [("pinn", "true"), (f"pinn-{alt}", f"true-{alt}")]
         if "casadi-ipopt" in results[case]:
             pairs.append(("pinn", "casadi-ipopt"))
+        if "casadi-ipopt-pinn" in results[case]:
+            pairs.append(("casadi-ipopt-pinn", "casadi-ipopt"))
         for label, ref in pairs:
             ratios = [results[case][label][s]["ise"] / results[case][ref][s]["ise"]
                       for s in args.seeds]
@@ -81,6 +83,11 @@ def main(argv=None) -> int:
             results[case]["speedup_median_pinn_vs_casadi-ipopt"] = [
                 results[case]["casadi-ipopt"][s]["solve_time_ms"]["median"]
                 / results[case]["pinn"][s]["solve_time_ms"]["median"] for s in args.seeds]
+        if "casadi-ipopt-pinn" in results[case]:
+            results[case]["speedup_median_casadi-ipopt-pinn_vs_casadi-ipopt"] = [
+                results[case]["casadi-ipopt"][s]["solve_time_ms"]["median"]
+                / results[case]["casadi-ipopt-pinn"][s]["solve_time_ms"]["median"]
+                for s in args.seeds]
     results["wall_time_s"] = time.perf_counter() - t0
     write_json(os.path.join(args.out, "seeds.json"), results)
     lines = ["| case | MPC on | seed | ISE (all tracked) | median ms | bound viol. | move viol. | failures | "

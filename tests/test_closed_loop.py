@@ -357,7 +357,7 @@ def test_comparison_runs_pair_each_model_with_both_offset_modes():
     alt, alt_s = closed_loop.other_offset_mode(s)
     want = ["pinn", f"pinn-{alt}", "true", f"true-{alt}"]
     if casadi_nmpc.available():
-        want.append("casadi-ipopt")
+        want += ["casadi-ipopt", "casadi-ipopt-pinn"]
     assert [r[0] for r in runs] == want
     assert [r[2] for r in runs] == [s, alt_s, s, alt_s] + [s] * (len(want) - 4)
     assert [r[1].name for r in runs[:4]] == ["pinn", "pinn", "true[fast]", "true[fast]"]

@@ -62,7 +62,8 @@ def comparison_runs(exp: Experiment, model: PINNModel
     """The labelled runs that the demo and the seed sweep compare on one plant: MPC on the PINN
     ``model`` and on the nonlinear model (``mpc.true_integrator``), each with the shipped
     settings and with offset-free correction switched (``"pinn-<mode>"``, ``"true-<mode>"``),
-    and the CasADi + IPOPT peer with the shipped settings when it can run (see
+    and the CasADi + IPOPT peer on the physics (``"casadi-ipopt"``) and on the PINN
+    (``"casadi-ipopt-pinn"``) with the shipped settings when it can run (see
     ``peer_unavailable``)."""
     alt, alt_settings = closed_loop.other_offset_mode(exp.settings)
     pinn_ctrl = controller(exp, "pinn", model)
@@ -71,6 +72,8 @@ def comparison_runs(exp: Experiment, model: PINNModel
             ("true", true_ctrl, exp.settings), (f"true-{alt}", true_ctrl, alt_settings)]
     if peer_unavailable(exp) is None:
         runs.append(("casadi-ipopt", casadi_controller(exp), exp.settings))
+        runs.append(("casadi-ipopt-pinn", closed_loop.casadi_pinn_controller(model),
+                     exp.settings))
     return runs
 
 

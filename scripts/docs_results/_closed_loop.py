@@ -7,6 +7,7 @@ from ._format import CASES, RESULTS, exists, get, listing, load, machine, num, p
 DEMO = f"{RESULTS}/demo/demo.json"
 LABELS = {"pinn": "PINN", "pinn-plain": "PINN, plain", "true": "true model",
           "true-plain": "true model, plain", "casadi-ipopt": "CasADi + IPOPT peer",
+          "casadi-ipopt-pinn": "CasADi + IPOPT on the PINN",
           "pinn-limited": "PINN, state limits", "true-limited": "true model, state limits",
           "casadi-ipopt-limited": "CasADi + IPOPT, state limits"}
 
@@ -52,14 +53,17 @@ def _ratio_rows(case: str, seeds: dict) -> list[list[str]]:
             ("ise_ratio_pinn-plain_vs_true-plain", "PINN / true model, both plain"),
             ("ise_ratio_pinn_vs_casadi-ipopt", "PINN / CasADi peer"),
             ("speedup_median_pinn_vs_true", "median time per step, true / PINN"),
-            ("speedup_median_pinn_vs_casadi-ipopt", "median time per step, peer / PINN"))
+            ("speedup_median_pinn_vs_casadi-ipopt", "median time per step, peer / PINN"),
+            ("ise_ratio_casadi-ipopt-pinn_vs_casadi-ipopt", "IPOPT on the PINN / on the physics"),
+            ("speedup_median_casadi-ipopt-pinn_vs_casadi-ipopt",
+             "median time per step, IPOPT on the physics / on the PINN"))
     return [[case, label, listing(seeds[k], (lambda v: ratio(v, 3)) if "ise" in k else times)]
             for k, label in keys if k in seeds]
 
 
 def _reached_rows(case: str, seeds: dict) -> list[list[str]]:
     out = []
-    for label in ("pinn", "pinn-plain", "true", "true-plain", "casadi-ipopt"):
+    for label in ("pinn", "pinn-plain", "true", "true-plain", "casadi-ipopt", "casadi-ipopt-pinn"):
         runs = seeds.get(label)
         if runs:
             ok = [s for s, r in runs.items() if all(r.get("reached", []))]

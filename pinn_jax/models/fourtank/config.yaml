@@ -1,20 +1,27 @@
 system: fourtank:make
 seed: 0
-out_dir: models/fourtank
+out_dir: pinn_jax/models/fourtank
 model: pinn
 model_dir: models/fourtank
 train:
-  precision: float32
+  precision: float64
   stiffness_weighting: true
+  stiffness_state: start
   dae_residual: reduced
   chunk: 100
   checkpoint_every: 5000
   resume: false
   init_from: null
   fine_tune: false
+  devices: 1
+  stages:
+  - adam
+  - gauss_newton
+  time_budget_s: null
+  target_error: null
   net:
-    width: 64
-    depth: 4
+    width: 24
+    depth: 3
     activation: tanh
     out_scale: null
     ansatz: plain
@@ -32,20 +39,35 @@ train:
     operating_jump_fraction: 0.0
     resample_every: 1000
   adam:
-    steps: 60000
+    steps: 3000
     batch: 1024
     lr: 0.001
-    lr_final: 1.0e-06
-    warmup: 1000
+    lr_final: 0.0001
+    warmup: 500
   lbfgs:
     steps: 0
     points: 8192
     memory: 20
+  gauss_newton:
+    steps: 200
+    points: 2048
+    resample_every: 25
+    damping: 0.001
+    line_search: 10
+    max_params: 6000
+    rar_candidates: 0
   ntk:
     weighting: ntk
-    every: 1000
+    every: 500
     points: 256
     decay: 0.9
+  validation:
+    samples: 256
+    seed: 7919
+    adam_every: 5000
+    lbfgs_every: 1
+    gauss_newton_every: 10
+    record: true
 eval:
   seed: 20231
   box_samples: 1000
@@ -84,6 +106,15 @@ mpc:
   multistart: on_bounds
   peer_elements: 2
   peer_degree: 3
+  x_min: null
+  x_max: null
+  state_penalty: 10000.0
+  state_penalty_width: 0.001
+  mode: converged
+  rti_iterations: 4
+  rti_damping: 0.1
+  rti_tol: 0.05
+  rk4_substeps: 3
 closed_loop:
   steps: 160
   setpoint_steps:
@@ -105,3 +136,40 @@ closed_loop:
   - 1
   x0: null
   u_prev: null
+  measured: null
+estimator:
+  kind: none
+  q: null
+  q_dist: null
+  r: null
+  p0: null
+  p0_dist: null
+  window: 10
+  maxiter: 20
+  tol: 1.0e-05
+scenarios:
+  'n': 16
+  randomize: false
+  chunk: null
+  segments: 3
+  steady_samples: 256
+  param_spread: null
+  plant: checked
+  capacity: null
+  plant_substeps: 64
+  plant_check: 64
+  plant_tol: 1.0e-06
+tune:
+  params:
+  - beta
+  - offset_filter
+  steps: 20
+  lr: 0.1
+  move_weight: 0.0
+  grad_dtype: float64
+  train:
+    'n': 16
+    seed: 0
+  heldout:
+    'n': 16
+    seed: 1000
