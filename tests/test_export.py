@@ -151,3 +151,32 @@ def test_cli_writes_and_refuses_bad_input_without_writing(tmp_path, capsys):
     r = subprocess.run([sys.executable, "-m", "pinn_jax.export", "--help"], capture_output=True,
                        text=True)
     assert r.returncode == 0 and "--format" in r.stdout
+
+
+def test_a_user_plant_exports_in_every_format(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(os.path.join(os.path.dirname(os.path.dirname(
+        os.path.abspath(__file__))), "examples", "fourtank"))
+    import fourtank
+
+    model = pj.load_pinn("models/fourtank", system=fourtank.make())
+    s = model.system
+    x, u, t = _box(s, 400, seed=4)
+    ref = np.asarray(jax.vmap(model.predict)(x, u, t))
+    formats = [f for f in export.FORMATS if f != "onnx" or _has("onnx", "onnxruntime")]
+    for fmt in formats:
+        d = export.export(model, fmt, str(tmp_path / fmt))
+        meta = json.loads(open(os.path.join(d, "model.json")).read())
+        assert meta["system_spec"] == "fourtank:make" and meta["input_names"] == ["v1", "v2"]
+    f = casadi.Function.load(str(tmp_path / "casadi" / "predict.casadi"))
+    assert np.max(np.abs(export.evaluate_map(f, x, u, t[:, None]) - ref)) <= 1e-12 * 20.0
+    if "onnx" in formats:
+        import onnx
+
+        got = export.run_onnx(onnx.load(str(tmp_path / "onnx" / "predict.onnx")), x, u, t)
+        assert np.max(np.abs(got - ref)) <= 1e-4
+
+
+def _has(*names):
+    import importlib.util
+
+    return all(importlib.util.find_spec(n) is not None for n in names)

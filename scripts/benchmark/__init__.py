@@ -30,7 +30,7 @@ from ._mpc import mpc_runs, plain_command, step_breakdown
 from ._numerics import gradient, prediction, rk4, scaling
 from ._report import markdown, scaling_plot
 from ._timing import latency, machine, timeit, updated
-from ._training import accuracy, adam_throughput
+from ._training import accuracy, adam_throughput, recipes
 
 __all__ = ["SECTIONS", "Case", "latency", "main", "markdown", "timeit"]
 
@@ -43,6 +43,7 @@ SECTIONS: dict[str, Callable[[Case], Any]] = {
     "plain_command": plain_command,
     "scaling": scaling,
     "training": adam_throughput,
+    "recipes": recipes,
     "accuracy": accuracy,
     "estimation": estimation_update,
     "batch": batch,
@@ -63,6 +64,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--mpc-steps", type=int, default=None,
                     help="closed-loop steps per MPC row (default: the case's full schedule)")
     ap.add_argument("--train-steps", type=int, default=200)
+    ap.add_argument("--recipes", nargs="*", default=["fourtank"],
+                    help="the cases whose default and Adam-only recipes are trained side by "
+                         "side (section recipes; minutes each)")
     ap.add_argument("--quick", action="store_true",
                     help="skip the accurate (adaptive) reference at batch 4096, the slowest row")
     ap.add_argument("--only", nargs="+", choices=list(SECTIONS), default=None,

@@ -104,12 +104,44 @@ def _batch_rows(case: str, r: dict) -> list[str]:
     return lines
 
 
+def _export_rows(case: str, r: dict) -> list[str]:
+    e = r.get("export")
+    if not e:
+        return []
+    a, lat = e["agreement"], e["latency"]
+    lines = [f"| {case} | export: max error / range on {e['points']} box points, CasADi step / "
+             f"C step | {a['casadi_step']['max_abs_over_range']:.2g} / "
+             f"{a.get('c_step', {}).get('max_abs_over_range', float('nan')):.2g} | | |"]
+    if "agreement_onnx" in e:
+        o = e["agreement_onnx"]
+        lines.append(f"| {case} | export: ONNX predict error / range, float32 / float64 | "
+                     f"{o['onnx_float32']['max_abs_over_range']:.2g} / "
+                     f"{o['onnx_float64']['max_abs_over_range']:.2g} | "
+                     f"{o['jax_float32_predict']['max_abs_over_range']:.2g} (JAX float32) | |")
+    if "c_harness_ms" in lat:
+        lines.append(f"| {case} | PINN step latency (ms): compiled C from a C loop vs jitted JAX "
+                     f"| {lat['c_harness_ms']:.3g} | {lat['jax_jit_step_ms']:.3g} | "
+                     f"{lat['c_harness_speedup_vs_jax']:.1f}x |")
+    return lines
+
+
+def _recipe_rows(case: str, r: dict) -> list[str]:
+    rc = r.get("recipes")
+    if not rc:
+        return []
+    d, a = rc["default"], rc["adam"]
+    return [f"| {case} | validation error at the end / train time (s): default recipe vs "
+            f"Adam only | {d['final_error']:.3g} / {d['train_time_s']:.0f} | "
+            f"{a['final_error']:.3g} / {a['train_time_s']:.0f} | "
+            f"{rc['final_error_ratio_adam_vs_default']:.1f}x |"]
+
+
 def markdown(results: dict) -> str:
     """The benchmark's summary table (``benchmark.md``) from ``benchmark.json``'s content."""
     lines = ["| case | quantity | PINN | reference | ratio |", "|---|---|---|---|---|"]
     for case, r in results["cases"].items():
         lines += _numerics_rows(case, r) + _mpc_rows(case, r) + _estimation_rows(case, r)
-        lines += _batch_rows(case, r)
+        lines += _batch_rows(case, r) + _export_rows(case, r) + _recipe_rows(case, r)
         t = r["training"]
         lines.append(f"| {case} | Adam steps/s (float32 / float64) | "
                      f"{t['float32']['adam_steps_per_s']:.0f} / "

@@ -42,3 +42,27 @@ def accuracy(case: Case) -> dict:
         return {"missing": path}
     with open(path) as fh:
         return json.load(fh).get("accuracy", {})
+
+
+def recipes(case: Case) -> dict:
+    """The validation error over wall time of the default recipe and of the Adam-only recipe
+    (``preset=adam``), each trained to its end in this process, one after the other: the
+    error curves (s, error in the evaluation's units), the final errors and the wall times.
+    Skipped (None) unless ``--recipes`` names the case: each recipe takes minutes."""
+    if case.name not in (case.args.recipes or []):
+        return None
+    out = {}
+    for name, extra in (("default", []), ("adam", ["preset=adam"])):
+        c = setup.compose_case(case.name, [*extra, "train.validation.record=true"],
+                               config_name="train", config_dir=case.args.config_dir)
+        settings = config.train_settings(c)
+        res = training.train(case.exp.system, settings, seed=0, progress=False)
+        v = res.history["validation"]
+        out[name] = {"stages": list(settings.stages), "n_params": res.info["n_params"],
+                     "precision": settings.precision, "time_s": v["time_s"],
+                     "error": v["error"], "final_error": v["error"][-1],
+                     "train_time_s": sum(res.info[f"{k}_time_s"]
+                                         for k in ("adam", "lbfgs", "gauss_newton"))}
+    out["final_error_ratio_adam_vs_default"] = (out["adam"]["final_error"]
+                                                / out["default"]["final_error"])
+    return out
