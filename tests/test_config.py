@@ -37,6 +37,7 @@ def test_unknown_keys_and_wrong_types_are_rejected():
         ("train.adam.batch=999999", r"train.adam.batch=999999"),
         ("train.sampling.operating_fraction=1.5", r"operating_fraction=1.5"),
         ("train.sampling.operating_jump_fraction=-0.1", r"operating_jump_fraction=-0.1"),
+        ("train.stiffness_state=middle", r"train.stiffness_state='middle'"),
     ],
 )
 def test_bad_training_values(override, match):

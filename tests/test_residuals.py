@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax.flatten_util import ravel_pytree
 
 import pinn_jax as pj
 from pinn_jax import nets, residuals
@@ -93,3 +94,23 @@ def test_total_loss_needs_matching_keys():
     assert float(residuals.total_loss({"a": 2.0, "b": 3.0}, {"a": 1.0, "b": 10.0})) == 32.0
     with pytest.raises(ValueError, match="differ"):
         residuals.total_loss({"a": 1.0}, {"b": 1.0})
+
+
+def test_start_state_stiffness_weight_makes_the_jacobian_the_residuals_own():
+    """With the weight at the start state the residual's parameter Jacobian (what the
+    Gauss-Newton stage forms) is its true derivative; at the prediction it is not."""
+    net, sc, params, b = _setup(CSTR)
+    flat, unravel = ravel_pytree(params)
+    v = jnp.asarray(np.random.default_rng(3).normal(size=flat.shape))
+    gaps = {}
+    for mode in ("start", "prediction"):
+        def r(th, mode=mode):
+            res = residuals.residuals(net, unravel(th), sc, CSTR, b, mode)
+            return jnp.concatenate([res[k] for k in residuals.term_names(CSTR)])
+
+        jvp = jax.jvp(r, (flat,), (v,))[1]
+        eps = 1e-6
+        fd = (r(flat + eps * v) - r(flat - eps * v)) / (2 * eps)
+        gaps[mode] = float(jnp.max(jnp.abs(jvp - fd)) / jnp.max(jnp.abs(fd)))
+    assert gaps["start"] <= 1e-6, gaps
+    assert gaps["prediction"] >= 1e-4, gaps
