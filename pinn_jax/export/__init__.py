@@ -57,7 +57,7 @@ def metadata(model: PINNModel, fmt: str, files: list[str], dtype: str = "float64
     return {
         "format": f"pinn_jax-export/{fmt}",
         "system": s.name,
-        "system_spec": s.source or s.name,
+        "system_spec": model.meta.get("system_spec") or s.source or s.name,
         "description": s.description,
         "state_names": list(s.state_names), "state_units": list(s.state_units),
         "input_names": list(s.input_names), "input_units": list(s.input_units),
