@@ -157,3 +157,33 @@ def test_the_gauss_newton_stage_runs_on_residual_chosen_pools():
     with pytest.raises(ValueError, match="train.gauss_newton.rar_candidates=16"):
         config.train_run(tiny_cfg(**{"gauss_newton.rar_candidates": 16,
                                      "gauss_newton.points": 32}))
+
+
+def test_self_loop_points_follow_the_network_and_join_the_pool():
+    from jax.flatten_util import ravel_pytree
+
+    from pinn_jax import nets
+
+    sc = nets.make_scaling(CSTR)
+    net = training.make_net(CSTR, training.NetSettings(width=8, depth=2), jnp.float64)
+    params = training.init_params(net, sc, jax.random.PRNGKey(0))
+    theta, unravel = ravel_pytree(params)
+    draw = training.self_loop_points(net, sc, CSTR, unravel, 40, 10, 3, jnp.float64)
+    # a network that predicts no change stays at the nominal state: every point is there
+    still = draw(jax.random.PRNGKey(1), jnp.zeros_like(theta))
+    assert still.x.shape == (40, 2) and still.u.shape == (40, 2) and still.t.shape == (40,)
+    np.testing.assert_allclose(still.x, np.broadcast_to(CSTR.x_nominal, (40, 2)))
+    assert np.all((still.u >= CSTR.u_lo) & (still.u <= CSTR.u_hi))
+    assert np.all((still.t >= 0) & (still.t <= CSTR.t_max))
+    # a trained-looking (random) network moves away from it, and stays in the box
+    moving = draw(jax.random.PRNGKey(1), theta)
+    assert np.max(np.abs(np.asarray(moving.x) - CSTR.x_nominal)) > 1e-3
+    assert np.all((moving.x >= CSTR.x_lo) & (moving.x <= CSTR.x_hi))
+    base = {"adam.steps": 20, "precision": "float64", "stages": ["adam", "gauss_newton"],
+            "gauss_newton.steps": 3, "gauss_newton.points": 64,
+            "gauss_newton.self_loop_fraction": 0.5, "gauss_newton.self_loop_steps": 8}
+    res = training.train(CSTR, tiny_settings(**base), seed=0, progress=False)
+    assert res.history["gauss_newton"]["iter"] == [1, 2, 3]
+    assert all(np.all(np.isfinite(a)) for a in jax.tree_util.tree_leaves(res.params))
+    with pytest.raises(ValueError, match="self_loop_fraction=1.0"):
+        config.validate_train(tiny_cfg(**{"gauss_newton.self_loop_fraction": 1.0}))

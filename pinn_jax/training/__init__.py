@@ -14,6 +14,7 @@ from pinn_jax.training._gauss_newton import (
     gauss_newton_direction,
     gauss_newton_iteration,
     residual_pool,
+    self_loop_points,
 )
 from pinn_jax.training._lbfgs import lbfgs
 from pinn_jax.training._loop import init_params, make_net, n_params, train
@@ -55,5 +56,5 @@ __all__ = ["DATA_AXIS", "STAGES", "AdamSettings", "GNStep", "GaussNewtonSettings
            "gauss_newton_direction", "gauss_newton_iteration", "in_box", "init_params", "lbfgs",
            "load_checkpoint", "make_net", "make_validation", "n_params", "near_set",
            "operating_bank", "placement", "random_input_sequences", "random_level_sequences",
-           "residual_pool", "resolve_devices", "sample_pool", "save_checkpoint", "train", "true_step_fn",
-           "validation_set"]
+           "residual_pool", "resolve_devices", "sample_pool", "save_checkpoint",
+           "self_loop_points", "train", "true_step_fn", "validation_set"]

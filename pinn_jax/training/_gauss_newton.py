@@ -30,10 +30,14 @@ from jax.flatten_util import ravel_pytree
 from tqdm.auto import tqdm
 
 from pinn_jax._types import Array
-from pinn_jax.nets import Scaling
+from pinn_jax.nets import Scaling, apply_pinn
 from pinn_jax.residuals import Batch, residuals, term_names
 from pinn_jax.systems.base import System
-from pinn_jax.training._sampling import sample_pool
+from pinn_jax.training._sampling import (
+    random_input_sequences,
+    random_level_sequences,
+    sample_pool,
+)
 from pinn_jax.training._settings import TrainSettings, stiffness_mode
 
 LAM_MIN, LAM_MAX = 1e-9, 1e6
@@ -128,9 +132,56 @@ def residual_pool(point_res: Callable, draw: Callable[[Array], Batch], n: int
     return pool
 
 
+def self_loop_points(net: nn.Module, scaling: Scaling, system: System,
+                     unravel: Callable[[Array], Any], n: int, steps: int, hold: int, dtype: Any
+                     ) -> Callable[[Array, Array], Batch]:
+    """``draw(key, theta) -> Batch``: ``n`` collocation points at the states the network with
+    parameters ``theta`` visits in its own self-loop rollouts: ceil(n / steps) rollouts of
+    ``steps`` sampling steps from the nominal state, half under random input walks (a move
+    every ``hold`` steps), half under random input levels; states clipped to the box, t
+    uniform in [0, t_max]."""
+    nd = system.n_diff
+    lo, hi = jnp.asarray(system.x_lo[:nd], dtype), jnp.asarray(system.x_hi[:nd], dtype)
+    n_traj = max(2, -(-n // steps))
+
+    @jax.jit
+    def draw(key, theta):
+        k_walk, k_lvl, k_pick, k_t = jax.random.split(key, 4)
+        us = jnp.concatenate([
+            random_input_sequences(system, k_walk, n_traj // 2, steps, hold),
+            random_level_sequences(system, k_lvl, n_traj - n_traj // 2, steps, 10 * hold)],
+            axis=0).astype(dtype)
+        params = unravel(jax.lax.stop_gradient(theta))
+        dt = jnp.full((n_traj,), system.dt, dtype)
+
+        def body(x, u):
+            x_next = apply_pinn(net, params, scaling, x, u, dt, system)[:, :nd]
+            return jnp.clip(x_next, lo, hi), x
+
+        x0 = jnp.broadcast_to(jnp.asarray(system.x_nominal[:nd], dtype), (n_traj, nd))
+        _, xs = jax.lax.scan(body, x0, jnp.swapaxes(us, 0, 1))
+        xs, us = xs.reshape(-1, nd), jnp.swapaxes(us, 0, 1).reshape(-1, system.nu)
+        idx = jax.random.choice(k_pick, xs.shape[0], (n,), replace=False)
+        t = jax.random.uniform(k_t, (n,), dtype, 0.0, scaling.t_max)
+        return Batch(xs[idx], us[idx], t)
+
+    return draw
+
+
 def empty_history() -> dict[str, Any]:
     """The history of a Gauss-Newton stage before its first iteration."""
     return {"iter": [], "loss": [], "time_s": [], "damping": [], "eta": [], "nonfinite_steps": 0}
+
+
+def _with_self_loop(pool: Callable, self_loop: Callable) -> Callable[[Array, Array], Batch]:
+    """``pool(key, theta)`` with the points of ``self_loop(key', theta)`` appended."""
+
+    def both(key, theta):
+        k_pool, k_self = jax.random.split(key)
+        a, b = pool(k_pool, theta), self_loop(k_self, theta)
+        return Batch(*(jnp.concatenate([p, q], axis=0) for p, q in zip(a, b, strict=True)))
+
+    return both
 
 
 def next_damping(lam: float, accepted: bool, eta: float) -> float:
@@ -161,13 +212,19 @@ def gauss_newton(net: nn.Module, scaling: Scaling, system: System, settings: Tra
     theta, unravel = ravel_pytree(params)
     point_res = stacked_residual(net, scaling, system, settings, weights, unravel)
     iteration = gauss_newton_iteration(point_res, int(gs.line_search))
-    n_draw = int(gs.points) if int(gs.rar_candidates) == 0 else int(gs.rar_candidates)
+    n_draw = (int(gs.points) - int(round(float(gs.self_loop_fraction) * int(gs.points)))
+              if int(gs.rar_candidates) == 0 else int(gs.rar_candidates))
     draw = jax.jit(lambda k: sample_pool(k, system, scaling, n_draw, settings.sampling, bank,
                                          dtype))
+    n_self = int(round(float(gs.self_loop_fraction) * int(gs.points)))
     if int(gs.rar_candidates) > 0:
-        pool = residual_pool(point_res, draw, int(gs.points))
+        pool = residual_pool(point_res, draw, int(gs.points) - n_self)
     else:
         pool = lambda k, th: draw(k)  # noqa: E731
+    if n_self > 0:
+        pool = _with_self_loop(pool, self_loop_points(
+            net, scaling, system, unravel, n_self, int(gs.self_loop_steps),
+            int(settings.sampling.operating_hold), dtype))
     hist = empty_history()
     lam, total, every = float(gs.damping), int(gs.steps), max(1, int(gs.resample_every))
     bar = tqdm(total=total, desc=f"gauss-newton {system.name}", disable=not progress,

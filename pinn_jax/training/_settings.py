@@ -74,7 +74,9 @@ class GaussNewtonSettings:
     (relative to the mean diagonal of J^T J) and ``line_search`` step sizes 1, 1/2, ...;
     ``max_params``: the largest network it accepts (J^T J or J J^T is formed explicitly);
     ``rar_candidates`` > 0: each pool is chosen by residual from that many candidate points
-    (RAR-D), 0: drawn like the Adam pool."""
+    (RAR-D), 0: drawn like the Adam pool; a share ``self_loop_fraction`` of each pool at the
+    states the network itself visits in self-loop rollouts of ``self_loop_steps`` steps from
+    the nominal point (random input walks and levels)."""
 
     steps: int = 200
     points: int = 2048
@@ -83,6 +85,8 @@ class GaussNewtonSettings:
     line_search: int = 10
     max_params: int = 6000
     rar_candidates: int = 0
+    self_loop_fraction: float = 0.0
+    self_loop_steps: int = 50
 
 
 @dataclass(frozen=True)

@@ -67,6 +67,8 @@ class GaussNewtonConfig:
     line_search: int = _GN.line_search  # step sizes 1, 1/2, ..., 2^(1 - line_search)
     max_params: int = _GN.max_params  # the largest network the stage accepts
     rar_candidates: int = _GN.rar_candidates  # > 0: pools chosen by residual (RAR-D)
+    self_loop_fraction: float = _GN.self_loop_fraction  # share at states the network visits
+    self_loop_steps: int = _GN.self_loop_steps  # length of those self-loop rollouts
 
 
 @dataclass

@@ -43,7 +43,8 @@ def _check_stages(t: Any) -> None:
     if sum(int(t[name].steps) for name in stages) == 0:
         fail("train.stages", stages, "the listed stages have no steps (every <stage>.steps is 0)")
     for key in ("gauss_newton.points", "gauss_newton.resample_every", "gauss_newton.line_search",
-                "gauss_newton.damping", "gauss_newton.max_params", "validation.samples"):
+                "gauss_newton.damping", "gauss_newton.max_params", "gauss_newton.self_loop_steps",
+                "validation.samples"):
         v = OmegaConf.select(t, key)
         if not v > 0:
             fail(f"train.{key}", v, "must be > 0")
@@ -53,6 +54,8 @@ def _check_stages(t: Any) -> None:
         if v < 0:
             fail(f"train.{key}", v, "must be >= 0")
     gn = t.gauss_newton
+    if not 0.0 <= gn.self_loop_fraction < 1.0:
+        fail("train.gauss_newton.self_loop_fraction", gn.self_loop_fraction, "must be in [0, 1)")
     if 0 < gn.rar_candidates < gn.points:
         fail("train.gauss_newton.rar_candidates", gn.rar_candidates,
              f"must be 0 (off) or at least gauss_newton.points={gn.points}")
