@@ -102,11 +102,7 @@ def write_c(functions: dict[str, Any], out: str, basename: str, casadi_module: A
     gen = ca.CodeGenerator(f"{basename}.c", {"with_header": True, "casadi_real": "double"})
     for name in C_FUNCTIONS:
         gen.add(functions[name])
-    cwd = os.getcwd()
-    try:  # CodeGenerator.generate writes into a directory given with a trailing separator
-        gen.generate(os.path.join(out, ""))
-    finally:
-        os.chdir(cwd)
+    gen.generate(os.path.join(out, ""))  # a prefix with a trailing separator: into ``out``
     return [f"{basename}.c", f"{basename}.h"]
 
 
