@@ -36,13 +36,12 @@ def _model(model: pj.PINNModel) -> Any:
     step = export.casadi_functions(model)["step"]
     m = do_mpc.model.Model("discrete", "MX")  # MX: the network stays one call per step
     x = m.set_variable("_x", "x", shape=(s.nx, 1))
-    up = m.set_variable("_x", "u_prev", shape=(s.nu, 1))
+    m.set_variable("_x", "u_prev", shape=(s.nu, 1))
     u = m.set_variable("_u", "u", shape=(s.nu, 1))
     m.set_variable("_tvp", "ref", shape=(s.nx, 1))
     m.set_variable("_tvp", "dist", shape=(s.nx, 1))
     m.set_rhs("x", step(x, u))
     m.set_rhs("u_prev", u)
-    del up
     m.setup()
     return m
 

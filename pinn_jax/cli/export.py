@@ -8,8 +8,7 @@ import os
 import sys
 
 from pinn_jax import export
-from pinn_jax.model import ModelFileError, load_pinn
-from pinn_jax.symbolic import UnsupportedOperation
+from pinn_jax.model import load_pinn
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         model = load_pinn(args.model_dir, system=args.system)
         path = export.export(model, args.format, args.out, force=args.force, dtype=args.dtype)
-    except (ModelFileError, UnsupportedOperation, ImportError) as err:
+    except (ValueError, ImportError) as err:  # ModelFileError, UnsupportedOperation, ...
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"{args.format} export of {model.system.name!r} written to {path}: "

@@ -11,7 +11,8 @@ dt, dtype, the system spec and the functions' signatures):
   (``casadi_functions(model, graph)``);
 * ``c``: ``<system>_pinn.c`` / ``.h``, CasADi-generated C of ``step`` and ``step_jacobian``
   (compile with ``cc -shared -fPIC -O2``; ``casadi.external`` loads the library);
-* ``onnx``: ``predict.onnx``, the batched ``predict`` in float32 (onnxruntime runs it).
+* ``onnx``: ``predict.onnx``, the batched ``predict`` in float32 (or float64; onnxruntime
+  runs it).
 
 ``casadi_functions(model)`` and ``onnx_model(model)`` give the objects without writing them.
 ``python -m pinn_jax.export MODEL_DIR --format casadi|c|onnx --out DIR`` is the command line.

@@ -1,4 +1,5 @@
-"""The trained network as CasADi SX functions, and their generated C source."""
+"""The trained network as CasADi functions (MX matrix products or traced SX), and their
+generated C source."""
 
 from __future__ import annotations
 
@@ -19,8 +20,9 @@ GRAPHS = ("auto", "mx", "sx")
 ansatz), ``sx`` the traced scalar expressions (any ansatz), ``auto`` mx where it applies."""
 
 
-def _dense_layers(model: PINNModel) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(kernel (n_in, n_out), bias (n_out,)) of the ResMLP's dense layers, in order, float64."""
+def dense_layers(model: PINNModel) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(kernel (n_in, n_out), bias (n_out,)) of the ResMLP's dense layers, in order, float64
+    (exact for float32 parameters); the layers both the MX and the ONNX graph are built from."""
     dense = model.params["params"]
     names = sorted(dense, key=lambda k: int(k.split("_")[-1]))
     return [(np.asarray(dense[k]["kernel"], np.float64), np.asarray(dense[k]["bias"], np.float64))
@@ -35,7 +37,7 @@ def _predict_mx(model: PINNModel, ca: Any) -> Any:
     x, u, t = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("t", 1)
     lo, hi = ca.DM(np.asarray(sc.in_lo, float)), ca.DM(np.asarray(sc.in_hi, float))
     h = 2.0 * (ca.vertcat(x[:nd], u, t) - lo) / (hi - lo) - 1.0
-    layers = _dense_layers(model)
+    layers = dense_layers(model)
     for i, (w, b) in enumerate(layers):
         a = ca.mtimes(ca.DM(w.T), h) + ca.DM(b)
         h = a if i == len(layers) - 1 else act(a) if i == 0 else h + act(a)

@@ -1,4 +1,5 @@
-"""The trained network's ``predict`` as an ONNX graph (float32), built from its layers."""
+"""The trained network's ``predict`` as an ONNX graph (float32 or float64), built from its
+layers."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from pinn_jax.export._casadi import dense_layers
 from pinn_jax.model import PINNModel
 
 OPSET = 17
@@ -21,13 +23,6 @@ def _onnx() -> Any:
     except ImportError as err:
         raise ImportError(ONNX_INSTALL_HINT) from err
     return onnx
-
-
-def _layers(model: PINNModel) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(kernel (n_in, n_out), bias (n_out,)) of the ResMLP's dense layers, in order."""
-    dense = model.params["params"]
-    names = sorted(dense, key=lambda k: int(k.split("_")[-1]))
-    return [(np.asarray(dense[k]["kernel"]), np.asarray(dense[k]["bias"])) for k in names]
 
 
 def onnx_model(model: PINNModel, dtype: str = "float32") -> Any:
@@ -62,7 +57,7 @@ def onnx_model(model: PINNModel, dtype: str = "float32") -> Any:
         helper.make_node("Mul", ["v_shift", "in_gain"], ["v_gain"]),
         helper.make_node("Sub", ["v_gain", "one"], ["h_in"]),
     ]
-    layers = _layers(model)
+    layers = dense_layers(model)
     h = "h_in"
     for i, (w, b) in enumerate(layers):
         consts[f"W{i}"], consts[f"b{i}"] = w, b

@@ -212,11 +212,10 @@ def gauss_newton(net: nn.Module, scaling: Scaling, system: System, settings: Tra
     theta, unravel = ravel_pytree(params)
     point_res = stacked_residual(net, scaling, system, settings, weights, unravel)
     iteration = gauss_newton_iteration(point_res, int(gs.line_search))
-    n_draw = (int(gs.points) - int(round(float(gs.self_loop_fraction) * int(gs.points)))
-              if int(gs.rar_candidates) == 0 else int(gs.rar_candidates))
+    n_self = int(round(float(gs.self_loop_fraction) * int(gs.points)))
+    n_draw = int(gs.points) - n_self if int(gs.rar_candidates) == 0 else int(gs.rar_candidates)
     draw = jax.jit(lambda k: sample_pool(k, system, scaling, n_draw, settings.sampling, bank,
                                          dtype))
-    n_self = int(round(float(gs.self_loop_fraction) * int(gs.points)))
     if int(gs.rar_candidates) > 0:
         pool = residual_pool(point_res, draw, int(gs.points) - n_self)
     else:

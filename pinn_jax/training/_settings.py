@@ -120,7 +120,9 @@ class TrainSettings:
     """The whole training recipe: the ``stages`` in order (``adam``, ``lbfgs``,
     ``gauss_newton``), each with its section.  ``time_budget_s`` stops the run (any stage) once
     its wall time reaches it; ``target_error`` once the validation error (``validation``) is at
-    most it; None: no limit.  ``precision`` float32 | float64; ``dae_residual``
+    most it; None: no limit.  ``precision`` float32 | float64; ``stiffness_state`` where the
+    stiffness weight's Jacobian is taken (``"start"``: x_k, ``"prediction"``: x(t));
+    ``dae_residual``
     ``"reduced"`` (f with the exact z) or ``"coupled"`` (f with the net's z); ``chunk`` Adam
     steps per jitted call; a checkpoint every ``checkpoint_every`` steps, ``resume`` from it;
     ``devices`` 1, a count n (the first n of ``jax.devices()``) or ``"all"`` (data-parallel)."""

@@ -4,6 +4,7 @@ without Python in between."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import subprocess
@@ -89,8 +90,6 @@ def _c_timing(case: Case, funcs: dict, d: str, cc: str) -> dict:
 
 def export_section(case: Case) -> dict:
     """Agreement on 10 000 box points and latency per call of each export against JAX."""
-    import casadi
-
     model, s = case.model, case.exp.system
     scale = s.x_hi - s.x_lo
     x, u, t = _points(case, 10_000)
@@ -107,14 +106,14 @@ def export_section(case: Case) -> dict:
     x0, u0 = jnp.asarray(s.x_nominal), jnp.asarray(s.u_nominal)
     lat = {"jax_jit_step_ms": latency(step_jit, x0, u0, n=3000)}
     fn, xn, un = funcs["step"], np.asarray(s.x_nominal), np.asarray(s.u_nominal)
-    lat["casadi_function_ms"] = _py_latency(lambda: fn(xn, un))
+    lat["casadi_function_ms"] = latency(lambda: fn(xn, un), n=3000)
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is not None:
         with tempfile.TemporaryDirectory() as d:
             c = _c_timing(case, funcs, d, cc)
             ext = c.pop("external")
             out["agreement"]["c_step"] = _err(export.evaluate_map(ext, x, u), step_ref, scale)
-            lat["c_external_from_python_ms"] = _py_latency(lambda: ext(xn, un))
+            lat["c_external_from_python_ms"] = latency(lambda: ext(xn, un), n=3000)
             lat.update(c)
     else:
         out["c"] = "skipped: no C compiler on this machine"
@@ -122,7 +121,6 @@ def export_section(case: Case) -> dict:
     lat["c_harness_speedup_vs_jax"] = (lat["jax_jit_step_ms"] / lat["c_harness_ms"]
                                        if "c_harness_ms" in lat else None)
     out["latency"] = lat
-    del casadi
     return out
 
 
@@ -131,29 +129,18 @@ def _onnx(model, x, u, t, pred_ref, scale, lat: dict) -> dict:
         import onnxruntime
     except ImportError:
         return {"onnx": f"skipped: {export.ONNX_INSTALL_HINT}"}
-    m32 = type(model)(model.system, model.net, jax.tree_util.tree_map(
-        lambda a: jnp.asarray(a, jnp.float32), model.params), model.scaling)
+    m32 = dataclasses.replace(model, params=jax.tree_util.tree_map(
+        lambda a: jnp.asarray(a, jnp.float32), model.params))
     own32 = np.asarray(jax.vmap(m32.predict)(x.astype(np.float32), u.astype(np.float32),
                                              t.astype(np.float32)))
-    res = {}
-    for dtype in ("float32", "float64"):
-        proto = export.onnx_model(model, dtype)
-        res[f"onnx_{dtype}"] = _err(export.run_onnx(proto, x, u, t), pred_ref, scale)
+    protos = {dtype: export.onnx_model(model, dtype) for dtype in ("float32", "float64")}
+    res = {f"onnx_{dtype}": _err(export.run_onnx(proto, x, u, t), pred_ref, scale)
+           for dtype, proto in protos.items()}
     res["jax_float32_predict"] = _err(own32, pred_ref, scale)
-    sess = onnxruntime.InferenceSession(export.onnx_model(model).SerializeToString(),
+    sess = onnxruntime.InferenceSession(protos["float32"].SerializeToString(),
                                         providers=["CPUExecutionProvider"])
     feed = {"x": x[:1].astype(np.float32), "u": u[:1].astype(np.float32),
             "t": np.full((1, 1), model.system.dt, np.float32)}
-    lat["onnxruntime_predict_ms"] = _py_latency(lambda: sess.run(["x_t"], feed))
+    lat["onnxruntime_predict_ms"] = latency(lambda: sess.run(["x_t"], feed), n=3000)
     return {"agreement_onnx": res}
 
-
-def _py_latency(fn, n: int = 3000) -> float:
-    """Median ms of one call of a Python callable."""
-    fn()
-    ts = np.empty(n)
-    for i in range(n):
-        t0 = time.perf_counter()
-        fn()
-        ts[i] = time.perf_counter() - t0
-    return 1e3 * float(np.median(ts))
