@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import math
 import os
 from collections.abc import Mapping
 from typing import Any
@@ -176,8 +177,11 @@ def _scaling_from_json(d: Mapping[str, Any]) -> Scaling:
 
 def save_model(path: str, system: System, net: nn.Module, params: Any, scaling: Scaling, *,
                config_yaml: str = "", metrics: Mapping[str, Any] | None = None,
-               extra_files: Mapping[str, bytes] | None = None) -> str:
-    """Write a model directory at ``path`` atomically (replacing any previous one)."""
+               extra_files: Mapping[str, bytes] | None = None,
+               calibration: Mapping[str, Any] | None = None) -> str:
+    """Write a model directory at ``path`` atomically (replacing any previous one);
+    ``calibration`` (``info["calibration"]`` of a run with learned parameters) goes into
+    ``model.json``, and ``load_pinn`` then returns the calibrated system with the model."""
     leaves = jax.tree_util.tree_leaves(params)
     meta = {
         "format": FORMAT_VERSION,
@@ -189,6 +193,8 @@ def save_model(path: str, system: System, net: nn.Module, params: Any, scaling: 
         "n_params": int(sum(np.prod(p.shape) for p in leaves)),
         "scaling": _scaling_to_json(scaling),
     }
+    if calibration is not None:
+        meta["calibration"] = dict(calibration)
 
     def fill(tmp: str) -> None:
         write_bytes(os.path.join(tmp, "params.msgpack"), flax.serialization.to_bytes(params))
@@ -318,6 +324,32 @@ def _read_params(path: str, template: Any, net_meta: Mapping[str, Any]) -> Any:
     return flax.serialization.from_state_dict(template, raw)
 
 
+def calibration_of(path: str) -> dict[str, Any] | None:
+    """The calibration that the model directory ``path`` records in ``model.json`` (estimates
+    ``params``, ``std_errors``, ...), or None."""
+    meta, _ = _read_meta(find_model_dir(path))
+    calib = meta.get("calibration")
+    if calib is None:
+        return None
+    params = calib.get("params") if isinstance(calib, Mapping) else None
+    if not isinstance(params, Mapping) or not all(
+            isinstance(v, (int, float)) and math.isfinite(v) for v in params.values()):
+        raise ModelFileError(f"model.json in {path!r} is corrupt: calibration without finite "
+                             "params")
+    return dict(calib)
+
+
+def _calibrated(path: str, system: System, calib: Mapping[str, Any] | None) -> System:
+    if calib is None:
+        return system
+    from pinn_jax.training import calibrated
+
+    try:
+        return calibrated(system, calib["params"])
+    except ValueError as err:
+        raise ModelFileError(f"model in {path!r}: {err}") from err
+
+
 def load_pinn(path: str, *, system: str | System | None = None,
               net: Mapping[str, Any] | None = None, dtype: Any = jnp.float64,
               trust_system_spec: bool = False) -> PINNModel:
@@ -335,6 +367,9 @@ def load_pinn(path: str, *, system: str | System | None = None,
         trust_system_spec: with ``system=None``, also import the ``module:function`` that
             ``model.json`` records.  Off by default: a model directory is data, and importing
             the module it names would run that module's code.
+
+    A model trained with learned parameters (``train.learn_params``) comes with the calibrated
+    system: ``model.system.params`` holds the estimates that ``model.json`` records.
 
     Raises ``ModelFileError`` (a ``ValueError``) saying what is missing, corrupt or mismatched,
     or that the recorded system is an import path that needs ``system=`` or
@@ -354,6 +389,7 @@ def load_pinn(path: str, *, system: str | System | None = None,
         except ValueError as err:
             raise ModelFileError(f"model in {path!r} (system {system!r}): {err}") from err
     _check_network(path, meta, scaling, system, net)
+    system = _calibrated(path, system, calibration_of(path))
     net_meta = meta["net"]
     stored = jnp.float32 if meta.get("dtype") == "float32" else jnp.float64
     module = make_module(system.n_diff, system.n_alg, scaling.ansatz, int(net_meta["width"]),

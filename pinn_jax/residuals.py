@@ -63,14 +63,24 @@ def predict_with_rate(net: nn.Module, params: Any, scaling: Scaling, batch: Batc
     return jax.jvp(fn, (batch.t,), (jnp.ones_like(batch.t),))
 
 
-def _rate_fn(system: System, dtype: Any, dae_residual: str):
+def physical_params(system: System, dtype: Any, phys: Mapping[str, Array] | None = None
+                    ) -> dict[str, Array]:
+    """``system.params`` as ``dtype`` scalars, with the (traced) values ``phys`` replacing some."""
+    p = {k: jnp.asarray(v, dtype) for k, v in system.params.items()}
+    if phys:
+        p.update({k: jnp.asarray(v, dtype) for k, v in phys.items()})
+    return p
+
+
+def _rate_fn(system: System, dtype: Any, dae_residual: str,
+             phys: Mapping[str, Array] | None = None):
     """f(x, z, u) for one point, as the differential residual uses it."""
-    p: Mapping[str, Array] = {k: jnp.asarray(v, dtype) for k, v in system.params.items()}
+    p: Mapping[str, Array] = physical_params(system, dtype, phys)
     if not system.is_dae or dae_residual == "coupled":
         return lambda x, z, u: system.f(x, z, u, p)
     if dae_residual != "reduced":
         raise ValueError(f"dae_residual must be 'reduced' or 'coupled', got {dae_residual!r}")
-    p64 = {k: jnp.asarray(v, jnp.float64) for k, v in system.params.items()}
+    p64 = physical_params(system, jnp.float64, phys)
     lo, hi = system.x_lo[: system.n_diff], system.x_hi[: system.n_diff]
 
     def reduced(x, z, u):
@@ -84,16 +94,17 @@ def _rate_fn(system: System, dtype: Any, dae_residual: str):
 
 
 def residuals(net: nn.Module, params: Any, scaling: Scaling, system: System, batch: Batch,
-              stiffness_weighting: bool | str = True, dae_residual: str = "reduced"
-              ) -> dict[str, Array]:
-    """Scaled residuals per point, a dict of (B,) arrays keyed by ``term_names(system)``."""
+              stiffness_weighting: bool | str = True, dae_residual: str = "reduced",
+              phys: Mapping[str, Array] | None = None) -> dict[str, Array]:
+    """Scaled residuals per point, a dict of (B,) arrays keyed by ``term_names(system)``;
+    ``phys`` (name -> value, may be traced) replaces some of ``system.params``."""
     dtype = batch.t.dtype
-    p: Mapping[str, Array] = {k: jnp.asarray(v, dtype) for k, v in system.params.items()}
+    p: Mapping[str, Array] = physical_params(system, dtype, phys)
     X, dX = predict_with_rate(net, params, scaling, batch, system)
     nd = system.n_diff
     s = jnp.asarray(scaling.out_scale, dtype)
     x, z = X[:, :nd], X[:, nd:]
-    rate = _rate_fn(system, dtype, dae_residual)
+    rate = _rate_fn(system, dtype, dae_residual, phys)
     f = jax.vmap(rate)
     r = (dX[:, :nd] - f(x, z, batch.u)) * (scaling.t_max / s[:nd])
     if stiffness_weighting:
@@ -121,10 +132,11 @@ def residuals(net: nn.Module, params: Any, scaling: Scaling, system: System, bat
 
 
 def loss_terms(net: nn.Module, params: Any, scaling: Scaling, system: System, batch: Batch,
-               stiffness_weighting: bool | str = True, dae_residual: str = "reduced"
-               ) -> dict[str, Array]:
+               stiffness_weighting: bool | str = True, dae_residual: str = "reduced",
+               phys: Mapping[str, Array] | None = None) -> dict[str, Array]:
     """Mean squared scaled residual per term (dict of scalars)."""
-    res = residuals(net, params, scaling, system, batch, stiffness_weighting, dae_residual)
+    res = residuals(net, params, scaling, system, batch, stiffness_weighting, dae_residual,
+                    phys)
     return {k: jnp.mean(v**2) for k, v in res.items()}
 
 

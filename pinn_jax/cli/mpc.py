@@ -40,7 +40,7 @@ def finish(exp: config.Experiment, ctrl: closed_loop.Controller, out_dir: str,
     """Run the closed loop, save ``summary.json`` / ``closed_loop.npz`` (and the figure when
     ``eval.figures``) into ``out_dir``."""
     res = exp.run(ctrl, progress=progress)
-    closed_loop.save(res, out_dir, exp.provenance)
+    closed_loop.save(res, out_dir, exp.provenance, system=exp.system)
     if exp.figures:
         from pinn_jax import plots
 

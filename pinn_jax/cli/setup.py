@@ -29,7 +29,8 @@ def load_model(exp: Experiment, path: str | None = None, dtype: Any = None) -> P
 
 def casadi_controller(exp: Experiment) -> closed_loop.Controller:
     """The CasADi + IPOPT peer with the collocation of ``mpc.peer_elements`` / ``peer_degree``."""
-    return closed_loop.casadi_controller(exp.system, exp.peer_elements, exp.peer_degree)
+    return closed_loop.casadi_controller(exp.model_system or exp.system, exp.peer_elements,
+                                         exp.peer_degree)
 
 
 def controller(exp: Experiment, kind: str | None = None, model: PINNModel | None = None
@@ -41,7 +42,8 @@ def controller(exp: Experiment, kind: str | None = None, model: PINNModel | None
     if kind == "pinn":
         return closed_loop.pinn_controller(model if model is not None else load_model(exp))
     if kind == "true":
-        return closed_loop.true_controller(exp.system, exp.true_integrator, exp.rk4_substeps)
+        return closed_loop.true_controller(exp.model_system or exp.system, exp.true_integrator,
+                                           exp.rk4_substeps)
     if kind == "casadi":
         return casadi_controller(exp)
     if kind == "casadi_pinn":

@@ -60,7 +60,8 @@ def _evaluate(run: config.TrainRun, result: Any, trained: Any, metrics: dict[str
     except ValueError as err:  # keep the trained model: save it, then report
         metrics["accuracy_error"] = str(err)
         model.save_model(out_dir, run.system, result.net, result.params, result.scaling,
-                         config_yaml=cfg_yaml, metrics=metrics)
+                         config_yaml=cfg_yaml, metrics=metrics,
+                         calibration=result.info.get("calibration"))
         raise ValueError(f"the model is saved in {out_dir}, but its evaluation failed: "
                          f"{err}") from err
     metrics["accuracy"] = evaluate.public(res)
@@ -84,7 +85,7 @@ def train_and_evaluate(cfg: Any, out_dir: str, progress: bool = True,
     ckpt = os.path.join(out_dir, "checkpoint.msgpack")
     t0 = time.perf_counter()
     result = training.train(system, run.train, seed=run.seed, checkpoint_path=ckpt,
-                            progress=progress, init=init)
+                            progress=progress, init=init, data=run.data)
     t_train = time.perf_counter() - t0
     metrics: dict[str, Any] = {"system": system.source or system.name, "train_time_s": t_train,
                                **result.info, "history": result.history, "versions": versions(),
@@ -93,11 +94,14 @@ def train_and_evaluate(cfg: Any, out_dir: str, progress: bool = True,
         metrics["init_from"] = base
     cfg_yaml = OmegaConf.to_yaml(cfg, resolve=True)
     res = None
-    if evaluate_model:
-        res = _evaluate(run, result, model.from_training(result, system), metrics, out_dir,
+    calib = result.info.get("calibration")
+    if evaluate_model:  # a calibrated model is evaluated on the equations it was trained on
+        fitted = system if calib is None else training.calibrated(system, calib["params"])
+        res = _evaluate(run, result, model.from_training(result, fitted), metrics, out_dir,
                         cfg_yaml)
     model.save_model(out_dir, system, result.net, result.params, result.scaling,
-                     config_yaml=cfg_yaml, metrics=metrics)
+                     config_yaml=cfg_yaml, metrics=metrics,
+                     calibration=calib)
     if os.path.exists(ckpt):
         os.unlink(ckpt)
     if res is not None and run.figures:

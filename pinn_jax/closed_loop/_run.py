@@ -122,7 +122,7 @@ class _Carry(NamedTuple):
 def _build(system: System, controller: Controller, settings: mpc.MPCSettings, x0: np.ndarray,
            u_prev: np.ndarray, measured: tuple[int, ...] | None,
            estimator: estimation.EstimatorSettings | None,
-           plant: reference.Integrator | None) -> _Loop:
+           plant: reference.Integrator | None, plant_system: System | None = None) -> _Loop:
     meas_idx = (tuple(range(system.nx)) if measured is None
                 else estimation.check_measured(measured, system))
     if len(meas_idx) < system.nx and estimator is None:
@@ -138,7 +138,8 @@ def _build(system: System, controller: Controller, settings: mpc.MPCSettings, x0
         step_fn = controller.make_step(settings)
     else:
         step_fn = _jax_step(controller.predictor, settings, controller.domain_fn)
-    return _Loop(step_fn, _jitted(controller.predictor), _plant(system, plant), est, estimator,
+    plant_fn = _plant(system if plant_system is None else plant_system, plant)
+    return _Loop(step_fn, _jitted(controller.predictor), plant_fn, est, estimator,
                  observ, meas_idx, _policy.input_limits(system))
 
 
@@ -221,7 +222,8 @@ def run(system: System, controller: Controller, settings: mpc.MPCSettings, *, st
         measurement_hook: Callable[[int, np.ndarray], np.ndarray] | None = None,
         measured: tuple[int, ...] | None = None,
         estimator: estimation.EstimatorSettings | None = None,
-        plant: reference.Integrator | None = None) -> dict[str, Any]:
+        plant: reference.Integrator | None = None,
+        plant_system: System | None = None) -> dict[str, Any]:
     """Run the closed loop; returns the records (arrays) and the summary (dict).
 
     ``tracked`` are the indices of the tracked states (an int: one), ``setpoint`` (steps,
@@ -239,7 +241,8 @@ def run(system: System, controller: Controller, settings: mpc.MPCSettings, *, st
     ``disturbance`` follows ``settings.offset_free``.  The estimator runs on the controller's
     predictor and starts from ``x0``; it raises ``ValueError`` before any work when the
     augmented model is not observable at (``x0``, ``u_prev``).  ``plant`` is the plant's
-    integrator (default: the accurate reference).
+    integrator (default: the accurate reference); ``plant_system`` the plant's own equations
+    and parameters (default: ``system``), for a plant that does not match the model.
     """
     nx = system.nx
     tracked = (int(tracked),) if np.ndim(tracked) == 0 else tuple(int(i) for i in tracked)
@@ -247,7 +250,8 @@ def run(system: System, controller: Controller, settings: mpc.MPCSettings, *, st
     if setpoint.ndim == 1 and len(tracked) == 1:
         setpoint = setpoint[:, None]
     check_tracking(system, settings, setpoint, tracked, steps)
-    loop = _build(system, controller, settings, x0, u_prev, measured, estimator, plant)
+    loop = _build(system, controller, settings, x0, u_prev, measured, estimator, plant,
+                  plant_system)
     m_idx, tr = np.asarray(loop.measured), np.asarray(tracked)
     noise = np.random.default_rng(seed).normal(0.0, system.noise_std, size=(steps, nx))
     rec = _new_records(system, settings, steps, x0)
@@ -325,10 +329,17 @@ def other_offset_mode(settings: mpc.MPCSettings) -> tuple[str, mpc.MPCSettings]:
     return "offset-free", settings._replace(offset_free=True)
 
 
-def save(result: dict[str, Any], out_dir: str, extra: dict[str, Any] | None = None) -> None:
-    """``summary.json`` and ``closed_loop.npz`` into ``out_dir``, each written atomically."""
-    from pinn_jax.io import write_json, write_npz
+def save(result: dict[str, Any], out_dir: str, extra: dict[str, Any] | None = None,
+         system: System | None = None) -> None:
+    """``summary.json`` and ``closed_loop.npz`` into ``out_dir``, each written atomically; with
+    ``system`` also ``closed_loop.csv``, the measured records in the format of
+    ``pinn_jax.data`` (t, the inputs, the measured states)."""
+    from pinn_jax.data import closed_loop_csv
+    from pinn_jax.io import write_json, write_npz, write_text
 
     summary = dict(result["summary"], **(extra or {}))
     write_npz(os.path.join(out_dir, "closed_loop.npz"), result["records"])
+    if system is not None:
+        write_text(os.path.join(out_dir, "closed_loop.csv"),
+                   closed_loop_csv(system, result["records"]))
     write_json(os.path.join(out_dir, "summary.json"), summary)

@@ -60,6 +60,8 @@ class System:
             ``x_hi - x_lo``.
         u_phys_lo, u_phys_hi: the physical range of the inputs (nu,), which the extrapolation
             tests stay within (``None``: a quarter of the input range beyond each bound).
+        x_phys_lo, x_phys_hi: the physical range of the states (nx,), which measured data must
+            stay within (``None``: a quarter of the box range beyond each side of the box).
         plot_hints: optional figure settings; for a DAE ``dae_starts`` (differential-state
             starts, each (n_diff,)), ``dae_inputs`` (inputs, each (nu,)) and ``dae_step`` (the
             input step of the step-response figure, (nu,)).
@@ -93,6 +95,8 @@ class System:
     error_scale: np.ndarray | None = None
     u_phys_lo: np.ndarray | None = None
     u_phys_hi: np.ndarray | None = None
+    x_phys_lo: np.ndarray | None = None
+    x_phys_hi: np.ndarray | None = None
     plot_hints: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     source: str = ""
 
@@ -123,7 +127,8 @@ class System:
             raise ValueError(f"System {self.name!r}: noise_std={self.noise_std.tolist()} must be >= 0")
         if not (self.dt > 0 and self.t_max >= self.dt):
             raise ValueError(f"System {self.name!r}: need 0 < dt={self.dt} <= t_max={self.t_max}")
-        for fld, n in (("error_scale", nx), ("u_phys_lo", nu), ("u_phys_hi", nu)):
+        for fld, n in (("error_scale", nx), ("u_phys_lo", nu), ("u_phys_hi", nu),
+                       ("x_phys_lo", nx), ("x_phys_hi", nx)):
             if getattr(self, fld) is not None:
                 object.__setattr__(self, fld, _frozen(getattr(self, fld), fld, n))
         if self.error_scale is not None and np.any(self.error_scale <= 0):
@@ -136,6 +141,13 @@ class System:
             raise ValueError(f"System {self.name!r}: the physical input range [{self.u_phys_lo.tolist()}, "
                              f"{self.u_phys_hi.tolist()}] must contain the bounds [{self.u_lo.tolist()}, "
                              f"{self.u_hi.tolist()}]")
+        if (self.x_phys_lo is None) != (self.x_phys_hi is None):
+            raise ValueError(f"System {self.name!r}: give both x_phys_lo and x_phys_hi, or neither")
+        if self.x_phys_lo is not None and (np.any(self.x_phys_lo > self.x_lo)
+                                           or np.any(self.x_phys_hi < self.x_hi)):
+            raise ValueError(f"System {self.name!r}: the physical state range [{self.x_phys_lo.tolist()}, "
+                             f"{self.x_phys_hi.tolist()}] must contain the box [{self.x_lo.tolist()}, "
+                             f"{self.x_hi.tolist()}]")
         if self.time_unit not in ("s", "min", "h"):
             raise ValueError(f"System {self.name!r}: time_unit={self.time_unit!r} must be s, min or h")
         object.__setattr__(self, "params", dict(self.params))
@@ -172,6 +184,14 @@ class System:
             return self.u_phys_lo, self.u_phys_hi
         span = self.u_hi - self.u_lo
         return self.u_lo - 0.25 * span, self.u_hi + 0.25 * span
+
+    @property
+    def physical_state_range(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) (nx,) the states can physically take (``x_phys_*`` or a quarter range out)."""
+        if self.x_phys_lo is not None:
+            return self.x_phys_lo, self.x_phys_hi
+        span = self.x_hi - self.x_lo
+        return self.x_lo - 0.25 * span, self.x_hi + 0.25 * span
 
     @property
     def seconds_per_time_unit(self) -> float:

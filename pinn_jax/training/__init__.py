@@ -8,6 +8,7 @@ config (``pinn_jax.cli.config.train_settings``) and writes the model files.
 """
 
 from pinn_jax.training._adam import adam_schedule
+from pinn_jax.training._calibrate import calibrated, check_learnable, standard_errors
 from pinn_jax.training._gauss_newton import (
     GNStep,
     gauss_newton,
@@ -18,6 +19,7 @@ from pinn_jax.training._gauss_newton import (
 )
 from pinn_jax.training._lbfgs import lbfgs
 from pinn_jax.training._loop import init_params, make_net, n_params, train
+from pinn_jax.training._objective import Objective, make_objective
 from pinn_jax.training._parallel import DATA_AXIS, Placement, data_devices, placement, resolve_devices
 from pinn_jax.training._sampling import (
                                          box_walk,
@@ -50,11 +52,12 @@ from pinn_jax.training._state import (
 from pinn_jax.training._steer import STAGES, Steer, make_validation, validation_set
 
 __all__ = ["DATA_AXIS", "STAGES", "AdamSettings", "GNStep", "GaussNewtonSettings", "LBFGSSettings",
-           "NTKSettings", "NetSettings", "Placement", "SamplingSettings", "Steer", "TrainResult",
+           "NTKSettings", "NetSettings", "Objective", "Placement", "SamplingSettings", "Steer", "TrainResult",
            "TrainSettings", "TrainState", "TrainingDiverged", "ValidationSettings",
-           "adam_schedule", "box_walk", "data_devices", "dtype_of", "gauss_newton",
+           "adam_schedule", "box_walk", "calibrated", "check_learnable", "data_devices",
+           "dtype_of", "gauss_newton",
            "gauss_newton_direction", "gauss_newton_iteration", "in_box", "init_params", "lbfgs",
-           "load_checkpoint", "make_net", "make_validation", "n_params", "near_set",
+           "load_checkpoint", "make_net", "make_objective", "make_validation", "n_params", "near_set",
            "operating_bank", "placement", "random_input_sequences", "random_level_sequences",
            "residual_pool", "resolve_devices", "sample_pool", "save_checkpoint",
-           "self_loop_points", "train", "true_step_fn", "validation_set"]
+           "self_loop_points", "standard_errors", "train", "true_step_fn", "validation_set"]

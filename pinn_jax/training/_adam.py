@@ -16,9 +16,11 @@ import optax
 from pinn_jax import ntk
 from pinn_jax._types import Array
 from pinn_jax.nets import Scaling
-from pinn_jax.residuals import Batch, loss_terms, residuals, total_loss
+from pinn_jax.residuals import Batch, total_loss
 from pinn_jax.systems.base import System
-from pinn_jax.training._settings import AdamSettings, TrainSettings, stiffness_mode
+from pinn_jax.training._objective import Objective, make_objective
+from pinn_jax.training._objective import make_traces as objective_traces
+from pinn_jax.training._settings import AdamSettings, TrainSettings
 from pinn_jax.training._state import TrainingDiverged, TrainState
 
 
@@ -32,17 +34,18 @@ def adam_schedule(adam: AdamSettings) -> Callable[[Array], Array]:
 
 
 def make_chunk(net: nn.Module, scaling: Scaling, system: System, settings: TrainSettings,
-               optimizer: optax.GradientTransformation, n_pool: int, data_sharding: Any
+               optimizer: optax.GradientTransformation, n_pool: int, data_sharding: Any,
+               objective: Objective | None = None
                ) -> Callable[[TrainState, Batch, int], tuple[TrainState, dict[str, Array]]]:
     """``chunk(state, pool, n) -> (state, history)``: ``n`` jitted Adam steps, each on a batch
     of ``settings.adam.batch`` points drawn with replacement from ``pool``; ``history`` holds
-    the loss and each term per step (n,)."""
-    stiff = stiffness_mode(settings)
-    dae_res = str(settings.dae_residual)
+    the loss and each term per step (n,).  ``objective``: the loss (default: the physics
+    residuals of ``settings``)."""
+    obj = make_objective(net, scaling, system, settings) if objective is None else objective
     batch_size = int(settings.adam.batch)
 
     def loss_fn(params, batch, weights):
-        terms = loss_terms(net, params, scaling, system, batch, stiff, dae_res)
+        terms = obj.terms(params, batch)
         return total_loss(terms, weights), terms
 
     def adam_step(carry, _):
@@ -69,13 +72,12 @@ def make_chunk(net: nn.Module, scaling: Scaling, system: System, settings: Train
     return adam_chunk
 
 
-def make_traces(net: nn.Module, scaling: Scaling, system: System, settings: TrainSettings
-                ) -> Callable[[Any, Batch], dict[str, Array]]:
-    """jit of the NTK trace per loss term at the parameters, on a batch of points."""
-    stiff = stiffness_mode(settings)
-    dae_res = str(settings.dae_residual)
-    res_fn = lambda p, b: residuals(net, p, scaling, system, b, stiff, dae_res)  # noqa: E731
-    return jax.jit(lambda p, b: ntk.ntk_traces(res_fn, p, b))
+def make_traces(net: nn.Module, scaling: Scaling, system: System, settings: TrainSettings,
+                objective: Objective | None = None) -> Callable[[Any, Batch], dict[str, Array]]:
+    """jit of the NTK trace per loss term at the parameters, on a batch of points (the data
+    terms of ``objective`` on all their rows)."""
+    obj = make_objective(net, scaling, system, settings) if objective is None else objective
+    return objective_traces(obj)
 
 
 def ntk_update(state: TrainState, traces: dict[str, Array], step: int, decay: float, dtype: Any,

@@ -31,14 +31,15 @@ from tqdm.auto import tqdm
 
 from pinn_jax._types import Array
 from pinn_jax.nets import Scaling, apply_pinn
-from pinn_jax.residuals import Batch, residuals, term_names
+from pinn_jax.residuals import Batch, term_names
 from pinn_jax.systems.base import System
+from pinn_jax.training._objective import Objective, make_objective, weighted_data_rows
 from pinn_jax.training._sampling import (
     random_input_sequences,
     random_level_sequences,
     sample_pool,
 )
-from pinn_jax.training._settings import TrainSettings, stiffness_mode
+from pinn_jax.training._settings import TrainSettings
 
 LAM_MIN, LAM_MAX = 1e-9, 1e6
 
@@ -55,16 +56,16 @@ class GNStep(NamedTuple):
 
 
 def stacked_residual(net: nn.Module, scaling: Scaling, system: System, settings: TrainSettings,
-                     weights: dict[str, Array], unravel: Callable[[Array], Any]
+                     weights: dict[str, Array], unravel: Callable[[Array], Any],
+                     objective: Objective | None = None
                      ) -> Callable[[Array, Array, Array, Array], Array]:
     """``r(theta, x, u, t) -> (n_terms,)``: one collocation point's residuals, each scaled by
     the square root of its loss weight (the flat parameters ``theta``)."""
     names = term_names(system)
-    stiff, dae = stiffness_mode(settings), str(settings.dae_residual)
+    obj = make_objective(net, scaling, system, settings) if objective is None else objective
 
     def one(theta, x, u, t):
-        res = residuals(net, unravel(theta), scaling, system, Batch(x[None], u[None], t[None]),
-                        stiff, dae)
+        res = obj.point_residuals(unravel(theta), Batch(x[None], u[None], t[None]))
         return jnp.stack([jnp.sqrt(weights[k]) * res[k][0] for k in names])
 
     return one
@@ -83,23 +84,28 @@ def gauss_newton_direction(J: Array, r: Array, lam: Array) -> Array:
     return J.T @ jax.scipy.linalg.cho_solve(chol, r)
 
 
-def gauss_newton_iteration(point_res: Callable, n_search: int
+def gauss_newton_iteration(point_res: Callable, n_search: int,
+                           extra: Callable[[Array], Array] | None = None
                            ) -> Callable[[Array, Batch, Array], GNStep]:
     """The jitted iteration ``(theta, batch, lam) -> GNStep`` for the point residual
-    ``point_res(theta, x, u, t) -> (k,)`` and ``n_search`` step sizes.  Trial points whose loss
-    is not finite are never chosen; with none finite, ``loss_new`` is inf (the step is not
+    ``point_res(theta, x, u, t) -> (k,)`` and ``n_search`` step sizes; ``extra(theta) -> (m,)``
+    (if any) are further residual rows, already scaled (the data term).  Trial points whose
+    loss is not finite are never chosen; with none finite, ``loss_new`` is inf (the step is not
     taken) and ``nonfinite`` is set."""
     etas = 2.0 ** -np.arange(n_search)
 
     def resid(theta, b):
         r = jax.vmap(point_res, in_axes=(None, 0, 0, 0))(theta, b.x, b.u, b.t)
-        return r.reshape(-1) / jnp.sqrt(b.t.shape[0])
+        r = r.reshape(-1) / jnp.sqrt(b.t.shape[0])
+        return r if extra is None else jnp.concatenate([r, extra(theta)])
 
     @jax.jit
     def iteration(theta, b, lam):
         r = resid(theta, b)
         J = jax.vmap(jax.jacrev(point_res), in_axes=(None, 0, 0, 0))(theta, b.x, b.u, b.t)
         J = J.reshape(-1, theta.shape[0]) / jnp.sqrt(b.t.shape[0])
+        if extra is not None:
+            J = jnp.concatenate([J, jax.jacrev(extra)(theta)], axis=0)
         delta = gauss_newton_direction(J, r, lam)
         eta = jnp.asarray(etas, theta.dtype)
         trials = jax.vmap(lambda e: jnp.sum(resid(theta - e * delta, b) ** 2))(eta)
@@ -199,19 +205,23 @@ def next_damping(lam: float, accepted: bool, eta: float) -> float:
 def gauss_newton(net: nn.Module, scaling: Scaling, system: System, settings: TrainSettings,
                  params: Any, weights: dict[str, Array], key: Array,
                  bank: tuple[Array, Array] | None, dtype: Any, progress: bool,
-                 stop: Callable[[str, int, Any, float], str | None] | None = None
-                 ) -> tuple[Any, dict[str, list]]:
+                 stop: Callable[[str, int, Any, float], str | None] | None = None,
+                 objective: Objective | None = None) -> tuple[Any, dict[str, list]]:
     """``settings.gauss_newton.steps`` Gauss-Newton iterations from ``params`` with the loss
     ``weights`` frozen, on pools of ``gauss_newton.points`` points drawn every
     ``gauss_newton.resample_every`` iterations (``fold_in(key, i)``).  ``stop(stage, step,
     params, loss)`` is asked after every iteration and ends the stage when it returns a reason.
     Returns the parameters and the history ``{"iter", "loss", "time_s", "damping", "eta"}``
     plus ``nonfinite_steps`` (iterations whose trials were not finite: not taken); where
-    ``stop`` ended it is the caller's to record."""
+    ``stop`` ended it is the caller's to record.  ``objective``: the loss (default: the physics
+    residuals of ``settings``); its data rows join every iteration's residual."""
     gs = settings.gauss_newton
+    obj = make_objective(net, scaling, system, settings) if objective is None else objective
     theta, unravel = ravel_pytree(params)
-    point_res = stacked_residual(net, scaling, system, settings, weights, unravel)
-    iteration = gauss_newton_iteration(point_res, int(gs.line_search))
+    point_res = stacked_residual(net, scaling, system, settings, weights, unravel, obj)
+    rows = weighted_data_rows(obj, weights)
+    iteration = gauss_newton_iteration(point_res, int(gs.line_search),
+                                       None if rows is None else lambda th: rows(unravel(th)))
     n_self = int(round(float(gs.self_loop_fraction) * int(gs.points)))
     n_draw = int(gs.points) - n_self if int(gs.rar_candidates) == 0 else int(gs.rar_candidates)
     draw = jax.jit(lambda k: sample_pool(k, system, scaling, n_draw, settings.sampling, bank,
@@ -222,7 +232,7 @@ def gauss_newton(net: nn.Module, scaling: Scaling, system: System, settings: Tra
         pool = lambda k, th: draw(k)  # noqa: E731
     if n_self > 0:
         pool = _with_self_loop(pool, self_loop_points(
-            net, scaling, system, unravel, n_self, int(gs.self_loop_steps),
+            net, scaling, system, lambda th: obj.net_params(unravel(th)), n_self, int(gs.self_loop_steps),
             int(settings.sampling.operating_hold), dtype))
     hist = empty_history()
     lam, total, every = float(gs.damping), int(gs.steps), max(1, int(gs.resample_every))

@@ -16,10 +16,11 @@ from tqdm.auto import tqdm
 
 from pinn_jax._types import Array
 from pinn_jax.nets import Scaling
-from pinn_jax.residuals import loss_terms, total_loss
+from pinn_jax.residuals import total_loss
 from pinn_jax.systems.base import System
+from pinn_jax.training._objective import Objective, make_objective
 from pinn_jax.training._sampling import sample_pool
-from pinn_jax.training._settings import TrainSettings, stiffness_mode
+from pinn_jax.training._settings import TrainSettings
 from pinn_jax.training._state import TrainingDiverged
 
 
@@ -30,8 +31,8 @@ def _same(tree: Any) -> Any:
 def lbfgs(net: nn.Module, scaling: Scaling, system: System, settings: TrainSettings, params: Any,
           weights: dict[str, Array], key: Array, bank: tuple[Array, Array] | None, dtype: Any,
           progress: bool, shard: Callable[[Any], Any] = _same,
-          stop: Callable[[str, int, Any, float], str | None] | None = None
-          ) -> tuple[Any, dict[str, list]]:
+          stop: Callable[[str, int, Any, float], str | None] | None = None,
+          objective: Objective | None = None) -> tuple[Any, dict[str, list]]:
     """``settings.lbfgs.steps`` L-BFGS iterations from ``params`` with the loss ``weights``
     frozen; each round draws its pool (``settings.lbfgs.points`` points, ``fold_in(key, r)``),
     placed by ``shard`` (data-parallel training: split over the devices; params and weights
@@ -39,8 +40,9 @@ def lbfgs(net: nn.Module, scaling: Scaling, system: System, settings: TrainSetti
     ``TrainingDiverged``.  Returns the parameters and ``{"iter": [...], "loss": [...],
     "start_loss": [...]}``, one entry per round: the iterations so far, the loss at the last
     iteration and at the first (on the round's pool).  ``stop(stage, round, params, loss)`` is
-    asked after every round and ends the stage when it returns a reason."""
-    stiff, dae_res = stiffness_mode(settings), str(settings.dae_residual)
+    asked after every round and ends the stage when it returns a reason.  ``objective``: the
+    loss (default: the physics residuals of ``settings``)."""
+    obj = make_objective(net, scaling, system, settings) if objective is None else objective
     n_pts = int(settings.lbfgs.points)
     total = int(settings.lbfgs.steps)
     rounds = max(1, math.ceil(total / 500))
@@ -49,8 +51,7 @@ def lbfgs(net: nn.Module, scaling: Scaling, system: System, settings: TrainSetti
     hist: dict[str, list] = {"iter": [], "loss": [], "start_loss": []}
 
     def make_value(batch):
-        return lambda p: total_loss(loss_terms(net, p, scaling, system, batch, stiff, dae_res),
-                                    weights)
+        return lambda p: total_loss(obj.terms(p, batch), weights)
 
     @jax.jit
     def run_round(params, batch):

@@ -17,12 +17,14 @@ import optax
 from tqdm.auto import tqdm
 
 from pinn_jax._types import Array
+from pinn_jax.data import Transitions
 from pinn_jax.nets import Scaling, init_module, make_module, make_scaling
-from pinn_jax.residuals import term_names
 from pinn_jax.systems.base import System
 from pinn_jax.training._adam import adam_schedule, chunk_end, first_bad, make_chunk, make_traces, ntk_update
+from pinn_jax.training._calibrate import calibration_record, check_learnable
 from pinn_jax.training._gauss_newton import empty_history, gauss_newton
 from pinn_jax.training._lbfgs import lbfgs
+from pinn_jax.training._objective import Objective, make_objective, trainable
 from pinn_jax.training._parallel import Placement, data_devices, placement
 from pinn_jax.training._sampling import operating_bank, sample_pool
 from pinn_jax.training._settings import NetSettings, TrainSettings, dtype_of
@@ -85,6 +87,7 @@ class _Run(NamedTuple):
     traces_fn: Callable[..., Any]
     schedule: Callable[[Array], Array]
     checkpoint_path: str | None
+    objective: Objective
 
 
 def _histories(names: list[str]) -> dict[str, dict[str, list]]:
@@ -202,6 +205,16 @@ def _info(settings: TrainSettings, params: Any, state: TrainState, names: list[s
     }
 
 
+def _calibration(system: System, settings: TrainSettings, learned: dict[str, Array],
+                 data: Transitions) -> dict[str, Any]:
+    """The calibration record of the learned values (estimates, standard errors, seconds)."""
+    t0 = time.perf_counter()
+    record = calibration_record(system, settings, {k: float(v) for k, v in learned.items()},
+                                data, list(settings.data))
+    record["time_s"] = time.perf_counter() - t0
+    return record
+
+
 def _run_stages(run: _Run, net: nn.Module, scaling: Scaling, state: TrainState, bank: Any,
                 hists: dict[str, Any], progress: bool, callback: Callable | None,
                 steer: Steer | None) -> tuple[TrainState, Any, dict[str, float]]:
@@ -224,11 +237,13 @@ def _run_stages(run: _Run, net: nn.Module, scaling: Scaling, state: TrainState, 
         elif stage == "lbfgs" and int(settings.lbfgs.steps) > 0:
             params, hists["lbfgs"] = lbfgs(net, scaling, system, settings, params,
                                            state.weights, key, bank, dtype, progress,
-                                           shard=run.place.shard, stop=steer)
+                                           shard=run.place.shard, stop=steer,
+                                           objective=run.objective)
         elif stage == "gauss_newton" and int(settings.gauss_newton.steps) > 0:
             params, hists["gauss_newton"] = gauss_newton(
                 net, scaling, system, settings, params, state.weights,
-                jax.random.fold_in(key, i + 1), bank, dtype, progress, stop=steer)
+                jax.random.fold_in(key, i + 1), bank, dtype, progress, stop=steer,
+                objective=run.objective)
         times[f"{stage}_time_s"] += time.perf_counter() - t0
     return state, params, times
 
@@ -236,7 +251,7 @@ def _run_stages(run: _Run, net: nn.Module, scaling: Scaling, state: TrainState, 
 def train(system: System, settings: TrainSettings, *, seed: int = 0,
           checkpoint_path: str | None = None, progress: bool = True,
           callback: Callable[[int, dict[str, list]], None] | None = None,
-          init: Any | None = None) -> TrainResult:
+          init: Any | None = None, data: Transitions | None = None) -> TrainResult:
     """Train a PINN for ``system`` with the recipe ``settings``.
 
     The ``settings.stages`` in order: ``adam`` (warm-up + cosine schedule) on minibatches drawn
@@ -253,6 +268,11 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
     replaces the random initialisation: a fine-tuning run with its own schedule, pools and NTK
     weights.
 
+    ``data`` (``pinn_jax.data.Transitions``, e.g. ``pinn_jax.data.load``): plant data fitted by
+    a data term per measured state beside the residuals, with ``settings.learn_params``
+    learned jointly (``pinn_jax.training._objective``); ``info["calibration"]`` then holds the
+    estimates and their standard errors.  Without data the run is the physics-only one.
+
     ``settings.devices`` (1, a count or ``"all"``) > 1 trains data-parallel: the collocation
     pools and batches are split along their point axis over a 1-D mesh of the devices (axis
     ``DATA_AXIS``), parameters, optimizer state and NTK weights are replicated, and the same
@@ -264,9 +284,12 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
     dtype = dtype_of(settings)
     scaling = make_scaling(system, settings.net.out_scale, str(settings.net.ansatz))
     net = make_net(system, settings.net, dtype)
-    names = term_names(system)
+    check_learnable(system, settings, data is not None)
+    objective = make_objective(net, scaling, system, settings, data, dtype)
+    names = list(objective.names)
     k_init, k_bank, k_pool, k_run = jax.random.split(jax.random.PRNGKey(seed), 4)
-    params = _start_params(net, scaling, k_init, init, settings, dtype)
+    params = trainable(_start_params(net, scaling, k_init, init, settings, dtype), system,
+                       settings, dtype)
     bank, t_bank = _bank(system, settings, k_bank)
     n_pool = int(settings.sampling.points)
     pool_fn = jax.jit(lambda k: sample_pool(k, system, scaling, n_pool, settings.sampling, bank,
@@ -279,21 +302,27 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
         state = load_checkpoint(checkpoint_path, state)
     state = place.replicate(state)
     run = _Run(system, settings, names, dtype, place, pool_fn, k_pool, n_pool,
-               make_chunk(net, scaling, system, settings, optimizer, n_pool, place.data_sharding),
-               make_traces(net, scaling, system, settings), schedule, checkpoint_path)
+               make_chunk(net, scaling, system, settings, optimizer, n_pool, place.data_sharding,
+                          objective),
+               make_traces(net, scaling, system, settings, objective), schedule, checkpoint_path,
+               objective)
     hists = _histories(names)
     start = int(state.step)
     steer = None
     if settings.time_budget_s is not None or settings.target_error is not None \
             or settings.validation.record:
-        steer = Steer(net, scaling, system, settings)
+        steer = Steer(net, scaling, system, settings, net_params=objective.net_params)
     state, params, times = _run_stages(run, net, scaling, state, bank, hists, progress, callback,
                                        steer)
     if place.mesh is not None:  # the model is used on one device (evaluation, MPC)
         params = jax.device_put(params, place.devices[0])
     times["bank_time_s"] = t_bank
+    learned = objective.physical(params)
+    params = objective.net_params(params)
     info = _info(settings, params, state, names, place.devices, times,
                  int(state.step) - start)
+    if learned:
+        info["calibration"] = _calibration(system, settings, learned, data)
     info["stages"] = list(settings.stages)
     info["stopped"] = None if steer is None else steer.stopped
     hists["validation"] = {} if steer is None else steer.history

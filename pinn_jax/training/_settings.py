@@ -125,7 +125,15 @@ class TrainSettings:
     ``dae_residual``
     ``"reduced"`` (f with the exact z) or ``"coupled"`` (f with the net's z); ``chunk`` Adam
     steps per jitted call; a checkpoint every ``checkpoint_every`` steps, ``resume`` from it;
-    ``devices`` 1, a count n (the first n of ``jax.devices()``) or ``"all"`` (data-parallel)."""
+    ``devices`` 1, a count n (the first n of ``jax.devices()``) or ``"all"`` (data-parallel).
+
+    Plant data (``pinn_jax.data``): ``data`` the files whose transitions the data term fits
+    (the CLI reads them; ``train`` takes them as ``data=``), ``data_horizon`` steps of the
+    network's own rollout per window, ``data_noise`` the measurement noise std per state that
+    scales the data residuals (None: ``System.noise_std``); ``learn_params`` the names of
+    ``System.params`` learned with the network (positive ones in log space, others relative to
+    their nominal value, within ``param_bounds`` {name: (lo, hi)} when given, by a logistic
+    map)."""
 
     precision: str = "float64"
     stiffness_weighting: bool = True
@@ -145,6 +153,11 @@ class TrainSettings:
     gauss_newton: GaussNewtonSettings = field(default_factory=GaussNewtonSettings)
     ntk: NTKSettings = field(default_factory=NTKSettings)
     validation: ValidationSettings = field(default_factory=ValidationSettings)
+    data: tuple[str, ...] = ()
+    data_horizon: int = 1
+    data_noise: tuple[float, ...] | None = None
+    learn_params: tuple[str, ...] = ()
+    param_bounds: Any = None
 
 
 def stiffness_mode(settings: TrainSettings) -> bool | str:

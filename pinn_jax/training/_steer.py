@@ -59,10 +59,12 @@ class Steer:
     records the validation error every ``validation.<stage>_every`` steps (when a budget or a
     target is set, or ``validation.record``) and returns why training stops (``"time_budget_s"``
     once the run's wall time reaches ``time_budget_s``, ``"target_error"`` once the validation
-    error is at most ``target_error``) or None.  ``history``: stage, step, time_s, error."""
+    error is at most ``target_error``) or None.  ``history``: stage, step, time_s, error.
+    ``net_params`` takes the network's parameters out of what the stages train."""
 
     def __init__(self, net: nn.Module, scaling: Scaling, system: System,
-                 settings: TrainSettings, t_start: float | None = None) -> None:
+                 settings: TrainSettings, t_start: float | None = None,
+                 net_params: Callable[[Any], Any] | None = None) -> None:
         vs = settings.validation
         self.budget = settings.time_budget_s
         self.target = settings.target_error
@@ -75,6 +77,7 @@ class Steer:
         self.last_error = float("nan")
         self.history: dict[str, list] = {"stage": [], "step": [], "time_s": [], "error": []}
         self.stopped: dict[str, Any] | None = None
+        self.net_params = net_params
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.t_start
@@ -85,7 +88,8 @@ class Steer:
         self.last[stage] = step
         if self.error_fn is None or not due:
             return
-        self.last_error = self.error_fn(params)
+        self.last_error = self.error_fn(
+            params if self.net_params is None else self.net_params(params))
         for k, v in (("stage", stage), ("step", step), ("time_s", self.elapsed()),
                      ("error", self.last_error)):
             self.history[k].append(v)

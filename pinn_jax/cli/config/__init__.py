@@ -17,7 +17,7 @@ from pinn_jax.cli.config._batch import (
                                         scenario_settings,
                                         tune_settings,
 )
-from pinn_jax.cli.config._checks import model_name, system
+from pinn_jax.cli.config._checks import fail, model_name, system
 from pinn_jax.cli.config._closed_loop import (
                                         check_mpc_extras,
                                         estimator_settings,
@@ -70,7 +70,7 @@ __all__ = ["CONFIG_KEYS", "CONF_DIR", "AdamConfig", "AppConfig", "ClosedLoopConf
            "NetConfig", "RayLauncherFallback", "SamplingConfig", "ScenarioSettings",
            "ScenariosConfig", "TrainConfig", "TrainRun", "TuneConfig", "TuneSet", "TuneSetConfig",
            "TuneSettings", "check_config_dir", "check_mpc_extras", "compose", "config_dir_of",
-           "estimator_settings", "eval_settings", "experiment", "guard_config_dir", "measured",
+           "estimator_settings", "eval_settings", "experiment", "fail", "guard_config_dir", "measured",
            "model_name", "mpc_settings", "register", "scenario_settings", "setpoint_table",
            "shadowed_keys", "structured", "system", "tracked", "train_run", "train_settings",
            "tune_settings", "validate_closed_loop", "validate_scenarios", "validate_train",

@@ -3,11 +3,12 @@ check runs, and the experiment keeps the typed values its users need, not the ra
 
 from __future__ import annotations
 
+import math
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from pinn_jax import closed_loop, estimation, mpc, reference
+from pinn_jax import closed_loop, estimation, mpc, reference, training
 from pinn_jax.cli import provenance
 from pinn_jax.cli.config import _checks
 from pinn_jax.cli.config._batch import ScenarioSettings, TuneSettings, scenario_settings, tune_settings
@@ -33,7 +34,10 @@ class Experiment(NamedTuple):
     steps per sampling step for rk4); the CasADi peer collocates with ``peer_elements`` x
     ``peer_degree``; ``figures`` whether the CLIs draw figures; ``provenance`` the versions,
     runtime settings and resolved config for a summary.  ``scenarios`` / ``tune``: the
-    batched loop's and the tuning's settings, when built for them."""
+    batched loop's and the tuning's settings, when built for them.  ``plant_system``: the
+    plant's equations with ``plant.params`` applied (None: the system itself);
+    ``model_system``: the physics of ``model=true | casadi`` (with ``calibrated=true`` the
+    parameters calibrated in ``model_dir``; None: the system itself)."""
 
     system: System
     settings: mpc.MPCSettings
@@ -57,6 +61,8 @@ class Experiment(NamedTuple):
     provenance: dict[str, Any]
     scenarios: ScenarioSettings | None = None
     tune: TuneSettings | None = None
+    plant_system: System | None = None
+    model_system: System | None = None
 
     def run(self, controller: closed_loop.Controller, settings: mpc.MPCSettings | None = None,
             *, seed: int | None = None, steps: int | None = None, progress: bool = True,
@@ -69,7 +75,7 @@ class Experiment(NamedTuple):
                                seed=self.seed if seed is None else int(seed), x0=self.x0,
                                u_prev=self.u_prev, progress=progress,
                                **{"measured": self.measured, "estimator": self.estimator,
-                                  **kwargs})
+                                  "plant_system": self.plant_system, **kwargs})
 
 
 MODELS = ("pinn", "true", "casadi", "casadi_pinn")
@@ -84,6 +90,38 @@ def _check_model(cfg: Any) -> str:
     if model not in MODELS:
         fail("model", cfg.model, f"must be one of {', '.join(MODELS)}")
     return model
+
+
+def plant_system(cfg: Any, system: System) -> System | None:
+    """The plant with ``plant.params`` applied (None when there are none); an unknown name or
+    a non-finite value raises ``ValueError`` naming the key."""
+    overrides = dict(plain(cfg.plant.params) or {})
+    if not overrides:
+        return None
+    for name, v in overrides.items():
+        if name not in system.params:
+            fail(f"plant.params.{name}", v, f"is not a parameter of system {system.name!r} "
+                 f"(its parameters: {sorted(system.params)})")
+        if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)):
+            fail(f"plant.params.{name}", v, "must be a finite number")
+    return training.calibrated(system, overrides)
+
+
+def model_system(cfg: Any, system: System) -> System | None:
+    """With ``calibrated=true``: the system with the parameters calibrated in ``model_dir``'s
+    ``model.json`` (``ValueError`` when it records none); None otherwise."""
+    if not bool(cfg.calibrated):
+        return None
+    from pinn_jax.model import ModelFileError, calibration_of
+
+    try:
+        calib = calibration_of(str(cfg.model_dir))
+    except ModelFileError as err:
+        fail("calibrated", True, str(err))
+    if calib is None:
+        fail("calibrated", True, f"model_dir={cfg.model_dir!r} records no calibration (train "
+             "it with train.data and train.learn_params)")
+    return training.calibrated(system, calib["params"])
 
 
 def _check_weights(system: System, settings: mpc.MPCSettings, tr: tuple[int, ...]) -> None:
@@ -137,7 +175,8 @@ def experiment(cfg: Any, steps: int | None = None, *, batch: bool = False, tune:
         system, settings, n, sp, tr, x0, u_prev, int(cfg.seed), meas, est, sp_steps, model,
         str(cfg.model_dir), str(m.pinn_dtype), str(m.true_integrator), int(m.rk4_substeps),
         int(m.peer_elements), int(m.peer_degree), bool(cfg.eval.figures),
-        provenance.provenance(cfg), scen, tuning)
+        provenance.provenance(cfg), scen, tuning, plant_system(cfg, system),
+        model_system(cfg, system))
 
 
 def validate_closed_loop(cfg: Any) -> Experiment:

@@ -12,7 +12,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from pinn_jax.cli.config._schema import AppConfig
 
@@ -48,7 +48,11 @@ def register() -> None:
     from hydra.core.config_store import ConfigStore
 
     cs = ConfigStore.instance()
-    cs.store(name="app_schema", node=AppConfig)
+    schema = OmegaConf.structured(AppConfig)
+    # plant.params takes any of the system's parameter names (plant.params.k0=...): an open
+    # node, whose names and values config.experiment checks
+    OmegaConf.set_struct(schema.plant.params, False)
+    cs.store(name="app_schema", node=schema)
     try:
         ray_plugin = importlib.util.find_spec("hydra_plugins.hydra_ray_launcher") is not None
     except ModuleNotFoundError:  # no hydra_plugins namespace at all (no plugin installed)

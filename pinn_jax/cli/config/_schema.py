@@ -115,6 +115,32 @@ class TrainConfig:
     gauss_newton: GaussNewtonConfig = field(default_factory=GaussNewtonConfig)
     ntk: NTKConfig = field(default_factory=NTKConfig)
     validation: ValidationConfig = field(default_factory=ValidationConfig)
+    # plant data (pinn_jax.data): CSV files or closed_loop.npz records whose transitions a data
+    # term fits, over data_horizon steps of the network's own rollout, each state's residual
+    # divided by its noise std (data_noise, one per state; null: the system's noise_std)
+    data: list[str] = field(default_factory=list)
+    data_horizon: int = _TRAIN.data_horizon
+    data_noise: list[float] | None = None
+    # names of System.params learned with the network (needs data), optional {name: [lo, hi]}
+    learn_params: list[str] = field(default_factory=list)
+    param_bounds: dict[str, Any] | None = None
+
+
+@dataclass
+class PlantConfig:
+    # the plant's parameters where they differ from the model's (a mismatched plant): the
+    # closed loop (pinn_jax.mpc) and the data generator (pinn_jax.simulate) run on them
+    params: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class SimulateConfig:
+    steps: int = 200  # samples in the file
+    inputs: str = "walk"  # walk: a random walk within the move limits | closed_loop: the MPC of model
+    hold: int = 3  # walk: a move every hold steps
+    noise: bool = True  # walk: the system's measurement noise on the states (closed_loop: always)
+    measured: list[int] | None = None  # state indices written (null: every state)
+    out: str = "plant_data.csv"
 
 
 @dataclass
@@ -229,6 +255,10 @@ class AppConfig:
     out_dir: str = "."
     model: str = "pinn"
     model_dir: str = "models/${system}"
+    # model=true | casadi: the physics with the parameters calibrated in model_dir's model.json
+    calibrated: bool = False
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    simulate: SimulateConfig = field(default_factory=SimulateConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     mpc: MPCConfig = field(default_factory=MPCConfig)

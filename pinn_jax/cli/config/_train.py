@@ -131,7 +131,8 @@ def eval_settings(cfg: Any) -> evaluate.EvalSettings:
 class TrainRun(NamedTuple):
     """One training run as the config defines it: the system, the typed training and
     evaluation settings, the seed, the model whose parameters start the training (None: a
-    random start) and whether figures are drawn."""
+    random start), whether figures are drawn, and the plant data (``pinn_jax.data.Transitions``
+    of ``train.data``; None: none)."""
 
     system: System
     train: training.TrainSettings
@@ -139,6 +140,7 @@ class TrainRun(NamedTuple):
     seed: int
     init_from: str | None
     figures: bool
+    data: Any = None
 
 
 def train_run(cfg: Any) -> TrainRun:
@@ -161,7 +163,27 @@ def train_run(cfg: Any) -> TrainRun:
                  "the Gauss-Newton stage forms J^T J explicitly: use a smaller network or "
                  "raise the limit")
     return TrainRun(system, settings, ev, int(cfg.seed),
-                    None if t.init_from is None else str(t.init_from), bool(cfg.eval.figures))
+                    None if t.init_from is None else str(t.init_from), bool(cfg.eval.figures),
+                    _plant_data(system, settings))
+
+
+def _plant_data(system: System, settings: training.TrainSettings) -> Any:
+    """The transitions of ``train.data`` (None without data), after the checks of the data
+    keys and of ``learn_params``; a file's problem raises ``pinn_jax.data.DataError`` naming
+    the file, the column and the row."""
+    from pinn_jax import data
+
+    if int(settings.data_horizon) < 1:
+        fail("train.data_horizon", settings.data_horizon, "must be >= 1")
+    if settings.data_noise is not None:
+        noise = list(settings.data_noise)
+        if len(noise) != system.nx or not all(math.isfinite(v) and v >= 0 for v in noise):
+            fail("train.data_noise", noise, f"must list {system.nx} finite stds >= 0, one per "
+                 f"state {list(system.state_names)}")
+    training.check_learnable(system, settings, bool(settings.data))
+    if not settings.data:
+        return None
+    return data.load(list(settings.data), system, int(settings.data_horizon))
 
 
 def validate_train(cfg: Any) -> TrainRun:
