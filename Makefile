@@ -20,7 +20,7 @@ MODELS  := pinn_jax/models
 PIN     := $(shell command -v taskset >/dev/null 2>&1 && echo taskset -c 0)
 PIN1    := $(shell command -v taskset >/dev/null 2>&1 && echo taskset -c 1)
 
-.PHONY: install test test-all lint docs demo train train-cstr train-electrochem train-fourtank evaluate mpc bench study estimation scenarios tune clean
+.PHONY: install test test-all lint docs demo train train-cstr train-electrochem train-fourtank evaluate mpc bench study estimation scenarios tune mismatch clean
 
 install: $(STAMP)
 
@@ -148,6 +148,17 @@ tune: install
 		tune.params=[alpha,beta,offset_filter] $(TUNE_SETS) \
 		hydra.run.dir=results/tune_fourtank > results/tune_fourtank.log 2>&1) & \
 	wait; tail -n 30 results/tune_cstr.log results/tune_fourtank.log | grep -v '%|'
+
+# Plant-model mismatch (results/mismatch/): 200 noisy closed-loop samples of a mismatched plant,
+# the nominal PINN against a data-driven network, the hybrid PINN with learned parameters and a
+# PINN on the true equations; the CSTR on one core, the four-tank on the other
+mismatch: install
+	@mkdir -p results/mismatch
+	($(PIN) $(BIN)/python scripts/mismatch_study.py --cases cstr \
+		> results/mismatch/cstr.log 2>&1) & \
+	($(PIN1) $(BIN)/python scripts/mismatch_study.py --cases fourtank \
+		> results/mismatch/fourtank.log 2>&1) & \
+	wait; $(BIN)/python scripts/mismatch_study.py --table-only
 
 # State limits and the real-time-iteration mode over seeds 0-4, every case (results/mpc_study/)
 study: install

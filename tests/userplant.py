@@ -38,3 +38,10 @@ def make_nan_above() -> pj.System:
 
 def not_a_system():
     return {"name": "lags"}
+
+
+def make_spare() -> pj.System:
+    """The plant with a parameter its equations do not use (``spare``)."""
+    import dataclasses
+
+    return dataclasses.replace(make(), name="lags_spare", params={"speed": 1.0, "spare": 2.0})

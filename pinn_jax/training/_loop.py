@@ -178,8 +178,10 @@ def _adam_loop(run: _Run, state: TrainState, hists: dict[str, dict[str, list]], 
     return state
 
 
-def _bank(system: System, settings: TrainSettings, key: Array) -> tuple[Any, float]:
-    """The operating bank (None without operating points) and the seconds it took."""
+def _bank(system: System, settings: TrainSettings, key: Array, data: Transitions | None = None
+          ) -> tuple[Any, float]:
+    """The operating bank (None without operating points), a share ``data_collocation`` of it
+    at the data's start states and inputs, and the seconds it took."""
     s = settings.sampling
     t = time.perf_counter()
     bank = None
@@ -187,6 +189,11 @@ def _bank(system: System, settings: TrainSettings, key: Array) -> tuple[Any, flo
         bank = operating_bank(system, key, int(s.operating_trajectories), int(s.operating_steps),
                               int(s.operating_hold), float(s.operating_level_fraction),
                               int(s.operating_level_hold))
+        share = float(settings.data_collocation)
+        if data is not None and share > 0:
+            reps = math.ceil(share / (1.0 - share) * bank[0].shape[0] / data.x0.shape[0])
+            bank = (np.concatenate([bank[0], np.tile(data.x0, (reps, 1))]),
+                    np.concatenate([bank[1], np.tile(data.u[:, 0], (reps, 1))]))
     return bank, time.perf_counter() - t
 
 
@@ -290,7 +297,7 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
     k_init, k_bank, k_pool, k_run = jax.random.split(jax.random.PRNGKey(seed), 4)
     params = trainable(_start_params(net, scaling, k_init, init, settings, dtype), system,
                        settings, dtype)
-    bank, t_bank = _bank(system, settings, k_bank)
+    bank, t_bank = _bank(system, settings, k_bank, data)
     n_pool = int(settings.sampling.points)
     pool_fn = jax.jit(lambda k: sample_pool(k, system, scaling, n_pool, settings.sampling, bank,
                                             dtype))

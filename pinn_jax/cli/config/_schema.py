@@ -120,6 +120,7 @@ class TrainConfig:
     # divided by its noise std (data_noise, one per state; null: the system's noise_std)
     data: list[str] = field(default_factory=list)
     data_horizon: int = _TRAIN.data_horizon
+    data_collocation: float = _TRAIN.data_collocation  # share of the operating bank at the data
     data_noise: list[float] | None = None
     # names of System.params learned with the network (needs data), optional {name: [lo, hi]}
     learn_params: list[str] = field(default_factory=list)
