@@ -158,7 +158,7 @@ mismatch: install
 		> results/mismatch/cstr.log 2>&1) & \
 	($(PIN1) $(BIN)/python scripts/mismatch_study.py --cases fourtank \
 		> results/mismatch/fourtank.log 2>&1) & \
-	wait; $(BIN)/python scripts/mismatch_study.py --table-only
+	wait; $(BIN)/python scripts/docs_results
 
 # State limits and the real-time-iteration mode over seeds 0-4, every case (results/mpc_study/)
 study: install

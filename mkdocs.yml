@@ -51,6 +51,7 @@ nav:
       - Estimation: results/estimation.md
       - Reliability and batched throughput: results/scenarios.md
       - Tuning: results/tuning.md
+      - Plant-model mismatch: results/mismatch.md
   - Training ablations: ablations.md
   - API reference:
       - api/index.md
@@ -60,6 +61,7 @@ nav:
       - pinn_jax.residuals: api/residuals.md
       - pinn_jax.ntk: api/ntk.md
       - pinn_jax.training: api/training.md
+      - pinn_jax.data: api/data.md
       - pinn_jax.model: api/model.md
       - pinn_jax.evaluate: api/evaluate.md
       - pinn_jax.mpc: api/mpc.md

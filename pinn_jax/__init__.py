@@ -13,6 +13,7 @@ jax.config.update("jax_enable_x64", True)
 from pinn_jax import (  # noqa: E402
     casadi_nmpc,
     closed_loop,
+    data,
     estimation,
     mpc,
     nets,
@@ -36,6 +37,7 @@ __all__ = [
     "System",
     "casadi_nmpc",
     "closed_loop",
+    "data",
     "estimation",
     "load_pinn",
     "mpc",

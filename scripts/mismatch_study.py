@@ -28,8 +28,8 @@ Measured on the mismatched plant (true states from the accurate integrator):
 - training times of ``hybrid`` and ``true_eq``, one after the other in one process.
 
 ``python scripts/mismatch_study.py --cases cstr fourtank`` writes ``results/mismatch/<case>/``
-(models, data, ``<case>.json``, a figure) and ``results/mismatch/mismatch.md``
-(``--table-only`` rebuilds it); ``make mismatch`` runs the two cases on two cores.
+(models, data, ``<case>.json``, a figure); ``python scripts/docs_results`` turns the records
+into ``docs/results/mismatch.md``; ``make mismatch`` runs the two cases on two cores, then that.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ from omegaconf import OmegaConf
 
 from pinn_jax import closed_loop, data, model, reference, training
 from pinn_jax.cli import config, setup
-from pinn_jax.io import write_json, write_text
+from pinn_jax.io import write_json
 from pinn_jax.nets import apply_pinn, make_scaling
 
 FOURTANK = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
@@ -57,8 +57,9 @@ CASES: dict[str, dict[str, Any]] = {
     "fourtank": {"config_dir": FOURTANK, "mismatch": {"a1": 1.10, "a2": 0.90}},
 }
 DATA_STEPS, HELD_OUT_STEPS, ROLLOUT_STEPS, WINDOW_EVERY = 200, 300, 90, 15
-ADAPT = {"adam": {"steps": 1000, "lr": 1.0e-4, "lr_final": 1.0e-5, "warmup": 100},
-         "gauss_newton": {"steps": 100}}
+ADAPT = OmegaConf.to_container(OmegaConf.load(os.path.join(
+    config.CONF_DIR, "preset", "adapt.yaml")).train)
+"""The short recipe of ``preset=adapt`` (its ``train`` section)."""
 QUICK = {"adam": {"steps": 60, "warmup": 10}, "gauss_newton": {"steps": 3, "points": 256},
          "sampling": {"points": 2048}, "ntk": {"every": 30}}
 """--quick: a smoke run of the whole study in minutes (figures meaningless)."""
@@ -244,7 +245,7 @@ def run_case(case: str, out_root: str, quick: bool = False) -> dict[str, Any]:
     probe = _cfg(case, "mpc", [])
     truth = mismatched(case, config.system(probe))
     exp = config.experiment(_cfg(case, "mpc", [f"plant.params.{k}={v!r}"
-                                                for k, v in truth.items()]))
+                                                for k, v in truth.items()]), steps=HELD_OUT_STEPS)
     plant = exp.plant_system
     csv, nominal = _data(exp, out_dir)
     rec = _models(case, exp, plant, csv, out_dir, quick)
@@ -259,7 +260,8 @@ def run_case(case: str, out_root: str, quick: bool = False) -> dict[str, Any]:
                        if n != "nominal" else setup.load_model(exp, dtype=jnp.float64),
                        sets, scale) for n in loaded}
     cal = rec["hybrid"]["calibration"]
-    loops = closed_loops(exp, {n: loaded[n] for n in ("nominal", "hybrid", "true_eq")
+    loops = closed_loops(config.experiment(_cfg(case, "mpc", [
+        f"plant.params.{k}={v!r}" for k, v in truth.items()])), {n: loaded[n] for n in ("nominal", "hybrid", "true_eq")
                                + (("adapted",) if "adapted" in rec else ())},
                          plant, training.calibrated(exp.system, cal["params"]),
                          steps=20 if quick else None)
@@ -299,62 +301,16 @@ def figure(system: Any, models: dict[str, Any], outside: dict[str, np.ndarray], 
     plt.close(fig)
 
 
-def _f(v: float, d: int = 3) -> str:
-    return "-" if v is None or not np.isfinite(v) else f"{v:.{d}g}"
-
-
-def table(results: list[dict[str, Any]]) -> str:
-    """``mismatch.md``: estimates, accuracy and closed loops of every case present."""
-    lines = ["# Plant-model mismatch", "",
-             "Written by `scripts/mismatch_study.py` (`make mismatch`); errors are |error| / "
-             "range of the worst state, in %, on the mismatched plant.", ""]
-    for r in results:
-        lines += [f"## {r['case']}", "", "| parameter | nominal | truth | estimate | std error "
-                  "| error % | within 2 se |", "|---|---|---|---|---|---|---|"]
-        for name, cal in r["estimates"].items():
-            for k, truth in r["truth"].items():
-                est, se = cal["params"][k], cal["std_errors"][k]
-                lines.append(f"| {k} ({name}) | {_f(r['nominal_params'][k], 4)} | "
-                             f"{_f(truth, 4)} | {_f(est, 5)} | {_f(se, 2)} | "
-                             f"{_f(100 * (est / truth - 1), 2)} | "
-                             f"{'yes' if abs(est - truth) <= 2 * se else 'no'} |")
-        lines += ["", "| model | one-step inside | rollout inside | one-step outside | "
-                  "rollout outside | train s |", "|---|---|---|---|---|---|"]
-        for name, acc in r["accuracy"].items():
-            row = [_f(acc[s][k]["mean_pct"]) for s in ("inside", "outside")
-                   for k in ("one_step", "rollout")]
-            lines.append(f"| {name} | " + " | ".join(row)
-                         + f" | {_f(r['train_time_s'].get(name, float('nan')), 4)} |")
-        lines += ["", f"Training with data / physics only (hybrid / true_eq): "
-                  f"{r['hybrid_over_true_eq_time']:.2f}x.", "",
-                  "| MPC on | ISE offset-free off | vs true plant | ISE offset-free on | "
-                  "vs true plant |", "|---|---|---|---|---|"]
-        for name, cl in r["closed_loop"].items():
-            off, on = cl["offset_free_off"], cl["offset_free_on"]
-            lines.append(f"| {name} | {_f(off['ise'], 4)} | {off['ise_vs_true_plant']:.3f} | "
-                         f"{_f(on['ise'], 4)} | {on['ise_vs_true_plant']:.3f} |")
-        lines.append("")
-    return "\n".join(lines)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     ap.add_argument("--out", default="results/mismatch")
-    ap.add_argument("--table-only", action="store_true")
     ap.add_argument("--quick", action="store_true", help="a smoke run in minutes")
     args = ap.parse_args()
-    if not args.table_only:
-        for case in args.cases:
-            run_case(case, args.out, args.quick)
-    results = []
-    for case in CASES:
-        path = os.path.join(args.out, case, f"{case}.json")
-        if os.path.exists(path):
-            with open(path) as fh:
-                results.append(json.load(fh))
-    write_text(os.path.join(args.out, "mismatch.md"), table(results))
-    print(table(results))
+    for case in args.cases:
+        res = run_case(case, args.out, args.quick)
+        print(json.dumps({k: res[k] for k in ("case", "truth", "estimates",
+                                               "hybrid_over_true_eq_time")}, indent=1))
 
 
 if __name__ == "__main__":

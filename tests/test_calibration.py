@@ -166,3 +166,19 @@ def test_plant_params_and_calibrated_build_the_experiment(tmp_path):
     cfg = config.compose("mpc", ["case=cstr", "calibrated=true"])
     with pytest.raises(ValueError, match="config calibrated=True: .*records no calibration"):
         config.experiment(cfg)
+
+
+def test_simulate_from_a_closed_loop_on_the_mismatched_plant(tmp_path):
+    from pinn_jax.cli import simulate
+
+    out = tmp_path / "cl.csv"
+    cfg = config.compose("simulate", [f"system={SPEC}", "model=true", "closed_loop.tracked=[0]",
+                                      "closed_loop.setpoint_steps=[0]",
+                                      "closed_loop.setpoint_values=[0.6]", "mpc.alpha=[1.0,0.0]",
+                                      "plant.params.speed=1.2", "simulate.inputs=closed_loop",
+                                      "simulate.steps=8", "simulate.measured=[0,1]",
+                                      f"simulate.out={out}"])
+    summary = simulate.simulate(cfg)
+    tr = data.read(str(out), pj.systems.get(SPEC))
+    assert summary["rows"] == 8 and tr.x.shape == (8, 2)
+    assert np.all(np.abs(np.diff(tr.u[:-1], axis=0)) <= 0.5 + 1e-9)  # the move limits

@@ -187,3 +187,20 @@ def test_self_loop_points_follow_the_network_and_join_the_pool():
     assert all(np.all(np.isfinite(a)) for a in jax.tree_util.tree_leaves(res.params))
     with pytest.raises(ValueError, match="self_loop_fraction=1.0"):
         config.validate_train(tiny_cfg(**{"gauss_newton.self_loop_fraction": 1.0}))
+
+
+def test_extra_rows_join_the_residual_and_its_jacobian():
+    """The data rows of an objective: the iteration's loss is the sum of squares of the point
+    residuals (over sqrt(B)) and the extra rows, and its step solves the stacked system."""
+    rng = np.random.default_rng(1)
+    A, c = jnp.asarray(rng.standard_normal((2, 3))), jnp.asarray(rng.standard_normal(4))
+    point = lambda th, x, u, t: jnp.stack([th @ jnp.ones(3) * x[0] - u[0], t * th[0]])  # noqa: E731
+    extra = lambda th: jnp.concatenate([A @ th, c[:1] * th[1]])  # noqa: E731
+    b = pj.residuals.Batch(jnp.ones((4, 1)), jnp.asarray(rng.standard_normal((4, 1))),
+                           jnp.linspace(0.1, 1.0, 4))
+    theta = jnp.asarray(rng.standard_normal(3))
+    out = training.gauss_newton_iteration(point, 1, extra)(theta, b, jnp.asarray(1e-3))
+    r_pts = jax.vmap(point, in_axes=(None, 0, 0, 0))(theta, b.x, b.u, b.t).reshape(-1) / 2.0
+    want = float(jnp.sum(r_pts**2) + jnp.sum(extra(theta) ** 2))
+    np.testing.assert_allclose(float(out.loss), want, rtol=1e-12)
+    assert float(out.loss_new) < float(out.loss)

@@ -125,6 +125,43 @@ def _model_rows(system: System, data: Transitions, sigma: np.ndarray, names: tup
     return rows
 
 
+def refine(system: System, values: Mapping[str, float], data: Transitions, sigma: np.ndarray,
+           bounds: Mapping[str, Any] | None = None, iters: int = 20) -> dict[str, Any]:
+    """Least squares on the data term with the equations, from ``values`` (the joint
+    estimates): damped Gauss-Newton in log|v|, at most ``iters`` iterations, each value kept
+    within its ``bounds``; the refined values, the iterations and the sum of squares before
+    and after."""
+    names = tuple(values)
+    rows = jax.jit(_model_rows(system, data, sigma, names))
+    jac = jax.jit(jax.jacfwd(rows))
+    sign = np.array([np.sign(float(values[n])) or 1.0 for n in names])
+    lo = np.array([np.log(abs(float(b[0]))) if b is not None and sign[i] * b[0] > 0 else -np.inf
+                   for i, b in enumerate((bounds or {}).get(n) for n in names)])
+    hi = np.array([np.log(abs(float(b[1]))) if b is not None and sign[i] * b[1] > 0 else np.inf
+                   for i, b in enumerate((bounds or {}).get(n) for n in names)])
+    lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
+    q = np.array([np.log(abs(float(values[n])) or 1.0) for n in names])
+    sse0 = sse = float(np.sum(np.asarray(rows(q)) ** 2))
+    lam, done = 1e-6, 0
+    while done < iters:
+        done += 1
+        r, J = np.asarray(rows(q)), np.asarray(jac(q))
+        H = J.T @ J
+        step = np.linalg.solve(H + lam * np.diag(np.diag(H)), J.T @ r)
+        trial = np.clip(q - step, lo, hi)
+        new = float(np.sum(np.asarray(rows(trial)) ** 2))
+        if new < sse:
+            q, sse, lam = trial, new, lam / 10
+            if np.max(np.abs(step)) < 1e-10:
+                break
+        else:
+            lam *= 10
+            if lam > 1e6:
+                break
+    refined = {n: float(sign[i] * np.exp(q[i])) for i, n in enumerate(names)}
+    return {"params": refined, "iterations": done, "sse_joint": sse0, "sse": sse}
+
+
 def standard_errors(system: System, values: Mapping[str, float], data: Transitions,
                     sigma: np.ndarray) -> dict[str, Any]:
     """The standard errors of the estimates ``values`` (see the module docstring), with the
@@ -146,14 +183,23 @@ def standard_errors(system: System, values: Mapping[str, float], data: Transitio
 
 def calibration_record(system: System, settings: TrainSettings, values: Mapping[str, float],
                        data: Transitions, sources: list[str]) -> dict[str, Any]:
-    """What ``model.json`` and ``metrics.json`` record of a calibration: the estimates, their
-    standard errors, the nominal values and the data."""
+    """What ``model.json`` and ``metrics.json`` record of a calibration: the estimates
+    (``params``: refined by ``refine`` when ``settings.refine_params``, ``params_joint``: those
+    of the joint training), their standard errors, the nominal values and the data."""
     from pinn_jax.training._objective import noise_scale
 
-    vals = {k: float(v) for k, v in values.items()}
-    se = standard_errors(system, vals, data, noise_scale(system, settings))
-    return {"params": vals, "nominal": {k: float(system.params[k]) for k in vals}, **se,
-            "data": list(sources), "windows": int(data.x0.shape[0]),
+    joint = {k: float(v) for k, v in values.items()}
+    sigma = noise_scale(system, settings)
+    vals, ref = joint, None
+    if settings.refine_params:
+        ref = refine(system, joint, data, sigma, settings.param_bounds)
+        vals = ref.pop("params")
+    se = standard_errors(system, vals, data, sigma)
+    return {"params": vals, "params_joint": joint,
+            "nominal": {k: float(system.params[k]) for k in vals}, **se,
+            "refinement": ref, "data": list(sources), "windows": int(data.x0.shape[0]),
             "horizon": int(data.u.shape[1]),
-            "method": "joint training; standard errors: least squares on the data term with "
-                      "the calibrated equations"}
+            "method": "joint training" + (", refined by least squares on the data term with "
+                                          "the equations" if ref else "")
+                      + "; standard errors: least squares on the data term with the "
+                        "calibrated equations"}

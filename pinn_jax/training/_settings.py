@@ -133,8 +133,10 @@ class TrainSettings:
     scales the data residuals (None: ``System.noise_std``); ``learn_params`` the names of
     ``System.params`` learned with the network (positive ones in log space, others relative to
     their nominal value, within ``param_bounds`` {name: (lo, hi)} when given, by a logistic
-    map); a share ``data_collocation`` of the operating bank sits at the data's start states
-    and inputs, so the residuals hold the network to the equations where it meets the data."""
+    map), then (``refine_params``) refined by least squares on the data term with the
+    equations from the joint estimates; a share ``data_collocation`` of the operating bank
+    sits at the data's start states and inputs, so the residuals hold the network to the
+    equations where it meets the data."""
 
     precision: str = "float64"
     stiffness_weighting: bool = True
@@ -156,10 +158,11 @@ class TrainSettings:
     validation: ValidationSettings = field(default_factory=ValidationSettings)
     data: tuple[str, ...] = ()
     data_horizon: int = 1
-    data_collocation: float = 0.3
+    data_collocation: float = 0.85
     data_noise: tuple[float, ...] | None = None
     learn_params: tuple[str, ...] = ()
     param_bounds: Any = None
+    refine_params: bool = True
 
 
 def stiffness_mode(settings: TrainSettings) -> bool | str:

@@ -11,7 +11,17 @@ from collections.abc import Callable
 
 from pinn_jax.io import write_text
 
-from . import _accuracy, _closed_loop, _estimation, _index, _mpc_study, _scenarios, _speed, _tuning
+from . import (
+    _accuracy,
+    _closed_loop,
+    _estimation,
+    _index,
+    _mismatch,
+    _mpc_study,
+    _scenarios,
+    _speed,
+    _tuning,
+)
 from ._format import ROOT
 
 OUT = os.path.join("docs", "results")  # relative to the repository root
@@ -24,6 +34,7 @@ PAGES: dict[str, Callable[[], str]] = {
     "estimation.md": _estimation.render,
     "scenarios.md": _scenarios.render,
     "tuning.md": _tuning.render,
+    "mismatch.md": _mismatch.render,
 }
 
 __all__ = ["OUT", "PAGES", "main", "render_all", "stale"]

@@ -11,7 +11,8 @@ PAGES = (("accuracy.md", "PINN accuracy", f"`{MODELS}/<case>/metrics.json`"),
          ("estimation.md", "Estimation", "`results/estimation/<case>.json`, `results/benchmark.json`"),
          ("scenarios.md", "Batched closed loops and reliability",
           "`results/benchmark.json`, `results/scenarios_<case>/study.json`"),
-         ("tuning.md", "Tuning by gradient", "`results/tune_<case>/tune.json`, `results/benchmark.json`"))
+         ("tuning.md", "Tuning by gradient", "`results/tune_<case>/tune.json`, `results/benchmark.json`"),
+         ("mismatch.md", "Plant-model mismatch", "`results/mismatch/<case>/<case>.json`"))
 
 
 def render() -> str:

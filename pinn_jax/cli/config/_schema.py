@@ -125,6 +125,8 @@ class TrainConfig:
     # names of System.params learned with the network (needs data), optional {name: [lo, hi]}
     learn_params: list[str] = field(default_factory=list)
     param_bounds: dict[str, Any] | None = None
+    # refine the joint estimates by least squares on the data term with the equations
+    refine_params: bool = _TRAIN.refine_params
 
 
 @dataclass
