@@ -17,11 +17,13 @@ def _estimates(r: dict) -> str:
     for name, cal in r["estimates"].items():
         for k, truth in r["truth"].items():
             est, se = cal["params"][k], cal["std_errors"][k]
+            joint = cal.get("params_joint", cal["params"])[k]
             rows.append([f"{k} ({name})", num(r["nominal_params"][k], 4), num(truth, 4),
+                         f"{num(joint, 5)} ({100 * (joint / truth - 1):+.2f} %)",
                          num(est, 5), num(se, 2), f"{100 * (est / truth - 1):+.2f}",
                          f"{abs(est - truth) / se:.2f}"])
-    return table(["parameter (model)", "nominal", "truth", "estimate", "std error",
-                  "error %", "abs(error) / se"], rows)
+    return table(["parameter (model)", "nominal", "truth", "joint estimate (error)",
+                  "refined estimate", "std error", "error %", "abs(error) / se"], rows)
 
 
 def _accuracy(r: dict) -> str:
