@@ -260,10 +260,11 @@ def run_case(case: str, out_root: str, quick: bool = False) -> dict[str, Any]:
                        if n != "nominal" else setup.load_model(exp, dtype=jnp.float64),
                        sets, scale) for n in loaded}
     cal = rec["hybrid"]["calibration"]
-    loops = closed_loops(config.experiment(_cfg(case, "mpc", [
-        f"plant.params.{k}={v!r}" for k, v in truth.items()])), {n: loaded[n] for n in ("nominal", "hybrid", "true_eq")
-                               + (("adapted",) if "adapted" in rec else ())},
-                         plant, training.calibrated(exp.system, cal["params"]),
+    in_loop = ("nominal", "hybrid", "true_eq") + (("adapted",) if "adapted" in rec else ())
+    schedule = config.experiment(_cfg(case, "mpc", [f"plant.params.{k}={v!r}"
+                                                     for k, v in truth.items()]))
+    loops = closed_loops(schedule, {n: loaded[n] for n in in_loop}, plant,
+                         training.calibrated(exp.system, cal["params"]),
                          steps=20 if quick else None)
     result = {"case": case, "truth": truth, "nominal_params": {k: float(exp.system.params[k])
                                                               for k in truth},

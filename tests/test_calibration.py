@@ -37,7 +37,7 @@ def _settings(paths, **kw):
     return tiny_settings(SPEC, precision="float64", stages=["adam", "gauss_newton"],
                          data=list(paths), learn_params=["speed"],
                          **{"gauss_newton.steps": 15, "gauss_newton.points": 128,
-                            "adam.steps": 200, **kw})
+                            "adam.steps": 200, "polish_steps": 5, **kw})
 
 
 def test_learn_params_checks_name_the_key():
@@ -64,10 +64,9 @@ def test_learn_params_checks_name_the_key():
 
 
 def test_coordinates_start_at_the_nominal_values_and_respect_bounds():
-    from pinn_jax.training import make_objective  # noqa: F401  (public)
     import dataclasses
 
-    from pinn_jax.training._objective import initial_coords, to_physical  # the package's own
+    from pinn_jax.training import initial_coords, to_physical
 
     spare = pj.systems.get("tests.userplant:make_spare")
     st = dataclasses.replace(training.TrainSettings(), learn_params=("speed", "spare"),
@@ -97,6 +96,8 @@ def test_training_with_data_learns_the_parameter_and_records_it(tmp_path):
     est = cal["params"]["speed"]
     assert abs(est - TRUE_SPEED) < abs(1.0 - TRUE_SPEED) / 2, cal
     assert cal["std_errors"]["speed"] > 0 and cal["nominal"] == {"speed": 1.0}
+    assert cal["polish"]["steps"] == 5 and cal["polish"]["loss_end"] <= cal["polish"]["loss_start"]
+    assert cal["refinement"]["sse"] <= cal["refinement"]["sse_joint"]
     assert "data_y1" in res.history["adam"] and "data_y2" in res.info["final_weights"]
     out = str(tmp_path / "m")
     model.save_model(out, lags, res.net, res.params, res.scaling, calibration=cal)
@@ -145,7 +146,8 @@ def test_train_cli_refuses_bad_data_input_with_exit_2(tmp_path, overrides, key):
 def test_simulate_cli_writes_plant_data_and_refuses_bad_input(tmp_path):
     out = tmp_path / "plant.csv"
     p = _cli("pinn_jax.simulate", [f"system={SPEC}", "closed_loop.setpoint_values=[0.5]",
-                                   "closed_loop.setpoint_steps=[0]", "closed_loop.tracked=[0]", "plant.params.speed=1.2",
+                                   "closed_loop.setpoint_steps=[0]", "closed_loop.tracked=[0]",
+                                   "plant.params.speed=1.2",
                                    "simulate.steps=30", f"simulate.out={out}",
                                    f"hydra.run.dir={tmp_path / 'run'}"], str(tmp_path))
     assert p.returncode == 0, p.stderr[-2000:]

@@ -19,7 +19,7 @@ from pinn_jax.training._gauss_newton import (
 )
 from pinn_jax.training._lbfgs import lbfgs
 from pinn_jax.training._loop import init_params, make_net, n_params, train
-from pinn_jax.training._objective import Objective, make_objective
+from pinn_jax.training._objective import Objective, initial_coords, make_objective, to_physical
 from pinn_jax.training._parallel import DATA_AXIS, Placement, data_devices, placement, resolve_devices
 from pinn_jax.training._sampling import (
                                          box_walk,
@@ -56,8 +56,9 @@ __all__ = ["DATA_AXIS", "STAGES", "AdamSettings", "GNStep", "GaussNewtonSettings
            "TrainSettings", "TrainState", "TrainingDiverged", "ValidationSettings",
            "adam_schedule", "box_walk", "calibrated", "check_learnable", "data_devices",
            "dtype_of", "gauss_newton",
-           "gauss_newton_direction", "gauss_newton_iteration", "in_box", "init_params", "lbfgs",
+           "gauss_newton_direction", "gauss_newton_iteration", "in_box", "init_params",
+           "initial_coords", "lbfgs",
            "load_checkpoint", "make_net", "make_objective", "make_validation", "n_params", "near_set",
            "operating_bank", "placement", "random_input_sequences", "random_level_sequences",
            "residual_pool", "resolve_devices", "sample_pool", "save_checkpoint",
-           "self_loop_points", "standard_errors", "train", "true_step_fn", "validation_set"]
+           "self_loop_points", "standard_errors", "to_physical", "train", "true_step_fn", "validation_set"]

@@ -3,6 +3,7 @@ one system."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import time
@@ -19,9 +20,10 @@ from tqdm.auto import tqdm
 from pinn_jax._types import Array
 from pinn_jax.data import Transitions
 from pinn_jax.nets import Scaling, init_module, make_module, make_scaling
+from pinn_jax.residuals import term_names
 from pinn_jax.systems.base import System
 from pinn_jax.training._adam import adam_schedule, chunk_end, first_bad, make_chunk, make_traces, ntk_update
-from pinn_jax.training._calibrate import calibration_record, check_learnable
+from pinn_jax.training._calibrate import calibrated, calibration_record, check_learnable
 from pinn_jax.training._gauss_newton import empty_history, gauss_newton
 from pinn_jax.training._lbfgs import lbfgs
 from pinn_jax.training._objective import Objective, make_objective, trainable
@@ -213,13 +215,47 @@ def _info(settings: TrainSettings, params: Any, state: TrainState, names: list[s
 
 
 def _calibration(system: System, settings: TrainSettings, learned: dict[str, Array],
-                 data: Transitions) -> dict[str, Any]:
-    """The calibration record of the learned values (estimates, standard errors, seconds)."""
+                 data: Transitions, polish: Callable[[dict, Any], tuple[Any, dict]],
+                 params: Any) -> tuple[Any, dict[str, Any]]:
+    """The calibration record of the learned values (estimates, standard errors, seconds) and
+    the network's parameters, after ``polish(estimates, params)`` when the settings ask."""
     t0 = time.perf_counter()
     record = calibration_record(system, settings, {k: float(v) for k, v in learned.items()},
                                 data, list(settings.data))
     record["time_s"] = time.perf_counter() - t0
-    return record
+    if settings.refine_params and int(settings.polish_steps) > 0:
+        params, record["polish"] = polish(record["params"], params)
+    return params, record
+
+
+def _steer(net: nn.Module, scaling: Scaling, system: System, settings: TrainSettings,
+           objective: Objective) -> Steer | None:
+    """The run's ``Steer`` when a budget, a target or the validation record asks for one."""
+    if settings.time_budget_s is None and settings.target_error is None \
+            and not settings.validation.record:
+        return None
+    return Steer(net, scaling, system, settings, net_params=objective.net_params)
+
+
+def _polish(net: nn.Module, scaling: Scaling, system: System, settings: TrainSettings,
+            params: Any, weights: dict[str, Array], bank: Any, key: Array, dtype: Any,
+            values: dict[str, float], progress: bool) -> tuple[Any, dict[str, Any]]:
+    """``settings.polish_steps`` Gauss-Newton iterations of the network alone on the equations
+    with the parameters fixed at ``values`` (the refined estimates), on pools of the operating
+    bank without the data's share: the network follows the calibrated equations beyond the
+    data's region too.  Returns the parameters and a record of the stage."""
+    t0 = time.perf_counter()
+    if bank is not None:  # the bank's own rows come first, the data's after them
+        n = int(settings.sampling.operating_trajectories) * int(settings.sampling.operating_steps)
+        bank = (bank[0][:n], bank[1][:n])
+    cal = calibrated(system, values)
+    st = dataclasses.replace(settings, learn_params=(), data=(), gauss_newton=dataclasses.replace(
+        settings.gauss_newton, steps=int(settings.polish_steps), self_loop_fraction=0.0))
+    names = term_names(system)
+    params, hist = gauss_newton(net, scaling, cal, st, params, {k: weights[k] for k in names},
+                                key, bank, dtype, progress)
+    return params, {"steps": len(hist["iter"]), "loss_start": hist["loss"][0],
+                    "loss_end": hist["loss"][-1], "time_s": time.perf_counter() - t0}
 
 
 def _run_stages(run: _Run, net: nn.Module, scaling: Scaling, state: TrainState, bank: Any,
@@ -315,10 +351,7 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
                objective)
     hists = _histories(names)
     start = int(state.step)
-    steer = None
-    if settings.time_budget_s is not None or settings.target_error is not None \
-            or settings.validation.record:
-        steer = Steer(net, scaling, system, settings, net_params=objective.net_params)
+    steer = _steer(net, scaling, system, settings, objective)
     state, params, times = _run_stages(run, net, scaling, state, bank, hists, progress, callback,
                                        steer)
     if place.mesh is not None:  # the model is used on one device (evaluation, MPC)
@@ -329,7 +362,10 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
     info = _info(settings, params, state, names, place.devices, times,
                  int(state.step) - start)
     if learned:
-        info["calibration"] = _calibration(system, settings, learned, data)
+        params, info["calibration"] = _calibration(
+            system, settings, learned, data, lambda v, p: _polish(
+                net, scaling, system, settings, p, state.weights, bank,
+                jax.random.fold_in(k_pool, 2 * 10**9), dtype, v, progress), params)
     info["stages"] = list(settings.stages)
     info["stopped"] = None if steer is None else steer.stopped
     hists["validation"] = {} if steer is None else steer.history

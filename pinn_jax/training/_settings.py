@@ -134,7 +134,9 @@ class TrainSettings:
     ``System.params`` learned with the network (positive ones in log space, others relative to
     their nominal value, within ``param_bounds`` {name: (lo, hi)} when given, by a logistic
     map), then (``refine_params``) refined by least squares on the data term with the
-    equations from the joint estimates; a share ``data_collocation`` of the operating bank
+    equations from the joint estimates, then ``polish_steps`` Gauss-Newton iterations of the
+    network alone on the equations with those estimates (pools without the data's share);
+    a share ``data_collocation`` of the operating bank
     sits at the data's start states and inputs, so the residuals hold the network to the
     equations where it meets the data."""
 
@@ -163,6 +165,7 @@ class TrainSettings:
     learn_params: tuple[str, ...] = ()
     param_bounds: Any = None
     refine_params: bool = True
+    polish_steps: int = 100
 
 
 def stiffness_mode(settings: TrainSettings) -> bool | str:

@@ -127,6 +127,8 @@ class TrainConfig:
     param_bounds: dict[str, Any] | None = None
     # refine the joint estimates by least squares on the data term with the equations
     refine_params: bool = _TRAIN.refine_params
+    # then Gauss-Newton iterations of the network alone on the calibrated equations (0: none)
+    polish_steps: int = _TRAIN.polish_steps
 
 
 @dataclass
