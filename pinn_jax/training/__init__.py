@@ -8,7 +8,7 @@ config (``pinn_jax.cli.config.train_settings``) and writes the model files.
 """
 
 from pinn_jax.training._adam import adam_schedule
-from pinn_jax.training._calibrate import calibrated, check_learnable, standard_errors
+from pinn_jax.training._calibrate import calibrated, check_learnable, refine, standard_errors
 from pinn_jax.training._gauss_newton import (
     GNStep,
     gauss_newton,
@@ -60,5 +60,5 @@ __all__ = ["DATA_AXIS", "STAGES", "AdamSettings", "GNStep", "GaussNewtonSettings
            "initial_coords", "lbfgs",
            "load_checkpoint", "make_net", "make_objective", "make_validation", "n_params", "near_set",
            "operating_bank", "placement", "random_input_sequences", "random_level_sequences",
-           "residual_pool", "resolve_devices", "sample_pool", "save_checkpoint",
+           "refine", "residual_pool", "resolve_devices", "sample_pool", "save_checkpoint",
            "self_loop_points", "standard_errors", "to_physical", "train", "true_step_fn", "validation_set"]
