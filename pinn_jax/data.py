@@ -88,28 +88,29 @@ def check(path: str, system: System, t: np.ndarray, u: np.ndarray, x: np.ndarray
             raise _fail(path, "t", r + 1, f"time {t[r]} is not on the sampling grid "
                         f"t0 + k dt (t0={t[0]}, dt={dt} {system.time_unit})")
     u_lo, u_hi = system.physical_input_range
+    last = u.shape[0] - 1
     for j, name in enumerate(system.input_names):
-        for r in range(u.shape[0]):
-            v = u[r, j]
-            if math.isnan(v) and r == u.shape[0] - 1:
-                continue
-            if not math.isfinite(v):
-                raise _fail(path, name, r + 1, f"value {v} is not finite")
-            if not u_lo[j] <= v <= u_hi[j]:
-                raise _fail(path, name, r + 1, f"value {v} is outside the physical input range "
-                            f"[{u_lo[j]}, {u_hi[j]}] {system.input_units[j]}")
+        _check_column(path, name, u[:, j], (u_lo[j], u_hi[j]), system.input_units[j],
+                      "physical input range", lambda r: r == last)
     x_lo, x_hi = system.physical_state_range
     for i in measured:
-        name = system.state_names[i]
-        for r in range(x.shape[0]):
-            v = x[r, i]
-            if math.isnan(v):
-                continue
-            if not math.isfinite(v):
-                raise _fail(path, name, r + 1, f"value {v} is not finite")
-            if not x_lo[i] <= v <= x_hi[i]:
-                raise _fail(path, name, r + 1, f"value {v} is outside the physical range "
-                            f"[{x_lo[i]:.6g}, {x_hi[i]:.6g}] {system.state_units[i]}")
+        _check_column(path, system.state_names[i], x[:, i], (x_lo[i], x_hi[i]),
+                      system.state_units[i], "physical range", lambda r: True)
+
+
+def _check_column(path: str, name: str, values: np.ndarray, bounds: tuple[float, float],
+                  unit: str, what: str, missing_ok) -> None:
+    """Every value of column ``name`` finite and within ``bounds`` (the ``what`` in ``unit``);
+    a NaN (an empty cell) only in the rows where ``missing_ok(row)``."""
+    lo, hi = bounds
+    for r, v in enumerate(values):
+        if math.isnan(v) and missing_ok(r):
+            continue
+        if not math.isfinite(v):
+            raise _fail(path, name, r + 1, f"value {v} is not finite")
+        if not lo <= v <= hi:
+            raise _fail(path, name, r + 1, f"value {v} is outside the {what} "
+                        f"[{lo:.6g}, {hi:.6g}] {unit}")
 
 
 def _parse_float(path: str, column: str, row: int, cell: str, blank_ok: bool) -> float:
@@ -125,7 +126,8 @@ def _parse_float(path: str, column: str, row: int, cell: str, blank_ok: bool) ->
 
 
 def _header(path: str, system: System, header: list[str]) -> tuple[list[int], tuple[int, ...]]:
-    """Column positions of t and the inputs, and the measured state indices, from the header."""
+    """Column positions of t, the inputs and the measured states, and the measured state
+    indices, from the header."""
     names = [h.strip() for h in header]
     known = {"t", *system.input_names, *system.state_names}
     for name in names:
@@ -142,7 +144,8 @@ def _header(path: str, system: System, header: list[str]) -> tuple[list[int], tu
     if not measured:
         raise _fail(path, None, None, f"no state column: name at least one of "
                     f"{list(system.state_names)}")
-    return [names.index(n) for n in ("t", *system.input_names)], measured
+    cols = ("t", *system.input_names, *(system.state_names[i] for i in measured))
+    return [names.index(n) for n in cols], measured
 
 
 def read_csv(path: str, system: System) -> Trajectory:
@@ -153,21 +156,20 @@ def read_csv(path: str, system: System) -> Trajectory:
     if not rows:
         raise _fail(path, None, None, "empty file (no header)")
     pos, measured = _header(path, system, rows[0])
-    names = [h.strip() for h in rows[0]]
-    body = rows[1:]
+    width, body = len(rows[0]), rows[1:]
     n, nu = len(body), system.nu
     t, u = np.empty(n), np.full((n, nu), np.nan)
     x = np.full((n, system.nx), np.nan)
     for r, row in enumerate(body):
-        if len(row) != len(names):
-            raise _fail(path, None, r + 1, f"has {len(row)} cells, the header {len(names)}")
+        if len(row) != width:
+            raise _fail(path, None, r + 1, f"has {len(row)} cells, the header {width}")
         t[r] = _parse_float(path, "t", r + 1, row[pos[0]], False)
         for j in range(nu):
             u[r, j] = _parse_float(path, system.input_names[j], r + 1, row[pos[1 + j]],
                                    r == n - 1)
-        for i in measured:
-            name = system.state_names[i]
-            x[r, i] = _parse_float(path, name, r + 1, row[names.index(name)], True)
+        for k, i in enumerate(measured):
+            x[r, i] = _parse_float(path, system.state_names[i], r + 1, row[pos[1 + nu + k]],
+                                   True)
     check(path, system, t, u, x, measured)
     return Trajectory(t, u, x, measured, os.path.abspath(path))
 

@@ -328,6 +328,11 @@ def calibration_of(path: str) -> dict[str, Any] | None:
     """The calibration that the model directory ``path`` records in ``model.json`` (estimates
     ``params``, ``std_errors``, ...), or None."""
     meta, _ = _read_meta(find_model_dir(path))
+    return _recorded_calibration(path, meta)
+
+
+def _recorded_calibration(path: str, meta: Mapping[str, Any]) -> dict[str, Any] | None:
+    """The calibration in the model.json contents ``meta`` of ``path``, checked, or None."""
     calib = meta.get("calibration")
     if calib is None:
         return None
@@ -389,7 +394,7 @@ def load_pinn(path: str, *, system: str | System | None = None,
         except ValueError as err:
             raise ModelFileError(f"model in {path!r} (system {system!r}): {err}") from err
     _check_network(path, meta, scaling, system, net)
-    system = _calibrated(path, system, calibration_of(path))
+    system = _calibrated(path, system, _recorded_calibration(path, meta))
     net_meta = meta["net"]
     stored = jnp.float32 if meta.get("dtype") == "float32" else jnp.float64
     module = make_module(system.n_diff, system.n_alg, scaling.ansatz, int(net_meta["width"]),

@@ -242,10 +242,9 @@ def _models(case: str, exp: Any, plant: Any, csv: str, out_dir: str, quick: bool
 def run_case(case: str, out_root: str, quick: bool = False) -> dict[str, Any]:
     """The whole study of one case; writes ``out_root/<case>/<case>.json``."""
     out_dir = os.path.join(out_root, case)
-    probe = _cfg(case, "mpc", [])
-    truth = mismatched(case, config.system(probe))
-    exp = config.experiment(_cfg(case, "mpc", [f"plant.params.{k}={v!r}"
-                                                for k, v in truth.items()]), steps=HELD_OUT_STEPS)
+    truth = mismatched(case, config.system(_cfg(case, "mpc", [])))
+    on_plant = [f"plant.params.{k}={v!r}" for k, v in truth.items()]
+    exp = config.experiment(_cfg(case, "mpc", on_plant), steps=HELD_OUT_STEPS)
     plant = exp.plant_system
     csv, nominal = _data(exp, out_dir)
     rec = _models(case, exp, plant, csv, out_dir, quick)
@@ -261,8 +260,7 @@ def run_case(case: str, out_root: str, quick: bool = False) -> dict[str, Any]:
                        sets, scale) for n in loaded}
     cal = rec["hybrid"]["calibration"]
     in_loop = ("nominal", "hybrid", "true_eq") + (("adapted",) if "adapted" in rec else ())
-    schedule = config.experiment(_cfg(case, "mpc", [f"plant.params.{k}={v!r}"
-                                                     for k, v in truth.items()]))
+    schedule = config.experiment(_cfg(case, "mpc", on_plant))  # the case's own schedule
     loops = closed_loops(schedule, {n: loaded[n] for n in in_loop}, plant,
                          training.calibrated(exp.system, cal["params"]),
                          steps=20 if quick else None)

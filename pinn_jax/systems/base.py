@@ -32,6 +32,16 @@ def _frozen(a: Any, name: str, n: int | None = None) -> np.ndarray:
     return arr
 
 
+def _physical(phys_lo: np.ndarray | None, phys_hi: np.ndarray | None, lo: np.ndarray,
+              hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The physical range: (phys_lo, phys_hi) when given, else [lo, hi] widened by a quarter of
+    its span on each side."""
+    if phys_lo is not None:
+        return phys_lo, phys_hi
+    span = hi - lo
+    return lo - 0.25 * span, hi + 0.25 * span
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class System:
     """A process model with its training/MPC box (hashable by identity, so usable as a
@@ -134,24 +144,24 @@ class System:
         if self.error_scale is not None and np.any(self.error_scale <= 0):
             raise ValueError(f"System {self.name!r}: error_scale={self.error_scale.tolist()} must "
                              "be > 0")
-        if (self.u_phys_lo is None) != (self.u_phys_hi is None):
-            raise ValueError(f"System {self.name!r}: give both u_phys_lo and u_phys_hi, or neither")
-        if self.u_phys_lo is not None and (np.any(self.u_phys_lo > self.u_lo)
-                                           or np.any(self.u_phys_hi < self.u_hi)):
-            raise ValueError(f"System {self.name!r}: the physical input range [{self.u_phys_lo.tolist()}, "
-                             f"{self.u_phys_hi.tolist()}] must contain the bounds [{self.u_lo.tolist()}, "
-                             f"{self.u_hi.tolist()}]")
-        if (self.x_phys_lo is None) != (self.x_phys_hi is None):
-            raise ValueError(f"System {self.name!r}: give both x_phys_lo and x_phys_hi, or neither")
-        if self.x_phys_lo is not None and (np.any(self.x_phys_lo > self.x_lo)
-                                           or np.any(self.x_phys_hi < self.x_hi)):
-            raise ValueError(f"System {self.name!r}: the physical state range [{self.x_phys_lo.tolist()}, "
-                             f"{self.x_phys_hi.tolist()}] must contain the box [{self.x_lo.tolist()}, "
-                             f"{self.x_hi.tolist()}]")
+        self._check_physical("u_phys", "input range", "bounds", self.u_lo, self.u_hi)
+        self._check_physical("x_phys", "state range", "box", self.x_lo, self.x_hi)
         if self.time_unit not in ("s", "min", "h"):
             raise ValueError(f"System {self.name!r}: time_unit={self.time_unit!r} must be s, min or h")
         object.__setattr__(self, "params", dict(self.params))
         object.__setattr__(self, "plot_hints", dict(self.plot_hints))
+
+    def _check_physical(self, key: str, what: str, inner: str, a: np.ndarray, b: np.ndarray
+                        ) -> None:
+        """``<key>_lo`` and ``<key>_hi`` given together, containing [a, b] (the ``inner``
+        range: the input bounds or the state box) when given."""
+        lo, hi = getattr(self, f"{key}_lo"), getattr(self, f"{key}_hi")
+        if (lo is None) != (hi is None):
+            raise ValueError(f"System {self.name!r}: give both {key}_lo and {key}_hi, or neither")
+        if lo is not None and (np.any(lo > a) or np.any(hi < b)):
+            raise ValueError(f"System {self.name!r}: the physical {what} [{lo.tolist()}, "
+                             f"{hi.tolist()}] must contain the {inner} [{a.tolist()}, "
+                             f"{b.tolist()}]")
 
     @property
     def nx(self) -> int:
@@ -180,18 +190,12 @@ class System:
     @property
     def physical_input_range(self) -> tuple[np.ndarray, np.ndarray]:
         """(lo, hi) (nu,) the inputs can physically take (``u_phys_*`` or a quarter range out)."""
-        if self.u_phys_lo is not None:
-            return self.u_phys_lo, self.u_phys_hi
-        span = self.u_hi - self.u_lo
-        return self.u_lo - 0.25 * span, self.u_hi + 0.25 * span
+        return _physical(self.u_phys_lo, self.u_phys_hi, self.u_lo, self.u_hi)
 
     @property
     def physical_state_range(self) -> tuple[np.ndarray, np.ndarray]:
         """(lo, hi) (nx,) the states can physically take (``x_phys_*`` or a quarter range out)."""
-        if self.x_phys_lo is not None:
-            return self.x_phys_lo, self.x_phys_hi
-        span = self.x_hi - self.x_lo
-        return self.x_lo - 0.25 * span, self.x_hi + 0.25 * span
+        return _physical(self.x_phys_lo, self.x_phys_hi, self.x_lo, self.x_hi)
 
     @property
     def seconds_per_time_unit(self) -> float:

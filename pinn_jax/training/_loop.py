@@ -180,10 +180,8 @@ def _adam_loop(run: _Run, state: TrainState, hists: dict[str, dict[str, list]], 
     return state
 
 
-def _bank(system: System, settings: TrainSettings, key: Array, data: Transitions | None = None
-          ) -> tuple[Any, float]:
-    """The operating bank (None without operating points), a share ``data_collocation`` of it
-    at the data's start states and inputs, and the seconds it took."""
+def _bank(system: System, settings: TrainSettings, key: Array) -> tuple[Any, float]:
+    """The operating bank (None without operating points) and the seconds it took."""
     s = settings.sampling
     t = time.perf_counter()
     bank = None
@@ -191,12 +189,17 @@ def _bank(system: System, settings: TrainSettings, key: Array, data: Transitions
         bank = operating_bank(system, key, int(s.operating_trajectories), int(s.operating_steps),
                               int(s.operating_hold), float(s.operating_level_fraction),
                               int(s.operating_level_hold))
-        share = float(settings.data_collocation)
-        if data is not None and share > 0:
-            reps = math.ceil(share / (1.0 - share) * bank[0].shape[0] / data.x0.shape[0])
-            bank = (np.concatenate([bank[0], np.tile(data.x0, (reps, 1))]),
-                    np.concatenate([bank[1], np.tile(data.u[:, 0], (reps, 1))]))
     return bank, time.perf_counter() - t
+
+
+def _with_data(bank: Any, data: Transitions | None, share: float) -> Any:
+    """``bank`` with the data's start states and inputs appended as a share ``share`` of it
+    (``bank`` itself without data, without a bank or at share 0)."""
+    if bank is None or data is None or share <= 0:
+        return bank
+    reps = math.ceil(share / (1.0 - share) * bank[0].shape[0] / data.x0.shape[0])
+    return (np.concatenate([bank[0], np.tile(data.x0, (reps, 1))]),
+            np.concatenate([bank[1], np.tile(data.u[:, 0], (reps, 1))]))
 
 
 def _info(settings: TrainSettings, params: Any, state: TrainState, names: list[str],
@@ -242,12 +245,9 @@ def _polish(net: nn.Module, scaling: Scaling, system: System, settings: TrainSet
             values: dict[str, float], progress: bool) -> tuple[Any, dict[str, Any]]:
     """``settings.polish_steps`` Gauss-Newton iterations of the network alone on the equations
     with the parameters fixed at ``values`` (the refined estimates), on pools of the operating
-    bank without the data's share: the network follows the calibrated equations beyond the
-    data's region too.  Returns the parameters and a record of the stage."""
+    bank ``bank`` (without the data's share): the network follows the calibrated equations
+    beyond the data's region too.  Returns the parameters and a record of the stage."""
     t0 = time.perf_counter()
-    if bank is not None:  # the bank's own rows come first, the data's after them
-        n = int(settings.sampling.operating_trajectories) * int(settings.sampling.operating_steps)
-        bank = (bank[0][:n], bank[1][:n])
     cal = calibrated(system, values)
     st = dataclasses.replace(settings, learn_params=(), data=(), gauss_newton=dataclasses.replace(
         settings.gauss_newton, steps=int(settings.polish_steps), self_loop_fraction=0.0))
@@ -313,7 +313,7 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
 
     ``data`` (``pinn_jax.data.Transitions``, e.g. ``pinn_jax.data.load``): plant data fitted by
     a data term per measured state beside the residuals, with ``settings.learn_params``
-    learned jointly (``pinn_jax.training._objective``); ``info["calibration"]`` then holds the
+    learned jointly (``make_objective``); ``info["calibration"]`` then holds the
     estimates and their standard errors.  Without data the run is the physics-only one.
 
     ``settings.devices`` (1, a count or ``"all"``) > 1 trains data-parallel: the collocation
@@ -333,7 +333,8 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
     k_init, k_bank, k_pool, k_run = jax.random.split(jax.random.PRNGKey(seed), 4)
     params = trainable(_start_params(net, scaling, k_init, init, settings, dtype), system,
                        settings, dtype)
-    bank, t_bank = _bank(system, settings, k_bank, data)
+    plain_bank, t_bank = _bank(system, settings, k_bank)
+    bank = _with_data(plain_bank, data, float(settings.data_collocation))
     n_pool = int(settings.sampling.points)
     pool_fn = jax.jit(lambda k: sample_pool(k, system, scaling, n_pool, settings.sampling, bank,
                                             dtype))
@@ -364,7 +365,7 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
     if learned:
         params, info["calibration"] = _calibration(
             system, settings, learned, data, lambda v, p: _polish(
-                net, scaling, system, settings, p, state.weights, bank,
+                net, scaling, system, settings, p, state.weights, plain_bank,
                 jax.random.fold_in(k_pool, 2 * 10**9), dtype, v, progress), params)
     info["stages"] = list(settings.stages)
     info["stopped"] = None if steer is None else steer.stopped
