@@ -9,6 +9,8 @@ nominal on the default recipe (``pinn_jax.training.TrainSettings``, the same net
 - ``nominal``: the shipped PINN, trained on the nominal equations;
 - ``data_driven``: the network trained on the data alone (no physics): Levenberg-Marquardt on
   the one-step data residuals, stopped at the best error on a fifth of the windows held out;
+- ``data_driven_adamw``: the same, regularised: full-batch AdamW with weight decay, stopped
+  the same way (the stronger of the two data-driven networks is the baseline);
 - ``hybrid``: physics + data, the mismatched parameters learned (``train.data``,
   ``train.learn_params``), from a random start;
 - ``adapted`` (four-tank): the shipped model fine-tuned on the same data and parameters with a
@@ -43,6 +45,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 from omegaconf import OmegaConf
 
 from pinn_jax import closed_loop, data, model, reference, training
@@ -97,16 +100,14 @@ def _train(system: Any, settings: training.TrainSettings, out: str, tr: Any = No
     return {"train_time_s": seconds, "calibration": res.info.get("calibration")}
 
 
-def data_driven(system: Any, tr: Any, out: str, seed: int = 0, iters: int = 400
-                ) -> dict[str, Any]:
-    """The default network on the data alone: Levenberg-Marquardt on the one-step data
-    residuals (noise-scaled), the iterate with the best error on a held-out fifth of the
-    windows kept."""
-    st = training.TrainSettings()
+def _data_problem(system: Any, tr: Any, seed: int) -> dict[str, Any]:
+    """The data-driven fit's parts: the default network, its flat start ``theta`` and
+    ``unravel``, ``rows(theta, idx)`` (the noise-scaled one-step data residuals of the windows
+    ``idx``) and the windows ``fit`` and ``val`` (a held-out fifth)."""
     scaling = make_scaling(system, None, "plain")
-    net = training.make_net(system, st.net, jnp.float64)
-    params = training.init_params(net, scaling, jax.random.PRNGKey(seed))
-    theta, unravel = jax.flatten_util.ravel_pytree(params)
+    net = training.make_net(system, training.TrainSettings().net, jnp.float64)
+    theta, unravel = jax.flatten_util.ravel_pytree(
+        training.init_params(net, scaling, jax.random.PRNGKey(seed)))
     perm = np.random.default_rng(seed).permutation(tr.x0.shape[0])
     n_val = tr.x0.shape[0] // 5
     inv = 1.0 / np.asarray(system.noise_std)
@@ -117,9 +118,26 @@ def data_driven(system: Any, tr: Any, out: str, seed: int = 0, iters: int = 400
                        jnp.full((len(idx),), system.dt), system)
         return ((X - y) * inv * m).reshape(-1)
 
-    fit, val = perm[n_val:], perm[:n_val]
-    r_fit, j_fit = jax.jit(lambda th: rows(th, fit)), jax.jit(jax.jacrev(lambda th: rows(th, fit)))
-    r_val = jax.jit(lambda th: rows(th, val))
+    return {"net": net, "scaling": scaling, "theta": theta, "unravel": unravel, "rows": rows,
+            "fit": perm[n_val:], "val": perm[:n_val]}
+
+
+def _save_fit(out: str, system: Any, p: dict[str, Any], theta: Any, info: dict[str, Any]
+              ) -> dict[str, Any]:
+    model.save_model(out, system, p["net"], p["unravel"](theta), p["scaling"], metrics=info)
+    return {k: info[k] for k in ("train_time_s", "best_iteration")}
+
+
+def data_driven(system: Any, tr: Any, out: str, seed: int = 0, iters: int = 400
+                ) -> dict[str, Any]:
+    """The default network on the data alone: Levenberg-Marquardt on the one-step data
+    residuals (noise-scaled), the iterate with the best error on a held-out fifth of the
+    windows kept."""
+    p = _data_problem(system, tr, seed)
+    rows, theta = p["rows"], p["theta"]
+    r_fit = jax.jit(lambda th: rows(th, p["fit"]))
+    j_fit = jax.jit(jax.jacrev(lambda th: rows(th, p["fit"])))
+    r_val = jax.jit(lambda th: rows(th, p["val"]))
     lam, best = 1e-3, (np.inf, theta, 0)
     t0 = time.perf_counter()
     for i in range(iters):
@@ -131,11 +149,43 @@ def data_driven(system: Any, tr: Any, out: str, seed: int = 0, iters: int = 400
         v = float(jnp.sum(r_val(theta) ** 2))
         if v < best[0]:
             best = (v, theta, i + 1)
-    seconds = time.perf_counter() - t0
-    model.save_model(out, system, net, unravel(best[1]), scaling,
-                     metrics={"train_time_s": seconds, "best_iteration": best[2],
-                              "validation_sse": best[0], "iterations": iters})
-    return {"train_time_s": seconds, "best_iteration": best[2]}
+    return _save_fit(out, system, p, best[1], {
+        "train_time_s": time.perf_counter() - t0, "best_iteration": best[2],
+        "validation_sse": best[0], "iterations": iters, "method": "levenberg_marquardt"})
+
+
+def data_driven_adamw(system: Any, tr: Any, out: str, seed: int = 0, steps: int = 20000,
+                      every: int = 250, lr: float = 1e-3, weight_decay: float = 1e-4
+                      ) -> dict[str, Any]:
+    """The default network on the data alone, regularised: full-batch AdamW (weight decay
+    ``weight_decay``, cosine decay of ``lr`` to 1 % over ``steps``) on the mean squared
+    one-step data residuals, the iterate with the best error on the held-out fifth (checked
+    every ``every`` steps) kept."""
+    p = _data_problem(system, tr, seed)
+    rows = p["rows"]
+    opt = optax.adamw(optax.cosine_decay_schedule(lr, steps, 0.01), weight_decay=weight_decay)
+
+    @jax.jit
+    def chunk(carry):
+        def one(c, _):
+            th, st = c
+            g = jax.grad(lambda t: jnp.mean(rows(t, p["fit"]) ** 2))(th)
+            upd, st = opt.update(g, st, th)
+            return (optax.apply_updates(th, upd), st), None
+
+        carry, _ = jax.lax.scan(one, carry, None, length=every)
+        return carry, jnp.sum(rows(carry[0], p["val"]) ** 2)
+
+    carry, best = (p["theta"], opt.init(p["theta"])), (np.inf, p["theta"], 0)
+    t0 = time.perf_counter()
+    for i in range(steps // every):
+        carry, v = chunk(carry)
+        if float(v) < best[0]:
+            best = (float(v), carry[0], (i + 1) * every)
+    return _save_fit(out, system, p, best[1], {
+        "train_time_s": time.perf_counter() - t0, "best_iteration": best[2],
+        "validation_sse": best[0], "iterations": steps, "method": "adamw",
+        "weight_decay": weight_decay})
 
 
 def _errors(pred: np.ndarray, true: np.ndarray, scale: np.ndarray) -> dict[str, float]:
@@ -227,7 +277,10 @@ def _models(case: str, exp: Any, plant: Any, csv: str, out_dir: str, quick: bool
     tr = data.load([csv], system)
     md = os.path.join(out_dir, "models")
     rec = {"data_driven": data_driven(system, tr, os.path.join(md, "data_driven"),
-                                      iters=10 if quick else 400)}
+                                      iters=10 if quick else 400),
+           "data_driven_adamw": data_driven_adamw(system, tr,
+                                                  os.path.join(md, "data_driven_adamw"),
+                                                  steps=500 if quick else 20000)}
     hybrid = recipe(case, {"data": [csv], "learn_params": names}, quick)
     rec["hybrid"] = _train(system, hybrid, os.path.join(md, "hybrid"), tr)
     rec["true_eq"] = _train(plant, recipe(case, {}, quick), os.path.join(md, "true_eq"))

@@ -258,6 +258,19 @@ def _polish(net: nn.Module, scaling: Scaling, system: System, settings: TrainSet
                     "loss_end": hist["loss"][-1], "time_s": time.perf_counter() - t0}
 
 
+def _joint(settings: TrainSettings) -> TrainSettings:
+    """The recipe the joint stages run: with learned parameters refined and polished, the last
+    ``polish_steps`` iterations of the Gauss-Newton stage are the polish's (the stage runs the
+    rest), so training with data costs about what the physics-only recipe costs."""
+    polish = int(settings.polish_steps)
+    if not (settings.learn_params and settings.refine_params and polish > 0
+            and "gauss_newton" in settings.stages):
+        return settings
+    gn = settings.gauss_newton
+    return dataclasses.replace(settings, gauss_newton=dataclasses.replace(
+        gn, steps=max(int(gn.steps) - polish, 0)))
+
+
 def _run_stages(run: _Run, net: nn.Module, scaling: Scaling, state: TrainState, bank: Any,
                 hists: dict[str, Any], progress: bool, callback: Callable | None,
                 steer: Steer | None) -> tuple[TrainState, Any, dict[str, float]]:
@@ -345,7 +358,7 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
     if settings.resume and checkpoint_path and os.path.exists(checkpoint_path):
         state = load_checkpoint(checkpoint_path, state)
     state = place.replicate(state)
-    run = _Run(system, settings, names, dtype, place, pool_fn, k_pool, n_pool,
+    run = _Run(system, _joint(settings), names, dtype, place, pool_fn, k_pool, n_pool,
                make_chunk(net, scaling, system, settings, optimizer, n_pool, place.data_sharding,
                           objective),
                make_traces(net, scaling, system, settings, objective), schedule, checkpoint_path,

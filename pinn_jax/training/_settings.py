@@ -135,7 +135,8 @@ class TrainSettings:
     their nominal value, within ``param_bounds`` {name: (lo, hi)} when given, by a logistic
     map), then (``refine_params``) refined by least squares on the data term with the
     equations from the joint estimates, then ``polish_steps`` Gauss-Newton iterations of the
-    network alone on the equations with those estimates (pools without the data's share);
+    network alone on the equations with those estimates (pools without the data's share),
+    taken from the Gauss-Newton stage's ``steps`` (the joint stage runs the rest);
     a share ``data_collocation`` of the operating bank
     sits at the data's start states and inputs, so the residuals hold the network to the
     equations where it meets the data."""
