@@ -51,12 +51,14 @@ class Trajectory(NamedTuple):
 class Transitions(NamedTuple):
     """Windows of ``horizon`` steps cut from trajectories: ``x0`` (M, n_diff) measured start
     states, ``u`` (M, H, nu) the inputs applied, ``y`` (M, H, nx) the states measured after each
-    step (NaN: not measured) and ``mask`` (M, H, nx) whether each is."""
+    step (NaN: not measured), ``mask`` (M, H, nx) whether each is and ``sources`` the files
+    they came from."""
 
     x0: np.ndarray
     u: np.ndarray
     y: np.ndarray
     mask: np.ndarray
+    sources: tuple[str, ...] = ()
 
     @property
     def measured(self) -> tuple[int, ...]:
@@ -268,7 +270,8 @@ def transitions(trajectories: list[Trajectory], system: System, horizon: int = 1
                    f"no {h} consecutive grid steps with a fully measured start")
             raise DataError(f"data file {tr.source!r}: no usable window of {h} step(s): {why}")
     y = np.stack(ys)
-    return Transitions(np.stack(x0), np.stack(us), y, ~np.isnan(y))
+    return Transitions(np.stack(x0), np.stack(us), y, ~np.isnan(y),
+                       tuple(tr.source for tr in trajectories))
 
 
 def load(paths: list[str], system: System, horizon: int = 1) -> Transitions:

@@ -89,7 +89,7 @@ def test_standard_errors_cover_the_truth_on_the_equations(tmp_path):
 def test_training_with_data_learns_the_parameter_and_records_it(tmp_path):
     lags = pj.systems.get(SPEC)
     path = _plant_csv(tmp_path / "d.csv", lags)
-    st = _settings([path])
+    st = _settings([])  # the data given in Python: the record names the files it was read from
     tr = data.load([path], lags)
     res = training.train(lags, st, data=tr, progress=False)
     cal = res.info["calibration"]
@@ -97,6 +97,8 @@ def test_training_with_data_learns_the_parameter_and_records_it(tmp_path):
     assert abs(est - TRUE_SPEED) < abs(1.0 - TRUE_SPEED) / 2, cal
     assert cal["std_errors"]["speed"] > 0 and cal["nominal"] == {"speed": 1.0}
     assert cal["polish"]["steps"] == 5 and cal["polish"]["loss_end"] <= cal["polish"]["loss_start"]
+    assert len(res.history["gauss_newton"]["iter"]) == 15 - 5  # the polish's are the stage's
+    assert cal["data"] == [path] and tr.sources == (path,)
     assert cal["refinement"]["sse"] <= cal["refinement"]["sse_joint"]
     assert "data_y1" in res.history["adam"] and "data_y2" in res.info["final_weights"]
     out = str(tmp_path / "m")

@@ -24,6 +24,33 @@ def test_direction_solves_the_damped_normal_equations_in_both_spaces():
         np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12)
 
 
+def test_float32_gram_preconditions_a_float64_solve_to_the_float64_step():
+    rng = np.random.default_rng(1)
+    for m, n in ((300, 40), (40, 300)):  # parameter space, then sample space
+        # columns scaled over five decades: a Gram matrix whose float32 factor alone is poor
+        J = rng.standard_normal((m, n)) * np.logspace(0, -5, n)
+        r = rng.standard_normal(m)
+        want = np.asarray(training.gauss_newton_direction(jnp.asarray(J), jnp.asarray(r), 1e-6))
+        got = np.asarray(training.gauss_newton_direction(jnp.asarray(J), jnp.asarray(r), 1e-6,
+                                                         jnp.float32, 8))
+        one = np.asarray(training.gauss_newton_direction(jnp.asarray(J), jnp.asarray(r), 1e-6,
+                                                         jnp.float32, 0))
+        assert got.dtype == np.float64
+        err, err0 = (np.linalg.norm(v - want) / np.linalg.norm(want) for v in (got, one))
+        assert err < 1e-8 and err < 1e-3 * err0, (err, err0)
+
+
+def test_the_stage_with_a_float32_gram_trains_and_its_keys_are_checked():
+    base = {"adam.steps": 20, "precision": "float64", "stages": ["adam", "gauss_newton"],
+            "gauss_newton.steps": 4, "gauss_newton.points": 64, "gauss_newton.gram": "float32"}
+    h = training.train(CSTR, tiny_settings(**base), seed=0, progress=False).history
+    assert h["gauss_newton"]["iter"] == [1, 2, 3, 4]
+    assert h["gauss_newton"]["loss"][-1] < h["gauss_newton"]["loss"][0]
+    for key, bad in (("gauss_newton.gram", "float16"), ("gauss_newton.cg_steps", -1)):
+        with pytest.raises(ValueError, match=f"train.{key}={bad!r}"):
+            config.validate_train(tiny_cfg(**{key: bad}))
+
+
 def test_gauss_newton_stage_lowers_the_loss_far_below_adam_alone():
     base = {"adam.steps": 40, "precision": "float64", "stages": ["adam", "gauss_newton"],
             "gauss_newton.steps": 15, "gauss_newton.points": 64}

@@ -197,8 +197,8 @@ def calibration_record(system: System, settings: TrainSettings, values: Mapping[
     se = standard_errors(system, vals, data, sigma)
     return {"params": vals, "params_joint": joint,
             "nominal": {k: float(system.params[k]) for k in vals}, **se,
-            "refinement": ref, "data": list(sources), "windows": int(data.x0.shape[0]),
-            "horizon": int(data.u.shape[1]),
+            "refinement": ref, "data": list(sources) or list(data.sources),
+            "windows": int(data.x0.shape[0]), "horizon": int(data.u.shape[1]),
             "method": "joint training" + (", refined by least squares on the data term with "
                                           "the equations" if ref else "")
                       + "; standard errors: least squares on the data term with the "

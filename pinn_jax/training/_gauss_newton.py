@@ -71,25 +71,67 @@ def stacked_residual(net: nn.Module, scaling: Scaling, system: System, settings:
     return one
 
 
-def gauss_newton_direction(J: Array, r: Array, lam: Array) -> Array:
+def gauss_newton_direction(J: Array, r: Array, lam: Array, gram: Any = None,
+                           cg_steps: int = 5) -> Array:
     """The damped Gauss-Newton step delta (n,) with (J^T J + mu I) delta = J^T r, mu = lam *
     mean(diag(J^T J)) = lam ||J||_F^2 / n; computed in sample space, J^T (J J^T + mu I)^-1 r
-    (the same vector), when J (m, n) has fewer rows than columns."""
+    (the same vector), when J (m, n) has fewer rows than columns.
+
+    ``gram`` a dtype below J's (e.g. float32): the Gram matrix and its Cholesky factor are
+    formed in it (the costly part, about 4x faster on a CPU in float32) and serve as the
+    preconditioner of ``cg_steps`` conjugate-gradient iterations on the exact system in J's
+    dtype (matrix-vector products with J only)."""
     m, n = J.shape
     mu = lam * jnp.sum(J**2) / n + jnp.finfo(J.dtype).tiny
-    if m >= n:
-        chol = jax.scipy.linalg.cho_factor(J.T @ J + mu * jnp.eye(n, dtype=J.dtype))
-        return jax.scipy.linalg.cho_solve(chol, J.T @ r)
-    chol = jax.scipy.linalg.cho_factor(J @ J.T + mu * jnp.eye(m, dtype=J.dtype))
-    return J.T @ jax.scipy.linalg.cho_solve(chol, r)
+    small = m < n
+    if gram is None or jnp.dtype(gram) == J.dtype:
+        G = J @ J.T if small else J.T @ J
+        chol = jax.scipy.linalg.cho_factor(G + mu * jnp.eye(G.shape[0], dtype=J.dtype))
+        return J.T @ jax.scipy.linalg.cho_solve(chol, r) if small \
+            else jax.scipy.linalg.cho_solve(chol, J.T @ r)
+    return _preconditioned_cg(J, r, mu, jnp.dtype(gram), int(cg_steps), small)
+
+
+def _preconditioned_cg(J: Array, r: Array, mu: Array, gram: Any, steps: int, small: bool
+                       ) -> Array:
+    """The damped step by conjugate gradients in J's dtype, preconditioned by the Cholesky
+    factor of the Gram matrix formed in ``gram`` (its damping floored at 1e-6 of its mean
+    diagonal, so that the factor exists in the lower precision)."""
+    Jl = J.astype(gram)
+    G = Jl @ Jl.T if small else Jl.T @ Jl
+    k = G.shape[0]
+    floor = jnp.maximum(mu.astype(gram), 1e-6 * jnp.trace(G) / k)
+    chol = jax.scipy.linalg.cho_factor(G + floor * jnp.eye(k, dtype=gram))
+    prec = lambda v: jax.scipy.linalg.cho_solve(chol, v.astype(gram)).astype(J.dtype)  # noqa: E731
+    if small:
+        op, b = (lambda v: J @ (J.T @ v) + mu * v), r
+    else:
+        op, b = (lambda v: J.T @ (J @ v) + mu * v), J.T @ r
+    tiny = jnp.finfo(J.dtype).tiny
+    x = prec(b)
+    res = b - op(x)
+    z = prec(res)
+
+    def body(_, c):
+        x, res, z, p, rz = c
+        ap = op(p)
+        alpha = rz / (p @ ap + tiny)
+        x, res = x + alpha * p, res - alpha * ap
+        z = prec(res)
+        rz_new = res @ z
+        return x, res, z, z + rz_new / (rz + tiny) * p, rz_new
+
+    x = jax.lax.fori_loop(0, steps, body, (x, res, z, z, res @ z))[0]
+    return J.T @ x if small else x
 
 
 def gauss_newton_iteration(point_res: Callable, n_search: int,
-                           extra: Callable[[Array], Array] | None = None
-                           ) -> Callable[[Array, Batch, Array], GNStep]:
+                           extra: Callable[[Array], Array] | None = None, gram: Any = None,
+                           cg_steps: int = 5) -> Callable[[Array, Batch, Array], GNStep]:
     """The jitted iteration ``(theta, batch, lam) -> GNStep`` for the point residual
     ``point_res(theta, x, u, t) -> (k,)`` and ``n_search`` step sizes; ``extra(theta) -> (m,)``
-    (if any) are further residual rows, already scaled (the data term).  Trial points whose
+    (if any) are further residual rows, already scaled (the data term); ``gram``, ``cg_steps``
+    as in ``gauss_newton_direction``.  Trial points whose
     loss is not finite are never chosen; with none finite, ``loss_new`` is inf (the step is not
     taken) and ``nonfinite`` is set."""
     etas = 2.0 ** -np.arange(n_search)
@@ -106,7 +148,7 @@ def gauss_newton_iteration(point_res: Callable, n_search: int,
         J = J.reshape(-1, theta.shape[0]) / jnp.sqrt(b.t.shape[0])
         if extra is not None:
             J = jnp.concatenate([J, jax.jacrev(extra)(theta)], axis=0)
-        delta = gauss_newton_direction(J, r, lam)
+        delta = gauss_newton_direction(J, r, lam, gram, cg_steps)
         eta = jnp.asarray(etas, theta.dtype)
         trials = jax.vmap(lambda e: jnp.sum(resid(theta - e * delta, b) ** 2))(eta)
         bad = ~jnp.isfinite(trials) | ~jnp.all(jnp.isfinite(delta))
@@ -220,8 +262,9 @@ def gauss_newton(net: nn.Module, scaling: Scaling, system: System, settings: Tra
     theta, unravel = ravel_pytree(params)
     point_res = stacked_residual(net, scaling, system, settings, weights, unravel, obj)
     rows = weighted_data_rows(obj, weights)
-    iteration = gauss_newton_iteration(point_res, int(gs.line_search),
-                                       None if rows is None else lambda th: rows(unravel(th)))
+    iteration = gauss_newton_iteration(
+        point_res, int(gs.line_search), None if rows is None else lambda th: rows(unravel(th)),
+        None if gs.gram == "float64" else jnp.float32, int(gs.cg_steps))
     n_self = int(round(float(gs.self_loop_fraction) * int(gs.points)))
     n_draw = int(gs.points) - n_self if int(gs.rar_candidates) == 0 else int(gs.rar_candidates)
     draw = jax.jit(lambda k: sample_pool(k, system, scaling, n_draw, settings.sampling, bank,

@@ -76,7 +76,9 @@ class GaussNewtonSettings:
     ``rar_candidates`` > 0: each pool is chosen by residual from that many candidate points
     (RAR-D), 0: drawn like the Adam pool; a share ``self_loop_fraction`` of each pool at the
     states the network itself visits in self-loop rollouts of ``self_loop_steps`` steps from
-    the nominal point (random input walks and levels)."""
+    the nominal point (random input walks and levels); ``gram`` ``"float64"`` (the Gram matrix
+    and its Cholesky factor in the network's float64) or ``"float32"`` (formed in float32 and
+    used as the preconditioner of ``cg_steps`` conjugate-gradient iterations in float64)."""
 
     steps: int = 200
     points: int = 2048
@@ -87,6 +89,8 @@ class GaussNewtonSettings:
     rar_candidates: int = 0
     self_loop_fraction: float = 0.0
     self_loop_steps: int = 50
+    gram: str = "float64"
+    cg_steps: int = 5
 
 
 @dataclass(frozen=True)
@@ -136,7 +140,9 @@ class TrainSettings:
     map), then (``refine_params``) refined by least squares on the data term with the
     equations from the joint estimates, then ``polish_steps`` Gauss-Newton iterations of the
     network alone on the equations with those estimates (pools without the data's share),
-    taken from the Gauss-Newton stage's ``steps`` (the joint stage runs the rest);
+    taken from the Gauss-Newton stage's ``steps`` (the joint stage runs the rest; None: all of
+    them, so the stage fits the calibrated equations and the data enters through the earlier
+    stages and the estimates);
     a share ``data_collocation`` of the operating bank
     sits at the data's start states and inputs, so the residuals hold the network to the
     equations where it meets the data."""
@@ -166,7 +172,15 @@ class TrainSettings:
     learn_params: tuple[str, ...] = ()
     param_bounds: Any = None
     refine_params: bool = True
-    polish_steps: int = 100
+    polish_steps: int | None = None
+
+
+def polish_iterations(settings: TrainSettings) -> int:
+    """The polish's Gauss-Newton iterations: ``polish_steps``, or (None) every one of the
+    Gauss-Newton stage's ``steps``."""
+    if settings.polish_steps is None:
+        return int(settings.gauss_newton.steps)
+    return int(settings.polish_steps)
 
 
 def stiffness_mode(settings: TrainSettings) -> bool | str:

@@ -137,6 +137,8 @@ def _onnx(model, x, u, t, pred_ref, scale, lat: dict) -> dict:
     res = {f"onnx_{dtype}": _err(export.run_onnx(proto, x, u, t), pred_ref, scale)
            for dtype, proto in protos.items()}
     res["jax_float32_predict"] = _err(own32, pred_ref, scale)
+    res["onnx_float32_vs_jax_float32"] = _err(export.run_onnx(protos["float32"], x, u, t),
+                                              own32, scale)
     sess = onnxruntime.InferenceSession(protos["float32"].SerializeToString(),
                                         providers=["CPUExecutionProvider"])
     feed = {"x": x[:1].astype(np.float32), "u": u[:1].astype(np.float32),

@@ -118,6 +118,9 @@ def _export_rows(case: str, r: dict) -> list[str]:
                      f"{o['onnx_float32']['max_abs_over_range']:.2g} / "
                      f"{o['onnx_float64']['max_abs_over_range']:.2g} | "
                      f"{o['jax_float32_predict']['max_abs_over_range']:.2g} (JAX float32) | |")
+        if "onnx_float32_vs_jax_float32" in o:
+            lines.append(f"| {case} | export: ONNX float32 against JAX float32, error / range | "
+                         f"{o['onnx_float32_vs_jax_float32']['max_abs_over_range']:.2g} | | |")
     if "c_harness_ms" in lat:
         lines.append(f"| {case} | PINN step latency (ms): compiled C from a C loop vs jitted JAX "
                      f"| {lat['c_harness_ms']:.3g} | {lat['jax_jit_step_ms']:.3g} | "

@@ -47,6 +47,17 @@ def _loops(r: dict) -> str:
                   "ISE offset-free on (/ true plant)", "fallbacks"], rows)
 
 
+def _outside(r: dict) -> str:
+    """The hybrid's mean outside rollout error against the stronger data-driven network's and
+    the true-equations PINN's."""
+    acc = {n: a["outside"]["rollout"]["mean_pct"] for n, a in r["accuracy"].items()}
+    best = min((n for n in acc if n.startswith("data_driven")), key=acc.get)
+    return (f"Outside the data's region (90-step rollouts, mean): hybrid {num(acc['hybrid'], 3)} "
+            f"%, {acc[best] / acc['hybrid']:.1f}x lower than the stronger data-driven network "
+            f"(`{best}`, {num(acc[best], 3)} %) and {acc['hybrid'] / acc['true_eq']:.2f}x the "
+            f"true-equations PINN's ({num(acc['true_eq'], 3)} %).")
+
+
 def _case(r: dict) -> list[str]:
     mis = ", ".join(f"{k} {100 * (r['truth'][k] / r['nominal_params'][k] - 1):+.0f} %"
                     for k in r["truth"])
@@ -56,6 +67,7 @@ def _case(r: dict) -> list[str]:
             "Errors: |error| / range of the worst state, in %, mean / 95th percentile, on the "
             "mismatched plant.",
             _accuracy(r),
+            _outside(r),
             f"Training with data over physics-only training of the same recipe (hybrid / "
             f"true_eq, one after the other in one process): "
             f"{r['hybrid_over_true_eq_time']:.2f}x.",
@@ -73,9 +85,10 @@ def render() -> str:
         "data. Models: `nominal` (the shipped PINN), `data_driven` (the same network as the "
         "others, on the data alone, Levenberg-Marquardt stopped at the best error on a "
         "held-out fifth of the windows), `data_driven_adamw` (the same, regularised: "
-        "full-batch AdamW with weight decay, stopped the same way), `hybrid` (physics + data, the mismatched parameters "
-        "learned, a random start), `adapted` (the shipped model fine-tuned on the same data "
-        "and parameters with a short recipe), `true_eq` (physics only, the mismatched plant's "
+        "full-batch AdamW with weight decay, stopped the same way), `hybrid` (physics + "
+        "data, the mismatched parameters learned, a random start), `adapted` (the shipped "
+        "model fine-tuned on the same data and parameters with a short recipe), `true_eq` "
+        "(physics only, the mismatched plant's "
         "true equations: the reference). Inside: windows of a held-out closed loop (noise "
         "seed 1, 300 steps); outside: rollouts from the nominal point under the case's "
         "evaluation inputs (other levels). Closed loops: noise seed 1, the case's schedule; "

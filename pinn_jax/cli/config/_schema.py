@@ -69,6 +69,8 @@ class GaussNewtonConfig:
     rar_candidates: int = _GN.rar_candidates  # > 0: pools chosen by residual (RAR-D)
     self_loop_fraction: float = _GN.self_loop_fraction  # share at states the network visits
     self_loop_steps: int = _GN.self_loop_steps  # length of those self-loop rollouts
+    gram: str = _GN.gram  # float64 | float32 (preconditioner of cg_steps float64 CG steps)
+    cg_steps: int = _GN.cg_steps
 
 
 @dataclass
@@ -127,8 +129,9 @@ class TrainConfig:
     param_bounds: dict[str, Any] | None = None
     # refine the joint estimates by least squares on the data term with the equations
     refine_params: bool = _TRAIN.refine_params
-    # then Gauss-Newton iterations of the network alone on the calibrated equations (0: none)
-    polish_steps: int = _TRAIN.polish_steps
+    # then Gauss-Newton iterations of the network alone on the calibrated equations, the last
+    # of the Gauss-Newton stage's (null: all of them, 0: none)
+    polish_steps: int | None = _TRAIN.polish_steps
 
 
 @dataclass

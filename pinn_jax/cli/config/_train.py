@@ -54,6 +54,10 @@ def _check_stages(t: Any) -> None:
         if v < 0:
             fail(f"train.{key}", v, "must be >= 0")
     gn = t.gauss_newton
+    if gn.gram not in ("float64", "float32"):
+        fail("train.gauss_newton.gram", gn.gram, "must be float64 or float32")
+    if gn.cg_steps < 0:
+        fail("train.gauss_newton.cg_steps", gn.cg_steps, "must be >= 0")
     if not 0.0 <= gn.self_loop_fraction < 1.0:
         fail("train.gauss_newton.self_loop_fraction", gn.self_loop_fraction, "must be in [0, 1)")
     if 0 < gn.rar_candidates < gn.points:
@@ -175,7 +179,7 @@ def _plant_data(system: System, settings: training.TrainSettings) -> Any:
 
     if int(settings.data_horizon) < 1:
         fail("train.data_horizon", settings.data_horizon, "must be >= 1")
-    if int(settings.polish_steps) < 0:
+    if settings.polish_steps is not None and int(settings.polish_steps) < 0:
         fail("train.polish_steps", settings.polish_steps, "must be >= 0")
     if not 0.0 <= float(settings.data_collocation) < 1.0:
         fail("train.data_collocation", settings.data_collocation, "must be in [0, 1)")
