@@ -97,7 +97,7 @@ def test_training_with_data_learns_the_parameter_and_records_it(tmp_path):
     assert abs(est - TRUE_SPEED) < abs(1.0 - TRUE_SPEED) / 2, cal
     assert cal["std_errors"]["speed"] > 0 and cal["nominal"] == {"speed": 1.0}
     assert cal["polish"]["steps"] == 5 and cal["polish"]["loss_end"] <= cal["polish"]["loss_start"]
-    assert len(res.history["gauss_newton"]["iter"]) == 15 - 5  # the polish's are the stage's
+    assert len(res.history["gauss_newton"]["iter"]) == 15  # the polish's come after the stage's
     assert cal["data"] == [path] and tr.sources == (path,)
     assert cal["refinement"]["sse"] <= cal["refinement"]["sse_joint"]
     assert "data_y1" in res.history["adam"] and "data_y2" in res.info["final_weights"]
@@ -130,6 +130,7 @@ def _cli(module, args, cwd):
     (["train.learn_params=[nope]", "train.data=[DATA]"], "'nope' is not a parameter"),
     (["train.data=[BAD]"], "column 'y1', row 2"),
     (["train.data=[DATA]", "train.data_horizon=0"], "config train.data_horizon=0"),
+    (["train.data=[DATA]", "train.polish_gram=half"], "config train.polish_gram='half'"),
 ])
 def test_train_cli_refuses_bad_data_input_with_exit_2(tmp_path, overrides, key):
     lags = pj.systems.get(SPEC)

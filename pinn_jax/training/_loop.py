@@ -29,7 +29,7 @@ from pinn_jax.training._lbfgs import lbfgs
 from pinn_jax.training._objective import Objective, make_objective, trainable
 from pinn_jax.training._parallel import Placement, data_devices, placement
 from pinn_jax.training._sampling import operating_bank, sample_pool
-from pinn_jax.training._settings import NetSettings, TrainSettings, dtype_of, polish_iterations
+from pinn_jax.training._settings import NetSettings, TrainSettings, dtype_of
 from pinn_jax.training._state import (
     TrainingDiverged,
     TrainResult,
@@ -226,7 +226,7 @@ def _calibration(system: System, settings: TrainSettings, learned: dict[str, Arr
     record = calibration_record(system, settings, {k: float(v) for k, v in learned.items()},
                                 data, list(settings.data))
     record["time_s"] = time.perf_counter() - t0
-    if settings.refine_params and polish_iterations(settings) > 0:
+    if settings.refine_params and int(settings.polish_steps) > 0:
         params, record["polish"] = polish(record["params"], params)
     return params, record
 
@@ -243,33 +243,21 @@ def _steer(net: nn.Module, scaling: Scaling, system: System, settings: TrainSett
 def _polish(net: nn.Module, scaling: Scaling, system: System, settings: TrainSettings,
             params: Any, weights: dict[str, Array], bank: Any, key: Array, dtype: Any,
             values: dict[str, float], progress: bool) -> tuple[Any, dict[str, Any]]:
-    """``polish_iterations(settings)`` Gauss-Newton iterations of the network alone on the
-    equations with the parameters fixed at ``values`` (the refined estimates), on pools of the
-    operating bank ``bank`` (without the data's share): the network follows the calibrated
-    equations beyond the data's region too.  Returns the parameters and a record of the stage."""
+    """``settings.polish_steps`` Gauss-Newton iterations of the network alone on the equations
+    with the parameters fixed at ``values`` (the refined estimates), on pools of the operating
+    bank ``bank`` (without the data's share), the Gram matrix in ``settings.polish_gram``: the
+    network follows the calibrated equations beyond the data's region too.  Returns the
+    parameters and a record of the stage."""
     t0 = time.perf_counter()
     cal = calibrated(system, values)
     st = dataclasses.replace(settings, learn_params=(), data=(), gauss_newton=dataclasses.replace(
-        settings.gauss_newton, steps=polish_iterations(settings), self_loop_fraction=0.0))
+        settings.gauss_newton, steps=int(settings.polish_steps), self_loop_fraction=0.0,
+        gram=str(settings.polish_gram)))
     names = term_names(system)
     params, hist = gauss_newton(net, scaling, cal, st, params, {k: weights[k] for k in names},
                                 key, bank, dtype, progress)
     return params, {"steps": len(hist["iter"]), "loss_start": hist["loss"][0],
                     "loss_end": hist["loss"][-1], "time_s": time.perf_counter() - t0}
-
-
-def _joint(settings: TrainSettings) -> TrainSettings:
-    """The recipe the joint stages run: with learned parameters refined and polished, the last
-    ``polish_iterations(settings)`` of the Gauss-Newton stage's iterations are the polish's
-    (the stage runs the rest), so training with data costs what the physics-only recipe
-    costs."""
-    polish = polish_iterations(settings)
-    if not (settings.learn_params and settings.refine_params and polish > 0
-            and "gauss_newton" in settings.stages):
-        return settings
-    gn = settings.gauss_newton
-    return dataclasses.replace(settings, gauss_newton=dataclasses.replace(
-        gn, steps=max(int(gn.steps) - polish, 0)))
 
 
 def _run_stages(run: _Run, net: nn.Module, scaling: Scaling, state: TrainState, bank: Any,
@@ -359,7 +347,7 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
     if settings.resume and checkpoint_path and os.path.exists(checkpoint_path):
         state = load_checkpoint(checkpoint_path, state)
     state = place.replicate(state)
-    run = _Run(system, _joint(settings), names, dtype, place, pool_fn, k_pool, n_pool,
+    run = _Run(system, settings, names, dtype, place, pool_fn, k_pool, n_pool,
                make_chunk(net, scaling, system, settings, optimizer, n_pool, place.data_sharding,
                           objective),
                make_traces(net, scaling, system, settings, objective), schedule, checkpoint_path,

@@ -139,10 +139,8 @@ class TrainSettings:
     their nominal value, within ``param_bounds`` {name: (lo, hi)} when given, by a logistic
     map), then (``refine_params``) refined by least squares on the data term with the
     equations from the joint estimates, then ``polish_steps`` Gauss-Newton iterations of the
-    network alone on the equations with those estimates (pools without the data's share),
-    taken from the Gauss-Newton stage's ``steps`` (the joint stage runs the rest; None: all of
-    them, so the stage fits the calibrated equations and the data enters through the earlier
-    stages and the estimates);
+    network alone on the equations with those estimates (pools without the data's share), the
+    Gram matrix formed in ``polish_gram`` (see ``GaussNewtonSettings.gram``);
     a share ``data_collocation`` of the operating bank
     sits at the data's start states and inputs, so the residuals hold the network to the
     equations where it meets the data."""
@@ -172,15 +170,8 @@ class TrainSettings:
     learn_params: tuple[str, ...] = ()
     param_bounds: Any = None
     refine_params: bool = True
-    polish_steps: int | None = None
-
-
-def polish_iterations(settings: TrainSettings) -> int:
-    """The polish's Gauss-Newton iterations: ``polish_steps``, or (None) every one of the
-    Gauss-Newton stage's ``steps``."""
-    if settings.polish_steps is None:
-        return int(settings.gauss_newton.steps)
-    return int(settings.polish_steps)
+    polish_steps: int = 100
+    polish_gram: str = "float32"
 
 
 def stiffness_mode(settings: TrainSettings) -> bool | str:
