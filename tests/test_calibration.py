@@ -130,7 +130,7 @@ def _cli(module, args, cwd):
     (["train.learn_params=[nope]", "train.data=[DATA]"], "'nope' is not a parameter"),
     (["train.data=[BAD]"], "column 'y1', row 2"),
     (["train.data=[DATA]", "train.data_horizon=0"], "config train.data_horizon=0"),
-    (["train.data=[DATA]", "train.polish_gram=half"], "config train.polish_gram='half'"),
+    (["train.data=[DATA]", "train.polish_steps=-1"], "config train.polish_steps=-1"),
 ])
 def test_train_cli_refuses_bad_data_input_with_exit_2(tmp_path, overrides, key):
     lags = pj.systems.get(SPEC)

@@ -245,14 +245,12 @@ def _polish(net: nn.Module, scaling: Scaling, system: System, settings: TrainSet
             values: dict[str, float], progress: bool) -> tuple[Any, dict[str, Any]]:
     """``settings.polish_steps`` Gauss-Newton iterations of the network alone on the equations
     with the parameters fixed at ``values`` (the refined estimates), on pools of the operating
-    bank ``bank`` (without the data's share), the Gram matrix in ``settings.polish_gram``: the
-    network follows the calibrated equations beyond the data's region too.  Returns the
-    parameters and a record of the stage."""
+    bank ``bank`` (without the data's share): the network follows the calibrated equations
+    beyond the data's region too.  Returns the parameters and a record of the stage."""
     t0 = time.perf_counter()
     cal = calibrated(system, values)
     st = dataclasses.replace(settings, learn_params=(), data=(), gauss_newton=dataclasses.replace(
-        settings.gauss_newton, steps=int(settings.polish_steps), self_loop_fraction=0.0,
-        gram=str(settings.polish_gram)))
+        settings.gauss_newton, steps=int(settings.polish_steps), self_loop_fraction=0.0))
     names = term_names(system)
     params, hist = gauss_newton(net, scaling, cal, st, params, {k: weights[k] for k in names},
                                 key, bank, dtype, progress)

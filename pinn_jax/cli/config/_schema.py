@@ -129,10 +129,8 @@ class TrainConfig:
     param_bounds: dict[str, Any] | None = None
     # refine the joint estimates by least squares on the data term with the equations
     refine_params: bool = _TRAIN.refine_params
-    # then Gauss-Newton iterations of the network alone on the calibrated equations (0: none),
-    # the Gram matrix in float32 (preconditioned float64 conjugate gradients) or float64
+    # then Gauss-Newton iterations of the network alone on the calibrated equations (0: none)
     polish_steps: int = _TRAIN.polish_steps
-    polish_gram: str = _TRAIN.polish_gram
 
 
 @dataclass

@@ -179,8 +179,6 @@ def _plant_data(system: System, settings: training.TrainSettings) -> Any:
 
     if int(settings.data_horizon) < 1:
         fail("train.data_horizon", settings.data_horizon, "must be >= 1")
-    if settings.polish_gram not in ("float64", "float32"):
-        fail("train.polish_gram", settings.polish_gram, "must be float64 or float32")
     if int(settings.polish_steps) < 0:
         fail("train.polish_steps", settings.polish_steps, "must be >= 0")
     if not 0.0 <= float(settings.data_collocation) < 1.0:
