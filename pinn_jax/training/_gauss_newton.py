@@ -78,7 +78,7 @@ def gauss_newton_direction(J: Array, r: Array, lam: Array, gram: Any = None,
     (the same vector), when J (m, n) has fewer rows than columns.
 
     ``gram`` a dtype below J's (e.g. float32): the Gram matrix and its Cholesky factor are
-    formed in it (the costly part, about 4x faster on a CPU in float32) and serve as the
+    formed in it (the costly part, about 3x faster on a CPU in float32) and serve as the
     preconditioner of ``cg_steps`` conjugate-gradient iterations on the exact system in J's
     dtype (matrix-vector products with J only)."""
     m, n = J.shape
