@@ -34,6 +34,17 @@ from pinn_jax.export._casadi import (
     write_casadi,
 )
 from pinn_jax.export._onnx import ONNX_INSTALL_HINT, OPSET, onnx_model, run_onnx
+from pinn_jax.export._rti import (
+    OUTPUT_FIELDS,
+    PROBLEM_FIELDS,
+    RTI_FUNCTIONS,
+    check_settings,
+    node_jacobians,
+    recording,
+    replay_c,
+    rti_functions,
+    write_rti_c,
+)
 from pinn_jax.io import replace_dir, write_bytes, write_json
 from pinn_jax.model import PINNModel
 
@@ -107,5 +118,7 @@ def export(model: PINNModel, fmt: str, out: str, *, force: bool = False,
     return replace_dir(out, fill)
 
 
-__all__ = ["C_FUNCTIONS", "FORMATS", "GRAPHS", "ONNX_INSTALL_HINT", "OPSET", "SIGNATURES", "casadi_functions",
-           "evaluate_map", "export", "metadata", "onnx_model", "run_onnx"]
+__all__ = ["C_FUNCTIONS", "FORMATS", "GRAPHS", "ONNX_INSTALL_HINT", "OPSET", "OUTPUT_FIELDS",
+           "PROBLEM_FIELDS", "RTI_FUNCTIONS", "SIGNATURES", "casadi_functions", "check_settings",
+           "evaluate_map", "export", "metadata", "node_jacobians", "onnx_model", "recording", "replay_c",
+           "rti_functions", "run_onnx", "write_rti_c"]

@@ -58,13 +58,20 @@ from pinn_jax.mpc._input_map import (
     inputs_to_decision,
     shift_plan,
 )
-from pinn_jax.mpc._linearise import Linearisation, linearise, node_jacobians, residual_jacobian
-from pinn_jax.mpc._multistart import start_guesses
+from pinn_jax.mpc._linearise import (
+    Linearisation,
+    chain_linearisation,
+    linearise,
+    node_jacobians,
+    residual_jacobian,
+)
+from pinn_jax.mpc._multistart import at_box_bound, start_guesses
 from pinn_jax.mpc._objective import (
     Problem,
     objective,
     penalty_offset,
     plan_horizon,
+    plan_residual,
     predict_horizon,
     residual_vector,
     step_starts,
@@ -99,6 +106,8 @@ __all__ = [
     "Problem",
     "SolveInfo",
     "StepOutput",
+    "at_box_bound",
+    "chain_linearisation",
     "decision_to_inputs",
     "feasibility",
     "gn_step",
@@ -116,6 +125,7 @@ __all__ = [
     "objective",
     "penalty_offset",
     "plan_horizon",
+    "plan_residual",
     "predict_horizon",
     "residual_jacobian",
     "residual_vector",

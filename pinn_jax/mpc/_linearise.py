@@ -54,10 +54,17 @@ def linearise(predictor: Predictor, d: Array, x0: Array, u_prev: Array, nodes: A
     ``batched``: built to run under ``vmap`` (see ``_chain``)."""
     U, dU = inputs_and_jacobian(d, u_prev, jnp.asarray(s.u_lo), jnp.asarray(s.u_hi),
                                 jnp.asarray(s.du_max))
-    Up = horizon_inputs(U, s.P)
-    dUp = horizon_inputs(dU, s.P)
-    F, A, B = node_jacobians(predictor, nodes, Up.astype(nodes.dtype))
+    F, A, B = node_jacobians(predictor, nodes, horizon_inputs(U, s.P).astype(nodes.dtype))
+    return chain_linearisation(F, A, B, nodes, x0, U, dU, s.P, batched)
 
+
+def chain_linearisation(F: Array, A: Array, B: Array, nodes: Array, x0: Array, U: Array,
+                        dU: Array, P: int, batched: bool = False) -> Linearisation:
+    """The ``Linearisation`` from the predictor's values F (P, nx) and Jacobians A (P, nx, nx),
+    B (P, nx, nu) at the nodes (P, nx) (``node_jacobians``), the inputs U (M, nu) and dU/dd
+    (M, nu, n) (``inputs_and_jacobian``): the chain of ``linearise`` over the P steps from
+    x0.  ``batched=True`` chains by (nx x nx) products only (no triangular solve)."""
+    dUp = horizon_inputs(dU, P)
     xs, dxs = _chain(F, A, B, nodes, x0.astype(nodes.dtype), dUp.astype(nodes.dtype), batched)
     return Linearisation(U, xs, dU, dxs)
 

@@ -70,18 +70,19 @@ def solve_jaxopt(fun: Callable[[Array], Array], d0: Array, s: MPCSettings
     return d, (fun(d), res.state.iter_num, res.state.error <= s.tol, fun(d0))
 
 
-def gn_step(d: Array, r: Array, jac: Array, lam: Array) -> Array:
+def gn_step(d: Array, r: Array, jac: Array, lam: Array,
+            solve: Callable[[Array, Array], Array] = jnp.linalg.solve) -> Array:
     """The projected, damped Gauss-Newton (Levenberg-Marquardt) step (n,) on J = ||r||^2 at
     d (n,) in [-1, 1], r (m,), dr/dd (m, n), damping lam: variables at a bound with the
-    gradient pushing outwards are held."""
+    gradient pushing outwards are held.  ``solve(A, b)`` solves the damped system (symmetric
+    positive definite)."""
     n = d.size
     g = jac.T @ r
     H = jac.T @ jac
     at_lo, at_hi = (d <= -1.0) & (g > 0), (d >= 1.0) & (g < 0)
     free = ~(at_lo | at_hi)
     Hf = jnp.where(free[:, None] & free[None, :], H, 0.0) + jnp.diag(jnp.where(free, 0.0, 1.0))
-    return jnp.linalg.solve(Hf + lam * (jnp.diag(jnp.diag(H)) + 1e-9 * jnp.eye(n)),
-                            -jnp.where(free, g, 0.0))
+    return solve(Hf + lam * (jnp.diag(jnp.diag(H)) + 1e-9 * jnp.eye(n)), -jnp.where(free, g, 0.0))
 
 
 def _converged(d: Array, r: Array, jac: Array, tol: float) -> Array:

@@ -26,6 +26,7 @@ from ._batch import batch, batch_rti, closed_loop_gradient
 from ._case import Case
 from ._estimation import estimation_update
 from ._export import export_section
+from ._export_loops import export_closed_loops
 from ._mpc import mpc_runs, plain_command, step_breakdown
 from ._numerics import gradient, prediction, rk4, scaling
 from ._report import markdown, scaling_plot
@@ -50,6 +51,7 @@ SECTIONS: dict[str, Callable[[Case], Any]] = {
     "batch_rti": batch_rti,
     "closed_loop_gradient": closed_loop_gradient,
     "export": export_section,
+    "export_closed_loops": export_closed_loops,
 }
 
 

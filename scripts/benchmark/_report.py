@@ -128,6 +128,24 @@ def _export_rows(case: str, r: dict) -> list[str]:
     return lines
 
 
+def _export_loop_rows(case: str, r: dict) -> list[str]:
+    e = r.get("export_closed_loops")
+    if not e:
+        return []
+    seeds = f"seeds {e['seeds'][0]}-{e['seeds'][-1]}"
+    names = {"casadi-ipopt-pinn": "IPOPT on the PINN", "do-mpc-pinn": "do-mpc on the PINN",
+             "pinn_jax": "pinn_jax PINN-MPC", "casadi-ipopt": "IPOPT on the true model"}
+    lines = []
+    for key in [k for k in e if k.startswith("ise_ratio") and k.endswith("_range")]:
+        a, b = key[len("ise_ratio_"):-len("_range")].split("_vs_")
+        sp = e[f"speedup_median_{a}_vs_{b}_range"]
+        lo, hi = e[key]
+        lines.append(f"| {case} | closed loops, {seeds}: {names[a]} vs {names[b]}, ISE ratio "
+                     f"(speed-up of the median step) | {lo:.4f}-{hi:.4f} | | "
+                     f"{sp[0]:.2f}-{sp[1]:.2f}x |")
+    return lines
+
+
 def _recipe_rows(case: str, r: dict) -> list[str]:
     rc = r.get("recipes")
     if not rc:
@@ -144,7 +162,8 @@ def markdown(results: dict) -> str:
     lines = ["| case | quantity | PINN | reference | ratio |", "|---|---|---|---|---|"]
     for case, r in results["cases"].items():
         lines += _numerics_rows(case, r) + _mpc_rows(case, r) + _estimation_rows(case, r)
-        lines += _batch_rows(case, r) + _export_rows(case, r) + _recipe_rows(case, r)
+        lines += _batch_rows(case, r) + _export_rows(case, r) + _export_loop_rows(case, r)
+        lines += _recipe_rows(case, r)
         t = r["training"]
         lines.append(f"| {case} | Adam steps/s (float32 / float64) | "
                      f"{t['float32']['adam_steps_per_s']:.0f} / "
