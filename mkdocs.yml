@@ -48,6 +48,7 @@ nav:
       - Closed loops: results/closed_loop.md
       - State limits and rti: results/mpc_study.md
       - Speed: results/speed.md
+      - Outside JAX: results/export.md
       - Estimation: results/estimation.md
       - Reliability and batched throughput: results/scenarios.md
       - Tuning: results/tuning.md

@@ -15,6 +15,7 @@ import pytest
 import pinn_jax as pj
 from pinn_jax import export, nets
 from pinn_jax.cli import export as cli_export
+from pinn_jax.cli import setup
 from pinn_jax.symbolic import UnsupportedOperation
 
 casadi = pytest.importorskip("casadi")
@@ -163,8 +164,11 @@ def test_a_user_plant_exports_in_every_format(tmp_path, monkeypatch):
     x, u, t = _box(s, 400, seed=4)
     ref = np.asarray(jax.vmap(model.predict)(x, u, t))
     formats = [f for f in export.FORMATS if f != "onnx" or _has("onnx", "onnxruntime")]
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    settings = setup.experiment(setup.compose_case(
+        "fourtank", config_dir=os.path.join(here, "examples", "fourtank"))).settings
     for fmt in formats:
-        d = export.export(model, fmt, str(tmp_path / fmt))
+        d = export.export(model, fmt, str(tmp_path / fmt), settings=settings)
         meta = json.loads(open(os.path.join(d, "model.json")).read())
         assert meta["system_spec"] == "fourtank:make" and meta["input_names"] == ["v1", "v2"]
     f = casadi.Function.load(str(tmp_path / "casadi" / "predict.casadi"))

@@ -2,6 +2,7 @@
 ``mpc.mode=rti``'s on recorded closed-loop states and on problems that fire the multi-start,
 the batched node Jacobians equal JAX's (ODE and DAE), and unsupported settings are refused."""
 
+import json
 import shutil
 
 import jax.numpy as jnp
@@ -142,3 +143,21 @@ def test_unsupported_settings_are_refused_by_name(case, change, key):
     _, model, s = case
     with pytest.raises(ValueError, match=key.replace(".", r"\.")):
         export.rti_functions(model, s._replace(**change))
+
+
+def test_cli_writes_the_rti_step_and_refuses_an_unknown_case(tmp_path, capsys):
+    from pinn_jax.cli import export as cli_export
+
+    out = tmp_path / "rti"
+    assert cli_export.main(["models/cstr", "--format", "rti", "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["model.json", "rti.c", "rti.h",
+                                                      "rti_harness.c"]
+    meta = json.loads((out / "model.json").read_text())
+    assert meta["mpc_settings"]["mode"] == "rti" and set(meta["functions"]) == set(
+        export.RTI_FUNCTIONS)
+    bad = tmp_path / "bad"
+    assert cli_export.main(["models/cstr", "--format", "rti", "--out", str(bad),
+                            "--case", "no_such_case"]) == 2
+    assert "no_such_case" in capsys.readouterr().err and not bad.exists()
+    with pytest.raises(ValueError, match="settings"):
+        export.export(pj.load_pinn("models/cstr"), "rti", str(tmp_path / "x"))

@@ -1,5 +1,6 @@
-"""``python -m pinn_jax.export MODEL_DIR --format casadi|c|onnx --out DIR``: a trained model as
-CasADi functions, generated C or ONNX (``pinn_jax.export``), with a ``model.json`` beside it."""
+"""``python -m pinn_jax.export MODEL_DIR --format casadi|c|onnx|rti --out DIR``: a trained model
+as CasADi functions, generated C or ONNX, or the rti MPC step of a case's settings on it as
+generated C (``pinn_jax.export``), with a ``model.json`` beside it."""
 
 from __future__ import annotations
 
@@ -9,6 +10,21 @@ import sys
 
 from pinn_jax import export
 from pinn_jax.model import load_pinn
+
+
+def _settings(args: argparse.Namespace, model):
+    """The MPC settings of ``--case`` (default: the model's system) for the rti format."""
+    from hydra.errors import HydraException
+
+    from pinn_jax.cli import setup
+
+    case = args.case or model.system.name
+    try:
+        cfg = setup.compose_case(case, config_dir=args.config_dir)
+    except HydraException as err:
+        raise ValueError(f"--case {case!r}: no such case config ({str(err).splitlines()[0]})"
+                         ) from err
+    return setup.experiment(cfg).settings
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -22,13 +38,19 @@ def main(argv: list[str] | None = None) -> int:
                     help="the ONNX model's float type (casadi and c are float64)")
     ap.add_argument("--system", default=None, help="the model's system (registered name or "
                     "module:function); needed when model.json names an import path")
+    ap.add_argument("--case", default=None, help="rti: the case whose MPC settings the step "
+                    "takes (default: the model's system name)")
+    ap.add_argument("--config-dir", default=None, help="rti: a directory with more "
+                    "case/<name>.yaml files")
     args = ap.parse_args(argv)
     if os.path.exists(args.out) and not args.force:
         print(f"error: --out {args.out!r} exists; pass --force to replace it", file=sys.stderr)
         return 2
     try:
         model = load_pinn(args.model_dir, system=args.system)
-        path = export.export(model, args.format, args.out, force=args.force, dtype=args.dtype)
+        settings = _settings(args, model) if args.format == "rti" else None
+        path = export.export(model, args.format, args.out, force=args.force, dtype=args.dtype,
+                             settings=settings)
     except (ValueError, ImportError) as err:  # ModelFileError, UnsupportedOperation, ...
         print(f"error: {err}", file=sys.stderr)
         return 2

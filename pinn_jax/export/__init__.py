@@ -12,10 +12,14 @@ dt, dtype, the system spec and the functions' signatures):
 * ``c``: ``<system>_pinn.c`` / ``.h``, CasADi-generated C of ``step`` and ``step_jacobian``
   (compile with ``cc -shared -fPIC -O2``; ``casadi.external`` loads the library);
 * ``onnx``: ``predict.onnx``, the batched ``predict`` in float32 (or float64; onnxruntime
-  runs it).
+  runs it);
+* ``rti``: ``rti.c`` / ``.h`` and ``rti_harness.c``, the ``mpc.mode=rti`` MPC step of given
+  settings on the PINN (``rti_step``, ``rti_iteration``) as CasADi-generated C, float64, and a
+  C harness that replays recorded problems and times each (``rti_functions``, ``replay_c``).
 
-``casadi_functions(model)`` and ``onnx_model(model)`` give the objects without writing them.
-``python -m pinn_jax.export MODEL_DIR --format casadi|c|onnx --out DIR`` is the command line.
+``casadi_functions(model)``, ``onnx_model(model)`` and ``rti_functions(model, settings)`` give
+the objects without writing them.  ``python -m pinn_jax.export MODEL_DIR --format
+casadi|c|onnx|rti --out DIR`` is the command line.
 """
 
 from __future__ import annotations
@@ -48,7 +52,7 @@ from pinn_jax.export._rti import (
 from pinn_jax.io import replace_dir, write_bytes, write_json
 from pinn_jax.model import PINNModel
 
-FORMATS = ("casadi", "c", "onnx")
+FORMATS = ("casadi", "c", "onnx", "rti")
 """The export formats."""
 
 SIGNATURES = {
@@ -57,6 +61,11 @@ SIGNATURES = {
     "step_jacobian": "step_jacobian(x, u) -> (x_next (nx,), dx_next/dx (nx, nx), "
                      "dx_next/du (nx, nu))",
     "predict_onnx": "predict(x (N, nx), u (N, nu), t (N, 1)) -> x_t (N, nx), batched",
+    "rti_step": "rti_step(x (nx,), u_prev (nu,), x_ref (nx,), dist (nx,), U_warm (M nu,), "
+                "X_warm (P nx,)) -> (u (nu,), plan (M nu,), x_pred (P nx,), value, iterations): "
+                "one mpc.mode=rti sample, arrays row-major",
+    "rti_iteration": "rti_iteration(d (M nu,), nodes (P nx,), x0, u_prev, x_ref, dist) -> "
+                     "(d_new (M nu,), xs (P nx,), moved): one damped Gauss-Newton step",
 }
 
 
@@ -65,7 +74,7 @@ def metadata(model: PINNModel, fmt: str, files: list[str], dtype: str = "float64
     """The ``model.json`` beside an export: names, units, box, dt, dtype, signatures."""
     s, sc = model.system, model.scaling
     funcs = {"casadi": ["step", "predict", "step_jacobian"], "c": list(C_FUNCTIONS),
-             "onnx": ["predict_onnx"]}[fmt]
+             "onnx": ["predict_onnx"], "rti": list(RTI_FUNCTIONS)}[fmt]
     return {
         "format": f"pinn_jax-export/{fmt}",
         "system": s.name,
@@ -90,10 +99,12 @@ def metadata(model: PINNModel, fmt: str, files: list[str], dtype: str = "float64
 
 
 def export(model: PINNModel, fmt: str, out: str, *, force: bool = False,
-           dtype: str = "float32") -> str:
+           dtype: str = "float32", settings: Any = None) -> str:
     """Write ``model`` in format ``fmt`` (one of ``FORMATS``) to the new directory ``out``.
 
-    ``dtype`` is the ONNX model's float type (CasADi and C are float64).  ``out`` must not
+    ``dtype`` is the ONNX model's float type (CasADi and C are float64); ``settings`` the
+    ``mpc.MPCSettings`` of the ``rti`` format (required there; recorded in ``model.json``).
+    ``out`` must not
     exist unless ``force`` (then it is replaced whole).  The directory is
     built beside ``out`` and renamed into place, so a failure leaves nothing behind.  Returns
     the absolute path.  Raises ``ValueError`` for an unknown format or an existing ``out``
@@ -104,8 +115,16 @@ def export(model: PINNModel, fmt: str, out: str, *, force: bool = False,
         raise ValueError(f"export: format {fmt!r} is not one of {FORMATS}")
     if os.path.exists(out) and not force:
         raise ValueError(f"export: output path {out!r} exists (force=True replaces it)")
+    if fmt == "rti" and settings is None:
+        raise ValueError("export: format 'rti' needs the MPC settings (settings=...)")
 
     def fill(tmp: str) -> None:
+        meta = metadata(model, fmt, [], dtype)
+        if fmt == "rti":
+            meta["files"] = write_rti_c(rti_functions(model, settings), tmp, "rti")
+            meta["mpc_settings"] = settings._replace(mode="rti")._asdict()
+            write_json(os.path.join(tmp, "model.json"), meta)
+            return
         if fmt == "onnx":
             write_bytes(os.path.join(tmp, "predict.onnx"), onnx_model(model, dtype).SerializeToString())
             files = ["predict.onnx"]

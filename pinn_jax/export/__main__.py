@@ -1,4 +1,4 @@
-"""``python -m pinn_jax.export MODEL_DIR --format casadi|c|onnx --out DIR`` (``pinn_jax.cli.export``)."""
+"""``python -m pinn_jax.export MODEL_DIR --format casadi|c|onnx|rti --out DIR`` (``pinn_jax.cli.export``)."""
 
 import sys
 

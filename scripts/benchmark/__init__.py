@@ -27,6 +27,7 @@ from ._case import Case
 from ._estimation import estimation_update
 from ._export import export_section
 from ._export_loops import export_closed_loops
+from ._export_rti import export_rti
 from ._mpc import mpc_runs, plain_command, step_breakdown
 from ._numerics import gradient, prediction, rk4, scaling
 from ._report import markdown, scaling_plot
@@ -52,6 +53,7 @@ SECTIONS: dict[str, Callable[[Case], Any]] = {
     "closed_loop_gradient": closed_loop_gradient,
     "export": export_section,
     "export_closed_loops": export_closed_loops,
+    "export_rti": export_rti,
 }
 
 

@@ -146,6 +146,16 @@ def _export_loop_rows(case: str, r: dict) -> list[str]:
     return lines
 
 
+def _export_rti_rows(case: str, r: dict) -> list[str]:
+    e = r.get("export_rti")
+    if not e or "skipped" in e:
+        return []
+    return [f"| {case} | rti MPC step (ms, median over {e['problems']} recorded problems): "
+            f"generated C vs jitted JAX, float64; moves equal to "
+            f"{e['max_abs_move_difference']:.1g} | {e['c_ms']['median']:.3g} | "
+            f"{e['jax_ms']['median']:.3g} | {e['speedup_median_c_vs_jax']:.2f}x |"]
+
+
 def _recipe_rows(case: str, r: dict) -> list[str]:
     rc = r.get("recipes")
     if not rc:
@@ -163,7 +173,7 @@ def markdown(results: dict) -> str:
     for case, r in results["cases"].items():
         lines += _numerics_rows(case, r) + _mpc_rows(case, r) + _estimation_rows(case, r)
         lines += _batch_rows(case, r) + _export_rows(case, r) + _export_loop_rows(case, r)
-        lines += _recipe_rows(case, r)
+        lines += _export_rti_rows(case, r) + _recipe_rows(case, r)
         t = r["training"]
         lines.append(f"| {case} | Adam steps/s (float32 / float64) | "
                      f"{t['float32']['adam_steps_per_s']:.0f} / "
