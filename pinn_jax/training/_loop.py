@@ -249,12 +249,14 @@ def _polish(net: nn.Module, scaling: Scaling, system: System, settings: TrainSet
     beyond the data's region too.  Returns the parameters and a record of the stage."""
     t0 = time.perf_counter()
     cal = calibrated(system, values)
+    gn = settings.gauss_newton
+    points = gn.points if settings.polish_points is None else int(settings.polish_points)
     st = dataclasses.replace(settings, learn_params=(), data=(), gauss_newton=dataclasses.replace(
-        settings.gauss_newton, steps=int(settings.polish_steps), self_loop_fraction=0.0))
+        gn, steps=int(settings.polish_steps), points=points, self_loop_fraction=0.0))
     names = term_names(system)
     params, hist = gauss_newton(net, scaling, cal, st, params, {k: weights[k] for k in names},
                                 key, bank, dtype, progress)
-    return params, {"steps": len(hist["iter"]), "loss_start": hist["loss"][0],
+    return params, {"steps": len(hist["iter"]), "points": points, "loss_start": hist["loss"][0],
                     "loss_end": hist["loss"][-1], "time_s": time.perf_counter() - t0}
 
 
