@@ -89,7 +89,7 @@ def test_standard_errors_cover_the_truth_on_the_equations(tmp_path):
 def test_training_with_data_learns_the_parameter_and_records_it(tmp_path):
     lags = pj.systems.get(SPEC)
     path = _plant_csv(tmp_path / "d.csv", lags)
-    st = _settings([], polish_points=64)  # data given in Python: the record names its files
+    st = _settings([], polish_share=0.25)  # data given in Python: the record names its files
     tr = data.load([path], lags)
     res = training.train(lags, st, data=tr, progress=False)
     cal = res.info["calibration"]
@@ -97,7 +97,7 @@ def test_training_with_data_learns_the_parameter_and_records_it(tmp_path):
     assert abs(est - TRUE_SPEED) < abs(1.0 - TRUE_SPEED) / 2, cal
     assert cal["std_errors"]["speed"] > 0 and cal["nominal"] == {"speed": 1.0}
     assert cal["polish"]["steps"] == 5 and cal["polish"]["loss_end"] <= cal["polish"]["loss_start"]
-    assert cal["polish"]["points"] == 64
+    assert cal["polish"]["points"] == 32  # a quarter of the stage's 128
     assert len(res.history["gauss_newton"]["iter"]) == 15  # the polish's come after the stage's
     assert cal["data"] == [path] and tr.sources == (path,)
     assert cal["refinement"]["sse"] <= cal["refinement"]["sse_joint"]
@@ -132,7 +132,8 @@ def _cli(module, args, cwd):
     (["train.data=[BAD]"], "column 'y1', row 2"),
     (["train.data=[DATA]", "train.data_horizon=0"], "config train.data_horizon=0"),
     (["train.data=[DATA]", "train.polish_steps=-1"], "config train.polish_steps=-1"),
-    (["train.data=[DATA]", "train.polish_points=0"], "config train.polish_points=0"),
+    (["train.data=[DATA]", "train.polish_share=0"], "config train.polish_share=0"),
+    (["train.data=[DATA]", "train.polish_share=1.5"], "config train.polish_share=1.5"),
 ])
 def test_train_cli_refuses_bad_data_input_with_exit_2(tmp_path, overrides, key):
     lags = pj.systems.get(SPEC)

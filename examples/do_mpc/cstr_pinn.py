@@ -1,11 +1,12 @@
 """do-mpc on an exported pinn_jax PINN: the CSTR tracking CA (paper eq. 7) in do-mpc, with the
 PINN's sampling step, exported to CasADi by ``pinn_jax.export``, as do-mpc's discrete model.
 
-What do-mpc allows of the paper's problem: the horizon P, the input bounds, the tracking and
-move weights (``lterm``/``mterm`` and ``rterm``), and the max-move limits as nonlinear
-constraints on the input minus the previous one (kept as a model state).  do-mpc has no
-separate control horizon: every one of its P moves is free (pinn_jax holds the input after M).
-The output-disturbance estimate of the offset-free loop enters as a time-varying parameter.
+The paper's problem in do-mpc: the horizon P, the input bounds, the tracking and move weights
+(``lterm``/``mterm`` and ``rterm``), and the max-move limits as nonlinear constraints on the
+input minus the previous one (kept as a model state).  do-mpc has no control horizon of its
+own; a time-varying flag ``hold`` (1 from the M-th move on) closes the move limits there, so
+the input is held after M moves as in pinn_jax.  The output-disturbance estimate of the
+offset-free loop enters as a time-varying parameter too.
 
     PYTHONPATH=examples/do_mpc python -m cstr_pinn [--steps N] [--seed S]
 
@@ -40,6 +41,7 @@ def _model(model: pj.PINNModel) -> Any:
     u = m.set_variable("_u", "u", shape=(s.nu, 1))
     m.set_variable("_tvp", "ref", shape=(s.nx, 1))
     m.set_variable("_tvp", "dist", shape=(s.nx, 1))
+    m.set_variable("_tvp", "hold")  # 1: the input is held (beyond the control horizon)
     m.set_rhs("x", step(x, u))
     m.set_rhs("u_prev", u)
     m.setup()
@@ -69,14 +71,16 @@ def _mpc(m: Any, model: pj.PINNModel, settings: mpc.MPCSettings, target: dict) -
     ctrl.bounds["lower", "_u", "u"] = np.asarray(settings.u_lo, float)
     ctrl.bounds["upper", "_u", "u"] = np.asarray(settings.u_hi, float)
     du = m.u["u"] - m.x["u_prev"]
-    ctrl.set_nl_cons("move_up", du, ub=np.asarray(settings.du_max, float))
-    ctrl.set_nl_cons("move_down", -du, ub=np.asarray(settings.du_max, float))
+    reach = ca.DM(np.asarray(settings.du_max, float)) * (1.0 - m.tvp["hold"])
+    ctrl.set_nl_cons("move_up", du - reach, ub=0.0)
+    ctrl.set_nl_cons("move_down", -du - reach, ub=0.0)
     tvp = ctrl.get_tvp_template()
 
     def tvp_fun(t_now):
         for k in range(int(settings.P) + 1):
             tvp["_tvp", k, "ref"] = target["ref"]
             tvp["_tvp", k, "dist"] = target["dist"]
+            tvp["_tvp", k, "hold"] = float(k >= int(settings.M))
         return tvp
 
     ctrl.set_tvp_fun(tvp_fun)

@@ -6,9 +6,8 @@ feasible input map and its Jacobian, the chain of the horizon linearisation, the
 its Jacobian, the damped projected Gauss-Newton step (its linear solve an unrolled Cholesky
 factorisation) and the multi-start trigger.  The network's values and Jacobians at the P nodes
 are dense matrix products over all nodes at once (``node_jacobians``); the iterations after the
-first and
-the other starts are conditional calls (``Function.if_else``), so a sample at rest computes one
-iteration only, as ``mpc.mode=rti`` does.
+first and the other starts are conditional calls (``Function.if_else``), so a sample at rest
+computes one iteration only, as ``mpc.mode=rti`` does.
 """
 
 from __future__ import annotations
@@ -193,11 +192,12 @@ def _solve(iteration: Any, s: mpc.MPCSettings, nx: int, nu: int, ca: Any) -> Any
     return ca.Function("rti_solve", [d0, nodes0, *prob], [dk, xk, iters])
 
 
-def _others(parts: dict, solve: Any, roll: Any, d0s: list, s: mpc.MPCSettings, nx: int,
+def _others(parts: dict, solve: Any, roll: Any, d0s: Any, s: mpc.MPCSettings, nx: int,
             nu: int, ca: Any) -> Any:
     """``rti_others(U, xs, J, iterations, x, u_prev, x_ref, dist, U_warm)``: the other starts
-    ``d0s`` (functions of ``U_warm``), each linearised around its own rollout and solved, and
-    the best by J of them and the given solution (U, xs, J); iterations summed."""
+    of ``d0s(U_warm, u_prev)`` (every start, stacked), each linearised around its own rollout
+    and solved, and the best by J of them and the given solution (U, xs, J); iterations
+    summed."""
     P, n = s.P, s.M * nu
     x, u_prev, x_ref, dist = (ca.MX.sym(k, m) for k, m in
                               (("x", nx), ("u_prev", nu), ("x_ref", nx), ("dist", nx)))

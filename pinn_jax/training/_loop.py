@@ -250,7 +250,7 @@ def _polish(net: nn.Module, scaling: Scaling, system: System, settings: TrainSet
     t0 = time.perf_counter()
     cal = calibrated(system, values)
     gn = settings.gauss_newton
-    points = gn.points if settings.polish_points is None else int(settings.polish_points)
+    points = max(1, round(float(settings.polish_share) * int(gn.points)))
     st = dataclasses.replace(settings, learn_params=(), data=(), gauss_newton=dataclasses.replace(
         gn, steps=int(settings.polish_steps), points=points, self_loop_fraction=0.0))
     names = term_names(system)

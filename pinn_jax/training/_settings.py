@@ -139,8 +139,8 @@ class TrainSettings:
     their nominal value, within ``param_bounds`` {name: (lo, hi)} when given, by a logistic
     map), then (``refine_params``) refined by least squares on the data term with the
     equations from the joint estimates, then ``polish_steps`` Gauss-Newton iterations of the
-    network alone on the equations with those estimates (pools of ``polish_points`` points,
-    None: ``gauss_newton.points``, without the data's share); a share ``data_collocation`` of
+    network alone on the equations with those estimates (pools of ``polish_share`` times
+    ``gauss_newton.points`` points, without the data's share); a share ``data_collocation`` of
     the operating bank sits at the data's start states and inputs, so the residuals hold the
     network to the equations where it meets the data."""
 
@@ -170,7 +170,7 @@ class TrainSettings:
     param_bounds: Any = None
     refine_params: bool = True
     polish_steps: int = 100
-    polish_points: int | None = None
+    polish_share: float = 0.5
 
 
 def stiffness_mode(settings: TrainSettings) -> bool | str:

@@ -131,7 +131,7 @@ class TrainConfig:
     refine_params: bool = _TRAIN.refine_params
     # then Gauss-Newton iterations of the network alone on the calibrated equations (0: none)
     polish_steps: int = _TRAIN.polish_steps
-    polish_points: int | None = _TRAIN.polish_points  # their pools (null: gauss_newton.points)
+    polish_share: float = _TRAIN.polish_share  # its pools: this share of gauss_newton.points
 
 
 @dataclass

@@ -181,8 +181,8 @@ def _plant_data(system: System, settings: training.TrainSettings) -> Any:
         fail("train.data_horizon", settings.data_horizon, "must be >= 1")
     if int(settings.polish_steps) < 0:
         fail("train.polish_steps", settings.polish_steps, "must be >= 0")
-    if settings.polish_points is not None and int(settings.polish_points) < 1:
-        fail("train.polish_points", settings.polish_points, "must be >= 1 (or null)")
+    if not 0.0 < float(settings.polish_share) <= 1.0:
+        fail("train.polish_share", settings.polish_share, "must be in (0, 1]")
     if not 0.0 <= float(settings.data_collocation) < 1.0:
         fail("train.data_collocation", settings.data_collocation, "must be in [0, 1)")
     if settings.data_noise is not None:
