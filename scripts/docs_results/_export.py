@@ -47,7 +47,7 @@ def _ratio_rows(case: str, e: dict) -> list[list[str]]:
         ise = e[f"ise_ratio_{a}_vs_{b}"]
         sp = e[f"speedup_median_{a}_vs_{b}"]
         rows.append([case, f"{NAMES[a]} / {NAMES[b]}", ", ".join(f"{v:.3f}" for v in ise),
-                     ", ".join(times(v) for v in sp)])
+                     ", ".join(f"{num(v, 2)}x" for v in sp)])
     return rows
 
 
