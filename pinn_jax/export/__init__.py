@@ -119,20 +119,18 @@ def export(model: PINNModel, fmt: str, out: str, *, force: bool = False,
         raise ValueError("export: format 'rti' needs the MPC settings (settings=...)")
 
     def fill(tmp: str) -> None:
-        meta = metadata(model, fmt, [], dtype)
+        extra = {}
         if fmt == "rti":
-            meta["files"] = write_rti_c(rti_functions(model, settings), tmp, "rti")
-            meta["mpc_settings"] = settings._replace(mode="rti")._asdict()
-            write_json(os.path.join(tmp, "model.json"), meta)
-            return
-        if fmt == "onnx":
+            files = write_rti_c(rti_functions(model, settings), tmp, "rti")
+            extra["mpc_settings"] = settings._replace(mode="rti")._asdict()
+        elif fmt == "onnx":
             write_bytes(os.path.join(tmp, "predict.onnx"), onnx_model(model, dtype).SerializeToString())
             files = ["predict.onnx"]
         else:
             funcs = casadi_functions(model)
             files = (write_casadi(funcs, tmp) if fmt == "casadi"
                      else write_c(funcs, tmp, f"{model.system.name}_pinn"))
-        write_json(os.path.join(tmp, "model.json"), metadata(model, fmt, files, dtype))
+        write_json(os.path.join(tmp, "model.json"), {**metadata(model, fmt, files, dtype), **extra})
 
     return replace_dir(out, fill)
 

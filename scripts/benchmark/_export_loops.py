@@ -20,7 +20,10 @@ SEEDS = (0, 1, 2, 3, 4)
 DO_MPC_CASES = ("cstr",)  # the cases with a do-mpc example (examples/do_mpc/<case>_pinn.py)
 EXAMPLES = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__)))), "examples", "do_mpc")
-# (name, run, reference run) of the ratios reported per seed
+LABELS = {"pinn_jax": "pinn_jax PINN-MPC", "casadi-ipopt-pinn": "IPOPT on the PINN",
+          "do-mpc-pinn": "do-mpc on the PINN", "casadi-ipopt": "IPOPT on the true model"}
+"""The controllers of the section, by their keys in its block."""
+# (run, reference run) of the ratios reported per seed
 RATIOS = (("casadi-ipopt-pinn", "casadi-ipopt"), ("do-mpc-pinn", "pinn_jax"),
           ("pinn_jax", "casadi-ipopt"))
 

@@ -8,6 +8,7 @@ from typing import Any
 
 from pinn_jax.io import write_bytes
 
+from ._export_loops import LABELS, RATIOS
 from ._mpc import MPC_COMPARISONS
 from ._numerics import REFERENCES
 
@@ -133,14 +134,11 @@ def _export_loop_rows(case: str, r: dict) -> list[str]:
     if not e:
         return []
     seeds = f"seeds {e['seeds'][0]}-{e['seeds'][-1]}"
-    names = {"casadi-ipopt-pinn": "IPOPT on the PINN", "do-mpc-pinn": "do-mpc on the PINN",
-             "pinn_jax": "pinn_jax PINN-MPC", "casadi-ipopt": "IPOPT on the true model"}
     lines = []
-    for key in [k for k in e if k.startswith("ise_ratio") and k.endswith("_range")]:
-        a, b = key[len("ise_ratio_"):-len("_range")].split("_vs_")
+    for a, b in [(a, b) for a, b in RATIOS if f"ise_ratio_{a}_vs_{b}_range" in e]:
+        lo, hi = e[f"ise_ratio_{a}_vs_{b}_range"]
         sp = e[f"speedup_median_{a}_vs_{b}_range"]
-        lo, hi = e[key]
-        lines.append(f"| {case} | closed loops, {seeds}: {names[a]} vs {names[b]}, ISE ratio "
+        lines.append(f"| {case} | closed loops, {seeds}: {LABELS[a]} vs {LABELS[b]}, ISE ratio "
                      f"(speed-up of the median step) | {lo:.4f}-{hi:.4f} | | "
                      f"{sp[0]:.2f}-{sp[1]:.2f}x |")
     return lines
