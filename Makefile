@@ -6,6 +6,7 @@ STAMP   := $(VENV)/.install-stamp
 # one BLAS/XLA thread per process: two single-threaded jobs on two cores is the fastest layout here
 export XLA_FLAGS ?= --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1
 export OMP_NUM_THREADS ?= 1
+export OPENBLAS_NUM_THREADS ?= 1
 export JAX_PLATFORMS ?= cpu
 export TF_CPP_MIN_LOG_LEVEL ?= 2
 # the four-tank example is a user plant outside the package: its module is found on PYTHONPATH

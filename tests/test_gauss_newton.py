@@ -231,3 +231,29 @@ def test_extra_rows_join_the_residual_and_its_jacobian():
     want = float(jnp.sum(r_pts**2) + jnp.sum(extra(theta) ** 2))
     np.testing.assert_allclose(float(out.loss), want, rtol=1e-12)
     assert float(out.loss_new) < float(out.loss)
+
+
+def test_host_direction_is_the_jitted_direction_and_nan_where_it_cannot_be_formed():
+    rng = np.random.default_rng(3)
+    for m, n in ((40, 15), (15, 40)):  # parameter space, then sample space
+        J, r = rng.standard_normal((m, n)), rng.standard_normal(m)
+        want = np.asarray(training.gauss_newton_direction(jnp.asarray(J), jnp.asarray(r), 1e-4))
+        np.testing.assert_allclose(training.host_direction(J, r, 1e-4), want, rtol=1e-10,
+                                   atol=1e-12)
+    J[0, 0] = np.nan
+    assert np.all(np.isnan(training.host_direction(J, r, 1e-4)))
+
+
+def test_host_and_xla_linear_algebra_give_the_same_stage():
+    base = {"adam.steps": 20, "precision": "float64", "stages": ["adam", "gauss_newton"],
+            "gauss_newton.steps": 5, "gauss_newton.points": 64}
+    runs = [training.train(CSTR, tiny_settings(**base, **{"gauss_newton.linalg": mode}), seed=0,
+                           progress=False).history["gauss_newton"] for mode in ("host", "xla")]
+    np.testing.assert_allclose(runs[0]["loss"], runs[1]["loss"], rtol=1e-9)
+    assert runs[0]["damping"] == runs[1]["damping"]
+    assert training.resolved_linalg(training.TrainSettings().gauss_newton) == (
+        "host" if jax.default_backend() == "cpu" else "xla")
+    for bad, why in (("gpu", "must be auto, host or xla"), ("host", "needs gauss_newton.gram")):
+        extra = {"gauss_newton.gram": "float32"} if bad == "host" else {}
+        with pytest.raises(ValueError, match=f"train.gauss_newton.linalg={bad!r}.*{why}"):
+            config.validate_train(tiny_cfg(**{"gauss_newton.linalg": bad}, **extra))

@@ -14,7 +14,9 @@ from pinn_jax.training._gauss_newton import (
     gauss_newton,
     gauss_newton_direction,
     gauss_newton_iteration,
+    host_direction,
     residual_pool,
+    resolved_linalg,
     self_loop_points,
 )
 from pinn_jax.training._lbfgs import lbfgs
@@ -56,9 +58,9 @@ __all__ = ["DATA_AXIS", "STAGES", "AdamSettings", "GNStep", "GaussNewtonSettings
            "TrainSettings", "TrainState", "TrainingDiverged", "ValidationSettings",
            "adam_schedule", "box_walk", "calibrated", "check_learnable", "data_devices",
            "dtype_of", "gauss_newton",
-           "gauss_newton_direction", "gauss_newton_iteration", "in_box", "init_params",
-           "initial_coords", "lbfgs",
+           "gauss_newton_direction", "gauss_newton_iteration", "host_direction", "in_box",
+           "init_params", "initial_coords", "lbfgs",
            "load_checkpoint", "make_net", "make_objective", "make_validation", "n_params", "near_set",
            "operating_bank", "placement", "random_input_sequences", "random_level_sequences",
-           "refine", "residual_pool", "resolve_devices", "sample_pool", "save_checkpoint",
+           "refine", "residual_pool", "resolve_devices", "resolved_linalg", "sample_pool", "save_checkpoint",
            "self_loop_points", "standard_errors", "to_physical", "train", "true_step_fn", "validation_set"]

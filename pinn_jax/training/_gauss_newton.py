@@ -26,6 +26,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.linalg
 from jax.flatten_util import ravel_pytree
 from tqdm.auto import tqdm
 
@@ -127,13 +128,16 @@ def _preconditioned_cg(J: Array, r: Array, mu: Array, gram: Any, steps: int, sma
 
 def gauss_newton_iteration(point_res: Callable, n_search: int,
                            extra: Callable[[Array], Array] | None = None, gram: Any = None,
-                           cg_steps: int = 5) -> Callable[[Array, Batch, Array], GNStep]:
-    """The jitted iteration ``(theta, batch, lam) -> GNStep`` for the point residual
+                           cg_steps: int = 5, linalg: str = "xla"
+                           ) -> Callable[[Array, Batch, Array], GNStep]:
+    """The iteration ``(theta, batch, lam) -> GNStep`` for the point residual
     ``point_res(theta, x, u, t) -> (k,)`` and ``n_search`` step sizes; ``extra(theta) -> (m,)``
     (if any) are further residual rows, already scaled (the data term); ``gram``, ``cg_steps``
-    as in ``gauss_newton_direction``.  Trial points whose
-    loss is not finite are never chosen; with none finite, ``loss_new`` is inf (the step is not
-    taken) and ``nonfinite`` is set."""
+    as in ``gauss_newton_direction``.  ``linalg="xla"``: one jitted function; ``"host"``: the
+    Jacobian and the line search jitted, the Gram matrix and its Cholesky solve by the host's
+    LAPACK in between (``host_direction``; on a CPU about 2.5x faster than XLA's float64 matrix
+    product).  Trial points whose loss is not finite are never chosen; with none finite,
+    ``loss_new`` is inf (the step is not taken) and ``nonfinite`` is set."""
     etas = 2.0 ** -np.arange(n_search)
 
     def resid(theta, b):
@@ -141,14 +145,14 @@ def gauss_newton_iteration(point_res: Callable, n_search: int,
         r = r.reshape(-1) / jnp.sqrt(b.t.shape[0])
         return r if extra is None else jnp.concatenate([r, extra(theta)])
 
-    @jax.jit
-    def iteration(theta, b, lam):
-        r = resid(theta, b)
+    def linearise(theta, b):
         J = jax.vmap(jax.jacrev(point_res), in_axes=(None, 0, 0, 0))(theta, b.x, b.u, b.t)
         J = J.reshape(-1, theta.shape[0]) / jnp.sqrt(b.t.shape[0])
         if extra is not None:
             J = jnp.concatenate([J, jax.jacrev(extra)(theta)], axis=0)
-        delta = gauss_newton_direction(J, r, lam, gram, cg_steps)
+        return J, resid(theta, b)
+
+    def search(theta, b, delta, r):
         eta = jnp.asarray(etas, theta.dtype)
         trials = jax.vmap(lambda e: jnp.sum(resid(theta - e * delta, b) ** 2))(eta)
         bad = ~jnp.isfinite(trials) | ~jnp.all(jnp.isfinite(delta))
@@ -156,7 +160,52 @@ def gauss_newton_iteration(point_res: Callable, n_search: int,
         k = jnp.argmin(trials)
         return GNStep(-eta[k] * delta, jnp.sum(r**2), trials[k], eta[k], jnp.any(bad))
 
-    return iteration
+    if linalg == "xla":
+        @jax.jit
+        def iteration(theta, b, lam):
+            J, r = linearise(theta, b)
+            return search(theta, b, gauss_newton_direction(J, r, lam, gram, cg_steps), r)
+
+        return iteration
+    if linalg != "host" or gram is not None:
+        raise ValueError(f"linalg must be 'xla', or 'host' with a float64 Gram matrix; got "
+                         f"linalg={linalg!r}, gram={gram!r}")
+    lin, srch = jax.jit(linearise), jax.jit(search)
+
+    def host_iteration(theta, b, lam):
+        J, r = lin(theta, b)
+        delta = host_direction(np.asarray(J), np.asarray(r), float(lam))
+        return srch(theta, b, jnp.asarray(delta, theta.dtype), r)
+
+    return host_iteration
+
+
+def resolved_linalg(gs: Any) -> str:
+    """Where the stage's linear algebra runs: ``gs.linalg`` ("host" or "xla"), or for "auto"
+    the host when JAX runs on the CPU and the Gram matrix is float64, else XLA."""
+    if gs.linalg != "auto":
+        return str(gs.linalg)
+    return "host" if jax.default_backend() == "cpu" and gs.gram == "float64" else "xla"
+
+
+def host_direction(J: np.ndarray, r: np.ndarray, lam: float) -> np.ndarray:
+    """``gauss_newton_direction(J, r, lam)`` by the host's BLAS and LAPACK (numpy, scipy):
+    the same damped step, NaN where J or r is not finite or the damped Gram matrix has no
+    Cholesky factor (the line search then rejects it)."""
+    m, n = J.shape
+    if not (np.all(np.isfinite(J)) and np.all(np.isfinite(r))):
+        return np.full(n, np.nan, J.dtype)
+    small = m < n
+    G = J @ J.T if small else J.T @ J
+    mu = lam * np.trace(G) / n + np.finfo(J.dtype).tiny
+    G[np.diag_indices_from(G)] += mu
+    try:
+        chol = scipy.linalg.cho_factor(G, overwrite_a=True, check_finite=False)
+    except np.linalg.LinAlgError:
+        return np.full(n, np.nan, J.dtype)
+    if small:
+        return J.T @ scipy.linalg.cho_solve(chol, r, check_finite=False)
+    return scipy.linalg.cho_solve(chol, J.T @ r, check_finite=False)
 
 
 def residual_pool(point_res: Callable, draw: Callable[[Array], Batch], n: int
@@ -264,7 +313,7 @@ def gauss_newton(net: nn.Module, scaling: Scaling, system: System, settings: Tra
     rows = weighted_data_rows(obj, weights)
     iteration = gauss_newton_iteration(
         point_res, int(gs.line_search), None if rows is None else lambda th: rows(unravel(th)),
-        None if gs.gram == "float64" else jnp.float32, int(gs.cg_steps))
+        None if gs.gram == "float64" else jnp.float32, int(gs.cg_steps), resolved_linalg(gs))
     n_self = int(round(float(gs.self_loop_fraction) * int(gs.points)))
     n_draw = int(gs.points) - n_self if int(gs.rar_candidates) == 0 else int(gs.rar_candidates)
     draw = jax.jit(lambda k: sample_pool(k, system, scaling, n_draw, settings.sampling, bank,

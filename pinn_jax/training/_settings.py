@@ -78,7 +78,10 @@ class GaussNewtonSettings:
     states the network itself visits in self-loop rollouts of ``self_loop_steps`` steps from
     the nominal point (random input walks and levels); ``gram`` ``"float64"`` (the Gram matrix
     and its Cholesky factor in the network's float64) or ``"float32"`` (formed in float32 and
-    used as the preconditioner of ``cg_steps`` conjugate-gradient iterations in float64)."""
+    used as the preconditioner of ``cg_steps`` conjugate-gradient iterations in float64);
+    ``linalg``: where the Gram matrix and its Cholesky solve run, ``"host"`` (numpy/scipy
+    between two jitted parts), ``"xla"`` (inside one jitted iteration) or ``"auto"`` (host on a
+    CPU backend with a float64 Gram matrix, else XLA)."""
 
     steps: int = 200
     points: int = 2048
@@ -91,6 +94,7 @@ class GaussNewtonSettings:
     self_loop_steps: int = 50
     gram: str = "float64"
     cg_steps: int = 5
+    linalg: str = "auto"
 
 
 @dataclass(frozen=True)

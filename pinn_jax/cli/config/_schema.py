@@ -71,6 +71,9 @@ class GaussNewtonConfig:
     self_loop_steps: int = _GN.self_loop_steps  # length of those self-loop rollouts
     gram: str = _GN.gram  # float64 | float32 (preconditioner of cg_steps float64 CG steps)
     cg_steps: int = _GN.cg_steps
+    # where the Gram matrix and its Cholesky solve run: host (numpy/scipy) | xla | auto (host on
+    # a CPU backend with gram=float64, else xla)
+    linalg: str = _GN.linalg
 
 
 @dataclass

@@ -56,6 +56,10 @@ def _check_stages(t: Any) -> None:
     gn = t.gauss_newton
     if gn.gram not in ("float64", "float32"):
         fail("train.gauss_newton.gram", gn.gram, "must be float64 or float32")
+    if gn.linalg not in ("auto", "host", "xla"):
+        fail("train.gauss_newton.linalg", gn.linalg, "must be auto, host or xla")
+    if gn.linalg == "host" and gn.gram != "float64":
+        fail("train.gauss_newton.linalg", gn.linalg, "host needs gauss_newton.gram=float64")
     if gn.cg_steps < 0:
         fail("train.gauss_newton.cg_steps", gn.cg_steps, "must be >= 0")
     if not 0.0 <= gn.self_loop_fraction < 1.0:
