@@ -257,3 +257,50 @@ def test_host_and_xla_linear_algebra_give_the_same_stage():
         extra = {"gauss_newton.gram": "float32"} if bad == "host" else {}
         with pytest.raises(ValueError, match=f"train.gauss_newton.linalg={bad!r}.*{why}"):
             config.validate_train(tiny_cfg(**{"gauss_newton.linalg": bad}, **extra))
+
+
+def test_point_weights_give_the_weighted_mean_loss_and_its_gauss_newton_step():
+    """r_i(theta) = theta - c_i: with weights w the loss is sum w_i (theta - c_i)^2 / sum w, and
+    one undamped Gauss-Newton step lands on the weighted mean of the c_i."""
+    from pinn_jax.residuals import Batch
+
+    c = jnp.asarray([0.0, 1.0, 4.0])
+    w = jnp.asarray([1.0, 1.0, 0.5])
+
+    def point_res(theta, x, u, t):
+        return theta[:1] - x[:1]
+
+    b = Batch(c[:, None], jnp.zeros((3, 1)), jnp.zeros(3))
+    theta, lam = jnp.asarray([10.0]), jnp.asarray(1e-12)
+    for linalg in ("xla", "host"):
+        out = training.gauss_newton_iteration(point_res, 1, linalg=linalg)(theta, b, lam, w)
+        np.testing.assert_allclose(float(out.loss), float(jnp.sum(w * (10.0 - c) ** 2) / 2.5))
+        np.testing.assert_allclose(np.asarray(theta + out.delta), [3.0 / 2.5], rtol=1e-9)
+        plain = training.gauss_newton_iteration(point_res, 1, linalg=linalg)(theta, b, lam)
+        np.testing.assert_allclose(np.asarray(theta + plain.delta), [5.0 / 3.0], rtol=1e-9)
+
+
+def test_box_weight_weighs_the_box_points_of_the_pool_and_is_checked():
+    sampling = dataclasses.replace(tiny_settings().sampling, operating_fraction=0.5)
+    bank = (np.tile(CSTR.x_nominal, (8, 1)), np.tile(CSTR.u_nominal, (8, 1)))
+    sc = pj.nets.make_scaling(CSTR)
+    b, near = training.sample_pool(jax.random.PRNGKey(0), CSTR, sc, 400, sampling, bank,
+                                   jnp.float64, regions=True)
+    plain = training.sample_pool(jax.random.PRNGKey(0), CSTR, sc, 400, sampling, bank, jnp.float64)
+    assert all(np.array_equal(p, q) for p, q in zip(b, plain, strict=True))
+    frac = float(sampling.operating_fraction)
+    assert abs(float(np.mean(near)) - frac) < 0.1
+    # near points sit within a few jitters of the bank state, box points anywhere
+    d = np.abs(np.asarray(b.x) - CSTR.x_nominal) / (CSTR.x_hi - CSTR.x_lo)
+    assert np.all(d[np.asarray(near)] < 0.2) and np.max(d[~np.asarray(near)]) > 0.3
+    base = {"adam.steps": 20, "precision": "float64", "stages": ["adam", "gauss_newton"],
+            "gauss_newton.steps": 3, "gauss_newton.points": 64}
+    h = [training.train(CSTR, tiny_settings(**base, **{"gauss_newton.box_weight": bw}), seed=0,
+                        progress=False).history["gauss_newton"]["loss"] for bw in (1.0, 0.01)]
+    assert h[0] != h[1] and np.all(np.isfinite(h[1]))
+    for bad, why in ((0.0, "must be a finite number > 0"), (float("nan"), "must be a finite")):
+        with pytest.raises(ValueError, match=f"train.gauss_newton.box_weight={bad!r}.*{why}"):
+            config.validate_train(tiny_cfg(**{"gauss_newton.box_weight": bad}))
+    with pytest.raises(ValueError, match="rar_candidates"):
+        config.validate_train(tiny_cfg(**{"gauss_newton.box_weight": 0.5,
+                                          "gauss_newton.rar_candidates": 4096}))

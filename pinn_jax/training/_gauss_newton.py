@@ -137,24 +137,33 @@ def gauss_newton_iteration(point_res: Callable, n_search: int,
     Jacobian and the line search jitted, the Gram matrix and its Cholesky solve by the host's
     LAPACK in between (``host_direction``; on a CPU about 2.5x faster than XLA's float64 matrix
     product).  Trial points whose loss is not finite are never chosen; with none finite,
-    ``loss_new`` is inf (the step is not taken) and ``nonfinite`` is set."""
+    ``loss_new`` is inf (the step is not taken) and ``nonfinite`` is set.  The iteration's
+    optional fourth argument ``w`` (B,) weighs the points: the loss is then the ``w``-weighted
+    mean of the squared point residuals."""
     etas = 2.0 ** -np.arange(n_search)
 
-    def resid(theta, b):
-        r = jax.vmap(point_res, in_axes=(None, 0, 0, 0))(theta, b.x, b.u, b.t)
-        r = r.reshape(-1) / jnp.sqrt(b.t.shape[0])
+    def scaled(rows, b, w):
+        """Point rows (B, ...) scaled to the rows of the mean (``w`` None) or the ``w``-weighted
+        mean of the squares, flattened to (B * k, ...)."""
+        if w is None:
+            return rows.reshape((-1,) + rows.shape[2:]) / jnp.sqrt(b.t.shape[0])
+        f = jnp.sqrt(w / jnp.sum(w)).astype(rows.dtype)
+        return (rows * f.reshape((-1,) + (1,) * (rows.ndim - 1))).reshape((-1,) + rows.shape[2:])
+
+    def resid(theta, b, w):
+        r = scaled(jax.vmap(point_res, in_axes=(None, 0, 0, 0))(theta, b.x, b.u, b.t), b, w)
         return r if extra is None else jnp.concatenate([r, extra(theta)])
 
-    def linearise(theta, b):
+    def linearise(theta, b, w):
         J = jax.vmap(jax.jacrev(point_res), in_axes=(None, 0, 0, 0))(theta, b.x, b.u, b.t)
-        J = J.reshape(-1, theta.shape[0]) / jnp.sqrt(b.t.shape[0])
+        J = scaled(J, b, w)
         if extra is not None:
             J = jnp.concatenate([J, jax.jacrev(extra)(theta)], axis=0)
-        return J, resid(theta, b)
+        return J, resid(theta, b, w)
 
-    def search(theta, b, delta, r):
+    def search(theta, b, delta, r, w):
         eta = jnp.asarray(etas, theta.dtype)
-        trials = jax.vmap(lambda e: jnp.sum(resid(theta - e * delta, b) ** 2))(eta)
+        trials = jax.vmap(lambda e: jnp.sum(resid(theta - e * delta, b, w) ** 2))(eta)
         bad = ~jnp.isfinite(trials) | ~jnp.all(jnp.isfinite(delta))
         trials = jnp.where(bad, jnp.inf, trials)
         k = jnp.argmin(trials)
@@ -162,9 +171,9 @@ def gauss_newton_iteration(point_res: Callable, n_search: int,
 
     if linalg == "xla":
         @jax.jit
-        def iteration(theta, b, lam):
-            J, r = linearise(theta, b)
-            return search(theta, b, gauss_newton_direction(J, r, lam, gram, cg_steps), r)
+        def iteration(theta, b, lam, w=None):
+            J, r = linearise(theta, b, w)
+            return search(theta, b, gauss_newton_direction(J, r, lam, gram, cg_steps), r, w)
 
         return iteration
     if linalg != "host" or gram is not None:
@@ -172,10 +181,10 @@ def gauss_newton_iteration(point_res: Callable, n_search: int,
                          f"linalg={linalg!r}, gram={gram!r}")
     lin, srch = jax.jit(linearise), jax.jit(search)
 
-    def host_iteration(theta, b, lam):
-        J, r = lin(theta, b)
+    def host_iteration(theta, b, lam, w=None):
+        J, r = lin(theta, b, w)
         delta = host_direction(np.asarray(J), np.asarray(r), float(lam))
-        return srch(theta, b, jnp.asarray(delta, theta.dtype), r)
+        return srch(theta, b, jnp.asarray(delta, theta.dtype), r, w)
 
     return host_iteration
 
@@ -270,13 +279,41 @@ def empty_history() -> dict[str, Any]:
     return {"iter": [], "loss": [], "time_s": [], "damping": [], "eta": [], "nonfinite_steps": 0}
 
 
-def _with_self_loop(pool: Callable, self_loop: Callable) -> Callable[[Array, Array], Batch]:
-    """``pool(key, theta)`` with the points of ``self_loop(key', theta)`` appended."""
+def _pool(net: nn.Module, scaling: Scaling, system: System, settings: TrainSettings,
+          point_res: Callable, bank: Any, dtype: Any, net_params: Callable[[Array], Any]
+          ) -> Callable[[Array, Array], tuple[Batch, Array | None]]:
+    """``pool(key, theta) -> (batch, w)``: the stage's collocation pool (drawn like the Adam
+    pool, or by residual; a share at the network's self-loop states) and its point weights,
+    None when all are equal, else ``box_weight`` for the points uniform over the box and 1 for
+    the rest."""
+    gs = settings.gauss_newton
+    n_self = int(round(float(gs.self_loop_fraction) * int(gs.points)))
+    n_draw = int(gs.points) - n_self if int(gs.rar_candidates) == 0 else int(gs.rar_candidates)
+    box_w = float(gs.box_weight)
+
+    @jax.jit
+    def draw(k):
+        if box_w == 1.0:
+            return sample_pool(k, system, scaling, n_draw, settings.sampling, bank, dtype), None
+        b, near = sample_pool(k, system, scaling, n_draw, settings.sampling, bank, dtype, True)
+        return b, jnp.where(near, 1.0, box_w).astype(dtype)
+
+    if int(gs.rar_candidates) > 0:
+        chosen = residual_pool(point_res, lambda k: draw(k)[0], int(gs.points) - n_self)
+        pool = lambda k, th: (chosen(k, th), None)  # noqa: E731
+    else:
+        pool = lambda k, th: draw(k)  # noqa: E731
+    if n_self == 0:
+        return pool
+    self_loop = self_loop_points(net, scaling, system, net_params, n_self,
+                                 int(gs.self_loop_steps), int(settings.sampling.operating_hold),
+                                 dtype)
 
     def both(key, theta):
         k_pool, k_self = jax.random.split(key)
-        a, b = pool(k_pool, theta), self_loop(k_self, theta)
-        return Batch(*(jnp.concatenate([p, q], axis=0) for p, q in zip(a, b, strict=True)))
+        (a, w), b = pool(k_pool, theta), self_loop(k_self, theta)
+        joined = Batch(*(jnp.concatenate([p, q], axis=0) for p, q in zip(a, b, strict=True)))
+        return joined, None if w is None else jnp.concatenate([w, jnp.ones(n_self, w.dtype)])
 
     return both
 
@@ -314,18 +351,8 @@ def gauss_newton(net: nn.Module, scaling: Scaling, system: System, settings: Tra
     iteration = gauss_newton_iteration(
         point_res, int(gs.line_search), None if rows is None else lambda th: rows(unravel(th)),
         None if gs.gram == "float64" else jnp.float32, int(gs.cg_steps), resolved_linalg(gs))
-    n_self = int(round(float(gs.self_loop_fraction) * int(gs.points)))
-    n_draw = int(gs.points) - n_self if int(gs.rar_candidates) == 0 else int(gs.rar_candidates)
-    draw = jax.jit(lambda k: sample_pool(k, system, scaling, n_draw, settings.sampling, bank,
-                                         dtype))
-    if int(gs.rar_candidates) > 0:
-        pool = residual_pool(point_res, draw, int(gs.points) - n_self)
-    else:
-        pool = lambda k, th: draw(k)  # noqa: E731
-    if n_self > 0:
-        pool = _with_self_loop(pool, self_loop_points(
-            net, scaling, system, lambda th: obj.net_params(unravel(th)), n_self, int(gs.self_loop_steps),
-            int(settings.sampling.operating_hold), dtype))
+    pool = _pool(net, scaling, system, settings, point_res, bank, dtype,
+                 lambda th: obj.net_params(unravel(th)))
     hist = empty_history()
     lam, total, every = float(gs.damping), int(gs.steps), max(1, int(gs.resample_every))
     bar = tqdm(total=total, desc=f"gauss-newton {system.name}", disable=not progress,
@@ -334,8 +361,8 @@ def gauss_newton(net: nn.Module, scaling: Scaling, system: System, settings: Tra
     batch = None
     for i in range(total):
         if i % every == 0:
-            batch = pool(jax.random.fold_in(key, i), theta)
-        out = iteration(theta, batch, jnp.asarray(lam, theta.dtype))
+            batch, w = pool(jax.random.fold_in(key, i), theta)
+        out = iteration(theta, batch, jnp.asarray(lam, theta.dtype), w)
         loss, loss_new, eta = float(out.loss), float(out.loss_new), float(out.eta)
         accepted = np.isfinite(loss_new) and loss_new < loss
         if bool(out.nonfinite):

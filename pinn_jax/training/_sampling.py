@@ -102,11 +102,13 @@ def random_level_sequences(system: System, key: Array, n: int, steps: int, hold:
 
 
 def sample_pool(key: Array, system: System, scaling: Scaling, n: int, sampling: SamplingSettings,
-                bank: tuple[Array, Array] | None, dtype: Any) -> Batch:
+                bank: tuple[Array, Array] | None, dtype: Any, regions: bool = False
+                ) -> Batch | tuple[Batch, Array]:
     """``n`` collocation points: a share uniform over the table-S3 box, a share near the
     operating bank (jittered states; inputs within ``operating_u_spread`` max moves of the
     bank's, or, for a share ``operating_jump_fraction``, uniform in the bounds: the jumps of
-    input levels), t uniform in [0, t_max] with a share at t = 0."""
+    input levels), t uniform in [0, t_max] with a share at t = 0.  ``regions``: also return
+    the (n,) mask of the points drawn near the bank (False: uniform over the box)."""
     k_box_x, k_box_u, k_t, k_t0, k_idx, k_jit, k_du, k_mix = jax.random.split(key, 8)
     nd = system.n_diff
     x_lo, x_hi = jnp.asarray(system.x_lo[:nd]), jnp.asarray(system.x_hi[:nd])
@@ -129,9 +131,12 @@ def sample_pool(key: Array, system: System, scaling: Scaling, n: int, sampling: 
         use = (jax.random.uniform(k_mix, (n,)) < frac)[:, None]
         x = jnp.where(use, ox, x)
         u = jnp.where(use, ou, u)
+    else:
+        use = jnp.zeros((n, 1), bool)
     t = jax.random.uniform(k_t, (n,), jnp.float64, 0.0, scaling.t_max)
     t = jnp.where(jax.random.uniform(k_t0, (n,)) < float(sampling.t0_fraction), 0.0, t)
-    return Batch(x.astype(dtype), u.astype(dtype), t.astype(dtype))
+    b = Batch(x.astype(dtype), u.astype(dtype), t.astype(dtype))
+    return (b, use[:, 0]) if regions else b
 
 
 def in_box(system: System, xs: np.ndarray) -> np.ndarray:

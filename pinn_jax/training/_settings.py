@@ -81,7 +81,9 @@ class GaussNewtonSettings:
     used as the preconditioner of ``cg_steps`` conjugate-gradient iterations in float64);
     ``linalg``: where the Gram matrix and its Cholesky solve run, ``"host"`` (numpy/scipy
     between two jitted parts), ``"xla"`` (inside one jitted iteration) or ``"auto"`` (host on a
-    CPU backend with a float64 Gram matrix, else XLA)."""
+    CPU backend with a float64 Gram matrix, else XLA); ``box_weight``: the loss weight of the
+    pool's points drawn uniform over the box, relative to those near the operating bank (the
+    loss is the weighted mean)."""
 
     steps: int = 200
     points: int = 2048
@@ -95,6 +97,7 @@ class GaussNewtonSettings:
     gram: str = "float64"
     cg_steps: int = 5
     linalg: str = "auto"
+    box_weight: float = 1.0
 
 
 @dataclass(frozen=True)

@@ -74,6 +74,9 @@ class GaussNewtonConfig:
     # where the Gram matrix and its Cholesky solve run: host (numpy/scipy) | xla | auto (host on
     # a CPU backend with gram=float64, else xla)
     linalg: str = _GN.linalg
+    # loss weight of the pool's points uniform over the box, relative to those near the
+    # operating bank (a weighted mean); 1: all equal
+    box_weight: float = _GN.box_weight
 
 
 @dataclass

@@ -60,6 +60,11 @@ def _check_stages(t: Any) -> None:
         fail("train.gauss_newton.linalg", gn.linalg, "must be auto, host or xla")
     if gn.linalg == "host" and gn.gram != "float64":
         fail("train.gauss_newton.linalg", gn.linalg, "host needs gauss_newton.gram=float64")
+    if not (math.isfinite(gn.box_weight) and gn.box_weight > 0):
+        fail("train.gauss_newton.box_weight", gn.box_weight, "must be a finite number > 0")
+    if gn.box_weight != 1.0 and gn.rar_candidates > 0:
+        fail("train.gauss_newton.box_weight", gn.box_weight,
+             "must be 1 with pools chosen by residual (gauss_newton.rar_candidates > 0)")
     if gn.cg_steps < 0:
         fail("train.gauss_newton.cg_steps", gn.cg_steps, "must be >= 0")
     if not 0.0 <= gn.self_loop_fraction < 1.0:

@@ -3,6 +3,16 @@ seed: 0
 out_dir: pinn_jax/models/fourtank
 model: pinn
 model_dir: models/fourtank
+calibrated: false
+plant:
+  params: {}
+simulate:
+  steps: 200
+  inputs: walk
+  hold: 3
+  noise: true
+  measured: null
+  out: plant_data.csv
 train:
   precision: float64
   stiffness_weighting: true
@@ -56,6 +66,11 @@ train:
     line_search: 10
     max_params: 6000
     rar_candidates: 0
+    self_loop_fraction: 0.0
+    self_loop_steps: 50
+    gram: float64
+    cg_steps: 5
+    linalg: auto
   ntk:
     weighting: ntk
     every: 500
@@ -68,6 +83,15 @@ train:
     lbfgs_every: 1
     gauss_newton_every: 10
     record: true
+  data: []
+  data_horizon: 1
+  data_collocation: 0.85
+  data_noise: null
+  learn_params: []
+  param_bounds: null
+  refine_params: true
+  polish_steps: 100
+  polish_share: 0.5
 eval:
   seed: 20231
   box_samples: 1000
