@@ -301,6 +301,11 @@ def test_box_weight_weighs_the_box_points_of_the_pool_and_is_checked():
     for bad, why in ((0.0, "must be a finite number > 0"), (float("nan"), "must be a finite")):
         with pytest.raises(ValueError, match=f"train.gauss_newton.box_weight={bad!r}.*{why}"):
             config.validate_train(tiny_cfg(**{"gauss_newton.box_weight": bad}))
+    robust = training.train(CSTR, tiny_settings(**base, **{"gauss_newton.robust_scale": 1.0}),
+                            seed=0, progress=False).history["gauss_newton"]["loss"]
+    assert robust != h[0] and np.all(np.isfinite(robust))
+    with pytest.raises(ValueError, match="train.gauss_newton.robust_scale=-1.0"):
+        config.validate_train(tiny_cfg(**{"gauss_newton.robust_scale": -1.0}))
     with pytest.raises(ValueError, match="rar_candidates"):
         config.validate_train(tiny_cfg(**{"gauss_newton.box_weight": 0.5,
                                           "gauss_newton.rar_candidates": 4096}))

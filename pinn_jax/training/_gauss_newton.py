@@ -303,19 +303,49 @@ def _pool(net: nn.Module, scaling: Scaling, system: System, settings: TrainSetti
         pool = lambda k, th: (chosen(k, th), None)  # noqa: E731
     else:
         pool = lambda k, th: draw(k)  # noqa: E731
-    if n_self == 0:
-        return pool
-    self_loop = self_loop_points(net, scaling, system, net_params, n_self,
-                                 int(gs.self_loop_steps), int(settings.sampling.operating_hold),
-                                 dtype)
+    if n_self > 0:
+        pool = _with_self_loop(pool, self_loop_points(
+            net, scaling, system, net_params, n_self, int(gs.self_loop_steps),
+            int(settings.sampling.operating_hold), dtype))
+    return pool if float(gs.robust_scale) == 0.0 else \
+        _robust(pool, point_res, float(gs.robust_scale))
+
+
+def _with_self_loop(pool: Callable, self_loop: Callable
+                    ) -> Callable[[Array, Array], tuple[Batch, Array | None]]:
+    """``pool(key, theta)`` with the points of ``self_loop(key', theta)`` appended (weight 1)."""
 
     def both(key, theta):
         k_pool, k_self = jax.random.split(key)
         (a, w), b = pool(k_pool, theta), self_loop(k_self, theta)
         joined = Batch(*(jnp.concatenate([p, q], axis=0) for p, q in zip(a, b, strict=True)))
+        n_self = b.t.shape[0]
         return joined, None if w is None else jnp.concatenate([w, jnp.ones(n_self, w.dtype)])
 
     return both
+
+
+def _robust(pool: Callable, point_res: Callable, c: float
+            ) -> Callable[[Array, Array], tuple[Batch, Array]]:
+    """``pool(key, theta)`` with its weights times the Cauchy weights 1 / (1 + (e / s)^2) of
+    each point's residual norm e at ``theta``, s = c * median(e) (iteratively reweighted least
+    squares: points whose residual stays far above the pool's typical one, such as stiff
+    corners of the box, weigh less); a non-finite residual gets weight 0."""
+
+    @jax.jit
+    def reweigh(theta, b, w):
+        r = jax.vmap(point_res, in_axes=(None, 0, 0, 0))(theta, b.x, b.u, b.t)
+        e = jnp.sqrt(jnp.sum(r**2, axis=-1))
+        ok = jnp.isfinite(e)
+        s = c * jnp.median(jnp.where(ok, e, jnp.inf)) + jnp.finfo(e.dtype).tiny
+        rw = jnp.where(ok, 1.0 / (1.0 + (jnp.where(ok, e, 0.0) / s) ** 2), 0.0)
+        return rw if w is None else w * rw
+
+    def robust(key, theta):
+        b, w = pool(key, theta)
+        return b, reweigh(theta, b, w)
+
+    return robust
 
 
 def next_damping(lam: float, accepted: bool, eta: float) -> float:

@@ -83,7 +83,9 @@ class GaussNewtonSettings:
     between two jitted parts), ``"xla"`` (inside one jitted iteration) or ``"auto"`` (host on a
     CPU backend with a float64 Gram matrix, else XLA); ``box_weight``: the loss weight of the
     pool's points drawn uniform over the box, relative to those near the operating bank (the
-    loss is the weighted mean)."""
+    loss is the weighted mean); ``robust_scale`` c > 0: each pool's points also weighted by
+    1 / (1 + (e / (c median e))^2), e a point's residual norm at the pool's draw (iteratively
+    reweighted least squares with Cauchy weights; default 5), 0: off."""
 
     steps: int = 200
     points: int = 2048
@@ -98,6 +100,7 @@ class GaussNewtonSettings:
     cg_steps: int = 5
     linalg: str = "auto"
     box_weight: float = 1.0
+    robust_scale: float = 5.0
 
 
 @dataclass(frozen=True)

@@ -77,6 +77,9 @@ class GaussNewtonConfig:
     # loss weight of the pool's points uniform over the box, relative to those near the
     # operating bank (a weighted mean); 1: all equal
     box_weight: float = _GN.box_weight
+    # > 0: Cauchy weights 1 / (1 + (e / (c median e))^2) of each point's residual norm e,
+    # recomputed with every pool (iteratively reweighted least squares); 0: off
+    robust_scale: float = _GN.robust_scale
 
 
 @dataclass

@@ -65,6 +65,9 @@ def _check_stages(t: Any) -> None:
     if gn.box_weight != 1.0 and gn.rar_candidates > 0:
         fail("train.gauss_newton.box_weight", gn.box_weight,
              "must be 1 with pools chosen by residual (gauss_newton.rar_candidates > 0)")
+    if not (math.isfinite(gn.robust_scale) and gn.robust_scale >= 0):
+        fail("train.gauss_newton.robust_scale", gn.robust_scale,
+             "must be 0 (off) or a finite number > 0")
     if gn.cg_steps < 0:
         fail("train.gauss_newton.cg_steps", gn.cg_steps, "must be >= 0")
     if not 0.0 <= gn.self_loop_fraction < 1.0:

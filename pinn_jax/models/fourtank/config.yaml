@@ -71,6 +71,8 @@ train:
     gram: float64
     cg_steps: 5
     linalg: auto
+    box_weight: 1.0
+    robust_scale: 5.0
   ntk:
     weighting: ntk
     every: 500
