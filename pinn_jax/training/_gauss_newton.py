@@ -13,6 +13,13 @@ network parameters (the Woodbury form), and takes the best of the step sizes
 1, 1/2, ..., 2^(1 - line_search) by the loss on the pool.  The damping lam shrinks after a full
 step and grows after a short one or a failure.  A step to a non-finite loss is never taken: the
 parameters stay the last finite ones, and the count is recorded.
+
+The pool's points may carry weights (the mean over points becomes a weighted mean): a lower
+weight for the points drawn uniform over the box (``box_weight``), and Cauchy weights
+1 / (1 + (e / (c median e))^2) of each point's residual norm e when its pool is drawn
+(``robust_scale`` c: iteratively reweighted least squares, so that points the network cannot
+fit, such as stiff corners of a box, do not drown the rest).  On a CPU the Gram matrix and its
+Cholesky solve run on the host's BLAS and LAPACK (``linalg``).
 """
 
 from __future__ import annotations
@@ -283,9 +290,9 @@ def _pool(net: nn.Module, scaling: Scaling, system: System, settings: TrainSetti
           point_res: Callable, bank: Any, dtype: Any, net_params: Callable[[Array], Any]
           ) -> Callable[[Array, Array], tuple[Batch, Array | None]]:
     """``pool(key, theta) -> (batch, w)``: the stage's collocation pool (drawn like the Adam
-    pool, or by residual; a share at the network's self-loop states) and its point weights,
+    pool, or by residual; a share at the network's self-loop states) and its point weights:
     None when all are equal, else ``box_weight`` for the points uniform over the box and 1 for
-    the rest."""
+    the rest, times the residual weights of ``robust_scale`` when it is > 0."""
     gs = settings.gauss_newton
     n_self = int(round(float(gs.self_loop_fraction) * int(gs.points)))
     n_draw = int(gs.points) - n_self if int(gs.rar_candidates) == 0 else int(gs.rar_candidates)
