@@ -37,7 +37,7 @@ import numpy as np
 from pinn_jax import systems
 from pinn_jax._types import Array
 from pinn_jax.io import replace_dir, write_bytes, write_json
-from pinn_jax.nets import Scaling, apply_pinn, init_module, make_module
+from pinn_jax.nets import Scaling, Windowed, apply_pinn, init_module, make_module
 from pinn_jax.systems.base import System
 
 FORMAT_VERSION = 1
@@ -175,6 +175,15 @@ def _scaling_from_json(d: Mapping[str, Any]) -> Scaling:
                    float(d["t_max"]), int(d["n_diff"]), str(d.get("ansatz", "plain")))
 
 
+def _net_meta(net: nn.Module) -> dict[str, Any]:
+    meta = {"width": net.width, "depth": net.depth, "out": net.out, "activation": net.activation}
+    if isinstance(net, Windowed):
+        meta["local"] = {"width": net.local_width, "depth": net.local_depth,
+                         "centres": net.centres, "n_window": net.n_window,
+                         "radius": [float(r) for r in net.radius]}
+    return meta
+
+
 def save_model(path: str, system: System, net: nn.Module, params: Any, scaling: Scaling, *,
                config_yaml: str = "", metrics: Mapping[str, Any] | None = None,
                extra_files: Mapping[str, bytes] | None = None,
@@ -187,10 +196,10 @@ def save_model(path: str, system: System, net: nn.Module, params: Any, scaling: 
         "format": FORMAT_VERSION,
         "system": system.name,
         "system_spec": system.source or system.name,
-        "net": {"width": net.width, "depth": net.depth, "out": net.out,
-                "activation": net.activation},
+        "net": _net_meta(net),
         "dtype": str(leaves[0].dtype),
-        "n_params": int(sum(np.prod(p.shape) for p in leaves)),
+        "n_params": int(sum(np.prod(p.shape) for p in jax.tree_util.tree_leaves(
+            params.get("params", params) if isinstance(params, Mapping) else params))),
         "scaling": _scaling_to_json(scaling),
     }
     if calibration is not None:
@@ -398,7 +407,8 @@ def load_pinn(path: str, *, system: str | System | None = None,
     net_meta = meta["net"]
     stored = jnp.float32 if meta.get("dtype") == "float32" else jnp.float64
     module = make_module(system.n_diff, system.n_alg, scaling.ansatz, int(net_meta["width"]),
-                         int(net_meta["depth"]), str(net_meta["activation"]), stored)
+                         int(net_meta["depth"]), str(net_meta["activation"]), stored,
+                         net_meta.get("local"))
     params = _read_params(path, init_module(module, scaling, jax.random.PRNGKey(0)), net_meta)
     params = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), params)
     _log.info("model for %r loaded from %s", system.name, path)

@@ -28,6 +28,12 @@ guess at the predicted differential states plus a learned correction,
 z(t) = z_guess(x(t), U) + S_z * NN_z(z), so the network only learns where the guess is off.
 
 The algebraic states at the start of a step are not an input: they follow from (x_k, U).
+
+A ``Windowed`` network blends a second, local network into the global one near the states
+and inputs visited in operation, by a window (a partition of unity, as in finite-basis
+PINNs): NN(z) = w(z) NN_local(z) + (1 - w(z)) NN_global(z), w = 1 within ``radius[0]`` of the
+nearest window centre and 0 beyond ``radius[1]`` (distances in units of the local pool's
+spread), so that the operating region gets a network of its own.
 """
 
 from __future__ import annotations
@@ -104,9 +110,64 @@ class SplitNet(nn.Module):
         return self.alg_net(z_alg)
 
 
+class Windowed(nn.Module):
+    """A global and a local ResMLP blended by the operating window:
+    out(z) = w(z) local(z) + (1 - w(z)) global(z) for the network input z (..., n_in).
+
+    The window reads the first ``n_in - 1`` inputs (the state and the input, not t):
+    d^2 = min_k sum_i ((z_i - c_ki) / s_i)^2 over the ``centres`` c (K, n_in - 1) with the
+    ``spread`` s (n_in - 1,), both in network-input units and stored in the ``window``
+    collection (fixed, not trained); w = 1 - smoothstep((d^2 - r0^2) / (r1^2 - r0^2)) for
+    ``radius`` (r0, r1).  ``width``, ``depth``: the global network; ``local_width``,
+    ``local_depth``: the local one."""
+
+    width: int = 24
+    depth: int = 3
+    out: int = 2
+    activation: str = "tanh"
+    local_width: int = 24
+    local_depth: int = 3
+    centres: int = 256
+    n_window: int = 4
+    radius: tuple[float, float] = (2.5, 4.0)
+    dtype: Any = jnp.float32
+
+    def setup(self) -> None:
+        self.global_net = ResMLP(self.width, self.depth, self.out, self.activation, self.dtype)
+        self.local_net = ResMLP(self.local_width, self.local_depth, self.out, self.activation,
+                                self.dtype)
+        self.window_centres = self.variable(
+            "window", "centres", lambda: jnp.zeros((self.centres, self.n_window), self.dtype))
+        self.window_spread = self.variable(
+            "window", "spread", lambda: jnp.ones((self.n_window,), self.dtype))
+
+    def weight(self, z: Array) -> Array:
+        """w(z) (...,) in [0, 1]: 1 in the operating region, 0 outside it."""
+        c = jnp.asarray(self.window_centres.value, z.dtype)
+        s = jnp.asarray(self.window_spread.value, z.dtype)
+        y = (z[..., None, : self.n_window] - c) / s
+        d2 = jnp.min(jnp.sum(y * y, axis=-1), axis=-1)
+        r0, r1 = (float(r) ** 2 for r in self.radius)
+        a = jnp.clip((d2 - r0) / (r1 - r0), 0.0, 1.0)
+        return 1.0 - a * a * (3.0 - 2.0 * a)
+
+    def __call__(self, z: Array) -> Array:
+        w = self.weight(z)[..., None]
+        return w * self.local_net(z) + (1.0 - w) * self.global_net(z)
+
+
 def make_module(n_diff: int, n_alg: int, ansatz: str, width: int, depth: int, activation: str,
-                dtype: Any) -> nn.Module:
-    """The flax module for an ansatz: a SplitNet for "manifold", else one ResMLP."""
+                dtype: Any, local: dict[str, Any] | None = None) -> nn.Module:
+    """The flax module for an ansatz: a SplitNet for "manifold", a ``Windowed`` network when
+    ``local`` ({"width", "depth", "centres", "n_window", "radius"}) is given, else one
+    ResMLP."""
+    if local is not None:
+        if ansatz == "manifold":
+            raise ValueError("a local network does not combine with the manifold ansatz")
+        return Windowed(width=width, depth=depth, out=n_diff + n_alg, activation=activation,
+                        local_width=int(local["width"]), local_depth=int(local["depth"]),
+                        centres=int(local["centres"]), n_window=int(local["n_window"]),
+                        radius=tuple(float(r) for r in local["radius"]), dtype=dtype)
     if ansatz == "manifold":
         return SplitNet(width=width, depth=depth, n_diff=n_diff, n_alg=n_alg,
                         activation=activation, dtype=dtype)

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from pinn_jax.model import PINNModel
+from pinn_jax.nets import Windowed
 from pinn_jax.symbolic import import_casadi, to_casadi
 
 C_FUNCTIONS = ("step", "step_jacobian")
@@ -66,10 +67,10 @@ def casadi_functions(model: PINNModel, graph: str = "auto", casadi_module: Any =
     if graph not in GRAPHS:
         raise ValueError(f"casadi export: graph {graph!r} is not one of {GRAPHS}")
     mx_ok = getattr(model, "scaling", None) is not None and model.scaling.ansatz == "plain" \
-        and model.net.activation in ("tanh", "sin")
+        and model.net.activation in ("tanh", "sin") and not isinstance(model.net, Windowed)
     if graph == "mx" and not mx_ok:
-        raise ValueError("casadi export: graph 'mx' needs the plain ansatz with tanh or sin; "
-                         "use graph='sx'")
+        raise ValueError("casadi export: graph 'mx' needs one network (no local network) with "
+                         "the plain ansatz and tanh or sin; use graph='sx'")
     nx, nu = model.system.nx, model.system.nu
     if graph == "sx" or (graph == "auto" and not mx_ok):
         sym, traced = ca.SX, to_casadi(lambda x, u, t: model.predict(x, u, t[0]), [nx, nu, 1],

@@ -9,6 +9,7 @@ import numpy as np
 
 from pinn_jax.export._casadi import dense_layers
 from pinn_jax.model import PINNModel
+from pinn_jax.nets import Windowed
 
 OPSET = 17
 ONNX_INSTALL_HINT = ("the onnx export needs onnx (and onnxruntime to check it): "
@@ -36,6 +37,9 @@ def onnx_model(model: PINNModel, dtype: str = "float32") -> Any:
     sc, system = model.scaling, model.system
     if sc.ansatz != "plain":
         raise ValueError(f"onnx export: ansatz {sc.ansatz!r} is not supported (only 'plain')")
+    if isinstance(model.net, Windowed):
+        raise ValueError("onnx export: a windowed network (train.local) is not supported "
+                         "(only one network)")
     act = _ACTIVATIONS.get(model.net.activation)
     if act is None:
         raise ValueError(f"onnx export: activation {model.net.activation!r} is not supported "

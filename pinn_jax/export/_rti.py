@@ -24,6 +24,7 @@ import numpy as np
 from pinn_jax import mpc
 from pinn_jax.export._casadi import casadi_functions, dense_layers
 from pinn_jax.model import PINNModel
+from pinn_jax.nets import Windowed
 from pinn_jax.symbolic import import_casadi, to_casadi
 
 RTI_FUNCTIONS = ("rti_step", "rti_iteration")
@@ -261,6 +262,9 @@ def rti_functions(model: PINNModel, s: mpc.MPCSettings, casadi_module: Any = Non
     Raises ``ValueError`` for settings ``check_settings`` rejects."""
     ca = casadi_module if casadi_module is not None else import_casadi()
     check_settings(s)
+    if isinstance(model.net, Windowed):
+        raise ValueError("rti export: the network needs to be one network; a windowed network "
+                         "(train.local) is not supported")
     if model.scaling.ansatz != "plain" or model.net.activation not in ("tanh", "sin"):
         raise ValueError(f"rti export: the network needs the plain ansatz with tanh or sin, "
                          f"got ansatz={model.scaling.ansatz!r}, "

@@ -20,6 +20,7 @@ from pinn_jax.training._gauss_newton import (
     self_loop_points,
 )
 from pinn_jax.training._lbfgs import lbfgs
+from pinn_jax.training._local import combine, local_run_settings, window_centres, window_spread
 from pinn_jax.training._loop import init_params, make_net, n_params, train
 from pinn_jax.training._objective import Objective, initial_coords, make_objective, to_physical
 from pinn_jax.training._parallel import DATA_AXIS, Placement, data_devices, placement, resolve_devices
@@ -37,6 +38,7 @@ from pinn_jax.training._settings import (
                                          AdamSettings,
                                          GaussNewtonSettings,
                                          LBFGSSettings,
+                                         LocalSettings,
                                          NetSettings,
                                          NTKSettings,
                                          SamplingSettings,
@@ -54,13 +56,16 @@ from pinn_jax.training._state import (
 from pinn_jax.training._steer import STAGES, Steer, make_validation, validation_set
 
 __all__ = ["DATA_AXIS", "STAGES", "AdamSettings", "GNStep", "GaussNewtonSettings", "LBFGSSettings",
+           "LocalSettings",
            "NTKSettings", "NetSettings", "Objective", "Placement", "SamplingSettings", "Steer", "TrainResult",
            "TrainSettings", "TrainState", "TrainingDiverged", "ValidationSettings",
-           "adam_schedule", "box_walk", "calibrated", "check_learnable", "data_devices",
+           "adam_schedule", "box_walk", "calibrated", "check_learnable", "combine", "data_devices",
            "dtype_of", "gauss_newton",
            "gauss_newton_direction", "gauss_newton_iteration", "host_direction", "in_box",
            "init_params", "initial_coords", "lbfgs",
-           "load_checkpoint", "make_net", "make_objective", "make_validation", "n_params", "near_set",
+           "load_checkpoint", "local_run_settings", "make_net", "make_objective", "make_validation",
+           "n_params", "near_set",
            "operating_bank", "placement", "random_input_sequences", "random_level_sequences",
            "refine", "residual_pool", "resolve_devices", "resolved_linalg", "sample_pool", "save_checkpoint",
-           "self_loop_points", "standard_errors", "to_physical", "train", "true_step_fn", "validation_set"]
+           "self_loop_points", "standard_errors", "to_physical", "train", "true_step_fn", "validation_set",
+           "window_centres", "window_spread"]

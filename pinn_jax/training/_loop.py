@@ -26,6 +26,7 @@ from pinn_jax.training._adam import adam_schedule, chunk_end, first_bad, make_ch
 from pinn_jax.training._calibrate import calibrated, calibration_record, check_learnable
 from pinn_jax.training._gauss_newton import empty_history, gauss_newton
 from pinn_jax.training._lbfgs import lbfgs
+from pinn_jax.training._local import combine, local_run_settings, split_init
 from pinn_jax.training._objective import Objective, make_objective, trainable
 from pinn_jax.training._parallel import Placement, data_devices, placement
 from pinn_jax.training._sampling import operating_bank, sample_pool
@@ -299,6 +300,15 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
           init: Any | None = None, data: Transitions | None = None) -> TrainResult:
     """Train a PINN for ``system`` with the recipe ``settings``.
 
+    With ``settings.local.enabled`` two runs of the recipe: the global network, then the
+    local one on its own pool (``local_run_settings``, with the time the first left of
+    ``time_budget_s``), blended by the operating window (``pinn_jax.nets.Windowed``,
+    ``combine``); ``info["local"]`` and ``history["local"]`` hold the second run's record.
+    ``init`` may then be a windowed model's parameters (both networks start from theirs) or
+    a single network's (the global one starts from it).  A local network is trained on the
+    equations only: with ``data`` or ``learn_params`` it raises ``ValueError``.  Otherwise one
+    run, as follows.
+
     The ``settings.stages`` in order: ``adam`` (warm-up + cosine schedule) on minibatches drawn
     with replacement from a collocation pool, NTK weights updated every ``ntk.every`` steps;
     ``lbfgs``: ``lbfgs.steps`` L-BFGS iterations with frozen weights on a freshly drawn pool;
@@ -325,6 +335,20 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
     follows the one-device run up to float rounding; the parameters returned live on the first
     device.
     """
+    if settings.local.enabled:
+        if data is not None or settings.learn_params:
+            raise ValueError("train.local.enabled: a local network is trained on the equations "
+                             "only; it does not combine with plant data (train.data) or "
+                             "learned parameters (train.learn_params)")
+        return _train_windowed(system, settings, seed, checkpoint_path, progress, callback,
+                               init)
+    return _train_one(system, settings, seed, checkpoint_path, progress, callback, init, data)
+
+
+def _train_one(system: System, settings: TrainSettings, seed: int, checkpoint_path: str | None,
+               progress: bool, callback: Callable | None, init: Any | None,
+               data: Transitions | None) -> TrainResult:
+    """One training run of ``train`` (one network)."""
     place = placement(data_devices(settings))
     dtype = dtype_of(settings)
     scaling = make_scaling(system, settings.net.out_scale, str(settings.net.ansatz))
@@ -373,3 +397,22 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
     info["stopped"] = None if steer is None else steer.stopped
     hists["validation"] = {} if steer is None else steer.history
     return TrainResult(params, net, scaling, hists, info)
+
+
+def _train_windowed(system: System, settings: TrainSettings, seed: int,
+                    checkpoint_path: str | None, progress: bool, callback: Callable | None,
+                    init: Any | None) -> TrainResult:
+    """The global run, the local run and their blend (``train`` with a local network)."""
+    t0 = time.perf_counter()
+    init_g, init_l = split_init(init)
+    plain = dataclasses.replace(settings, local=dataclasses.replace(settings.local,
+                                                                    enabled=False))
+    glob = _train_one(system, plain, seed, checkpoint_path, progress, callback, init_g, None)
+    budget = settings.time_budget_s
+    left = None if budget is None else max(float(budget) - (time.perf_counter() - t0), 1e-3)
+    loc_settings = local_run_settings(settings, left)
+    loc = _train_one(system, loc_settings, seed,
+                     None if checkpoint_path is None else f"{checkpoint_path}.local", progress,
+                     None, init_l, None)
+    bank, _ = _bank(system, loc_settings, jax.random.split(jax.random.PRNGKey(seed), 4)[1])
+    return combine(system, settings, glob, loc, bank)

@@ -130,6 +130,29 @@ class NTKSettings:
 
 
 @dataclass(frozen=True)
+class LocalSettings:
+    """A second network for the operating region (``pinn_jax.nets.Windowed``), trained after
+    the global one by the same stages on a pool with a share ``operating_fraction`` near an
+    operating bank of input walks (a share ``operating_level_fraction`` of random levels),
+    ``gauss_newton_steps`` Gauss-Newton iterations with residual weights ``robust_scale``;
+    ``depth`` x ``width`` units.  The window
+    is 1 within ``radius[0]`` and 0 beyond ``radius[1]`` of the nearest of ``centres`` bank
+    points (farthest-point sampled), distances in units of the pool's spread around the bank
+    (``sampling.operating_jitter`` of each state's range, ``sampling.operating_u_spread`` max
+    moves of each input)."""
+
+    enabled: bool = False
+    width: int = 24
+    depth: int = 3
+    gauss_newton_steps: int = 200
+    operating_fraction: float = 0.98
+    operating_level_fraction: float = 0.0
+    robust_scale: float = 0.0
+    centres: int = 256
+    radius: tuple[float, float] = (2.5, 4.0)
+
+
+@dataclass(frozen=True)
 class TrainSettings:
     """The whole training recipe: the ``stages`` in order (``adam``, ``lbfgs``,
     ``gauss_newton``), each with its section.  ``time_budget_s`` stops the run (any stage) once
@@ -172,6 +195,7 @@ class TrainSettings:
     gauss_newton: GaussNewtonSettings = field(default_factory=GaussNewtonSettings)
     ntk: NTKSettings = field(default_factory=NTKSettings)
     validation: ValidationSettings = field(default_factory=ValidationSettings)
+    local: LocalSettings = field(default_factory=LocalSettings)
     data: tuple[str, ...] = ()
     data_horizon: int = 1
     data_collocation: float = 0.85

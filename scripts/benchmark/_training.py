@@ -22,6 +22,7 @@ def adam_throughput(case: Case) -> dict:
     for prec in ("float32", "float64"):
         c = setup.compose_case(case.name, [
             f"train.precision={prec}", f"train.adam.steps={5 * chunk}", "train.lbfgs.steps=0",
+            "train.stages=[adam]", "train.local.enabled=false",
             f"train.chunk={chunk}", "train.ntk.every=100000",
             "train.sampling.operating_fraction=0.0"],
             config_name="train", config_dir=case.args.config_dir)

@@ -14,6 +14,7 @@ from pinn_jax import training
 # The train section's defaults are those of the typed settings (pinn_jax.training): one place.
 _NET, _SAMPLING, _ADAM = training.NetSettings, training.SamplingSettings, training.AdamSettings
 _LBFGS, _GN, _VAL = training.LBFGSSettings, training.GaussNewtonSettings, training.ValidationSettings
+_LOC = training.LocalSettings
 _NTK, _TRAIN = training.NTKSettings, training.TrainSettings
 
 
@@ -101,6 +102,21 @@ class NTKConfig:
 
 
 @dataclass
+class LocalConfig:
+    # a second network for the operating region, blended in by a window (nets.Windowed)
+    enabled: bool = _LOC.enabled
+    width: int = _LOC.width
+    depth: int = _LOC.depth
+    gauss_newton_steps: int = _LOC.gauss_newton_steps  # the local run's Gauss-Newton iterations
+    operating_fraction: float = _LOC.operating_fraction  # its pool's share near the bank
+    operating_level_fraction: float = _LOC.operating_level_fraction  # of its bank: random levels
+    robust_scale: float = _LOC.robust_scale  # its Gauss-Newton residual weights (0: off)
+    centres: int = _LOC.centres  # bank points the window measures its distance to
+    # window 1 within radius[0], 0 beyond radius[1] (in units of the pool's spread)
+    radius: list[float] = field(default_factory=lambda: list(_LOC.radius))
+
+
+@dataclass
 class TrainConfig:
     precision: str = _TRAIN.precision
     stiffness_weighting: bool = _TRAIN.stiffness_weighting
@@ -126,6 +142,7 @@ class TrainConfig:
     gauss_newton: GaussNewtonConfig = field(default_factory=GaussNewtonConfig)
     ntk: NTKConfig = field(default_factory=NTKConfig)
     validation: ValidationConfig = field(default_factory=ValidationConfig)
+    local: LocalConfig = field(default_factory=LocalConfig)
     # plant data (pinn_jax.data): CSV files or closed_loop.npz records whose transitions a data
     # term fits, over data_horizon steps of the network's own rollout, each state's residual
     # divided by its noise std (data_noise, one per state; null: the system's noise_std)

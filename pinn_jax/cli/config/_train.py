@@ -82,6 +82,40 @@ def _check_stages(t: Any) -> None:
             fail(f"train.{key}", v, "must be a finite number > 0 (or null: none)")
 
 
+def _check_local(t: Any) -> None:
+    """``train.local``: the local network's size, pool, weights and window."""
+    loc = t.local
+    if not loc.enabled:
+        return
+    for key in ("width", "depth", "centres"):
+        if not int(loc[key]) > 0:
+            fail(f"train.local.{key}", loc[key], "must be > 0")
+    if int(loc.gauss_newton_steps) < 0:
+        fail("train.local.gauss_newton_steps", loc.gauss_newton_steps, "must be >= 0")
+    for key in ("operating_fraction", "operating_level_fraction"):
+        if not 0.0 <= float(loc[key]) <= 1.0:
+            fail(f"train.local.{key}", loc[key], "must be in [0, 1]")
+    if not float(loc.operating_fraction) > 0:
+        fail("train.local.operating_fraction", loc.operating_fraction,
+             "must be > 0: the window's centres are the local pool's bank")
+    if not (math.isfinite(loc.robust_scale) and loc.robust_scale >= 0):
+        fail("train.local.robust_scale", loc.robust_scale, "must be 0 (off) or a finite number > 0")
+    r = list(plain(loc.radius))
+    if len(r) != 2 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in r) \
+            or not 0 <= r[0] < r[1]:
+        fail("train.local.radius", r, "must be two finite numbers 0 <= r0 < r1")
+    if not (t.sampling.operating_jitter > 0 and t.sampling.operating_u_spread > 0):
+        fail("train.sampling.operating_jitter", t.sampling.operating_jitter,
+             "a local network needs operating_jitter > 0 and operating_u_spread > 0 (the "
+             "window's distance unit)")
+    if list(t.data) or list(t.learn_params):
+        fail("train.local.enabled", True, "a local network is trained on the equations only; "
+             "it does not combine with train.data or train.learn_params")
+    if t.net.ansatz == "manifold":
+        fail("train.local.enabled", True, "a local network does not combine with the "
+             "manifold ansatz")
+
+
 def _check_train(t: Any) -> None:
     if t.precision not in ("float32", "float64"):
         fail("train.precision", t.precision, "must be float32 or float64")
@@ -116,6 +150,7 @@ def _check_train(t: Any) -> None:
         fail("train.net.activation", t.net.activation, "must be tanh, sin, gelu or swish")
     if t.sampling.operating_jitter < 0 or t.sampling.operating_u_spread < 0:
         fail("train.sampling.operating_jitter", t.sampling.operating_jitter, "must be >= 0")
+    _check_local(t)
 
 
 def train_settings(cfg: Any) -> training.TrainSettings:
@@ -172,12 +207,15 @@ def train_run(cfg: Any) -> TrainRun:
         fail("train.init_from", t.init_from, "is not a model directory (no model.json)")
     gn = settings.gauss_newton
     if "gauss_newton" in settings.stages and gn.steps > 0:
-        n = training.n_params(system, settings)
-        if n > gn.max_params:
-            fail("train.gauss_newton.max_params", gn.max_params,
-                 f"the {settings.net.depth} x {settings.net.width} network has {n} parameters; "
-                 "the Gauss-Newton stage forms J^T J explicitly: use a smaller network or "
-                 "raise the limit")
+        runs = [settings] + ([training.local_run_settings(settings)]
+                             if settings.local.enabled else [])
+        for run in runs:
+            n = training.n_params(system, run)
+            if n > gn.max_params:
+                fail("train.gauss_newton.max_params", gn.max_params,
+                     f"the {run.net.depth} x {run.net.width} network has {n} parameters; the "
+                     "Gauss-Newton stage forms J^T J explicitly: use a smaller network or "
+                     "raise the limit")
     return TrainRun(system, settings, ev, int(cfg.seed),
                     None if t.init_from is None else str(t.init_from), bool(cfg.eval.figures),
                     _plant_data(system, settings))
