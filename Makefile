@@ -44,31 +44,23 @@ test-all: install
 	$(TEST_ENV) $(BIN)/python -m pytest -q -n $(TEST_JOBS) --runslow
 
 # Retrain the shipped models from the committed config into pinn_jax/models/, where the configs'
-# model_dir models/<case> finds them: two single-threaded job chains, one per core (the CSTR
-# chain on one; the electrode, then the four-tank user plant, on the other).
-# The CSTR model is trained in two stages: the case recipe (cstr-base), then a short
-# low-learning-rate fine-tuning run from it (preset=finetune).
-CSTR_FINETUNE := preset=finetune train.init_from=$(MODELS)/cstr-base
+# model_dir models/<case> finds them: two single-threaded job chains, one per core (the CSTR,
+# then the four-tank user plant, on one; the electrode on the other).
 train: install
 	@mkdir -p $(MODELS)
-	(taskset -c 0 $(BIN)/python -m pinn_jax.train case=cstr out_dir=$(MODELS)/cstr-base \
-		hydra.run.dir=outputs/train/cstr-base && \
-	 taskset -c 0 $(BIN)/python -m pinn_jax.train case=cstr $(CSTR_FINETUNE) out_dir=$(MODELS)/cstr \
-		hydra.run.dir=outputs/train/cstr) > $(MODELS)/train_cstr.log 2>&1 & \
-	(taskset -c 1 $(BIN)/python -m pinn_jax.train case=electrochem out_dir=$(MODELS)/electrochem \
-		hydra.run.dir=outputs/train/electrochem && \
-	 taskset -c 1 $(BIN)/python -m pinn_jax.train --config-dir $(FOURTANK) case=fourtank \
+	(taskset -c 0 $(BIN)/python -m pinn_jax.train case=cstr out_dir=$(MODELS)/cstr \
+		hydra.run.dir=outputs/train/cstr && \
+	 taskset -c 0 $(BIN)/python -m pinn_jax.train --config-dir $(FOURTANK) case=fourtank \
 		out_dir=$(MODELS)/fourtank hydra.run.dir=outputs/train/fourtank) \
-		> $(MODELS)/train_electrochem.log 2>&1 & \
+		> $(MODELS)/train_cstr.log 2>&1 & \
+	(taskset -c 1 $(BIN)/python -m pinn_jax.train case=electrochem out_dir=$(MODELS)/electrochem \
+		hydra.run.dir=outputs/train/electrochem) > $(MODELS)/train_electrochem.log 2>&1 & \
 	wait; tail -n 14 $(MODELS)/train_cstr.log $(MODELS)/train_electrochem.log; \
 	test -f $(MODELS)/cstr/model.json && test -f $(MODELS)/electrochem/model.json && \
 	test -f $(MODELS)/fourtank/model.json
 
 train-cstr: install
-	$(BIN)/python -m pinn_jax.train case=cstr out_dir=$(MODELS)/cstr-base \
-		hydra.run.dir=outputs/train/cstr-base
-	$(BIN)/python -m pinn_jax.train case=cstr $(CSTR_FINETUNE) out_dir=$(MODELS)/cstr \
-		hydra.run.dir=outputs/train/cstr
+	$(BIN)/python -m pinn_jax.train case=cstr out_dir=$(MODELS)/cstr hydra.run.dir=outputs/train/cstr
 
 train-electrochem: install
 	$(BIN)/python -m pinn_jax.train case=electrochem out_dir=$(MODELS)/electrochem \

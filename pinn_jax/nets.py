@@ -127,7 +127,7 @@ class Windowed(nn.Module):
     activation: str = "tanh"
     local_width: int = 24
     local_depth: int = 3
-    centres: int = 256
+    centres: int = 32
     n_window: int = 4
     radius: tuple[float, float] = (2.5, 4.0)
     dtype: Any = jnp.float32
@@ -143,10 +143,12 @@ class Windowed(nn.Module):
 
     def weight(self, z: Array) -> Array:
         """w(z) (...,) in [0, 1]: 1 in the operating region, 0 outside it."""
-        c = jnp.asarray(self.window_centres.value, z.dtype)
         s = jnp.asarray(self.window_spread.value, z.dtype)
-        y = (z[..., None, : self.n_window] - c) / s
-        d2 = jnp.min(jnp.sum(y * y, axis=-1), axis=-1)
+        c = jnp.asarray(self.window_centres.value, z.dtype) / s
+        y = z[..., : self.n_window] / s
+        # |y - c|^2 = |y|^2 - 2 y.c + |c|^2: one matrix product, no (..., K, m) intermediate
+        d2 = jnp.sum(y * y, axis=-1, keepdims=True) - 2.0 * (y @ c.T) + jnp.sum(c * c, axis=-1)
+        d2 = jnp.min(d2, axis=-1)
         r0, r1 = (float(r) ** 2 for r in self.radius)
         a = jnp.clip((d2 - r0) / (r1 - r0), 0.0, 1.0)
         return 1.0 - a * a * (3.0 - 2.0 * a)

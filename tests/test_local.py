@@ -171,21 +171,33 @@ def test_train_refuses_data_with_a_local_network():
         training.train(CSTR, st, progress=False)
 
 
-def test_single_network_exports_refuse_the_windowed_network(tmp_path):
+def test_exports_carry_the_window_where_it_blends(tmp_path):
+    casadi = pytest.importorskip("casadi")
+    pytest.importorskip("onnxruntime")
+    from pinn_jax import export, mpc
+
     net, sc, params = _windowed()
     path = str(tmp_path / "w")
     model.save_model(path, CSTR, net, params, sc)
     m = model.load_pinn(path, system=CSTR)
-    pytest.importorskip("onnx")
-    pytest.importorskip("casadi")
-    from pinn_jax import export
-    with pytest.raises(ValueError, match="windowed"):
-        export.onnx_model(m)
-    with pytest.raises(ValueError, match="no local network"):
-        export.casadi_functions(m, graph="mx")
-    # the traced SX graph carries the window
-    f = export.casadi_functions(m, graph="sx")["predict"]
-    x, u = np.asarray(CSTR.x_nominal), np.asarray(CSTR.u_nominal)
-    np.testing.assert_allclose(np.asarray(f(x, u, [CSTR.dt])).ravel(),
-                               np.asarray(m.predict(jnp.asarray(x), jnp.asarray(u),
-                                                    jnp.asarray(CSTR.dt))), rtol=1e-12)
+    c, s = np.asarray(params["window"]["centres"]), np.asarray(params["window"]["spread"])
+    z = np.stack([c[0], c[1] + 1.5 * s * np.array([1.0, 0, 0, 0]), c[2] + 1.2 * s * np.array(
+        [0, 1.0, 0.5, 0]), np.array([0.9, -0.9, 0.9, -0.9])])
+    v = sc.in_lo[:-1] + (z + 1.0) * (sc.in_hi - sc.in_lo)[:-1] / 2.0
+    X, U = v[:, :2], v[:, 2:]
+    t = np.full(4, CSTR.dt)
+    w = np.asarray(net.apply(params, nets.network_input(sc, jnp.asarray(X), jnp.asarray(U),
+                                                        jnp.asarray(t)), method=nets.Windowed.weight))
+    assert w[0] == 1.0 and 0.0 < w[1] < 1.0 and 0.0 < w[2] < 1.0 and w[3] == 0.0
+    ref = np.asarray(m.predict(jnp.asarray(X), jnp.asarray(U), jnp.asarray(t)))
+    mx = export.casadi_functions(m, graph="mx")["predict"]
+    got = np.stack([np.asarray(mx(X[i], U[i], [t[i]])).ravel() for i in range(4)])
+    np.testing.assert_allclose(got, ref, rtol=1e-13)
+    np.testing.assert_allclose(export.run_onnx(export.onnx_model(m, "float64"), X, U, t), ref,
+                               rtol=1e-13)
+    F, A, B = (np.asarray(a) for a in mpc.node_jacobians(m.step, jnp.asarray(X), jnp.asarray(U)))
+    gF, gJ = export.node_jacobians(m, 4, casadi_module=casadi)(X.T, U.T)
+    gJ = np.asarray(gJ).reshape(2, 4, 4, order="F").transpose(2, 0, 1)
+    np.testing.assert_allclose(np.asarray(gF).T, F, rtol=1e-13)
+    np.testing.assert_allclose(gJ[:, :, :2], A, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(gJ[:, :, 2:], B, rtol=1e-9, atol=1e-12)

@@ -25,7 +25,7 @@ def _model(name):
 
 def test_the_package_finds_its_shipped_models():
     assert os.path.samefile(SHIPPED_DIR, ROOT)
-    assert {"cstr", "cstr-base", "electrochem", "fourtank"} <= set(shipped_models())
+    assert {"cstr", "electrochem", "fourtank"} <= set(shipped_models())
 
 
 def test_cstr_one_step_accuracy_near_operation():
@@ -34,8 +34,8 @@ def test_cstr_one_step_accuracy_near_operation():
     x, u = evaluate.near_set(system, jax.random.PRNGKey(7), 4, 20, 60, 3)
     true = np.asarray(evaluate.true_step_fn(system)(x, u))
     err = np.abs(np.asarray(m.step(jnp.asarray(x), jnp.asarray(u))) - true) / np.abs(system.x_nominal)
-    # measured: medians 1.54e-3 (CA) and 1.80e-4 (T), relative to the nominal state
-    assert np.median(err[:, 0]) < 2.0e-3 and np.median(err[:, 1]) < 2.4e-4
+    # measured: medians 1.72e-4 (CA) and 1.83e-5 (T), relative to the nominal state
+    assert np.median(err[:, 0]) < 2.2e-4 and np.median(err[:, 1]) < 2.4e-5
 
 
 def test_electrochem_one_step_accuracy_over_box():
@@ -59,7 +59,7 @@ def test_cstr_pinn_mpc_reaches_the_first_setpoint():
     res = closed_loop.run(system, closed_loop.pinn_controller(m), s, steps=n, setpoint=sp,
                           tracked=0, seed=0, x0=x0, u_prev=u0, progress=False)
     x = res["records"]["x_plant"]
-    # measured: CA within 1.5e-3 of 0.30 from the third step after the change on (from 0.2645)
+    # measured: CA within 1.6e-3 of 0.30 from the third step after the change on (from 0.2645)
     assert np.max(np.abs(x[5:, 0] - 0.30)) < 0.003
     assert res["summary"]["max_move_violation"] <= 1e-9
     assert res["summary"]["max_bound_violation"] <= 1e-9

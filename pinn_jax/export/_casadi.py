@@ -21,27 +21,54 @@ GRAPHS = ("auto", "mx", "sx")
 ansatz), ``sx`` the traced scalar expressions (any ansatz), ``auto`` mx where it applies."""
 
 
-def dense_layers(model: PINNModel) -> list[tuple[np.ndarray, np.ndarray]]:
+def dense_layers(model: PINNModel, part: str | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
     """(kernel (n_in, n_out), bias (n_out,)) of the ResMLP's dense layers, in order, float64
-    (exact for float32 parameters); the layers both the MX and the ONNX graph are built from."""
-    dense = model.params["params"]
+    (exact for float32 parameters); the layers both the MX and the ONNX graph are built from.
+    ``part``: the network of a windowed model (``"global_net"`` or ``"local_net"``)."""
+    dense = model.params["params"] if part is None else model.params["params"][part]
     names = sorted(dense, key=lambda k: int(k.split("_")[-1]))
     return [(np.asarray(dense[k]["kernel"], np.float64), np.asarray(dense[k]["bias"], np.float64))
             for k in names]
+
+
+def window_constants(model: PINNModel) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """The window of a windowed model, float64: centres (K, m), spread (m,), r0^2, r1^2."""
+    w = model.params["window"]
+    r0, r1 = (float(r) for r in model.net.radius)
+    return (np.asarray(w["centres"], np.float64), np.asarray(w["spread"], np.float64),
+            r0 * r0, r1 * r1)
+
+
+def _mlp_mx(layers: list, h: Any, act: Any, ca: Any) -> Any:
+    for i, (w, b) in enumerate(layers):
+        a = ca.mtimes(ca.DM(w.T), h) + ca.DM(b)
+        h = a if i == len(layers) - 1 else act(a) if i == 0 else h + act(a)
+    return h
+
+
+def _network_mx(model: PINNModel, h: Any, ca: Any) -> Any:
+    """The raw network output for the scaled input h (n_in,): one ResMLP, or a windowed
+    model's blend of its two (``nets.Windowed``)."""
+    act = {"tanh": ca.tanh, "sin": ca.sin}[model.net.activation]
+    if not isinstance(model.net, Windowed):
+        return _mlp_mx(dense_layers(model), h, act, ca)
+    centres, spread, r0, r1 = window_constants(model)
+    y = (ca.repmat(h[: centres.shape[1]].T, centres.shape[0], 1) - ca.DM(centres)) \
+        / ca.repmat(ca.DM(spread).T, centres.shape[0], 1)
+    d2 = ca.mmin(ca.sum2(y * y))
+    a = ca.fmin(ca.fmax((d2 - r0) / (r1 - r0), 0.0), 1.0)
+    w = 1.0 - a * a * (3.0 - 2.0 * a)
+    return w * _mlp_mx(dense_layers(model, "local_net"), h, act, ca) \
+        + (1.0 - w) * _mlp_mx(dense_layers(model, "global_net"), h, act, ca)
 
 
 def _predict_mx(model: PINNModel, ca: Any) -> Any:
     """``predict`` as an MX function of dense matrix products (plain ansatz, as ``nets``)."""
     s, sc = model.system, model.scaling
     nd, nx, nu = s.n_diff, s.nx, s.nu
-    act = {"tanh": ca.tanh, "sin": ca.sin}[model.net.activation]
     x, u, t = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("t", 1)
     lo, hi = ca.DM(np.asarray(sc.in_lo, float)), ca.DM(np.asarray(sc.in_hi, float))
-    h = 2.0 * (ca.vertcat(x[:nd], u, t) - lo) / (hi - lo) - 1.0
-    layers = dense_layers(model)
-    for i, (w, b) in enumerate(layers):
-        a = ca.mtimes(ca.DM(w.T), h) + ca.DM(b)
-        h = a if i == len(layers) - 1 else act(a) if i == 0 else h + act(a)
+    h = _network_mx(model, 2.0 * (ca.vertcat(x[:nd], u, t) - lo) / (hi - lo) - 1.0, ca)
     scale, centre = np.asarray(sc.out_scale, float), np.asarray(sc.out_center, float)
     diff = x[:nd] + (t / sc.t_max) * ca.DM(scale[:nd]) * h[:nd]
     out = diff if nx == nd else ca.vertcat(diff, ca.DM(centre[nd:]) + ca.DM(scale[nd:]) * h[nd:])
@@ -67,10 +94,10 @@ def casadi_functions(model: PINNModel, graph: str = "auto", casadi_module: Any =
     if graph not in GRAPHS:
         raise ValueError(f"casadi export: graph {graph!r} is not one of {GRAPHS}")
     mx_ok = getattr(model, "scaling", None) is not None and model.scaling.ansatz == "plain" \
-        and model.net.activation in ("tanh", "sin") and not isinstance(model.net, Windowed)
+        and model.net.activation in ("tanh", "sin")
     if graph == "mx" and not mx_ok:
-        raise ValueError("casadi export: graph 'mx' needs one network (no local network) with "
-                         "the plain ansatz and tanh or sin; use graph='sx'")
+        raise ValueError("casadi export: graph 'mx' needs the plain ansatz with tanh or sin; "
+                         "use graph='sx'")
     nx, nu = model.system.nx, model.system.nu
     if graph == "sx" or (graph == "auto" and not mx_ok):
         sym, traced = ca.SX, to_casadi(lambda x, u, t: model.predict(x, u, t[0]), [nx, nu, 1],

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from pinn_jax.export._casadi import dense_layers
+from pinn_jax.export._casadi import dense_layers, window_constants
 from pinn_jax.model import PINNModel
 from pinn_jax.nets import Windowed
 
@@ -37,9 +37,6 @@ def onnx_model(model: PINNModel, dtype: str = "float32") -> Any:
     sc, system = model.scaling, model.system
     if sc.ansatz != "plain":
         raise ValueError(f"onnx export: ansatz {sc.ansatz!r} is not supported (only 'plain')")
-    if isinstance(model.net, Windowed):
-        raise ValueError("onnx export: a windowed network (train.local) is not supported "
-                         "(only one network)")
     act = _ACTIVATIONS.get(model.net.activation)
     if act is None:
         raise ValueError(f"onnx export: activation {model.net.activation!r} is not supported "
@@ -61,21 +58,10 @@ def onnx_model(model: PINNModel, dtype: str = "float32") -> Any:
         helper.make_node("Mul", ["v_shift", "in_gain"], ["v_gain"]),
         helper.make_node("Sub", ["v_gain", "one"], ["h_in"]),
     ]
-    layers = dense_layers(model)
-    h = "h_in"
-    for i, (w, b) in enumerate(layers):
-        consts[f"W{i}"], consts[f"b{i}"] = w, b
-        nodes += [helper.make_node("MatMul", [h, f"W{i}"], [f"m{i}"]),
-                  helper.make_node("Add", [f"m{i}", f"b{i}"], [f"a{i}"])]
-        if i == len(layers) - 1:
-            out = f"a{i}"
-        elif i == 0:
-            nodes.append(helper.make_node(act, [f"a{i}"], [f"h{i}"]))
-            h = f"h{i}"
-        else:
-            nodes += [helper.make_node(act, [f"a{i}"], [f"g{i}"]),
-                      helper.make_node("Add", [h, f"g{i}"], [f"h{i}"])]
-            h = f"h{i}"
+    if isinstance(model.net, Windowed):
+        out = _windowed_nodes(model, act, consts, nodes, helper)
+    else:
+        out = _mlp_nodes(dense_layers(model), "", act, consts, nodes, helper)
     nodes += [
         helper.make_node("Slice", [out, "slice_0", "slice_nd", "slice_axis"], ["out_diff"]),
         helper.make_node("Mul", ["out_diff", "diff_scale"], ["d_scaled"]),
@@ -104,6 +90,61 @@ def onnx_model(model: PINNModel, dtype: str = "float32") -> Any:
     proto.ir_version = min(proto.ir_version, 9)
     onnx.checker.check_model(proto)
     return proto
+
+
+def _mlp_nodes(layers: list, prefix: str, act: str, consts: dict, nodes: list, helper: Any
+               ) -> str:
+    """Append the ResMLP of ``layers`` on ``h_in`` to ``nodes`` (its constants to ``consts``,
+    names prefixed); the name of its output."""
+    h = "h_in"
+    for i, (w, b) in enumerate(layers):
+        n = f"{prefix}{i}"
+        consts[f"W{n}"], consts[f"b{n}"] = w, b
+        nodes += [helper.make_node("MatMul", [h, f"W{n}"], [f"m{n}"]),
+                  helper.make_node("Add", [f"m{n}", f"b{n}"], [f"a{n}"])]
+        if i == len(layers) - 1:
+            return f"a{n}"
+        if i == 0:
+            nodes.append(helper.make_node(act, [f"a{n}"], [f"h{n}"]))
+        else:
+            nodes += [helper.make_node(act, [f"a{n}"], [f"g{n}"]),
+                      helper.make_node("Add", [h, f"g{n}"], [f"h{n}"])]
+        h = f"h{n}"
+    raise ValueError("onnx export: the network has no layers")
+
+
+def _windowed_nodes(model: PINNModel, act: str, consts: dict, nodes: list, helper: Any) -> str:
+    """Append a windowed model's two networks and their blend by the window (as
+    ``nets.Windowed``) to ``nodes``; the name of the blended output."""
+    centres, spread, r0, r1 = window_constants(model)
+    glob = _mlp_nodes(dense_layers(model, "global_net"), "g", act, consts, nodes, helper)
+    loc = _mlp_nodes(dense_layers(model, "local_net"), "l", act, consts, nodes, helper)
+    consts.update(w_centres=centres, w_spread=spread, w_r0=np.array(r0),
+                  w_width=np.array(r1 - r0), w_zero=np.array(0.0), w_two=np.array(2.0),
+                  w_three=np.array(3.0), slice_m=np.array([centres.shape[1]]),
+                  slice_unsq=np.array([1]), slice_sum=np.array([2]))
+    nodes += [
+        helper.make_node("Slice", ["h_in", "slice_0", "slice_m", "slice_axis"], ["w_z"]),
+        helper.make_node("Unsqueeze", ["w_z", "slice_unsq"], ["w_z3"]),
+        helper.make_node("Sub", ["w_z3", "w_centres"], ["w_dz"]),
+        helper.make_node("Div", ["w_dz", "w_spread"], ["w_y"]),
+        helper.make_node("Mul", ["w_y", "w_y"], ["w_y2"]),
+        helper.make_node("ReduceSum", ["w_y2", "slice_sum"], ["w_d2k"], keepdims=0),
+        helper.make_node("ReduceMin", ["w_d2k"], ["w_d2"], axes=[1], keepdims=1),
+        helper.make_node("Sub", ["w_d2", "w_r0"], ["w_e"]),
+        helper.make_node("Div", ["w_e", "w_width"], ["w_f"]),
+        helper.make_node("Clip", ["w_f", "w_zero", "one"], ["w_a"]),
+        helper.make_node("Mul", ["w_a", "w_a"], ["w_a2"]),
+        helper.make_node("Mul", ["w_two", "w_a"], ["w_2a"]),
+        helper.make_node("Sub", ["w_three", "w_2a"], ["w_p"]),
+        helper.make_node("Mul", ["w_a2", "w_p"], ["w_s"]),
+        helper.make_node("Sub", ["one", "w_s"], ["w"]),
+        helper.make_node("Sub", ["one", "w"], ["w_c"]),
+        helper.make_node("Mul", ["w", loc], ["w_loc"]),
+        helper.make_node("Mul", ["w_c", glob], ["w_glob"]),
+        helper.make_node("Add", ["w_loc", "w_glob"], ["a_out"]),
+    ]
+    return "a_out"
 
 
 def run_onnx(proto: Any, x: np.ndarray, u: np.ndarray, t: np.ndarray) -> np.ndarray:

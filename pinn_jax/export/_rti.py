@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pinn_jax import mpc
-from pinn_jax.export._casadi import casadi_functions, dense_layers
+from pinn_jax.export._casadi import casadi_functions, dense_layers, window_constants
 from pinn_jax.model import PINNModel
 from pinn_jax.nets import Windowed
 from pinn_jax.symbolic import import_casadi, to_casadi
@@ -112,17 +112,68 @@ def _traced(s: mpc.MPCSettings, nx: int, nu: int, ca: Any) -> dict[str, Any]:
     }
 
 
+def _forward_layers(layers: list, h: Any, dh: Any, act: Any, dact: Any, P: int, n_t: int,
+                    ca: Any) -> tuple[Any, Any]:
+    """A ResMLP's output (n_out, P) and its tangents (n_out, P n_t) at the P columns of h, the
+    tangents of column j the n_t columns of block j of dh (forward mode, one product per
+    layer)."""
+    for i, (w, b) in enumerate(layers):
+        a = ca.mtimes(ca.DM(w.T), h) + ca.repmat(ca.DM(b), 1, P)
+        da = ca.mtimes(ca.DM(w.T), dh)
+        if i == len(layers) - 1:
+            return a, da
+        t = act(a)
+        g = dact(a, t)
+        g = ca.horzcat(*[ca.repmat(g[:, j], 1, n_t) for j in range(P)]) * da
+        h, dh = (t, g) if i == 0 else (h + t, dh + g)
+    raise ValueError("rti export: the network has no layers")
+
+
+def _window_forward(model: PINNModel, h: Any, dh: Any, P: int, n_t: int, ca: Any
+                    ) -> tuple[Any, Any]:
+    """The window w (1, P) of a windowed model at the P columns of h and its tangents
+    (1, P n_t) (``nets.Windowed.weight``; the derivative by CasADi's AD of one column)."""
+    centres, spread, r0, r1 = window_constants(model)
+    K, m = centres.shape
+    z = ca.MX.sym("z", m)
+    y = (ca.repmat(z.T, K, 1) - ca.DM(centres)) / ca.repmat(ca.DM(spread).T, K, 1)
+    a = ca.fmin(ca.fmax((ca.mmin(ca.sum2(y * y)) - r0) / (r1 - r0), 0.0), 1.0)
+    w = 1.0 - a * a * (3.0 - 2.0 * a)
+    window = ca.Function("window", [z], [w, ca.jacobian(w, z)]).map(P)
+    W, dW = window(h[:m, :])
+    dw = ca.horzcat(*[ca.mtimes(dW[:, j * m:(j + 1) * m], dh[:m, j * n_t:(j + 1) * n_t])
+                      for j in range(P)])
+    return W, dw
+
+
+def _network_forward(model: PINNModel, h: Any, dh: Any, P: int, n_t: int, ca: Any
+                     ) -> tuple[Any, Any]:
+    """The raw network output and its tangents (``_forward_layers``), for one ResMLP or a
+    windowed model's blend of its two: d(w L + (1 - w) G) = dw (L - G) + w dL + (1 - w) dG."""
+    act, dact = {"tanh": (ca.tanh, lambda a, t: 1 - t**2),
+                 "sin": (ca.sin, lambda a, t: ca.cos(a))}[model.net.activation]
+    if not isinstance(model.net, Windowed):
+        return _forward_layers(dense_layers(model), h, dh, act, dact, P, n_t, ca)
+    L, dL = _forward_layers(dense_layers(model, "local_net"), h, dh, act, dact, P, n_t, ca)
+    G, dG = _forward_layers(dense_layers(model, "global_net"), h, dh, act, dact, P, n_t, ca)
+    W, dW = _window_forward(model, h, dh, P, n_t, ca)
+    n_out = L.shape[0]
+    rep = lambda v, k: ca.repmat(v, n_out, 1) if k == 1 else ca.horzcat(  # noqa: E731
+        *[ca.repmat(v[:, j], n_out, k) for j in range(P)])
+    out = rep(W, 1) * L + (1.0 - rep(W, 1)) * G
+    diff = ca.horzcat(*[ca.repmat(L[:, j] - G[:, j], 1, n_t) for j in range(P)])
+    return out, ca.repmat(dW, n_out, 1) * diff + rep(W, n_t) * dL + (1.0 - rep(W, n_t)) * dG
+
+
 def node_jacobians(model: PINNModel, P: int, casadi_module: Any = None) -> Any:
     """``node_jacobians(X (nx, P), U (nu, P)) -> (F (nx, P), J (nx, P (nx + nu)))``: the
     PINN's step at P nodes and its Jacobians [d x_next / d x, d x_next / d u] (block j of J
     for node j), forward mode with the nodes and tangents as columns of one matrix product per
-    layer (plain ansatz, tanh or sin; about 1.7x faster in generated C than a map of
-    ``step_jacobian``)."""
+    layer (plain ansatz, tanh or sin, one network or a windowed one; about 1.7x faster in
+    generated C than a map of ``step_jacobian``)."""
     ca = casadi_module if casadi_module is not None else import_casadi()
     s, sc = model.system, model.scaling
     nd, nx, nu = s.n_diff, s.nx, s.nu
-    act, dact = {"tanh": (ca.tanh, lambda a, t: 1 - t**2),
-                 "sin": (ca.sin, lambda a, t: ca.cos(a))}[model.net.activation]
     X, U = ca.MX.sym("X", nx, P), ca.MX.sym("U", nu, P)
     lo, hi = np.asarray(sc.in_lo, float), np.asarray(sc.in_hi, float)
     inp = ca.vertcat(X[:nd, :], U, ca.DM.ones(1, P) * float(s.dt))
@@ -130,18 +181,7 @@ def node_jacobians(model: PINNModel, P: int, casadi_module: Any = None) -> Any:
     seed = np.zeros((nd + nu + 1, nx + nu))
     seed[:nd, :nd] = np.diag(2.0 / (hi - lo)[:nd])
     seed[nd:nd + nu, nx:] = np.diag(2.0 / (hi - lo)[nd:nd + nu])
-    dh = ca.repmat(ca.DM(seed), 1, P)
-    layers = dense_layers(model)
-    for i, (w, b) in enumerate(layers):
-        a = ca.mtimes(ca.DM(w.T), h) + ca.repmat(ca.DM(b), 1, P)
-        da = ca.mtimes(ca.DM(w.T), dh)
-        if i == len(layers) - 1:
-            h, dh = a, da
-            break
-        t = act(a)
-        g = dact(a, t)
-        g = ca.horzcat(*[ca.repmat(g[:, j], 1, nx + nu) for j in range(P)]) * da
-        h, dh = (t, g) if i == 0 else (h + t, dh + g)
+    h, dh = _network_forward(model, h, ca.repmat(ca.DM(seed), 1, P), P, nx + nu, ca)
     scale, centre = np.asarray(sc.out_scale, float), np.asarray(sc.out_center, float)
     tm = float(s.dt) / sc.t_max
     eye = np.zeros((nd, nx + nu))
@@ -262,9 +302,6 @@ def rti_functions(model: PINNModel, s: mpc.MPCSettings, casadi_module: Any = Non
     Raises ``ValueError`` for settings ``check_settings`` rejects."""
     ca = casadi_module if casadi_module is not None else import_casadi()
     check_settings(s)
-    if isinstance(model.net, Windowed):
-        raise ValueError("rti export: the network needs to be one network; a windowed network "
-                         "(train.local) is not supported")
     if model.scaling.ansatz != "plain" or model.net.activation not in ("tanh", "sin"):
         raise ValueError(f"rti export: the network needs the plain ansatz with tanh or sin, "
                          f"got ansatz={model.scaling.ansatz!r}, "

@@ -95,6 +95,7 @@ def combine(system: System, settings: TrainSettings, glob: TrainResult, loc: Tra
               "window": {"centres": jnp.asarray(centres, g.dtype),
                          "spread": jnp.asarray(spread, g.dtype)}}
     info = dict(glob.info)
+    info["n_params"] = int(glob.info["n_params"]) + int(loc.info["n_params"])
     info["local"] = {**loc.info, "centres": int(centres.shape[0]),
                      "radius": [float(r) for r in settings.local.radius]}
     history = dict(glob.history)

@@ -148,7 +148,7 @@ class LocalSettings:
     operating_fraction: float = 0.98
     operating_level_fraction: float = 0.0
     robust_scale: float = 0.0
-    centres: int = 256
+    centres: int = 32
     radius: tuple[float, float] = (2.5, 4.0)
 
 

@@ -29,8 +29,12 @@ def _rows(case: str, acc: dict) -> list[list[str]]:
 
 
 def _training(case: str, m: dict) -> list[str]:
-    return [case, str(m.get("n_params", "-")), f"{m.get('adam_time_s', 0) / 60.0:.1f}",
-            f"{m.get('lbfgs_time_s', 0) / 60.0:.1f}", num(m.get("adam_steps_per_s"), 3)]
+    minutes = lambda k, d=m: f"{d.get(k, 0) / 60.0:.1f}"  # noqa: E731
+    local = m.get("local") or {}
+    return [case, str(m.get("n_params", "-")), minutes("train_time_s"), minutes("adam_time_s"),
+            minutes("lbfgs_time_s"), minutes("gauss_newton_time_s"),
+            f"{(local.get('adam_time_s', 0) + local.get('gauss_newton_time_s', 0)) / 60.0:.1f}"
+            if local else "-", num(m.get("adam_steps_per_s"), 3)]
 
 
 def render() -> str:
@@ -57,9 +61,11 @@ def render() -> str:
         "of the 20 cm box, and no such rollout stays inside it. Every evaluation keeps only "
         "rollouts whose true trajectory stays in the box (the CSTR's and the electrode's: all "
         "of them). The worst CSTR rollouts are set by the steps where an input level jumps far.",
-        "## Training\n\n" + table(["case", "parameters", "Adam (min)", "L-BFGS (min)",
+        "## Training\n\n" + table(["case", "parameters", "run (min)", "Adam (min)",
+                                  "L-BFGS (min)", "Gauss-Newton (min)", "local network (min)",
                                   "Adam steps/s"], train),
-        "The training times are those of the run that wrote each model; the CSTR model is the "
-        f"fine-tuning stage of `make train` (its base stage is `{MODELS}/cstr-base`).",
+        "The training times are those of the `make train` run that wrote each model (the stage "
+        "columns are those of the global network; the local network's run, where there is one, "
+        "is its Adam and Gauss-Newton stages).",
         "\n\n".join(provenance),
     )

@@ -3,37 +3,15 @@
 system: cstr
 
 train:
-  # the shipped model's own recipe (Adam, then L-BFGS where it has steps), not the default
-  # Gauss-Newton recipe
-  stages: [adam, lbfgs]
-  precision: float32
-  stiffness_weighting: true
-  stiffness_state: prediction  # the shipped model's residual weighting
-  net:
-    width: 64
-    depth: 4
-    activation: tanh
-    ansatz: plain
-  sampling:
-    points: 12800
-    t0_fraction: 0.0
-    operating_fraction: 0.8
-    operating_level_fraction: 0.0
-    resample_every: 1000
-  adam:
-    steps: 500000
-    batch: 1024
-    lr: 1.0e-3
-    lr_final: 1.0e-6
-    warmup: 1000
-  lbfgs:
-    steps: 1000
-    points: 8192
-  ntk:
-    weighting: ntk
-    every: 1000
-    points: 256
-    decay: 0.9
+  # the default recipe, with what this case needs (docs/ablations.md, "The CSTR: a network for
+  # the operating region"): its box holds ignition corners that react at up to 91 /min, whose
+  # residuals take one network's capacity from the operating region, so a local network is
+  # trained for the states and inputs visited in operation and blended in by the window; the
+  # global network gets 400 Gauss-Newton iterations (200 leave its box and rollouts 1.5-2x worse)
+  gauss_newton:
+    steps: 400
+  local:
+    enabled: true
 
 mpc:
   rk4_substeps: 16       # true_integrator=rk4: smallest count with a 20-step horizon error <= 1e-4 relative

@@ -85,6 +85,18 @@ train:
     lbfgs_every: 1
     gauss_newton_every: 10
     record: true
+  local:
+    enabled: false
+    width: 24
+    depth: 3
+    gauss_newton_steps: 200
+    operating_fraction: 0.98
+    operating_level_fraction: 0.0
+    robust_scale: 0.0
+    centres: 32
+    radius:
+    - 2.5
+    - 4.0
   data: []
   data_horizon: 1
   data_collocation: 0.85
