@@ -157,7 +157,6 @@ def test_windowed_training_is_its_two_runs(windowed_run):
     ("train.local.radius=[3,2]", "train.local.radius"),
     ("train.local.radius=[1]", "train.local.radius"),
     ("train.sampling.operating_jitter=0", "train.sampling.operating_jitter=0"),
-    ("train.learn_params=[k0]", "train.local.enabled=True"),
 ])
 def test_bad_local_settings_name_the_key(override, key):
     cfg = config.compose("train", ["case=cstr", "train.local.enabled=true", override])
@@ -165,10 +164,26 @@ def test_bad_local_settings_name_the_key(override, key):
         config.train_settings(cfg)
 
 
-def test_train_refuses_data_with_a_local_network():
-    st = dataclasses.replace(TINY, learn_params=("k0",))
-    with pytest.raises(ValueError, match="train.local.enabled"):
-        training.train(CSTR, st, progress=False)
+def test_a_budget_that_stops_the_local_run_leaves_the_global_network():
+    st = dataclasses.replace(TINY, time_budget_s=1e-6)
+    res = training.train(CSTR, st, progress=False)
+    assert isinstance(res.net, nets.ResMLP)
+    assert "time_budget_s" in res.info["local"]["skipped"]
+    assert res.info["local"]["stopped"]["reason"] == "time_budget_s"
+
+
+def test_learned_parameters_train_one_network_and_say_so(caplog):
+    from pinn_jax import data
+
+    rng = np.random.default_rng(0)
+    x0 = rng.uniform(CSTR.x_lo, CSTR.x_hi, (6, 2))
+    u = np.broadcast_to(CSTR.u_nominal, (6, 1, 2)).copy()
+    tr = data.Transitions(x0, u, x0[:, None, :], np.ones((6, 1, 2), bool))
+    st = dataclasses.replace(TINY, learn_params=("k0",), refine_params=False, polish_steps=0)
+    res = training.train(CSTR, st, progress=False, data=tr)
+    assert isinstance(res.net, nets.ResMLP)
+    assert res.info["local"]["skipped"].startswith("plant data")
+    assert "no local network" in caplog.text
 
 
 def test_exports_carry_the_window_where_it_blends(tmp_path):

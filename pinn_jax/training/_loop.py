@@ -4,6 +4,7 @@ one system."""
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import os
 import time
@@ -39,6 +40,12 @@ from pinn_jax.training._state import (
     save_checkpoint,
 )
 from pinn_jax.training._steer import Steer
+
+_log = logging.getLogger(__name__)
+
+LOCAL_WITH_DATA = ("plant data or learned parameters: a local network is trained on the "
+                   "equations only, so the run trains one network")
+"""``info["local"]["skipped"]`` of a run with ``local.enabled`` and plant data."""
 
 
 def make_net(system: System, net: NetSettings, dtype: Any) -> nn.Module:
@@ -304,8 +311,10 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
     local one on its own pool (``local_run_settings``, with the time the first left of
     ``time_budget_s``), blended by the operating window (``pinn_jax.nets.Windowed``,
     ``combine``); ``info["local"]`` and ``history["local"]`` hold the second run's record.
-    ``init`` may then be a windowed model's parameters (both networks start from theirs) or
-    a single network's (the global one starts from it).  A local network is trained on the
+    When the budget stops the local run, the result is the global network alone
+    (``info["local"]["skipped"]`` says so).  ``init`` may then be a windowed model's
+    parameters (both networks start from theirs) or a single network's (the global one starts
+    from it).  A local network is trained on the
     equations only: with ``data`` or ``learn_params`` it raises ``ValueError``.  Otherwise one
     run, as follows.
 
@@ -335,14 +344,15 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
     follows the one-device run up to float rounding; the parameters returned live on the first
     device.
     """
-    if settings.local.enabled:
-        if data is not None or settings.learn_params:
-            raise ValueError("train.local.enabled: a local network is trained on the equations "
-                             "only; it does not combine with plant data (train.data) or "
-                             "learned parameters (train.learn_params)")
+    if settings.local.enabled and data is None and not settings.learn_params:
         return _train_windowed(system, settings, seed, checkpoint_path, progress, callback,
                                init)
-    return _train_one(system, settings, seed, checkpoint_path, progress, callback, init, data)
+    res = _train_one(system, settings, seed, checkpoint_path, progress, callback, init, data)
+    if not settings.local.enabled:
+        return res
+    _log.warning("train.local.enabled: no local network for a run with plant data or learned "
+                 "parameters (a local network is trained on the equations only)")
+    return res._replace(info={**res.info, "local": {"skipped": LOCAL_WITH_DATA}})
 
 
 def _train_one(system: System, settings: TrainSettings, seed: int, checkpoint_path: str | None,
@@ -414,5 +424,12 @@ def _train_windowed(system: System, settings: TrainSettings, seed: int,
     loc = _train_one(system, loc_settings, seed,
                      None if checkpoint_path is None else f"{checkpoint_path}.local", progress,
                      None, init_l, None)
+    stopped = loc.info.get("stopped")
+    if stopped is not None and stopped.get("reason") == "time_budget_s":
+        # a local network cut short would be blended in where the global one is good
+        info = dict(glob.info)
+        info["local"] = {"skipped": "time_budget_s reached before the local run ended",
+                         "stopped": stopped}
+        return glob._replace(info=info)
     bank, _ = _bank(system, loc_settings, jax.random.split(jax.random.PRNGKey(seed), 4)[1])
     return combine(system, settings, glob, loc, bank)

@@ -108,9 +108,6 @@ def _check_local(t: Any) -> None:
         fail("train.sampling.operating_jitter", t.sampling.operating_jitter,
              "a local network needs operating_jitter > 0 and operating_u_spread > 0 (the "
              "window's distance unit)")
-    if list(t.data) or list(t.learn_params):
-        fail("train.local.enabled", True, "a local network is trained on the equations only; "
-             "it does not combine with train.data or train.learn_params")
     if t.net.ansatz == "manifold":
         fail("train.local.enabled", True, "a local network does not combine with the "
              "manifold ansatz")
