@@ -7,7 +7,8 @@ train:
   # the operating region"): its box holds ignition corners that react at up to 91 /min, whose
   # residuals take one network's capacity from the operating region, so a local network is
   # trained for the states and inputs visited in operation and blended in by the window; the
-  # global network gets 400 Gauss-Newton iterations (200 leave its box and rollouts 1.5-2x worse)
+  # global network gets 400 Gauss-Newton iterations (200 leave its box 1.5x and its rollouts
+  # 2.2-2.5x worse)
   gauss_newton:
     steps: 400
   local:
