@@ -39,6 +39,16 @@ def window_constants(model: PINNModel) -> tuple[np.ndarray, np.ndarray, float, f
             r0 * r0, r1 * r1)
 
 
+def window_mx(model: PINNModel, z: Any, ca: Any) -> Any:
+    """The window w (1 x 1) of a windowed model at the state and input z (m,) in network-input
+    units, an MX expression (as ``nets.Windowed.weight``)."""
+    centres, spread, r0, r1 = window_constants(model)
+    K = centres.shape[0]
+    y = (ca.repmat(z.T, K, 1) - ca.DM(centres)) / ca.repmat(ca.DM(spread).T, K, 1)
+    a = ca.fmin(ca.fmax((ca.mmin(ca.sum2(y * y)) - r0) / (r1 - r0), 0.0), 1.0)
+    return 1.0 - a * a * (3.0 - 2.0 * a)
+
+
 def _mlp_mx(layers: list, h: Any, act: Any, ca: Any) -> Any:
     for i, (w, b) in enumerate(layers):
         a = ca.mtimes(ca.DM(w.T), h) + ca.DM(b)
@@ -52,12 +62,7 @@ def _network_mx(model: PINNModel, h: Any, ca: Any) -> Any:
     act = {"tanh": ca.tanh, "sin": ca.sin}[model.net.activation]
     if not isinstance(model.net, Windowed):
         return _mlp_mx(dense_layers(model), h, act, ca)
-    centres, spread, r0, r1 = window_constants(model)
-    y = (ca.repmat(h[: centres.shape[1]].T, centres.shape[0], 1) - ca.DM(centres)) \
-        / ca.repmat(ca.DM(spread).T, centres.shape[0], 1)
-    d2 = ca.mmin(ca.sum2(y * y))
-    a = ca.fmin(ca.fmax((d2 - r0) / (r1 - r0), 0.0), 1.0)
-    w = 1.0 - a * a * (3.0 - 2.0 * a)
+    w = window_mx(model, h[: model.net.n_window], ca)
     return w * _mlp_mx(dense_layers(model, "local_net"), h, act, ca) \
         + (1.0 - w) * _mlp_mx(dense_layers(model, "global_net"), h, act, ca)
 

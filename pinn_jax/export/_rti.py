@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pinn_jax import mpc
-from pinn_jax.export._casadi import casadi_functions, dense_layers, window_constants
+from pinn_jax.export._casadi import casadi_functions, dense_layers, window_mx
 from pinn_jax.model import PINNModel
 from pinn_jax.nets import Windowed
 from pinn_jax.symbolic import import_casadi, to_casadi
@@ -133,12 +133,9 @@ def _window_forward(model: PINNModel, h: Any, dh: Any, P: int, n_t: int, ca: Any
                     ) -> tuple[Any, Any]:
     """The window w (1, P) of a windowed model at the P columns of h and its tangents
     (1, P n_t) (``nets.Windowed.weight``; the derivative by CasADi's AD of one column)."""
-    centres, spread, r0, r1 = window_constants(model)
-    K, m = centres.shape
+    m = model.net.n_window
     z = ca.MX.sym("z", m)
-    y = (ca.repmat(z.T, K, 1) - ca.DM(centres)) / ca.repmat(ca.DM(spread).T, K, 1)
-    a = ca.fmin(ca.fmax((ca.mmin(ca.sum2(y * y)) - r0) / (r1 - r0), 0.0), 1.0)
-    w = 1.0 - a * a * (3.0 - 2.0 * a)
+    w = window_mx(model, z, ca)
     window = ca.Function("window", [z], [w, ca.jacobian(w, z)]).map(P)
     W, dW = window(h[:m, :])
     dw = ca.horzcat(*[ca.mtimes(dW[:, j * m:(j + 1) * m], dh[:m, j * n_t:(j + 1) * n_t])

@@ -357,8 +357,9 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
 
 def _train_one(system: System, settings: TrainSettings, seed: int, checkpoint_path: str | None,
                progress: bool, callback: Callable | None, init: Any | None,
-               data: Transitions | None) -> TrainResult:
-    """One training run of ``train`` (one network)."""
+               data: Transitions | None, bank: tuple[Any, float] | None = None) -> TrainResult:
+    """One training run of ``train`` (one network); ``bank``: the run's operating bank and its
+    seconds when already computed (``_bank`` with the run's key)."""
     place = placement(data_devices(settings))
     dtype = dtype_of(settings)
     scaling = make_scaling(system, settings.net.out_scale, str(settings.net.ansatz))
@@ -369,7 +370,7 @@ def _train_one(system: System, settings: TrainSettings, seed: int, checkpoint_pa
     k_init, k_bank, k_pool, k_run = jax.random.split(jax.random.PRNGKey(seed), 4)
     params = trainable(_start_params(net, scaling, k_init, init, settings, dtype), system,
                        settings, dtype)
-    plain_bank, t_bank = _bank(system, settings, k_bank)
+    plain_bank, t_bank = _bank(system, settings, k_bank) if bank is None else bank
     bank = _with_data(plain_bank, data, float(settings.data_collocation))
     n_pool = int(settings.sampling.points)
     pool_fn = jax.jit(lambda k: sample_pool(k, system, scaling, n_pool, settings.sampling, bank,
@@ -421,9 +422,10 @@ def _train_windowed(system: System, settings: TrainSettings, seed: int,
     budget = settings.time_budget_s
     left = None if budget is None else max(float(budget) - (time.perf_counter() - t0), 1e-3)
     loc_settings = local_run_settings(settings, left)
+    bank = _bank(system, loc_settings, jax.random.split(jax.random.PRNGKey(seed), 4)[1])
     loc = _train_one(system, loc_settings, seed,
                      None if checkpoint_path is None else f"{checkpoint_path}.local", progress,
-                     None, init_l, None)
+                     None, init_l, None, bank)
     stopped = loc.info.get("stopped")
     if stopped is not None and stopped.get("reason") == "time_budget_s":
         # a local network cut short would be blended in where the global one is good
@@ -431,5 +433,4 @@ def _train_windowed(system: System, settings: TrainSettings, seed: int,
         info["local"] = {"skipped": "time_budget_s reached before the local run ended",
                          "stopped": stopped}
         return glob._replace(info=info)
-    bank, _ = _bank(system, loc_settings, jax.random.split(jax.random.PRNGKey(seed), 4)[1])
-    return combine(system, settings, glob, loc, bank)
+    return combine(system, settings, glob, loc, bank[0])
