@@ -2,6 +2,7 @@
 the standard errors, the calibration recorded in model.json and returned by load_pinn, the
 CLIs' refusals (exit 2, nothing written) and the data generator."""
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -89,19 +90,25 @@ def test_standard_errors_cover_the_truth_on_the_equations(tmp_path):
 def test_training_with_data_learns_the_parameter_and_records_it(tmp_path):
     lags = pj.systems.get(SPEC)
     path = _plant_csv(tmp_path / "d.csv", lags)
-    st = _settings([], polish_share=0.25)  # data given in Python: the record names its files
+    st = _settings([])  # data given in Python: the record names its files
     tr = data.load([path], lags)
     res = training.train(lags, st, data=tr, progress=False)
     cal = res.info["calibration"]
     est = cal["params"]["speed"]
     assert abs(est - TRUE_SPEED) < abs(1.0 - TRUE_SPEED) / 2, cal
     assert cal["std_errors"]["speed"] > 0 and cal["nominal"] == {"speed": 1.0}
-    assert cal["polish"]["steps"] == 5 and cal["polish"]["loss_end"] <= cal["polish"]["loss_start"]
-    assert cal["polish"]["points"] == 32  # a quarter of the stage's 128
-    assert len(res.history["gauss_newton"]["iter"]) == 15  # the polish's come after the stage's
     assert cal["data"] == [path] and tr.sources == (path,)
     assert cal["refinement"]["sse"] <= cal["refinement"]["sse_joint"]
-    assert "data_y1" in res.history["adam"] and "data_y2" in res.info["final_weights"]
+    # the joint run is Adam alone, with the data terms; the network is then the recipe's
+    assert cal["joint"]["stages"] == ["adam"] and "polish" not in cal
+    assert "data_y1" in res.history["joint"]["adam"] and "data_y2" in cal["joint"]["final_weights"]
+    assert set(res.info["final_weights"]) == {"res_y1", "res_y2"}
+    assert len(res.history["gauss_newton"]["iter"]) == 15
+    plain = dataclasses.replace(st, data=(), learn_params=())
+    ref = training.train(training.calibrated(lags, cal["params"]), plain, progress=False)
+    for a, b in zip(jax.tree_util.tree_leaves(res.params), jax.tree_util.tree_leaves(ref.params),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     out = str(tmp_path / "m")
     model.save_model(out, lags, res.net, res.params, res.scaling, calibration=cal)
     with open(os.path.join(out, "model.json")) as fh:
@@ -109,6 +116,20 @@ def test_training_with_data_learns_the_parameter_and_records_it(tmp_path):
     m = pj.load_pinn(out, system=SPEC)
     assert m.system.params["speed"] == est and lags.params["speed"] == 1.0
     assert model.calibration_of(out)["std_errors"] == cal["std_errors"]
+
+
+def test_polish_calibration_trains_jointly_then_polishes(tmp_path):
+    lags = pj.systems.get(SPEC)
+    tr = data.load([_plant_csv(tmp_path / "d.csv", lags)], lags)
+    st = _settings([], calibration="polish", polish_share=0.25)
+    res = training.train(lags, st, data=tr, progress=False)
+    cal = res.info["calibration"]
+    assert abs(cal["params"]["speed"] - TRUE_SPEED) < abs(1.0 - TRUE_SPEED) / 2, cal
+    assert cal["polish"]["steps"] == 5 and cal["polish"]["loss_end"] <= cal["polish"]["loss_start"]
+    assert cal["polish"]["points"] == 32  # a quarter of the stage's 128
+    assert len(res.history["gauss_newton"]["iter"]) == 15  # the polish's come after the stage's
+    assert "data_y1" in res.history["adam"] and "data_y2" in res.info["final_weights"]
+    assert "joint" not in cal
 
 
 def test_training_without_data_keeps_the_physics_terms():
@@ -134,6 +155,10 @@ def _cli(module, args, cwd):
     (["train.data=[DATA]", "train.polish_steps=-1"], "config train.polish_steps=-1"),
     (["train.data=[DATA]", "train.polish_share=0"], "config train.polish_share=0"),
     (["train.data=[DATA]", "train.polish_share=1.5"], "config train.polish_share=1.5"),
+    (["train.data=[DATA]", "train.calibration=joint"], "config train.calibration='joint'"),
+    (["train.data=[DATA]", "train.calibration_stages=[adam,sgd]"],
+     "config train.calibration_stages=['adam', 'sgd']"),
+    (["train.data=[DATA]", "train.calibration_stages=[]"], "config train.calibration_stages=[]"),
 ])
 def test_train_cli_refuses_bad_data_input_with_exit_2(tmp_path, overrides, key):
     lags = pj.systems.get(SPEC)

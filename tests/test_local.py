@@ -172,18 +172,24 @@ def test_a_budget_that_stops_the_local_run_leaves_the_global_network():
     assert res.info["local"]["stopped"]["reason"] == "time_budget_s"
 
 
-def test_learned_parameters_train_one_network_and_say_so(caplog):
+def test_joint_training_trains_one_network_and_says_so(caplog):
     from pinn_jax import data
 
     rng = np.random.default_rng(0)
     x0 = rng.uniform(CSTR.x_lo, CSTR.x_hi, (6, 2))
     u = np.broadcast_to(CSTR.u_nominal, (6, 1, 2)).copy()
     tr = data.Transitions(x0, u, x0[:, None, :], np.ones((6, 1, 2), bool))
-    st = dataclasses.replace(TINY, learn_params=("k0",), refine_params=False, polish_steps=0)
+    st = dataclasses.replace(TINY, learn_params=("k0",), refine_params=False, polish_steps=0,
+                             calibration="polish")
     res = training.train(CSTR, st, progress=False, data=tr)
     assert isinstance(res.net, nets.ResMLP)
     assert res.info["local"]["skipped"].startswith("plant data")
     assert "no local network" in caplog.text
+    # retrained on the calibrated equations, the network has its local part
+    res = training.train(CSTR, dataclasses.replace(st, calibration="retrain"), progress=False,
+                         data=tr)
+    assert isinstance(res.net, nets.Windowed) and "skipped" not in res.info["local"]
+    assert set(res.info["calibration"]["params"]) == {"k0"}
 
 
 def test_exports_carry_the_window_where_it_blends(tmp_path):

@@ -102,8 +102,9 @@ def train_and_evaluate(cfg: Any, out_dir: str, progress: bool = True,
     model.save_model(out_dir, system, result.net, result.params, result.scaling,
                      config_yaml=cfg_yaml, metrics=metrics,
                      calibration=calib)
-    if os.path.exists(ckpt):
-        os.unlink(ckpt)
+    for path in (ckpt, f"{ckpt}.local", f"{ckpt}.joint"):
+        if os.path.exists(path):
+            os.unlink(path)
     if res is not None and run.figures:
         from pinn_jax import plots
 

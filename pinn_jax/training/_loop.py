@@ -335,7 +335,10 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
     ``data`` (``pinn_jax.data.Transitions``, e.g. ``pinn_jax.data.load``): plant data fitted by
     a data term per measured state beside the residuals, with ``settings.learn_params``
     learned jointly (``make_objective``); ``info["calibration"]`` then holds the
-    estimates and their standard errors.  Without data the run is the physics-only one.
+    estimates and their standard errors.  With ``calibration="retrain"`` the joint run is
+    ``calibration_stages`` only and the network returned is that of the recipe on the
+    calibrated equations (``_train_calibrated``).  Without data the run is the physics-only
+    one.
 
     ``settings.devices`` (1, a count or ``"all"``) > 1 trains data-parallel: the collocation
     pools and batches are split along their point axis over a 1-D mesh of the devices (axis
@@ -344,6 +347,9 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
     follows the one-device run up to float rounding; the parameters returned live on the first
     device.
     """
+    if settings.learn_params and data is not None and settings.calibration == "retrain":
+        return _train_calibrated(system, settings, seed, checkpoint_path, progress, callback,
+                                 init, data)
     if settings.local.enabled and data is None and not settings.learn_params:
         return _train_windowed(system, settings, seed, checkpoint_path, progress, callback,
                                init)
@@ -434,3 +440,34 @@ def _train_windowed(system: System, settings: TrainSettings, seed: int,
                          "stopped": stopped}
         return glob._replace(info=info)
     return combine(system, settings, glob, loc, bank[0])
+
+
+def _train_calibrated(system: System, settings: TrainSettings, seed: int,
+                      checkpoint_path: str | None, progress: bool, callback: Callable | None,
+                      init: Any | None, data: Transitions) -> TrainResult:
+    """``train`` with learned parameters and ``calibration="retrain"``: the joint run of
+    ``calibration_stages`` (network and parameters on the data and the equations, no local
+    network, no polish; from the global network of a windowed ``init``), its estimates
+    refined, then the recipe (``settings`` without the data, local network included) on the
+    calibrated equations from ``init`` with the same seed.
+    ``info["calibration"]["joint"]`` records the joint run, ``history["joint"]`` its
+    histories; a time budget is shared, the joint run first."""
+    t0 = time.perf_counter()
+    joint = dataclasses.replace(settings, stages=tuple(settings.calibration_stages),
+                                target_error=None, polish_steps=0,
+                                local=dataclasses.replace(settings.local, enabled=False))
+    first = _train_one(system, joint, seed, None if checkpoint_path is None
+                       else f"{checkpoint_path}.joint", progress, None, split_init(init)[0],
+                       data)
+    cal = dict(first.info["calibration"])
+    cal["joint"] = {"stages": list(joint.stages), "time_s": time.perf_counter() - t0,
+                    "final_weights": first.info["final_weights"],
+                    "stopped": first.info["stopped"]}
+    budget = settings.time_budget_s
+    left = None if budget is None else max(float(budget) - (time.perf_counter() - t0), 1e-3)
+    physics = dataclasses.replace(settings, data=(), learn_params=(), param_bounds=None,
+                                  time_budget_s=left)
+    res = train(calibrated(system, cal["params"]), physics, seed=seed,
+                checkpoint_path=checkpoint_path, progress=progress, callback=callback, init=init)
+    return res._replace(info={**res.info, "calibration": cal},
+                        history={**res.history, "joint": first.history})

@@ -171,11 +171,15 @@ class TrainSettings:
     ``System.params`` learned with the network (positive ones in log space, others relative to
     their nominal value, within ``param_bounds`` {name: (lo, hi)} when given, by a logistic
     map), then (``refine_params``) refined by least squares on the data term with the
-    equations from the joint estimates, then ``polish_steps`` Gauss-Newton iterations of the
-    network alone on the equations with those estimates (pools of ``polish_share`` times
-    ``gauss_newton.points`` points, without the data's share); a share ``data_collocation`` of
-    the operating bank sits at the data's start states and inputs, so the residuals hold the
-    network to the equations where it meets the data."""
+    equations from the joint estimates; a share ``data_collocation`` of the operating bank sits
+    at the data's start states and inputs, so the residuals hold the network to the equations
+    where it meets the data.  ``calibration`` says what follows: ``"retrain"`` (the default)
+    runs only ``calibration_stages`` jointly, then trains the network of the recipe's
+    ``stages`` afresh on the calibrated equations alone (the physics-only run of the calibrated
+    plant, a local network included when ``local.enabled``); ``"polish"`` runs ``stages``
+    jointly, then ``polish_steps`` Gauss-Newton iterations of the network alone on the
+    calibrated equations (pools of ``polish_share`` times ``gauss_newton.points`` points,
+    without the data's share)."""
 
     precision: str = "float64"
     stiffness_weighting: bool = True
@@ -203,6 +207,8 @@ class TrainSettings:
     learn_params: tuple[str, ...] = ()
     param_bounds: Any = None
     refine_params: bool = True
+    calibration: str = "retrain"
+    calibration_stages: tuple[str, ...] = ("adam",)
     polish_steps: int = 100
     polish_share: float = 0.5
 

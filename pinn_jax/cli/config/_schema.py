@@ -155,7 +155,13 @@ class TrainConfig:
     param_bounds: dict[str, Any] | None = None
     # refine the joint estimates by least squares on the data term with the equations
     refine_params: bool = _TRAIN.refine_params
-    # then Gauss-Newton iterations of the network alone on the calibrated equations (0: none)
+    # retrain: the joint run is calibration_stages only, then the recipe's stages train the
+    # network afresh on the calibrated equations; polish: the joint run is the recipe's stages,
+    # then polish_steps Gauss-Newton iterations on the calibrated equations
+    calibration: str = _TRAIN.calibration
+    calibration_stages: list[str] = field(default_factory=lambda: list(_TRAIN.calibration_stages))
+    # calibration=polish: Gauss-Newton iterations of the network alone on the calibrated
+    # equations after the joint run (0: none)
     polish_steps: int = _TRAIN.polish_steps
     polish_share: float = _TRAIN.polish_share  # its pools: this share of gauss_newton.points
 

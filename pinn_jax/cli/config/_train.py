@@ -226,6 +226,12 @@ def _plant_data(system: System, settings: training.TrainSettings) -> Any:
 
     if int(settings.data_horizon) < 1:
         fail("train.data_horizon", settings.data_horizon, "must be >= 1")
+    if settings.calibration not in ("retrain", "polish"):
+        fail("train.calibration", settings.calibration, "must be 'retrain' or 'polish'")
+    stages = list(settings.calibration_stages)
+    if not stages or len(set(stages)) != len(stages) or not set(stages) <= set(training.STAGES):
+        fail("train.calibration_stages", stages, "must list each of the stages "
+             f"{list(training.STAGES)} at most once, at least one")
     if int(settings.polish_steps) < 0:
         fail("train.polish_steps", settings.polish_steps, "must be >= 0")
     if not 0.0 < float(settings.polish_share) <= 1.0:
