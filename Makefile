@@ -21,7 +21,7 @@ MODELS  := pinn_jax/models
 PIN     := $(shell command -v taskset >/dev/null 2>&1 && echo taskset -c 0)
 PIN1    := $(shell command -v taskset >/dev/null 2>&1 && echo taskset -c 1)
 
-.PHONY: install test test-all lint docs demo train train-cstr train-electrochem train-fourtank evaluate mpc bench study estimation scenarios tune mismatch clean
+.PHONY: install test test-all lint docs demo train train-cstr train-electrochem train-fourtank evaluate mpc bench study estimation scenarios tune mismatch mismatch-seeds clean
 
 install: $(STAMP)
 
@@ -151,6 +151,15 @@ mismatch: install
 		> results/mismatch/cstr.log 2>&1) & \
 	($(PIN1) $(BIN)/python scripts/mismatch_study.py --cases fourtank \
 		> results/mismatch/fourtank.log 2>&1) & \
+	wait; $(BIN)/python scripts/docs_results
+
+# The hybrid and the true-equations PINN over training seeds 0-4 on make mismatch's data
+# (results/mismatch/<case>/seeds.json)
+mismatch-seeds: install
+	($(PIN) $(BIN)/python scripts/mismatch_study.py --cases cstr --seeds 0 1 2 3 4 \
+		> results/mismatch/cstr_seeds.log 2>&1) & \
+	($(PIN1) $(BIN)/python scripts/mismatch_study.py --cases fourtank --seeds 0 1 2 3 4 \
+		> results/mismatch/fourtank_seeds.log 2>&1) & \
 	wait; $(BIN)/python scripts/docs_results
 
 # State limits and the real-time-iteration mode over seeds 0-4, every case (results/mpc_study/)

@@ -30,8 +30,11 @@ Measured on the mismatched plant (true states from the accurate integrator):
 - training times of ``hybrid`` and ``true_eq``, one after the other in one process.
 
 ``python scripts/mismatch_study.py --cases cstr fourtank`` writes ``results/mismatch/<case>/``
-(models, data, ``<case>.json``, a figure); ``python scripts/docs_results`` turns the records
-into ``docs/results/mismatch.md``; ``make mismatch`` runs the two cases on two cores, then that.
+(models, data, ``<case>.json``, a figure); ``--seeds 0 1 2 3 4`` then trains the hybrid and the
+true-equations PINN with each seed on that data (``<case>/seeds.json``, ``seed_study``);
+``python scripts/docs_results`` turns the records into ``docs/results/mismatch.md``;
+``make mismatch`` runs the two cases on two cores, then that (``make mismatch-seeds`` the seed
+study).
 """
 
 from __future__ import annotations
@@ -330,6 +333,67 @@ def run_case(case: str, out_root: str, quick: bool = False) -> dict[str, Any]:
     return result
 
 
+def seed_study(case: str, out_root: str, seeds: list[int], quick: bool = False
+               ) -> dict[str, Any]:
+    """The hybrid and the true-equations PINN trained with each of ``seeds`` on the study's
+    data (``out_root/<case>/data/closed_loop.csv``, written by ``run_case``): estimates,
+    rollout errors, training times and closed loops (offset-free off) side by side per seed;
+    writes ``out_root/<case>/seeds.json``."""
+    out_dir = os.path.join(out_root, case)
+    csv = os.path.join(out_dir, "data", "closed_loop.csv")
+    truth = mismatched(case, config.system(_cfg(case, "mpc", [])))
+    on_plant = [f"plant.params.{k}={v!r}" for k, v in truth.items()]
+    exp = config.experiment(_cfg(case, "mpc", on_plant), steps=HELD_OUT_STEPS)
+    plant, system = exp.plant_system, exp.system
+    tr = data.load([csv], system)
+    held = exp.run(closed_loop.pinn_controller(setup.load_model(exp)), seed=1,
+                   steps=HELD_OUT_STEPS, progress=False)["records"]
+    sets = eval_sets(case, system, plant, held)
+    scale = np.asarray(system.accuracy_scale)
+    schedule = config.experiment(_cfg(case, "mpc", on_plant))
+    off = schedule.settings._replace(offset_free=False)
+    steps = 20 if quick else None
+
+    def ise(ctrl: Any) -> float:
+        return float(schedule.run(ctrl, off, seed=1, steps=steps, progress=False)
+                     ["summary"]["ise"])
+
+    ref = ise(closed_loop.true_controller(plant, schedule.true_integrator,
+                                          schedule.rk4_substeps))
+    hybrid = recipe(case, {"data": [csv], "learn_params": list(truth)}, quick)
+    rows = []
+    for seed in seeds:
+        row: dict[str, Any] = {"seed": seed}
+        for name, sys_, st, d in (("hybrid", system, hybrid, tr),
+                                  ("true_eq", plant, recipe(case, {}, quick), None)):
+            t0 = time.perf_counter()
+            res = training.train(sys_, st, seed=seed, progress=False, data=d)
+            seconds = time.perf_counter() - t0
+            cal = res.info.get("calibration")
+            fitted = system if cal is None else training.calibrated(system, cal["params"])
+            m64 = model.from_training(res, fitted)
+            row[name] = {"train_time_s": seconds, "accuracy": accuracy(m64, sets, scale),
+                         "ise_vs_true_plant": ise(closed_loop.pinn_controller(
+                             model.from_training(res, fitted, jnp.float32))) / ref}
+            if cal is not None:
+                row[name]["params"] = cal["params"]
+                row[name]["std_errors"] = cal["std_errors"]
+        row["hybrid_over_true_eq_time"] = (row["hybrid"]["train_time_s"]
+                                           / row["true_eq"]["train_time_s"])
+        row["rollout_ratio"] = {
+            where: row["hybrid"]["accuracy"][where]["rollout"]["mean_pct"]
+            / row["true_eq"]["accuracy"][where]["rollout"]["mean_pct"]
+            for where in ("inside", "outside")}
+        rows.append(row)
+        print(json.dumps({"seed": seed, "time": row["hybrid_over_true_eq_time"],
+                          "rollout_ratio": row["rollout_ratio"]}), flush=True)
+    result = {"case": case, "truth": truth, "data": os.path.relpath(csv, out_root),
+              "true_plant_ise": ref, "seeds": rows, "versions": setup.versions(),
+              "devices": [str(d) for d in jax.devices()]}
+    write_json(os.path.join(out_dir, "seeds.json"), result)
+    return result
+
+
 def figure(system: Any, models: dict[str, Any], outside: dict[str, np.ndarray], path: str
            ) -> None:
     """The first outside rollout of the first state: truth and every model."""
@@ -358,7 +422,14 @@ def main() -> None:
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     ap.add_argument("--out", default="results/mismatch")
     ap.add_argument("--quick", action="store_true", help="a smoke run in minutes")
+    ap.add_argument("--seeds", nargs="+", type=int, default=None,
+                    help="instead of the study: the hybrid and true-equations PINNs trained "
+                         "with these seeds on the study's data (<out>/<case>/seeds.json)")
     args = ap.parse_args()
+    if args.seeds is not None:
+        for case in args.cases:
+            seed_study(case, args.out, args.seeds, args.quick)
+        return
     for case in args.cases:
         res = run_case(case, args.out, args.quick)
         print(json.dumps({k: res[k] for k in ("case", "truth", "estimates",

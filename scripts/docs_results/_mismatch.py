@@ -58,6 +58,33 @@ def _outside(r: dict) -> str:
             f"true-equations PINN's ({num(acc['true_eq'], 3)} %).")
 
 
+def _seeds(case: str) -> list[str]:
+    """The seed study's table (``<case>/seeds.json``), when it exists."""
+    rel = f"{RESULTS}/mismatch/{case}/seeds.json"
+    if not exists(rel):
+        return []
+    r = load(rel)
+    rows = []
+    for row in r["seeds"]:
+        h, t = row["hybrid"]["accuracy"], row["true_eq"]["accuracy"]
+        est = ", ".join(f"{k} {100 * (row['hybrid']['params'][k] / v - 1):+.3f} %"
+                        for k, v in r["truth"].items())
+        rows.append([str(row["seed"]), est,
+                     *(f"{num(h[w]['rollout']['mean_pct'], 3)} / "
+                       f"{num(t[w]['rollout']['mean_pct'], 3)} "
+                       f"({row['rollout_ratio'][w]:.2f}x)" for w in ("inside", "outside")),
+                     f"{row['hybrid']['ise_vs_true_plant']:.4f} / "
+                     f"{row['true_eq']['ise_vs_true_plant']:.4f}",
+                     f"{row['hybrid_over_true_eq_time']:.2f}x"])
+    return [f"Training seeds ({case}, `make mismatch-seeds`, the same data): mean 90-step "
+            "rollout error in % (hybrid / true_eq, their ratio), closed-loop ISE with "
+            "offset-free off over that of MPC on the true mismatched model, training time "
+            "ratio.",
+            table(["seed", "estimate error", "rollout inside", "rollout outside",
+                   "ISE / true plant (hybrid / true_eq)", "time"], rows),
+            machine(r, f"`{rel}`")]
+
+
 def _case(r: dict) -> list[str]:
     mis = ", ".join(f"{k} {100 * (r['truth'][k] / r['nominal_params'][k] - 1):+.0f} %"
                     for k in r["truth"])
@@ -72,7 +99,8 @@ def _case(r: dict) -> list[str]:
             f"true_eq, one after the other in one process): "
             f"{r['hybrid_over_true_eq_time']:.2f}x.",
             _loops(r),
-            machine(r, f"`{_rel(r['case'])}`")]
+            machine(r, f"`{_rel(r['case'])}`"),
+            *_seeds(r["case"])]
 
 
 def render() -> str:
