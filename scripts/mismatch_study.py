@@ -12,7 +12,8 @@ nominal on the default recipe (``pinn_jax.training.TrainSettings``, the same net
 - ``data_driven_adamw``: the same, regularised: full-batch AdamW with weight decay, stopped
   the same way (the stronger of the two data-driven networks is the baseline);
 - ``hybrid``: physics + data, the mismatched parameters learned (``train.data``,
-  ``train.learn_params``), from a random start;
+  ``train.learn_params``), from a random start: the joint Adam stage, the refined estimates,
+  then the recipe on the calibrated equations (``train.calibration=retrain``);
 - ``adapted`` (four-tank): the shipped model fine-tuned on the same data and parameters with a
   short recipe (``train.init_from``);
 - ``true_eq``: the reference, physics only, on the mismatched plant's true equations.
