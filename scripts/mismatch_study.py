@@ -24,6 +24,8 @@ Measured on the mismatched plant (true states from the accurate integrator):
   region (windows of a held-out closed loop of the same MPC, noise seed 1, 300 steps) and
   *outside* it (rollouts from the nominal point under other input levels: the case's evaluation
   inputs);
+- the same errors of the calibrated equations themselves (``calibrated``: the reference
+  integrator with the hybrid's estimates, the floor of any model with those parameters);
 - the parameter estimates with their standard errors;
 - closed loops (noise seed 1, the case's schedule) with offset-free correction off and on: ISE
   of MPC on each model, on the calibrated physics (``calibrated``) and on the true mismatched
@@ -240,6 +242,20 @@ def accuracy(m: Any, sets: dict[str, dict[str, np.ndarray]], scale: np.ndarray
     return out
 
 
+class Physics:
+    """The equations of ``system`` as a predictor (``step``, batched ``rollout``) on the
+    reference integrator: what a model with these parameters can reach at best."""
+
+    def __init__(self, system: Any):
+        self.system = system
+
+    def step(self, x: Any, u: Any) -> Any:
+        return reference.rollout(self.system, x, u[None])[0]
+
+    def rollout(self, x0: Any, us: Any) -> Any:
+        return jax.vmap(lambda x, u: reference.rollout(self.system, x, u))(x0, us)
+
+
 def closed_loops(exp: Any, models: dict[str, Any], plant: Any, calibrated: Any, seed: int = 1,
                  steps: int | None = None) -> dict[str, dict[str, Any]]:
     """ISE (and fallbacks) of MPC on each model, on the calibrated physics and on the true
@@ -316,6 +332,8 @@ def run_case(case: str, out_root: str, quick: bool = False) -> dict[str, Any]:
                        if n != "nominal" else setup.load_model(exp, dtype=jnp.float64),
                        sets, scale) for n in loaded}
     cal = rec["hybrid"]["calibration"]
+    acc["calibrated"] = accuracy(Physics(training.calibrated(exp.system, cal["params"])), sets,
+                                 scale)
     in_loop = ("nominal", "hybrid", "true_eq") + (("adapted",) if "adapted" in rec else ())
     schedule = config.experiment(_cfg(case, "mpc", on_plant))  # the case's own schedule
     loops = closed_loops(schedule, {n: loaded[n] for n in in_loop}, plant,

@@ -121,6 +121,7 @@ def render() -> str:
         "true equations: the reference). Inside: windows of a held-out closed loop (noise "
         "seed 1, 300 steps); outside: rollouts from the nominal point under the case's "
         "evaluation inputs (other levels). Closed loops: noise seed 1, the case's schedule; "
-        "`calibrated` is MPC on the physics with the hybrid's estimates, `true_plant` MPC on "
-        "the true mismatched model.",
+        "`calibrated` is the physics with the hybrid's estimates (in the error table: on the "
+        "reference integrator, the floor of any model with those estimates; in the closed "
+        "loops: MPC on it), `true_plant` MPC on the true mismatched model.",
         *blocks)
