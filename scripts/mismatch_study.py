@@ -312,22 +312,36 @@ def _models(case: str, exp: Any, plant: Any, csv: str, out_dir: str, quick: bool
     return rec
 
 
+def _experiments(case: str) -> tuple[dict[str, float], Any, Any]:
+    """The mismatched plant's parameter values, the study's experiment on that plant
+    (``HELD_OUT_STEPS`` steps) and the case's own schedule on it."""
+    truth = mismatched(case, config.system(_cfg(case, "mpc", [])))
+    on_plant = [f"plant.params.{k}={v!r}" for k, v in truth.items()]
+    return (truth, config.experiment(_cfg(case, "mpc", on_plant), steps=HELD_OUT_STEPS),
+            config.experiment(_cfg(case, "mpc", on_plant)))
+
+
+def _held_out_sets(case: str, exp: Any, nominal: Any
+                   ) -> tuple[dict[str, dict[str, np.ndarray]], np.ndarray]:
+    """The evaluation sets (``eval_sets`` on a held-out closed loop of the nominal PINN-MPC on
+    the mismatched plant, noise seed 1) and the error scale."""
+    held = exp.run(closed_loop.pinn_controller(nominal), seed=1, steps=HELD_OUT_STEPS,
+                   progress=False)["records"]
+    return (eval_sets(case, exp.system, exp.plant_system, held),
+            np.asarray(exp.system.accuracy_scale))
+
+
 def run_case(case: str, out_root: str, quick: bool = False) -> dict[str, Any]:
     """The whole study of one case; writes ``out_root/<case>/<case>.json``."""
     out_dir = os.path.join(out_root, case)
-    truth = mismatched(case, config.system(_cfg(case, "mpc", [])))
-    on_plant = [f"plant.params.{k}={v!r}" for k, v in truth.items()]
-    exp = config.experiment(_cfg(case, "mpc", on_plant), steps=HELD_OUT_STEPS)
+    truth, exp, schedule = _experiments(case)
     plant = exp.plant_system
     csv, nominal = _data(exp, out_dir)
     rec = _models(case, exp, plant, csv, out_dir, quick)
     md = os.path.join(out_dir, "models")
     loaded = {"nominal": nominal, **{n: model.load_pinn(os.path.join(md, n), system=exp.system,
                                                          dtype=jnp.float32) for n in rec}}
-    held = exp.run(closed_loop.pinn_controller(nominal), seed=1, steps=HELD_OUT_STEPS,
-                   progress=False)["records"]
-    sets = eval_sets(case, exp.system, plant, held)
-    scale = np.asarray(exp.system.accuracy_scale)
+    sets, scale = _held_out_sets(case, exp, nominal)
     acc = {n: accuracy(model.load_pinn(os.path.join(md, n), system=exp.system)
                        if n != "nominal" else setup.load_model(exp, dtype=jnp.float64),
                        sets, scale) for n in loaded}
@@ -335,7 +349,6 @@ def run_case(case: str, out_root: str, quick: bool = False) -> dict[str, Any]:
     acc["calibrated"] = accuracy(Physics(training.calibrated(exp.system, cal["params"])), sets,
                                  scale)
     in_loop = ("nominal", "hybrid", "true_eq") + (("adapted",) if "adapted" in rec else ())
-    schedule = config.experiment(_cfg(case, "mpc", on_plant))  # the case's own schedule
     loops = closed_loops(schedule, {n: loaded[n] for n in in_loop}, plant,
                          training.calibrated(exp.system, cal["params"]),
                          steps=20 if quick else None)
@@ -360,16 +373,10 @@ def seed_study(case: str, out_root: str, seeds: list[int], quick: bool = False
     writes ``out_root/<case>/seeds.json``."""
     out_dir = os.path.join(out_root, case)
     csv = os.path.join(out_dir, "data", "closed_loop.csv")
-    truth = mismatched(case, config.system(_cfg(case, "mpc", [])))
-    on_plant = [f"plant.params.{k}={v!r}" for k, v in truth.items()]
-    exp = config.experiment(_cfg(case, "mpc", on_plant), steps=HELD_OUT_STEPS)
+    truth, exp, schedule = _experiments(case)
     plant, system = exp.plant_system, exp.system
     tr = data.load([csv], system)
-    held = exp.run(closed_loop.pinn_controller(setup.load_model(exp)), seed=1,
-                   steps=HELD_OUT_STEPS, progress=False)["records"]
-    sets = eval_sets(case, system, plant, held)
-    scale = np.asarray(system.accuracy_scale)
-    schedule = config.experiment(_cfg(case, "mpc", on_plant))
+    sets, scale = _held_out_sets(case, exp, setup.load_model(exp))
     off = schedule.settings._replace(offset_free=False)
     steps = 20 if quick else None
 

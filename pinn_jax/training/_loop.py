@@ -314,9 +314,10 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
     When the budget stops the local run, the result is the global network alone
     (``info["local"]["skipped"]`` says so).  ``init`` may then be a windowed model's
     parameters (both networks start from theirs) or a single network's (the global one starts
-    from it).  A local network is trained on the
-    equations only: with ``data`` or ``learn_params`` it raises ``ValueError``.  Otherwise one
-    run, as follows.
+    from it).  A local network is trained on the equations only: a run with ``data`` trains
+    one network (a warning, ``info["local"]["skipped"]``) unless its parameters are learned
+    with ``calibration="retrain"``, whose network is trained on the calibrated equations, the
+    local one included.  Otherwise one run, as follows.
 
     The ``settings.stages`` in order: ``adam`` (warm-up + cosine schedule) on minibatches drawn
     with replacement from a collocation pool, NTK weights updated every ``ntk.every`` steps;
@@ -361,6 +362,19 @@ def train(system: System, settings: TrainSettings, *, seed: int = 0,
     return res._replace(info={**res.info, "local": {"skipped": LOCAL_WITH_DATA}})
 
 
+def _run_keys(seed: int) -> tuple[Array, Array, Array, Array]:
+    """A run's keys from its seed: initialisation, operating bank, pools, Adam."""
+    k_init, k_bank, k_pool, k_run = jax.random.split(jax.random.PRNGKey(seed), 4)
+    return k_init, k_bank, k_pool, k_run
+
+
+def _budget_left(settings: TrainSettings, t0: float) -> float | None:
+    """What ``settings.time_budget_s`` leaves after the time since ``t0`` (at least 1 ms;
+    None: no budget)."""
+    budget = settings.time_budget_s
+    return None if budget is None else max(float(budget) - (time.perf_counter() - t0), 1e-3)
+
+
 def _train_one(system: System, settings: TrainSettings, seed: int, checkpoint_path: str | None,
                progress: bool, callback: Callable | None, init: Any | None,
                data: Transitions | None, bank: tuple[Any, float] | None = None) -> TrainResult:
@@ -373,7 +387,7 @@ def _train_one(system: System, settings: TrainSettings, seed: int, checkpoint_pa
     check_learnable(system, settings, data is not None)
     objective = make_objective(net, scaling, system, settings, data, dtype)
     names = list(objective.names)
-    k_init, k_bank, k_pool, k_run = jax.random.split(jax.random.PRNGKey(seed), 4)
+    k_init, k_bank, k_pool, k_run = _run_keys(seed)
     params = trainable(_start_params(net, scaling, k_init, init, settings, dtype), system,
                        settings, dtype)
     plain_bank, t_bank = _bank(system, settings, k_bank) if bank is None else bank
@@ -425,10 +439,8 @@ def _train_windowed(system: System, settings: TrainSettings, seed: int,
     plain = dataclasses.replace(settings, local=dataclasses.replace(settings.local,
                                                                     enabled=False))
     glob = _train_one(system, plain, seed, checkpoint_path, progress, callback, init_g, None)
-    budget = settings.time_budget_s
-    left = None if budget is None else max(float(budget) - (time.perf_counter() - t0), 1e-3)
-    loc_settings = local_run_settings(settings, left)
-    bank = _bank(system, loc_settings, jax.random.split(jax.random.PRNGKey(seed), 4)[1])
+    loc_settings = local_run_settings(settings, _budget_left(settings, t0))
+    bank = _bank(system, loc_settings, _run_keys(seed)[1])
     loc = _train_one(system, loc_settings, seed,
                      None if checkpoint_path is None else f"{checkpoint_path}.local", progress,
                      None, init_l, None, bank)
@@ -463,10 +475,8 @@ def _train_calibrated(system: System, settings: TrainSettings, seed: int,
     cal["joint"] = {"stages": list(joint.stages), "time_s": time.perf_counter() - t0,
                     "final_weights": first.info["final_weights"],
                     "stopped": first.info["stopped"]}
-    budget = settings.time_budget_s
-    left = None if budget is None else max(float(budget) - (time.perf_counter() - t0), 1e-3)
     physics = dataclasses.replace(settings, data=(), learn_params=(), param_bounds=None,
-                                  time_budget_s=left)
+                                  time_budget_s=_budget_left(settings, t0))
     res = train(calibrated(system, cal["params"]), physics, seed=seed,
                 checkpoint_path=checkpoint_path, progress=progress, callback=callback, init=init)
     return res._replace(info={**res.info, "calibration": cal},
