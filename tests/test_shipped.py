@@ -44,8 +44,8 @@ def test_electrochem_one_step_accuracy_over_box():
     x, u = evaluate.box_set(system, jax.random.PRNGKey(8), 60)
     true = np.asarray(evaluate.true_step_fn(system)(x, u))
     err = np.abs(np.asarray(m.step(jnp.asarray(x), jnp.asarray(u))) - true)
-    # measured: medians 4.36e-5 (y1) and 2.85e-5 V (y2)
-    assert np.median(err[:, 0]) < 5.7e-5 and np.median(err[:, 1]) < 3.7e-5
+    # measured: medians 1.56e-5 (y1) and 5.44e-6 V (y2)
+    assert np.median(err[:, 0]) < 2.0e-5 and np.median(err[:, 1]) < 7.1e-6
 
 
 def test_cstr_pinn_mpc_reaches_the_first_setpoint():

@@ -3,37 +3,11 @@
 system: electrochem
 
 train:
-  # the shipped model's own recipe (Adam, then L-BFGS where it has steps), not the default
-  # Gauss-Newton recipe
-  stages: [adam, lbfgs]
-  precision: float32
-  stiffness_weighting: true
-  stiffness_state: prediction  # the shipped model's residual weighting
-  net:
-    width: 64
-    depth: 4
-    activation: tanh
-    ansatz: plain
-  sampling:
-    points: 10000
-    t0_fraction: 0.1
-    operating_fraction: 0.5
-    operating_level_fraction: 0.5
-    resample_every: 1000
-  adam:
-    steps: 150000
-    batch: 1024
-    lr: 1.0e-3
-    lr_final: 1.0e-6
-    warmup: 1000
-  lbfgs:
-    steps: 0
-    points: 8192
-  ntk:
-    weighting: ntk
-    every: 1000
-    points: 256
-    decay: 0.9
+  # the default recipe, with what this case needs (docs/ablations.md, "The electrode on the
+  # default recipe"): its Gauss-Newton loss is still falling at 200 iterations, and 600 bring
+  # the box y1 median from 2.2e-4 to 1.4e-5 and y2 below 5 uV
+  gauss_newton:
+    steps: 600
 
 mpc:
   rk4_substeps: 2       # true_integrator=rk4: smallest count with a 20-step horizon error <= 1e-4 relative
