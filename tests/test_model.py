@@ -224,3 +224,10 @@ def test_a_relative_models_path_falls_back_to_the_shipped_model(tmp_path, monkey
     shutil.copytree(saved["cstr"][0], local)
     assert model.find_model_dir("models/cstr") == str(local)
     assert pj.load_pinn("models/cstr").path == str(local)
+
+
+def test_error_units_name_the_scale_of_each_case():
+    from pinn_jax.evaluate import error_units
+
+    assert error_units(DAE) == "absolute (y1 -, y2 V)"
+    assert error_units(CSTR).startswith("divided by error_scale CA 0.2645")

@@ -20,6 +20,9 @@ def error_units(system: System) -> str:
     """How the accuracy figures of ``system`` are scaled, in words."""
     if system.error_scale is None:
         return "relative to the box range x_hi - x_lo"
+    if all(float(v) == 1.0 for v in system.error_scale):
+        return "absolute (" + ", ".join(
+            f"{n} {u}" for n, u in zip(system.state_names, system.state_units, strict=True)) + ")"
     return "divided by error_scale " + ", ".join(
         f"{n} {v:.4g} {u}" for n, v, u in zip(system.state_names, system.error_scale, system.state_units,
                                              strict=True))

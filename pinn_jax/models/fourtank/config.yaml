@@ -104,6 +104,9 @@ train:
   learn_params: []
   param_bounds: null
   refine_params: true
+  calibration: retrain
+  calibration_stages:
+  - adam
   polish_steps: 100
   polish_share: 0.5
 eval:
