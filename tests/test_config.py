@@ -9,7 +9,7 @@ BAD = (ConfigAttributeError, ConfigKeyError, ValidationError, ConfigCompositionE
 
 def test_compose_train_and_mpc_configs():
     c = config.compose("train", ["case=electrochem"])
-    assert c.system == "electrochem" and c.train.sampling.points == 10000
+    assert c.system == "electrochem" and c.train.gauss_newton.steps == 600
     assert c.mpc.P == 7 and c.mpc.M == 3
     p = config.compose("train", ["case=cstr", "preset=paper"])
     assert p.train.lbfgs.steps == 0 and p.train.sampling.operating_fraction == 0.0
@@ -110,7 +110,7 @@ def test_typed_settings_mirror_the_schema():
     c = config.compose("train", ["case=electrochem", "train.net.out_scale=[1.0,2.0]"])
     run = config.train_run(c)
     assert isinstance(run.train, training.TrainSettings) and run.train.net.out_scale == (1.0, 2.0)
-    assert run.train.sampling.points == 10000 and run.eval == evaluate.EvalSettings(
+    assert run.train.gauss_newton.steps == 600 and run.eval == evaluate.EvalSettings(
         **{k: c.eval[k] for k in fields(evaluate.EvalSettings)})
     with pytest.raises(dataclasses.FrozenInstanceError):
         run.train.adam.steps = 3  # type: ignore[misc]
