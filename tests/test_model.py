@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import pinn_jax as pj
-from pinn_jax import model, nets, training
+from pinn_jax import evaluate, model, nets, training
 from tests.helpers import tiny_settings
 
 CSTR = pj.systems.get("cstr")
@@ -140,10 +140,10 @@ def test_save_is_atomic_on_failure(saved, tmp_path, monkeypatch):
 
 
 def test_evaluate_cli_reports_a_bad_model_directory(tmp_path, capsys):
-    from pinn_jax.cli import evaluate
+    from pinn_jax.cli import evaluate as evaluate_cli
 
     out = tmp_path / "eval"
-    assert evaluate.main([str(tmp_path / "nowhere"), "--out", str(out)]) == 2
+    assert evaluate_cli.main([str(tmp_path / "nowhere"), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "nowhere" in err and "does not exist" in err
     assert not out.exists()
@@ -227,7 +227,5 @@ def test_a_relative_models_path_falls_back_to_the_shipped_model(tmp_path, monkey
 
 
 def test_error_units_name_the_scale_of_each_case():
-    from pinn_jax.evaluate import error_units
-
-    assert error_units(DAE) == "absolute (y1 -, y2 V)"
-    assert error_units(CSTR).startswith("divided by error_scale CA 0.2645")
+    assert evaluate.error_units(DAE) == "absolute (y1 -, y2 V)"
+    assert evaluate.error_units(CSTR).startswith("divided by error_scale CA 0.2645")
