@@ -229,3 +229,20 @@ def test_a_relative_models_path_falls_back_to_the_shipped_model(tmp_path, monkey
 def test_error_units_name_the_scale_of_each_case():
     assert evaluate.error_units(DAE) == "absolute (y1 -, y2 V)"
     assert evaluate.error_units(CSTR).startswith("divided by error_scale CA 0.2645")
+
+
+def test_in_blocks_pads_the_last_block_to_one_shape_and_drops_the_padding():
+    shapes = []
+
+    def fn(a, b):
+        shapes.append((a.shape, b.shape))
+        return a * 2.0 + b[:, :1]
+
+    a = np.arange(23 * 2, dtype=np.float64).reshape(23, 2)
+    b = np.arange(23 * 3, dtype=np.float64).reshape(23, 3)
+    out = evaluate.in_blocks(fn, a, b, size=8)
+    np.testing.assert_array_equal(out, a * 2.0 + b[:, :1])
+    assert shapes == [((8, 2), (8, 3))] * 3  # 23 rows: blocks of 8, 8 and 7 padded to 8
+    shapes.clear()
+    np.testing.assert_array_equal(evaluate.in_blocks(fn, a[:5], b[:5], size=8), fn(a[:5], b[:5]))
+    assert shapes[0] == ((5, 2), (5, 3))  # one short block: no padding

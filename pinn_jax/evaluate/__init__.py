@@ -34,10 +34,18 @@ from pinn_jax.model import PINNModel
 from pinn_jax.training import near_set, true_step_fn
 
 
-def _batched(fn: Any, *arrays: np.ndarray, size: int = 256) -> np.ndarray:
-    """``fn`` over the leading axis of ``arrays`` in blocks of ``size`` rows, concatenated."""
+def in_blocks(fn: Any, *arrays: np.ndarray, size: int = 256) -> np.ndarray:
+    """``fn`` over the leading axis of ``arrays`` in blocks of ``size`` rows, concatenated; a
+    short last block is padded with copies of its last row (and those rows dropped), so that
+    ``fn`` is compiled for one shape only."""
     n = arrays[0].shape[0]
-    outs = [np.asarray(fn(*(a[i:i + size] for a in arrays))) for i in range(0, n, size)]
+    outs = []
+    for i in range(0, n, size):
+        rows = min(size, n - i)
+        block = [a[i:i + rows] for a in arrays]
+        if rows < size and n > size:
+            block = [np.concatenate([b, np.repeat(b[-1:], size - rows, axis=0)]) for b in block]
+        outs.append(np.asarray(fn(*block))[:rows])
     return np.concatenate(outs, axis=0)
 
 
@@ -55,12 +63,12 @@ def evaluate(model: PINNModel, settings: EvalSettings) -> dict[str, Any]:
     arrays: dict[str, np.ndarray] = {}
 
     x, u = box_set(system, k_box, int(settings.box_samples))
-    err = np.abs(_batched(pinn_step, x, u) - _batched(true_step, x, u)) / scale
+    err = np.abs(in_blocks(pinn_step, x, u) - in_blocks(true_step, x, u)) / scale
     out["box"] = stats(err, names)
 
     x, u = near_set(system, k_near, int(settings.near_trajectories), int(settings.near_steps),
                     int(settings.near_samples), int(settings.near_hold))
-    err = np.abs(_batched(pinn_step, x, u) - _batched(true_step, x, u)) / scale
+    err = np.abs(in_blocks(pinn_step, x, u) - in_blocks(true_step, x, u)) / scale
     out["near"] = stats(err, names)
 
     us, true_roll, x0, out["rollout_set"] = rollout_set(system, k_roll, settings)
@@ -84,5 +92,5 @@ def evaluate(model: PINNModel, settings: EvalSettings) -> dict[str, Any]:
 
 
 __all__ = ["EvalSettings", "box_set", "error_scale", "error_units", "evaluate",
-           "extrapolation_inputs", "format_table", "near_set", "public", "rollout_inputs",
-           "rollout_set", "stats", "true_step_fn"]
+           "extrapolation_inputs", "format_table", "in_blocks", "near_set", "public",
+           "rollout_inputs", "rollout_set", "stats", "true_step_fn"]
