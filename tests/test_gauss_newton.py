@@ -32,12 +32,15 @@ def test_float32_gram_preconditions_a_float64_solve_to_the_float64_step():
         r = rng.standard_normal(m)
         want = np.asarray(training.gauss_newton_direction(jnp.asarray(J), jnp.asarray(r), 1e-6))
         got = np.asarray(training.gauss_newton_direction(jnp.asarray(J), jnp.asarray(r), 1e-6,
-                                                         jnp.float32, 8))
+                                                         jnp.float32, 16))
+        host = training.host_direction(J, r, 1e-6, np.float32, 16)  # the same on the host
         one = np.asarray(training.gauss_newton_direction(jnp.asarray(J), jnp.asarray(r), 1e-6,
                                                          jnp.float32, 0))
-        assert got.dtype == np.float64
-        err, err0 = (np.linalg.norm(v - want) / np.linalg.norm(want) for v in (got, one))
-        assert err < 1e-8 and err < 1e-3 * err0, (err, err0)
+        assert got.dtype == host.dtype == np.float64
+        err0 = np.linalg.norm(one - want) / np.linalg.norm(want)
+        for v in (got, host):
+            err = np.linalg.norm(v - want) / np.linalg.norm(want)
+            assert err < 1e-8 and err < 1e-3 * err0, (err, err0)
 
 
 def test_the_stage_with_a_float32_gram_trains_and_its_keys_are_checked():
@@ -253,10 +256,8 @@ def test_host_and_xla_linear_algebra_give_the_same_stage():
     assert runs[0]["damping"] == runs[1]["damping"]
     assert training.resolved_linalg(training.TrainSettings().gauss_newton) == (
         "host" if jax.default_backend() == "cpu" else "xla")
-    for bad, why in (("gpu", "must be auto, host or xla"), ("host", "needs gauss_newton.gram")):
-        extra = {"gauss_newton.gram": "float32"} if bad == "host" else {}
-        with pytest.raises(ValueError, match=f"train.gauss_newton.linalg={bad!r}.*{why}"):
-            config.validate_train(tiny_cfg(**{"gauss_newton.linalg": bad}, **extra))
+    with pytest.raises(ValueError, match="train.gauss_newton.linalg='gpu'.*must be auto, host or xla"):
+        config.validate_train(tiny_cfg(**{"gauss_newton.linalg": "gpu"}))
 
 
 def test_point_weights_give_the_weighted_mean_loss_and_its_gauss_newton_step():

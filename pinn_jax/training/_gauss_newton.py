@@ -100,15 +100,22 @@ def gauss_newton_direction(J: Array, r: Array, lam: Array, gram: Any = None,
     return _preconditioned_cg(J, r, mu, jnp.dtype(gram), int(cg_steps), small)
 
 
+def gram_floor(trace: Any, gram: Any) -> Any:
+    """The smallest damping of a Gram matrix formed in the lower precision ``gram``: its
+    rounding error, eps(gram) times its trace (a bound on its largest eigenvalue), so that its
+    Cholesky factor exists."""
+    return jnp.finfo(gram).eps * trace
+
+
 def _preconditioned_cg(J: Array, r: Array, mu: Array, gram: Any, steps: int, small: bool
                        ) -> Array:
     """The damped step by conjugate gradients in J's dtype, preconditioned by the Cholesky
-    factor of the Gram matrix formed in ``gram`` (its damping floored at 1e-6 of its mean
-    diagonal, so that the factor exists in the lower precision)."""
+    factor of the Gram matrix formed in ``gram`` (its damping floored at ``gram_floor``, so
+    that the factor exists in the lower precision)."""
     Jl = J.astype(gram)
     G = Jl @ Jl.T if small else Jl.T @ Jl
     k = G.shape[0]
-    floor = jnp.maximum(mu.astype(gram), 1e-6 * jnp.trace(G) / k)
+    floor = jnp.maximum(mu.astype(gram), gram_floor(jnp.trace(G), gram))
     chol = jax.scipy.linalg.cho_factor(G + floor * jnp.eye(k, dtype=gram))
     prec = lambda v: jax.scipy.linalg.cho_solve(chol, v.astype(gram)).astype(J.dtype)  # noqa: E731
     if small:
@@ -142,7 +149,7 @@ def gauss_newton_iteration(point_res: Callable, n_search: int,
     (if any) are further residual rows, already scaled (the data term); ``gram``, ``cg_steps``
     as in ``gauss_newton_direction``.  ``linalg="xla"``: one jitted function; ``"host"``: the
     Jacobian and the line search jitted, the Gram matrix and its Cholesky solve by the host's
-    LAPACK in between (``host_direction``; on a CPU about 2.5x faster than XLA's float64 matrix
+    LAPACK in between (``host_direction``; on a CPU about 2.5x faster than XLA's matrix
     product).  Trial points whose loss is not finite are never chosen; with none finite,
     ``loss_new`` is inf (the step is not taken) and ``nonfinite`` is set.  The iteration's
     optional fourth argument ``w`` (B,) weighs the points: the loss is then the ``w``-weighted
@@ -183,14 +190,13 @@ def gauss_newton_iteration(point_res: Callable, n_search: int,
             return search(theta, b, gauss_newton_direction(J, r, lam, gram, cg_steps), r, w)
 
         return iteration
-    if linalg != "host" or gram is not None:
-        raise ValueError(f"linalg must be 'xla', or 'host' with a float64 Gram matrix; got "
-                         f"linalg={linalg!r}, gram={gram!r}")
+    if linalg != "host":
+        raise ValueError(f"linalg must be 'xla' or 'host', got {linalg!r}")
     lin, srch = jax.jit(linearise), jax.jit(search)
 
     def host_iteration(theta, b, lam, w=None):
         J, r = lin(theta, b, w)
-        delta = host_direction(np.asarray(J), np.asarray(r), float(lam))
+        delta = host_direction(np.asarray(J), np.asarray(r), float(lam), gram, cg_steps)
         return srch(theta, b, jnp.asarray(delta, theta.dtype), r, w)
 
     return host_iteration
@@ -198,19 +204,24 @@ def gauss_newton_iteration(point_res: Callable, n_search: int,
 
 def resolved_linalg(gs: Any) -> str:
     """Where the stage's linear algebra runs: ``gs.linalg`` ("host" or "xla"), or for "auto"
-    the host when JAX runs on the CPU and the Gram matrix is float64, else XLA."""
+    the host when JAX runs on the CPU, else XLA."""
     if gs.linalg != "auto":
         return str(gs.linalg)
-    return "host" if jax.default_backend() == "cpu" and gs.gram == "float64" else "xla"
+    return "host" if jax.default_backend() == "cpu" else "xla"
 
 
-def host_direction(J: np.ndarray, r: np.ndarray, lam: float) -> np.ndarray:
-    """``gauss_newton_direction(J, r, lam)`` by the host's BLAS and LAPACK (numpy, scipy):
-    the same damped step, NaN where J or r is not finite or the damped Gram matrix has no
-    Cholesky factor (the line search then rejects it)."""
+def host_direction(J: np.ndarray, r: np.ndarray, lam: float, gram: Any = None,
+                   cg_steps: int = 5) -> np.ndarray:
+    """``gauss_newton_direction(J, r, lam, gram, cg_steps)`` by the host's BLAS and LAPACK
+    (numpy, scipy): the same damped step, NaN where J or r is not finite or the damped Gram
+    matrix has no Cholesky factor (the line search then rejects it).  With ``gram`` float32 the
+    Gram matrix and its factor are float32 (numpy's float32 product is about 3x faster than its
+    float64 one) and precondition ``cg_steps`` conjugate-gradient steps in J's dtype."""
     m, n = J.shape
     if not (np.all(np.isfinite(J)) and np.all(np.isfinite(r))):
         return np.full(n, np.nan, J.dtype)
+    if gram is not None and np.dtype(gram) != J.dtype:
+        return _host_preconditioned(J, r, lam, np.dtype(gram), int(cg_steps))
     small = m < n
     G = J @ J.T if small else J.T @ J
     mu = lam * np.trace(G) / n + np.finfo(J.dtype).tiny
@@ -222,6 +233,46 @@ def host_direction(J: np.ndarray, r: np.ndarray, lam: float) -> np.ndarray:
     if small:
         return J.T @ scipy.linalg.cho_solve(chol, r, check_finite=False)
     return scipy.linalg.cho_solve(chol, J.T @ r, check_finite=False)
+
+
+def _host_preconditioned(J: np.ndarray, r: np.ndarray, lam: float, gram: np.dtype, steps: int
+                         ) -> np.ndarray:
+    """``_preconditioned_cg`` on the host: the damping mu from J in its own dtype, the Gram
+    matrix and its factor in ``gram``, the conjugate-gradient steps in J's dtype."""
+    m, n = J.shape
+    small = m < n
+    mu = lam * float(np.vdot(J, J)) / n + np.finfo(J.dtype).tiny
+    Jl = J.astype(gram)
+    G = Jl @ Jl.T if small else Jl.T @ Jl
+    G[np.diag_indices_from(G)] += gram.type(max(mu, float(gram_floor(np.trace(G), gram))))
+    try:
+        chol = scipy.linalg.cho_factor(G, overwrite_a=True, check_finite=False)
+    except np.linalg.LinAlgError:
+        return np.full(n, np.nan, J.dtype)
+    prec = lambda v: scipy.linalg.cho_solve(  # noqa: E731
+        chol, v.astype(gram), check_finite=False).astype(J.dtype)
+    if small:
+        x = _host_cg(lambda v: J @ (J.T @ v) + mu * v, prec, r, steps)
+        return J.T @ x
+    return _host_cg(lambda v: J.T @ (J @ v) + mu * v, prec, J.T @ r, steps)
+
+
+def _host_cg(op: Callable, prec: Callable, b: np.ndarray, steps: int) -> np.ndarray:
+    """``steps`` preconditioned conjugate-gradient steps on op(x) = b from x = prec(b) (the
+    iteration of ``_preconditioned_cg``)."""
+    tiny = np.finfo(b.dtype).tiny
+    x = prec(b)
+    res = b - op(x)
+    z = prec(res)
+    p, rz = z, res @ z
+    for _ in range(steps):
+        ap = op(p)
+        alpha = rz / (p @ ap + tiny)
+        x, res = x + alpha * p, res - alpha * ap
+        z = prec(res)
+        rz_new = res @ z
+        p, rz = z + rz_new / (rz + tiny) * p, rz_new
+    return x
 
 
 def residual_pool(point_res: Callable, draw: Callable[[Array], Batch], n: int

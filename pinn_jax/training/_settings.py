@@ -77,15 +77,15 @@ class GaussNewtonSettings:
     (RAR-D), 0: drawn like the Adam pool; a share ``self_loop_fraction`` of each pool at the
     states the network itself visits in self-loop rollouts of ``self_loop_steps`` steps from
     the nominal point (random input walks and levels); ``gram`` ``"float64"`` (the Gram matrix
-    and its Cholesky factor in the network's float64) or ``"float32"`` (formed in float32 and
-    used as the preconditioner of ``cg_steps`` conjugate-gradient iterations in float64);
-    ``linalg``: where the Gram matrix and its Cholesky solve run, ``"host"`` (numpy/scipy
-    between two jitted parts), ``"xla"`` (inside one jitted iteration) or ``"auto"`` (host on a
-    CPU backend with a float64 Gram matrix, else XLA); ``box_weight``: the loss weight of the
-    pool's points drawn uniform over the box, relative to those near the operating bank (the
-    loss is the weighted mean); ``robust_scale`` c > 0: each pool's points also weighted by
-    1 / (1 + (e / (c median e))^2), e a point's residual norm at the pool's draw (iteratively
-    reweighted least squares with Cauchy weights; default 5), 0: off."""
+    and its Cholesky factor in the network's float64) or ``"float32"`` (formed in float32, its
+    damping at least its rounding error, and used as the preconditioner of ``cg_steps``
+    conjugate-gradient iterations in float64); ``linalg``: where the Gram matrix and its
+    Cholesky solve run, ``"host"`` (numpy/scipy between two jitted parts), ``"xla"`` (inside
+    one jitted iteration) or ``"auto"`` (host on a CPU backend, else XLA); ``box_weight``: the
+    loss weight of the pool's points drawn uniform over the box, relative to those near the
+    operating bank (the loss is the weighted mean); ``robust_scale`` c > 0: each pool's points
+    also weighted by 1 / (1 + (e / (c median e))^2), e a point's residual norm at the pool's
+    draw (iteratively reweighted least squares with Cauchy weights; default 5), 0: off."""
 
     steps: int = 200
     points: int = 2048

@@ -73,7 +73,7 @@ class GaussNewtonConfig:
     gram: str = _GN.gram  # float64 | float32 (preconditioner of cg_steps float64 CG steps)
     cg_steps: int = _GN.cg_steps
     # where the Gram matrix and its Cholesky solve run: host (numpy/scipy) | xla | auto (host on
-    # a CPU backend with gram=float64, else xla)
+    # a CPU backend, else xla)
     linalg: str = _GN.linalg
     # loss weight of the pool's points uniform over the box, relative to those near the
     # operating bank (a weighted mean); 1: all equal

@@ -58,8 +58,6 @@ def _check_stages(t: Any) -> None:
         fail("train.gauss_newton.gram", gn.gram, "must be float64 or float32")
     if gn.linalg not in ("auto", "host", "xla"):
         fail("train.gauss_newton.linalg", gn.linalg, "must be auto, host or xla")
-    if gn.linalg == "host" and gn.gram != "float64":
-        fail("train.gauss_newton.linalg", gn.linalg, "host needs gauss_newton.gram=float64")
     if not (math.isfinite(gn.box_weight) and gn.box_weight > 0):
         fail("train.gauss_newton.box_weight", gn.box_weight, "must be a finite number > 0")
     if gn.box_weight != 1.0 and gn.rar_candidates > 0:
