@@ -122,22 +122,30 @@ def _preconditioned_cg(J: Array, r: Array, mu: Array, gram: Any, steps: int, sma
         op, b = (lambda v: J @ (J.T @ v) + mu * v), r
     else:
         op, b = (lambda v: J.T @ (J @ v) + mu * v), J.T @ r
-    tiny = jnp.finfo(J.dtype).tiny
+    x = jax.lax.fori_loop(0, steps, lambda _, c: _cg_step(op, prec, c),
+                          _cg_start(op, prec, b))[0]
+    return J.T @ x if small else x
+
+
+def _cg_start(op: Callable, prec: Callable, b: Any) -> tuple:
+    """The conjugate-gradient state (x, residual, preconditioned residual, direction, r.z) for
+    op(x) = b from x = prec(b); numpy or JAX arrays."""
     x = prec(b)
     res = b - op(x)
     z = prec(res)
+    return x, res, z, z, res @ z
 
-    def body(_, c):
-        x, res, z, p, rz = c
-        ap = op(p)
-        alpha = rz / (p @ ap + tiny)
-        x, res = x + alpha * p, res - alpha * ap
-        z = prec(res)
-        rz_new = res @ z
-        return x, res, z, z + rz_new / (rz + tiny) * p, rz_new
 
-    x = jax.lax.fori_loop(0, steps, body, (x, res, z, z, res @ z))[0]
-    return J.T @ x if small else x
+def _cg_step(op: Callable, prec: Callable, c: tuple) -> tuple:
+    """One preconditioned conjugate-gradient step on the state ``c`` of ``_cg_start``."""
+    x, res, z, p, rz = c
+    tiny = np.finfo(x.dtype).tiny
+    ap = op(p)
+    alpha = rz / (p @ ap + tiny)
+    x, res = x + alpha * p, res - alpha * ap
+    z = prec(res)
+    rz_new = res @ z
+    return x, res, z, z + rz_new / (rz + tiny) * p, rz_new
 
 
 def gauss_newton_iteration(point_res: Callable, n_search: int,
@@ -258,21 +266,12 @@ def _host_preconditioned(J: np.ndarray, r: np.ndarray, lam: float, gram: np.dtyp
 
 
 def _host_cg(op: Callable, prec: Callable, b: np.ndarray, steps: int) -> np.ndarray:
-    """``steps`` preconditioned conjugate-gradient steps on op(x) = b from x = prec(b) (the
-    iteration of ``_preconditioned_cg``)."""
-    tiny = np.finfo(b.dtype).tiny
-    x = prec(b)
-    res = b - op(x)
-    z = prec(res)
-    p, rz = z, res @ z
+    """``steps`` preconditioned conjugate-gradient steps on op(x) = b from x = prec(b) on the
+    host (the iteration of ``_preconditioned_cg``)."""
+    c = _cg_start(op, prec, b)
     for _ in range(steps):
-        ap = op(p)
-        alpha = rz / (p @ ap + tiny)
-        x, res = x + alpha * p, res - alpha * ap
-        z = prec(res)
-        rz_new = res @ z
-        p, rz = z + rz_new / (rz + tiny) * p, rz_new
-    return x
+        c = _cg_step(op, prec, c)
+    return c[0]
 
 
 def residual_pool(point_res: Callable, draw: Callable[[Array], Batch], n: int
