@@ -1,12 +1,11 @@
 """The plant of a batched study and its check against the accurate integrator.
 
-The accurate plant (adaptive Kvaerno5, rtol 1e-10: the sequential loop's) dominates a batch:
-under ``vmap`` every step runs as many adaptive steps and Newton iterations as its hardest
-scenario.  The ``checked`` plant is explicit RK4 with a fixed number of equal steps per
-sampling step; ``check_plant`` then integrates a sample of the visited (state, input,
-parameters) triples with the accurate integrator and reports the largest per-step relative
-deviation of the recorded plant step from it, which a study requires below a tolerance
-(``CHECK_TOL``, 1e-6).
+The accurate plant (adaptive Dopri8, rtol 1e-10: the sequential loop's) dominates a batch:
+under ``vmap`` every step runs as many adaptive steps as its hardest scenario.  The
+``checked`` plant is explicit RK4 with a fixed number of equal steps per sampling step;
+``check_plant`` then integrates a sample of the visited (state, input, parameters) triples
+with the accurate integrator and reports the largest per-step relative deviation of the
+recorded plant step from it, which a study requires below a tolerance (``CHECK_TOL``, 1e-6).
 """
 
 from __future__ import annotations
@@ -123,7 +122,7 @@ def check_plant(system: System, plant: reference.Integrator | None,
     rel = np.where(np.isfinite(rel), rel, np.inf)  # an accurate step that failed counts
     worst = int(np.argmax(rel.max(axis=1))) if sel.size else 0
     max_rel = float(rel.max()) if sel.size else 0.0
-    return {"plant": describe(plant), "reference": "accurate (adaptive Kvaerno5, rtol 1e-10, "
+    return {"plant": describe(plant), "reference": "accurate (adaptive Dopri8, rtol 1e-10, "
             "atol 1e-12)", "tol": float(tol), "states_visited": int(visited.size),
             "states_checked": int(sel.size), "plant_failures": int(np.sum(failed)),
             "max_rel_error": max_rel,

@@ -36,7 +36,8 @@ def operating_bank(system: System, key: Array, n_traj: int, n_steps: int, hold: 
         k_walk, k_lev = jax.random.split(key)
         us = jnp.concatenate([random_input_sequences(system, k_walk, n_traj - n_lev, n_steps, hold),
                               random_level_sequences(system, k_lev, n_lev, n_steps, level_hold)])
-    loose = reference.Integrator(rtol=1e-6, atol=1e-9, max_steps=2000, throw=False)
+    loose = reference.Integrator(solver="kvaerno5", rtol=1e-6, atol=1e-9, max_steps=2000,
+                                 throw=False)
     x0 = reference.consistent(system, system.x_nominal, system.u_nominal)
     starts = np.asarray(jax.jit(jax.vmap(lambda u: box_walk(system, x0, u, loose)))(us))
     us = np.asarray(us)

@@ -26,7 +26,7 @@ SCALING_BATCHES = (1, 16, 256, 4096)
 
 
 def integrators(rk4_substeps: int) -> dict[str, Any]:
-    """The three reference integrators: accurate (adaptive Kvaerno5), fast (fixed-step
+    """The three reference integrators: accurate (adaptive Dopri8), fast (fixed-step
     Kvaerno5) and RK4 with ``rk4_substeps`` sub-steps per sampling step."""
     return {"reference_accurate": pj.reference.ACCURATE,
             "reference_fast": closed_loop.TRUE_INTEGRATORS["fast"],

@@ -145,7 +145,7 @@ def render() -> str:
         f"`{BENCH}`, `results/benchmark.md`, `results/benchmark_scaling.png`). Every timed call "
         "is jitted, warmed up and waited for; each figure is a median of repeats, and every "
         "ratio compares two measurements of the same run. Three true-model integrators: the "
-        "accurate adaptive Kvaerno5, the fixed-step Kvaerno5 the true-model MPC uses "
+        "accurate adaptive Dopri8, the fixed-step Kvaerno5 the true-model MPC uses "
         "(`fast`), and explicit RK4 with the sub-steps that meet 1e-4 over the horizon "
         "(`mpc.rk4_substeps`). In brackets: the reference's time over the PINN's.",
         _provenance(bench),
