@@ -36,6 +36,8 @@ def operating_bank(system: System, key: Array, n_traj: int, n_steps: int, hold: 
         k_walk, k_lev = jax.random.split(key)
         us = jnp.concatenate([random_input_sequences(system, k_walk, n_traj - n_lev, n_steps, hold),
                               random_level_sequences(system, k_lev, n_lev, n_steps, level_hold)])
+    # the shipped models' banks: Kvaerno5 at rtol 1e-6 (docs/ablations.md, "The reference
+    # integrator's share of the training time")
     loose = reference.Integrator(solver="kvaerno5", rtol=1e-6, atol=1e-9, max_steps=2000,
                                  throw=False)
     x0 = reference.consistent(system, system.x_nominal, system.u_nominal)
