@@ -118,13 +118,19 @@ def _preconditioned_cg(J: Array, r: Array, mu: Array, gram: Any, steps: int, sma
     floor = jnp.maximum(mu.astype(gram), gram_floor(jnp.trace(G), gram))
     chol = jax.scipy.linalg.cho_factor(G + floor * jnp.eye(k, dtype=gram))
     prec = lambda v: jax.scipy.linalg.cho_solve(chol, v.astype(gram)).astype(J.dtype)  # noqa: E731
-    if small:
-        op, b = (lambda v: J @ (J.T @ v) + mu * v), r
-    else:
-        op, b = (lambda v: J.T @ (J @ v) + mu * v), J.T @ r
+    op, b = _damped_system(J, r, mu, small)
     x = jax.lax.fori_loop(0, steps, lambda _, c: _cg_step(op, prec, c),
                           _cg_start(op, prec, b))[0]
     return J.T @ x if small else x
+
+
+def _damped_system(J: Any, r: Any, mu: Any, small: bool) -> tuple[Callable, Any]:
+    """The damped system the conjugate gradients solve, as (operator, right-hand side): in
+    sample space (J J^T + mu I) y = r when ``small`` (the step is then J^T y), else
+    (J^T J + mu I) delta = J^T r; numpy or JAX arrays."""
+    if small:
+        return (lambda v: J @ (J.T @ v) + mu * v), r
+    return (lambda v: J.T @ (J @ v) + mu * v), J.T @ r
 
 
 def _cg_start(op: Callable, prec: Callable, b: Any) -> tuple:
@@ -259,13 +265,11 @@ def _host_preconditioned(J: np.ndarray, r: np.ndarray, lam: float, gram: np.dtyp
         return np.full(n, np.nan, J.dtype)
     prec = lambda v: scipy.linalg.cho_solve(  # noqa: E731
         chol, v.astype(gram), check_finite=False).astype(J.dtype)
-    if small:
-        x = _host_cg(lambda v: J @ (J.T @ v) + mu * v, prec, r, steps)
-        return J.T @ x
-    return _host_cg(lambda v: J.T @ (J @ v) + mu * v, prec, J.T @ r, steps)
+    x = _host_cg(*_damped_system(J, r, mu, small), prec, steps)
+    return J.T @ x if small else x
 
 
-def _host_cg(op: Callable, prec: Callable, b: np.ndarray, steps: int) -> np.ndarray:
+def _host_cg(op: Callable, b: np.ndarray, prec: Callable, steps: int) -> np.ndarray:
     """``steps`` preconditioned conjugate-gradient steps on op(x) = b from x = prec(b) on the
     host (the iteration of ``_preconditioned_cg``)."""
     c = _cg_start(op, prec, b)
