@@ -72,6 +72,9 @@ _SOLVERS = {
     "implicit_euler": diffrax.ImplicitEuler,
 }
 
+ADAPTIVE = (*_ADAPTIVE_EXPLICIT, *_SOLVERS)
+"""The solvers with error control (adaptive steps at ``Integrator.rtol``, ``atol``)."""
+
 
 def _is_concrete(a: Any) -> bool:
     return not isinstance(a, jax.core.Tracer)
@@ -370,6 +373,7 @@ _rollout_jit = jax.jit(_rollout, static_argnums=(0, 4))
 
 __all__ = [
     "ACCURATE",
+    "ADAPTIVE",
     "Integrator",
     "consistent",
     "params",

@@ -310,3 +310,28 @@ def test_box_weight_weighs_the_box_points_of_the_pool_and_is_checked():
     with pytest.raises(ValueError, match="rar_candidates"):
         config.validate_train(tiny_cfg(**{"gauss_newton.box_weight": 0.5,
                                           "gauss_newton.rar_candidates": 4096}))
+
+
+def test_the_damping_rule_follows_the_step_size_and_its_keys_are_checked():
+    assert training.next_damping(1e-3, True, 1.0) == pytest.approx(1e-3 / 3.0)
+    assert training.next_damping(1e-3, False, 0.0) == pytest.approx(1e-2)
+    # the default grows the damping by 3 after a step of 1/8 or less; 1/4 and 1/2 keep it
+    assert training.next_damping(1e-3, True, 0.25) == 1e-3
+    assert training.next_damping(1e-3, True, 0.125) == pytest.approx(3e-3)
+    assert training.next_damping(1e-3, True, 0.25, 0.25, 2.0) == pytest.approx(2e-3)
+    assert training.next_damping(1e-3, True, 0.5, 0.25, 2.0) == 1e-3
+    for key, bad, why in (("gauss_newton.short_step", 1.0, "must be in \\(0, 1\\)"),
+                          ("gauss_newton.short_step", 0.0, "must be in \\(0, 1\\)"),
+                          ("gauss_newton.short_growth", 0.5, "must be a finite number >= 1"),
+                          ("sampling.bank_solver", "rk4", "must be an adaptive solver")):
+        with pytest.raises(ValueError, match=f"train.{key}={bad!r}.*{why}"):
+            config.validate_train(tiny_cfg(**{key: bad}))
+
+
+def test_the_bank_integrates_with_the_solver_it_is_given():
+    key = jax.random.PRNGKey(0)
+    x5, u5 = training.operating_bank(CSTR, key, 2, 6, 2)
+    x8, u8 = training.operating_bank(CSTR, key, 2, 6, 2, solver="dopri8")
+    np.testing.assert_array_equal(u5, u8)
+    scale = CSTR.x_hi - CSTR.x_lo
+    assert np.max(np.abs(x5 - x8) / scale) < 1e-5 and not np.array_equal(x5, x8)

@@ -409,15 +409,17 @@ def _robust(pool: Callable, point_res: Callable, c: float
     return robust
 
 
-def next_damping(lam: float, accepted: bool, eta: float) -> float:
-    """The damping after an iteration: smaller after a full accepted step, larger after a
-    short one (step size below 1/4) or a rejected one."""
+def next_damping(lam: float, accepted: bool, eta: float, short_step: float = 0.125,
+                 short_growth: float = 3.0) -> float:
+    """The damping after an iteration: divided by 3 after a full accepted step, multiplied by
+    ``short_growth`` after a step size of at most ``short_step`` and by 10 after a rejected
+    one."""
     if not accepted:
         lam *= 10.0
     elif eta >= 1.0:
         lam /= 3.0
-    elif eta < 0.25:
-        lam *= 3.0
+    elif eta <= short_step:
+        lam *= short_growth
     return float(min(max(lam, LAM_MIN), LAM_MAX))
 
 
@@ -460,7 +462,7 @@ def gauss_newton(net: nn.Module, scaling: Scaling, system: System, settings: Tra
             hist["nonfinite_steps"] += 1
         if accepted:
             theta = theta + out.delta
-        lam = next_damping(lam, accepted, eta)
+        lam = next_damping(lam, accepted, eta, float(gs.short_step), float(gs.short_growth))
         now = time.perf_counter() - t0
         for k, v in (("iter", i + 1), ("loss", min(loss, loss_new)), ("time_s", now),
                      ("damping", lam), ("eta", eta if accepted else 0.0)):

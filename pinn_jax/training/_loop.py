@@ -196,7 +196,7 @@ def _bank(system: System, settings: TrainSettings, key: Array) -> tuple[Any, flo
     if float(s.operating_fraction) > 0:
         bank = operating_bank(system, key, int(s.operating_trajectories), int(s.operating_steps),
                               int(s.operating_hold), float(s.operating_level_fraction),
-                              int(s.operating_level_hold))
+                              int(s.operating_level_hold), str(s.bank_solver))
     return bank, time.perf_counter() - t
 
 

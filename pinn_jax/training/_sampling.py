@@ -19,12 +19,13 @@ from pinn_jax.training._settings import SamplingSettings
 
 
 def operating_bank(system: System, key: Array, n_traj: int, n_steps: int, hold: int,
-                   level_fraction: float = 0.0, level_hold: int = 10
+                   level_fraction: float = 0.0, level_hold: int = 10, solver: str = "kvaerno5"
                    ) -> tuple[np.ndarray, np.ndarray]:
     """States and inputs visited in operation: ``n_traj`` trajectories of ``n_steps`` steps from
     the nominal point under random piecewise-constant inputs: a share ``1 - level_fraction``
     moves each input every ``hold`` steps by up to its max move (within bounds), the rest holds
-    random levels anywhere in the bounds for ``level_hold`` steps each.  Returns x (n, n_diff)
+    random levels anywhere in the bounds for ``level_hold`` steps each, integrated by ``solver``
+    at rtol 1e-6, atol 1e-9.  Returns x (n, n_diff)
     and u (n, nu), the state at the start of each step and the input applied over it.  No labels
     are taken from them: they only place collocation points where the plant operates.  Each
     step's end state is clipped to the box (``box_walk``); a failed or non-finite integration
@@ -36,9 +37,7 @@ def operating_bank(system: System, key: Array, n_traj: int, n_steps: int, hold: 
         k_walk, k_lev = jax.random.split(key)
         us = jnp.concatenate([random_input_sequences(system, k_walk, n_traj - n_lev, n_steps, hold),
                               random_level_sequences(system, k_lev, n_lev, n_steps, level_hold)])
-    # the shipped models' banks: Kvaerno5 at rtol 1e-6 (docs/ablations.md, "The reference
-    # integrator's share of the training time")
-    loose = reference.Integrator(solver="kvaerno5", rtol=1e-6, atol=1e-9, max_steps=2000,
+    loose = reference.Integrator(solver=solver, rtol=1e-6, atol=1e-9, max_steps=2000,
                                  throw=False)
     x0 = reference.consistent(system, system.x_nominal, system.u_nominal)
     starts = np.asarray(jax.jit(jax.vmap(lambda u: box_walk(system, x0, u, loose)))(us))

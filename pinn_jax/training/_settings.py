@@ -29,7 +29,9 @@ class SamplingSettings:
     ``operating_hold`` steps, a share ``operating_level_fraction`` under random levels held
     ``operating_level_hold`` steps; states jittered by ``operating_jitter`` of each range,
     inputs within ``operating_u_spread`` max moves, a share ``operating_jump_fraction`` uniform
-    in the bounds); a fresh pool every ``resample_every`` Adam steps (0: one pool)."""
+    in the bounds); a fresh pool every ``resample_every`` Adam steps (0: one pool); the bank's
+    trajectories integrated by ``bank_solver`` (a ``reference.Integrator`` solver name) at
+    rtol 1e-6, atol 1e-9."""
 
     points: int = 12800
     t0_fraction: float = 0.0
@@ -43,6 +45,7 @@ class SamplingSettings:
     operating_u_spread: float = 1.5
     operating_jump_fraction: float = 0.0
     resample_every: int = 1000
+    bank_solver: str = "kvaerno5"
 
 
 @dataclass(frozen=True)
@@ -85,7 +88,9 @@ class GaussNewtonSettings:
     loss weight of the pool's points drawn uniform over the box, relative to those near the
     operating bank (the loss is the weighted mean); ``robust_scale`` c > 0: each pool's points
     also weighted by 1 / (1 + (e / (c median e))^2), e a point's residual norm at the pool's
-    draw (iteratively reweighted least squares with Cauchy weights; default 5), 0: off."""
+    draw (iteratively reweighted least squares with Cauchy weights; default 5), 0: off; the
+    damping is divided by 3 after a full step, multiplied by ``short_growth`` after a step of
+    at most ``short_step`` and by 10 after a rejected one."""
 
     steps: int = 200
     points: int = 2048
@@ -101,6 +106,8 @@ class GaussNewtonSettings:
     linalg: str = "auto"
     box_weight: float = 1.0
     robust_scale: float = 5.0
+    short_step: float = 0.125
+    short_growth: float = 3.0
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,8 @@ class SamplingConfig:
     operating_u_spread: float = _SAMPLING.operating_u_spread  # inputs within this many moves
     operating_jump_fraction: float = _SAMPLING.operating_jump_fraction  # inputs uniform in bounds
     resample_every: int = _SAMPLING.resample_every  # Adam steps between pools; 0: one pool
+    # the integrator of the bank's trajectories (rtol 1e-6): a reference.Integrator solver name
+    bank_solver: str = _SAMPLING.bank_solver
 
 
 @dataclass
@@ -81,6 +83,10 @@ class GaussNewtonConfig:
     # > 0: Cauchy weights 1 / (1 + (e / (c median e))^2) of each point's residual norm e,
     # recomputed with every pool (iteratively reweighted least squares); 0: off
     robust_scale: float = _GN.robust_scale
+    # the damping: /3 after a full step, x short_growth after a step size <= short_step, x10
+    # after a rejected one
+    short_step: float = _GN.short_step
+    short_growth: float = _GN.short_growth
 
 
 @dataclass

@@ -10,7 +10,7 @@ from typing import Any, NamedTuple
 
 from omegaconf import OmegaConf
 
-from pinn_jax import evaluate, training
+from pinn_jax import evaluate, reference, training
 from pinn_jax.cli.config import _checks
 from pinn_jax.cli.config._checks import fail, plain
 from pinn_jax.systems.base import System
@@ -66,6 +66,10 @@ def _check_stages(t: Any) -> None:
     if not (math.isfinite(gn.robust_scale) and gn.robust_scale >= 0):
         fail("train.gauss_newton.robust_scale", gn.robust_scale,
              "must be 0 (off) or a finite number > 0")
+    if not (math.isfinite(gn.short_step) and 0 < gn.short_step < 1):
+        fail("train.gauss_newton.short_step", gn.short_step, "must be in (0, 1)")
+    if not (math.isfinite(gn.short_growth) and gn.short_growth >= 1):
+        fail("train.gauss_newton.short_growth", gn.short_growth, "must be a finite number >= 1")
     if gn.cg_steps < 0:
         fail("train.gauss_newton.cg_steps", gn.cg_steps, "must be >= 0")
     if not 0.0 <= gn.self_loop_fraction < 1.0:
@@ -143,6 +147,9 @@ def _check_train(t: Any) -> None:
         fail("train.ntk.decay", t.ntk.decay, "must be in [0, 1)")
     if t.net.activation not in ("tanh", "sin", "gelu", "swish"):
         fail("train.net.activation", t.net.activation, "must be tanh, sin, gelu or swish")
+    if t.sampling.bank_solver not in reference.ADAPTIVE:
+        fail("train.sampling.bank_solver", t.sampling.bank_solver,
+             f"must be an adaptive solver, one of {list(reference.ADAPTIVE)}")
     if t.sampling.operating_jitter < 0 or t.sampling.operating_u_spread < 0:
         fail("train.sampling.operating_jitter", t.sampling.operating_jitter, "must be >= 0")
     _check_local(t)
