@@ -48,6 +48,7 @@ train:
     operating_u_spread: 1.5
     operating_jump_fraction: 0.0
     resample_every: 1000
+    bank_solver: kvaerno5
   adam:
     steps: 3000
     batch: 1024
@@ -73,6 +74,8 @@ train:
     linalg: auto
     box_weight: 1.0
     robust_scale: 5.0
+    short_step: 0.125
+    short_growth: 3.0
   ntk:
     weighting: ntk
     every: 500
