@@ -115,6 +115,6 @@ def render() -> str:
                 [row for c, e in rti.items() for row in _rti_rows(c, e)]),
         "The C step costs what its arithmetic costs: CasADi's generated dense products are "
         "scalar loops, XLA's are vectorised, and one rti iteration evaluates the network and "
-        "its Jacobian at all P nodes, nx + nu + 1 passes through it each (on the CSTR's 4x64 "
-        "network, P = 20: about 1.3 million multiply-adds).",
+        "its Jacobian at all P nodes, nx + nu + 1 passes through it each (on the CSTR, P = 20: "
+        "100 passes through its two blended 3x24 networks).",
     )

@@ -56,7 +56,8 @@ def _wins(cases: dict) -> str:
         f"{span(grad, times)} per objective + gradient, at closed-loop ISE ratios "
         f"{span(ise, lambda v: ratio(v, 2))}.",
         "- Against explicit RK4 near operation the margin is small and not stable between runs: "
-        "a 2- or 4-state right-hand side is cheaper than a 4 x 64 network. RK4 rollout / PINN "
+        "a 2- or 4-state right-hand side costs about what the shipped 3x24 network does (two of "
+        "them blended on the CSTR). RK4 rollout / PINN "
         f"rollout: {fmt(f'{c} {times(v)}' for c, v in rk4_roll.items())}; RK4 MPC step / PINN "
         f"MPC step: {fmt(f'{c} {times(v)}' for c, v in rk4_conv.items())}. The electrode's "
         "algebraic state needs a Newton solve at every RK4 stage. The PINN's gradient is "
