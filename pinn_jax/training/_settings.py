@@ -30,7 +30,7 @@ class SamplingSettings:
     ``operating_level_hold`` steps; states jittered by ``operating_jitter`` of each range,
     inputs within ``operating_u_spread`` max moves, a share ``operating_jump_fraction`` uniform
     in the bounds); a fresh pool every ``resample_every`` Adam steps (0: one pool); the bank's
-    trajectories integrated by ``bank_solver`` (a ``reference.Integrator`` solver name) at
+    trajectories integrated by ``bank_solver`` (a solver of ``reference.ADAPTIVE``) at
     rtol 1e-6, atol 1e-9."""
 
     points: int = 12800

@@ -41,7 +41,7 @@ class SamplingConfig:
     operating_u_spread: float = _SAMPLING.operating_u_spread  # inputs within this many moves
     operating_jump_fraction: float = _SAMPLING.operating_jump_fraction  # inputs uniform in bounds
     resample_every: int = _SAMPLING.resample_every  # Adam steps between pools; 0: one pool
-    # the integrator of the bank's trajectories (rtol 1e-6): a reference.Integrator solver name
+    # the integrator of the bank's trajectories (rtol 1e-6): a solver of reference.ADAPTIVE
     bank_solver: str = _SAMPLING.bank_solver
 
 
