@@ -108,7 +108,7 @@ EXPLICIT = ("rk4",)
 
 
 def _check_integrator(integrator: Integrator, fn: str) -> None:
-    valid = [*_ADAPTIVE_EXPLICIT, *_SOLVERS, *EXPLICIT]
+    valid = [*ADAPTIVE, *EXPLICIT]
     if integrator.solver not in valid:
         raise ValueError(f"{fn}: unknown solver {integrator.solver!r}; valid: {', '.join(valid)}")
     if integrator.solver in _ADAPTIVE_EXPLICIT and integrator.fixed_steps != 0:

@@ -47,7 +47,7 @@ from pinn_jax.training._sampling import (
     random_level_sequences,
     sample_pool,
 )
-from pinn_jax.training._settings import TrainSettings
+from pinn_jax.training._settings import GaussNewtonSettings, TrainSettings
 
 LAM_MIN, LAM_MAX = 1e-9, 1e6
 
@@ -409,8 +409,9 @@ def _robust(pool: Callable, point_res: Callable, c: float
     return robust
 
 
-def next_damping(lam: float, accepted: bool, eta: float, short_step: float = 0.125,
-                 short_growth: float = 3.0) -> float:
+def next_damping(lam: float, accepted: bool, eta: float,
+                 short_step: float = GaussNewtonSettings.short_step,
+                 short_growth: float = GaussNewtonSettings.short_growth) -> float:
     """The damping after an iteration: divided by 3 after a full accepted step, multiplied by
     ``short_growth`` after a step size of at most ``short_step`` and by 10 after a rejected
     one."""

@@ -19,8 +19,8 @@ from pinn_jax.training._settings import SamplingSettings
 
 
 def operating_bank(system: System, key: Array, n_traj: int, n_steps: int, hold: int,
-                   level_fraction: float = 0.0, level_hold: int = 10, solver: str = "kvaerno5"
-                   ) -> tuple[np.ndarray, np.ndarray]:
+                   level_fraction: float = 0.0, level_hold: int = 10,
+                   solver: str = SamplingSettings.bank_solver) -> tuple[np.ndarray, np.ndarray]:
     """States and inputs visited in operation: ``n_traj`` trajectories of ``n_steps`` steps from
     the nominal point under random piecewise-constant inputs: a share ``1 - level_fraction``
     moves each input every ``hold`` steps by up to its max move (within bounds), the rest holds
