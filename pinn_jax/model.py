@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pinn_jax import systems
+from pinn_jax import certify, systems
 from pinn_jax._types import Array
 from pinn_jax.io import replace_dir, write_bytes, write_json
 from pinn_jax.nets import Scaling, Windowed, apply_pinn, init_module, make_module
@@ -132,6 +132,55 @@ class PINNModel:
         us = jnp.broadcast_to(us, shape + us.shape[-2:]).astype(self.dtype)
         _, xs = jax.lax.scan(body, x0, jnp.moveaxis(us, -2, 0))
         return jnp.moveaxis(xs, 0, -2)
+
+    # ------------------------------------------------------------------ error bounds
+
+    @property
+    def bound_settings(self) -> certify.BoundSettings:
+        """The settings of ``error_bound`` and ``rollout_bound``: those ``model.json`` records
+        under ``"bound"`` (its calibration factor), else the defaults (factor 1: uncalibrated)."""
+        rec = self.meta.get("bound") if isinstance(self.meta, Mapping) else None
+        if not rec:
+            return certify.BoundSettings()
+        return certify.BoundSettings(int(rec["points"]), str(rec["method"]), float(rec["factor"]))
+
+    def _bound_settings(self, calibrated: bool) -> certify.BoundSettings:
+        s = self.bound_settings
+        return s if calibrated else s._replace(factor=1.0)
+
+    def error_bound(self, x0: Array, u: Array, t: Array, calibrated: bool = True) -> Array:
+        """A bound (..., nx) on |predict(x0, u, t) - x(t)| per state, in state units, from the
+        physics residual along the prediction (``pinn_jax.certify``); shapes as in
+        ``predict``.  ``calibrated``: times the factor recorded in ``model.json`` (1 when
+        none is recorded)."""
+        system = self.system
+        x0, u, t = (jnp.asarray(a, jnp.float64) for a in (x0, u, t))
+        if x0.ndim < 1 or x0.shape[-1] != system.nx or u.ndim < 1 or u.shape[-1] != system.nu:
+            raise ValueError(f"error_bound: x0 must have shape (..., {system.nx}) and u (..., "
+                             f"{system.nu}), got {x0.shape} and {u.shape}")
+        shape = jnp.broadcast_shapes(x0.shape[:-1], u.shape[:-1], t.shape)
+        flat = (jnp.broadcast_to(x0, shape + (system.nx,)).reshape(-1, system.nx),
+                jnp.broadcast_to(u, shape + (system.nu,)).reshape(-1, system.nu),
+                jnp.broadcast_to(t, shape).reshape(-1))
+        s = self._bound_settings(calibrated)
+        b = jax.vmap(lambda a, v, w: certify.local_bound(self, a, v, w, s))(*flat)
+        return b.reshape(shape + (system.nx,))
+
+    def rollout_bound(self, x0: Array, us: Array, calibrated: bool = True) -> Array:
+        """A bound (..., N, nx) on the error of ``rollout(x0, us)`` per step and state: each
+        step's residual bound carried on by the predictor's sensitivity
+        (``pinn_jax.certify.horizon_bound``); shapes as in ``rollout``."""
+        system = self.system
+        x0, us = jnp.asarray(x0, jnp.float64), jnp.asarray(us, jnp.float64)
+        if x0.ndim < 1 or x0.shape[-1] != system.nx or us.ndim < 2 or us.shape[-1] != system.nu:
+            raise ValueError(f"rollout_bound: x0 must have shape (..., {system.nx}) and us (..., "
+                             f"N, {system.nu}), got {x0.shape} and {us.shape}")
+        shape = jnp.broadcast_shapes(x0.shape[:-1], us.shape[:-2])
+        fx = jnp.broadcast_to(x0, shape + (system.nx,)).reshape(-1, system.nx)
+        fu = jnp.broadcast_to(us, shape + us.shape[-2:]).reshape((-1,) + us.shape[-2:])
+        s = self._bound_settings(calibrated)
+        b = jax.vmap(lambda a, v: certify.horizon_bound(self, a, v, s))(fx, fu)
+        return b.reshape(shape + us.shape[-2:-1] + (system.nx,))
 
     # ------------------------------------------------------------------ trained domain
 
@@ -250,6 +299,21 @@ def find_model_dir(path: str) -> str:
         raise ModelFileError(f"model directory {path!r} does not exist, and {parts[1]!r} is not "
                              f"a shipped model ({', '.join(shipped_models()) or 'none'})")
     raise ModelFileError(f"model directory {path!r} does not exist")
+
+
+def record_bound(path: str, bound: Mapping[str, Any]) -> str:
+    """Write the bound calibration ``bound`` (``pinn_jax.certify.record``) into the
+    ``model.json`` of the model directory ``path`` (atomically; the parameters are not
+    touched); returns the directory."""
+    path = find_model_dir(path)
+    meta, _ = _read_meta(path)
+    factor = bound.get("factor") if isinstance(bound, Mapping) else None
+    if not (isinstance(factor, (int, float)) and math.isfinite(factor) and factor > 0):
+        raise ModelFileError(f"bound calibration for {path!r} needs a finite factor > 0, got "
+                             f"{factor!r}")
+    meta["bound"] = dict(bound)
+    write_json(os.path.join(path, "model.json"), meta)
+    return path
 
 
 def _read_meta(path: str) -> tuple[dict[str, Any], Scaling]:

@@ -9,7 +9,7 @@ import sys
 
 from pinn_jax import evaluate
 from pinn_jax.io import write_json
-from pinn_jax.model import ModelFileError, load_pinn
+from pinn_jax.model import ModelFileError, load_pinn, record_bound
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -22,13 +22,28 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=evaluate.EvalSettings.seed)
     ap.add_argument("--system", default=None, help="the model's system (registered name or "
                     "module:function); needed when model.json names an import path")
+    ap.add_argument("--calibrate", action="store_true", help="calibrate the error bound on "
+                    "held-out samples of the evaluation seed and record its factor in the "
+                    "model's model.json before evaluating")
+    ap.add_argument("--alpha", type=float, default=0.005, help="--calibrate: the share of "
+                    "held-out samples the calibrated bound may miss (default 0.005)")
     args = ap.parse_args(argv)
+    if not 0.0 < args.alpha < 1.0:
+        print(f"error: --alpha={args.alpha}: must be in (0, 1)", file=sys.stderr)
+        return 2
     try:
         model = load_pinn(args.model_dir, system=args.system)
     except ModelFileError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    res = evaluate.evaluate(model, evaluate.EvalSettings(seed=args.seed))
+    settings = evaluate.EvalSettings(seed=args.seed)
+    if args.calibrate:
+        rec = evaluate.calibrate(model, settings, args.alpha)
+        record_bound(model.path, rec)
+        model = load_pinn(model.path, system=model.system)
+        print(f"bound factor {rec['factor']:.4g} (alpha {args.alpha}) recorded in "
+              f"{os.path.join(model.path, 'model.json')}")
+    res = evaluate.evaluate(model, settings)
     out = args.out or model.path
     os.makedirs(out, exist_ok=True)
     write_json(os.path.join(out, "eval.json"), evaluate.public(res))
@@ -37,4 +52,5 @@ def main(argv: list[str] | None = None) -> int:
 
         plots.model_figures(model, res, out)
     print(evaluate.format_table(evaluate.public(res), model.system))
+    print(evaluate.format_bound_table(res["bound"], model.system))
     return 0

@@ -9,6 +9,10 @@
     levels), only rollouts whose true trajectory stays in the box, error = max over the steps;
 (d) ``extrapolation``: the paper's Fig. 3 case, inputs held beyond the trained bounds.
 
+On (a)-(c) the report also gives the error bounds' coverage and tightness (``"bound"``:
+``pinn_jax.certify``), raw and times the factor that ``model.json`` records; ``calibrate``
+computes that factor from held-out samples of the same three kinds.
+
 Errors: |pred - true| per state divided by the system's ``error_scale`` (CSTR: |nominal value|;
 electrode: 1, absolute) or, where a system sets none, by its box range ``x_hi - x_lo``.
 CLI: ``python -m pinn_jax.evaluate models/cstr [--out DIR]`` (``pinn_jax.cli.evaluate``).
@@ -22,7 +26,21 @@ import jax
 import numpy as np
 
 from pinn_jax import reference
-from pinn_jax.evaluate._report import error_scale, error_units, format_table, public, stats
+from pinn_jax.evaluate._bounds import (
+    CALIBRATION_FOLD,
+    bound_report,
+    calibrate,
+    rollout_bounds,
+    set_bounds,
+)
+from pinn_jax.evaluate._report import (
+    error_scale,
+    error_units,
+    format_bound_table,
+    format_table,
+    public,
+    stats,
+)
 from pinn_jax.evaluate._sets import (
     box_set,
     extrapolation_inputs,
@@ -65,16 +83,21 @@ def evaluate(model: PINNModel, settings: EvalSettings) -> dict[str, Any]:
     x, u = box_set(system, k_box, int(settings.box_samples))
     err = np.abs(in_blocks(pinn_step, x, u) - in_blocks(true_step, x, u)) / scale
     out["box"] = stats(err, names)
+    bound_err, bound_raw = {"box": err * scale}, {"box": set_bounds(model, x, u)}
 
     x, u = near_set(system, k_near, int(settings.near_trajectories), int(settings.near_steps),
                     int(settings.near_samples), int(settings.near_hold))
     err = np.abs(in_blocks(pinn_step, x, u) - in_blocks(true_step, x, u)) / scale
     out["near"] = stats(err, names)
+    bound_err["near"], bound_raw["near"] = err * scale, set_bounds(model, x, u)
 
     us, true_roll, x0, out["rollout_set"] = rollout_set(system, k_roll, settings)
     pinn_roll = np.asarray(jax.jit(jax.vmap(lambda v: model.rollout(x0, v)))(us))
     err = np.max(np.abs(pinn_roll - true_roll) / scale, axis=1)
     out["rollout"] = stats(err, names)
+    bound_err["rollout"] = np.abs(pinn_roll - true_roll).reshape(-1, system.nx)
+    bound_raw["rollout"] = rollout_bounds(model, x0, us).reshape(-1, system.nx)
+    out["bound"] = bound_report(model, bound_err, bound_raw)
     arrays.update(rollout_us=us, rollout_true=true_roll, rollout_pinn=pinn_roll)
 
     us, outside = extrapolation_inputs(system, int(settings.extrapolation_steps))
@@ -91,6 +114,7 @@ def evaluate(model: PINNModel, settings: EvalSettings) -> dict[str, Any]:
     return out
 
 
-__all__ = ["EvalSettings", "box_set", "error_scale", "error_units", "evaluate",
-           "extrapolation_inputs", "format_table", "in_blocks", "near_set", "public",
-           "rollout_inputs", "rollout_set", "stats", "true_step_fn"]
+__all__ = ["CALIBRATION_FOLD", "EvalSettings", "bound_report", "box_set", "calibrate", "error_scale", "error_units", "evaluate",
+           "extrapolation_inputs", "format_bound_table", "format_table", "in_blocks", "near_set", "public",
+           "rollout_bounds", "rollout_inputs", "rollout_set", "set_bounds", "stats",
+           "true_step_fn"]

@@ -56,3 +56,18 @@ def format_table(res: dict[str, Any], system: System) -> str:
                              f" | {r['max']:.3g} |")
     return "\n".join(lines)
 
+
+
+def format_bound_table(bound: dict[str, Any], system: System) -> str:
+    """Markdown table of the error bounds' coverage and tightness (``evaluate``'s
+    ``"bound"``), raw and calibrated."""
+    lines = [f"error bound: {bound['method']}, {bound['points']} points, factor "
+             f"{bound['factor']:.4g}" + ("" if bound["calibrated"] else " (uncalibrated)"), "",
+             "| set | state | coverage raw | coverage calibrated | tightness median "
+             "(calibrated) | tightness p95 |", "|---|---|---|---|---|---|"]
+    for s in ("box", "near", "rollout"):
+        for n in system.state_names:
+            r, c = bound[s]["raw"][n], bound[s]["calibrated"][n]
+            lines.append(f"| {s} | {n} | {r['coverage']:.4f} | {c['coverage']:.4f} | "
+                         f"{c['tightness_median']:.3g} | {c['tightness_p95']:.3g} |")
+    return "\n".join(lines)
