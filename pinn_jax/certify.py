@@ -42,7 +42,7 @@ model directory records it in ``model.json`` (``"bound"``).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from typing import Any, NamedTuple
 
 import jax
@@ -63,6 +63,10 @@ class BoundSettings(NamedTuple):
     points: int = 8
     method: str = "linearised"
     factor: float = 1.0
+
+
+DEFAULT = BoundSettings()
+"""The default settings (8 points, linearised, uncalibrated)."""
 
 
 def validate(settings: BoundSettings) -> None:
@@ -188,20 +192,20 @@ def _local(model: Any, x0: Array, u: Array, t: Array, settings: BoundSettings) -
 
 
 def local_bound(model: Any, x0: Array, u: Array, t: Array,
-                settings: BoundSettings = BoundSettings()) -> Array:
+                settings: BoundSettings = DEFAULT) -> Array:
     """The bound (nx,) on |model.predict(x0, u, t) - x(t)| per state, in state units, for one
     start state x0 (nx,), input u (nu,) and time t (scalar), times ``settings.factor``."""
     loc = _local(model, x0, u, t, settings)
     return jnp.concatenate([loc.b, loc.alg + loc.dz @ loc.b])
 
 
-def step_bound(model: Any, x: Array, u: Array, settings: BoundSettings = BoundSettings()
+def step_bound(model: Any, x: Array, u: Array, settings: BoundSettings = DEFAULT
                ) -> Array:
     """``local_bound`` over one sampling step (t = dt)."""
     return local_bound(model, x, u, model.system.dt, settings)
 
 
-def horizon_bound(model: Any, x0: Array, us: Array, settings: BoundSettings = BoundSettings(),
+def horizon_bound(model: Any, x0: Array, us: Array, settings: BoundSettings = DEFAULT,
                   xs: Array | None = None) -> Array:
     """The bound (N, nx) on the error of the recursive prediction over N steps from x0 (nx,)
     under us (N, nu).  Step k's local bound b_k reaches step n through the transitions of
@@ -292,6 +296,7 @@ def record(factor: float, alpha: float, per_set: Mapping[str, Mapping[str, Any]]
 
 
 __all__ = [
+    "DEFAULT",
     "METHODS",
     "BoundSettings",
     "conformal_factor",

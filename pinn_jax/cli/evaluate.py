@@ -12,6 +12,22 @@ from pinn_jax.io import write_json
 from pinn_jax.model import ModelFileError, load_pinn, record_bound
 
 
+def _recorded_settings(path: str, seed: int) -> evaluate.EvalSettings:
+    """The evaluation settings the model was trained with (the ``eval`` section of its
+    ``config.yaml``; the defaults where it has none), with ``seed``."""
+    import dataclasses
+
+    from omegaconf import OmegaConf
+
+    cfg_path = os.path.join(path, "config.yaml")
+    recorded = {}
+    if os.path.isfile(cfg_path):
+        cfg = OmegaConf.to_container(OmegaConf.load(cfg_path)) or {}
+        fields = {f.name for f in dataclasses.fields(evaluate.EvalSettings)}
+        recorded = {k: v for k, v in (cfg.get("eval") or {}).items() if k in fields}
+    return evaluate.EvalSettings(**{**recorded, "seed": seed})
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pinn_jax.evaluate",
                                  description=evaluate.__doc__.splitlines()[0])
@@ -36,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     except ModelFileError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    settings = evaluate.EvalSettings(seed=args.seed)
+    settings = _recorded_settings(model.path, args.seed)
     if args.calibrate:
         rec = evaluate.calibrate(model, settings, args.alpha)
         record_bound(model.path, rec)

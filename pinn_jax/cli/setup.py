@@ -27,6 +27,15 @@ def load_model(exp: Experiment, path: str | None = None, dtype: Any = None) -> P
                      dtype=pinn_dtype(exp.pinn_dtype) if dtype is None else dtype)
 
 
+def guarded(exp: Experiment, ctrl: closed_loop.Controller, model: PINNModel
+            ) -> closed_loop.Controller:
+    """``ctrl`` with the guard of ``mpc.guard`` (its error bound on ``model``) when enabled."""
+    g = exp.guard
+    if g is None or not g.enabled:
+        return ctrl
+    return ctrl._replace(guard=closed_loop.make_guard(model, exp.settings, g))
+
+
 def casadi_controller(exp: Experiment) -> closed_loop.Controller:
     """The CasADi + IPOPT peer with the collocation of ``mpc.peer_elements`` / ``peer_degree``."""
     return closed_loop.casadi_controller(exp.model_system or exp.system, exp.peer_elements,
@@ -40,7 +49,8 @@ def controller(exp: Experiment, kind: str | None = None, model: PINNModel | None
     ``casadi_pinn`` (IPOPT on the PINN)."""
     kind = exp.model if kind is None else kind
     if kind == "pinn":
-        return closed_loop.pinn_controller(model if model is not None else load_model(exp))
+        m = model if model is not None else load_model(exp)
+        return guarded(exp, closed_loop.pinn_controller(m), m)
     if kind == "true":
         return closed_loop.true_controller(exp.model_system or exp.system, exp.true_integrator,
                                            exp.rk4_substeps)
@@ -93,6 +103,6 @@ def compose_case(case: str, overrides: list[str] | None = None, config_name: str
     return config.compose(config_name, [f"case={case}", *(overrides or [])], config_dir=config_dir)
 
 
-__all__ = ["Experiment", "casadi_controller", "comparison_runs", "compose_case", "controller",
+__all__ = ["Experiment", "casadi_controller", "guarded", "comparison_runs", "compose_case", "controller",
            "experiment", "has_limits", "load_model", "mpc_settings", "peer_unavailable",
            "pinn_dtype", "provenance", "versions"]

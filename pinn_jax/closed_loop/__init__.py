@@ -20,6 +20,14 @@ holds the last input); it is flagged in the records and counted in ``fallbacks``
 (``solver_failures`` counts those of them with a finite measurement).  Steps stopped by the
 iteration cap are counted in ``not_converged`` either way.
 
+With a ``guard`` on the controller (``make_guard``: the PINN-MPC's error bound checked each
+sample, ``pinn_jax.certify``) a sample whose planned horizon's bound exceeds the tolerance
+is solved on an error-controlled true model, warm-started from the PINN's plan; the records
+hold ``guard_bound`` (bound over tolerance) and ``guard_active``, the summary
+``guard_steps`` and ``guard_bound_max``.  A predictor that fails with an error (an
+integrator's linear solver raising) or returns non-finite states is counted in
+``predictor_failures`` and its step falls back as above; it never stops the loop.
+
 One summary builder (``summarise``; ``single`` for one scenario) gives ``summary.json`` and
 ``scenarios.json`` the same figures under the same names (``SUMMARY_KEYS``).
 
@@ -46,8 +54,19 @@ from pinn_jax.closed_loop._controllers import (
     casadi_pinn_controller,
     pinn_controller,
     true_controller,
+    true_controller_on,
     true_integrator,
 )
+from pinn_jax.closed_loop._guard import (
+    FALLBACKS,
+    Guard,
+    GuardSettings,
+    bound_ratio,
+    guard_decision,
+    make_guard,
+)
+from pinn_jax.closed_loop._guard import tolerance as guard_tolerance
+from pinn_jax.closed_loop._guard import validate as validate_guard
 from pinn_jax.closed_loop._policy import (
     FEASIBILITY_TOL,
     InputLimits,
@@ -84,6 +103,15 @@ from pinn_jax.closed_loop._summary import (
 
 __all__ = [
     "AGGREGATED",
+    "FALLBACKS",
+    "Guard",
+    "GuardSettings",
+    "bound_ratio",
+    "guard_decision",
+    "guard_tolerance",
+    "make_guard",
+    "true_controller_on",
+    "validate_guard",
     "DESCRIPTION",
     "FEASIBILITY_TOL",
     "PER_RUN",

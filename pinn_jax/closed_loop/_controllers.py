@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from pinn_jax import mpc, reference
 from pinn_jax._types import Array
@@ -22,12 +22,14 @@ TRUE_INTEGRATORS = {
 class Controller(NamedTuple):
     """A model to control with: its one-step predictor, its trained-domain measure (or None),
     and its name; ``make_step(settings)`` builds its MPC step when it is not
-    ``mpc.make_step`` on the predictor (the CasADi peer)."""
+    ``mpc.make_step`` on the predictor (the CasADi peer); ``guard`` (a ``closed_loop.Guard``
+    or None) checks each plan's error bound and names the fallback."""
 
     predictor: Callable[[Array, Array], Array]
     domain_fn: Callable[[Array, Array], Array] | None
     name: str
     make_step: Callable[[mpc.MPCSettings], Callable] | None = None
+    guard: Any = None
 
 
 def pinn_controller(model) -> Controller:
@@ -55,6 +57,11 @@ def true_controller(system: System, integrator: str = "fast", rk4_substeps: int 
     rk4_substeps)``) as the MPC's predictor."""
     integ = true_integrator(integrator, rk4_substeps)
     name = f"true[rk4x{int(rk4_substeps)}]" if integrator == "rk4" else f"true[{integrator}]"
+    return Controller(_true_predictor(system, integ), None, name)
+
+
+def true_controller_on(system: System, integ: reference.Integrator, name: str) -> Controller:
+    """The nonlinear model on the integrator ``integ`` as the MPC's predictor, named ``name``."""
     return Controller(_true_predictor(system, integ), None, name)
 
 

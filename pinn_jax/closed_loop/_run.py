@@ -105,6 +105,9 @@ class _Loop(NamedTuple):
     observability: Any
     measured: tuple[int, ...]
     limits: _policy.InputLimits
+    guard: Any = None
+    fallback_step: Callable | None = None
+    fallback_predict: Callable | None = None
 
 
 class _Carry(NamedTuple):
@@ -117,6 +120,8 @@ class _Carry(NamedTuple):
     last_meas: np.ndarray | None
     last_u: np.ndarray | None
     est_state: Any
+    calm: int = 0  # guard: samples in a row under the tolerance
+    guarded: bool = False  # guard: the last move came from the fallback
 
 
 def _build(system: System, controller: Controller, settings: mpc.MPCSettings, x0: np.ndarray,
@@ -139,8 +144,11 @@ def _build(system: System, controller: Controller, settings: mpc.MPCSettings, x0
     else:
         step_fn = _jax_step(controller.predictor, settings, controller.domain_fn)
     plant_fn = _plant(system if plant_system is None else plant_system, plant)
+    guard = controller.guard
+    fb_step = None if guard is None else _jax_step(guard.fallback.predictor, settings, None)
+    fb_pred = None if guard is None else _jitted(guard.fallback.predictor)
     return _Loop(step_fn, _jitted(controller.predictor), plant_fn, est, estimator,
-                 observ, meas_idx, _policy.input_limits(system))
+                 observ, meas_idx, _policy.input_limits(system), guard, fb_step, fb_pred)
 
 
 def _new_records(system: System, settings: mpc.MPCSettings, steps: int, x0: np.ndarray
@@ -155,7 +163,8 @@ def _new_records(system: System, settings: mpc.MPCSettings, steps: int, x0: np.n
            "x_estimate": np.zeros((steps, nx)), "estimate_std": np.zeros((steps, nx)),
            "estimator_skipped": np.zeros(steps, bool),
            "estimator_iterations": np.zeros(steps, np.int64),
-           "estimator_time_s": np.zeros(steps)}
+           "estimator_time_s": np.zeros(steps), "predictor_failed": np.zeros(steps, bool),
+           "guard_bound": np.zeros(steps), "guard_active": np.zeros(steps, bool)}
     rec["x_plant"][0] = x0
     return rec
 
@@ -163,8 +172,11 @@ def _new_records(system: System, settings: mpc.MPCSettings, steps: int, x0: np.n
 def _compile(loop: _Loop, carry: _Carry, x0: np.ndarray, nx: int) -> float:
     """Compile the step (and the estimator) outside the timed loop; the compile time (s)."""
     t_c = time.perf_counter()
-    jax.block_until_ready(loop.step_fn(x0, carry.u_last, np.zeros(nx), carry.dist, carry.plan,
-                                       carry.x_warm))
+    args = (x0, carry.u_last, np.zeros(nx), carry.dist, carry.plan, carry.x_warm)
+    _solve(loop.step_fn, args)  # a failure here is the loop's to report, at its step
+    if loop.guard is not None:
+        _solve(loop.fallback_step, args)
+        jax.block_until_ready(loop.guard.bound(x0, carry.plan, np.tile(x0, (settings_p(carry), 1))))
     if loop.est is not None:
         m_idx = np.asarray(loop.measured)
         jax.block_until_ready(loop.est.predict(loop.est.correct(carry.est_state, x0[m_idx])[0],
@@ -175,6 +187,51 @@ def _compile(loop: _Loop, carry: _Carry, x0: np.ndarray, nx: int) -> float:
     return compile_s
 
 
+def settings_p(carry: _Carry) -> int:
+    """The horizon length P of the loop whose carry this is."""
+    return carry.x_warm.shape[0]
+
+
+def _solve(step_fn: Callable, args: tuple) -> Any:
+    """The step's solve as host arrays, or None when the predictor failed with an error (an
+    integrator's linear solver raising on a non-finite stage, say): a counted event, not a
+    traceback."""
+    try:
+        return jax.device_get(jax.block_until_ready(step_fn(*args)))
+    except jax.errors.JaxRuntimeError:
+        return None
+
+
+def _guarded(k: int, xm: np.ndarray, sol: Any, args: tuple, carry: _Carry, loop: _Loop,
+             rec: dict[str, np.ndarray], first: bool) -> tuple[Any, int]:
+    """The guard at step k: the bound of the PINN plan ``sol`` (None: the solve failed) over
+    the tolerance, the decision, and on the fallback its solves from the carried warm start
+    and from the PINN's plan, the one with the lower objective kept; returns the solve to
+    use and the new count of calm samples."""
+    g = loop.guard
+    ok = sol is not None and bool(_policy.accept(sol, carry.u_last, loop.limits, True, first))
+    ratio = float(g.bound(xm, sol.plan, sol.x_pred)[0]) if ok else float("inf")
+    use, calm = _guard_decision(ratio, carry.calm, g.settings.hysteresis)
+    rec["guard_bound"][k] = ratio
+    if not use:
+        return sol, calm
+    rec["guard_active"][k] = True
+    no_nodes = np.full_like(carry.x_warm, np.nan)
+    best = _solve(loop.fallback_step, (*args[:4], carry.plan, no_nodes))
+    if ok:
+        alt = _solve(loop.fallback_step, (*args[:4], sol.plan, no_nodes))
+        if alt is not None and (best is None or not alt.value >= best.value):
+            best = alt
+    return best, calm
+
+
+def _guard_decision(ratio: float, calm: int, hysteresis: int) -> tuple[bool, int]:
+    from pinn_jax.closed_loop._guard import guard_decision
+
+    use, calm = guard_decision(np.float64(ratio), np.int64(calm), hysteresis)
+    return bool(use), int(calm)
+
+
 def _observe(k: int, xm: np.ndarray, carry: _Carry, loop: _Loop, settings: mpc.MPCSettings,
              rec: dict[str, np.ndarray]) -> tuple[np.ndarray, bool, _Carry]:
     """The state the MPC starts from at step k (the measurement, or the estimate), whether it
@@ -182,7 +239,10 @@ def _observe(k: int, xm: np.ndarray, carry: _Carry, loop: _Loop, settings: mpc.M
     if loop.est is None:
         meas_ok = bool(np.all(np.isfinite(xm)))
         valid = bool(settings.offset_free) and carry.last_meas is not None and meas_ok
-        innov = (xm - np.asarray(loop.predict1(carry.last_meas, carry.last_u)) if valid
+        # the innovation of the model that chose the last move: the fallback's after a
+        # guarded step, whose PINN prediction was out of tolerance
+        pred1 = loop.fallback_predict if carry.guarded else loop.predict1
+        innov = (xm - np.asarray(pred1(carry.last_meas, carry.last_u)) if valid
                  else carry.dist)
         dist = _policy.filter_offset(carry.dist, innov, settings.offset_filter, valid)
         rec["x_estimate"][k] = xm
@@ -203,17 +263,20 @@ def _control(k: int, xm: np.ndarray, meas_ok: bool, x_ref: np.ndarray, carry: _C
              loop: _Loop, settings: mpc.MPCSettings, rec: dict[str, np.ndarray], nx: int
              ) -> _policy.Move:
     """Solve at step k (when the measurement is finite) and choose the move by the policy."""
-    sol = _policy.no_solve(settings, nx)
+    sol, calm = None, carry.calm
     if meas_ok:
         t0 = time.perf_counter()
-        out = jax.block_until_ready(loop.step_fn(xm, carry.u_last, x_ref, carry.dist, carry.plan,
-                                                 carry.x_warm))
+        args = (xm, carry.u_last, x_ref, carry.dist, carry.plan, carry.x_warm)
+        sol = _solve(loop.step_fn, args)
+        if loop.guard is not None:
+            sol, calm = _guarded(k, xm, sol, args, carry, loop, rec, k == 0)
         rec["solve_time_s"][k] = time.perf_counter() - t0
-        sol = jax.device_get(out)
+        rec["predictor_failed"][k] = sol is None or not bool(np.all(np.isfinite(sol.x_pred)))
+    sol = _policy.no_solve(settings, nx) if sol is None else sol
     ok = bool(_policy.accept(sol, carry.u_last, loop.limits, meas_ok, k == 0))
     for key, v in _policy.step_record(ok, meas_ok, sol).items():
         rec[key][k] = v
-    return _policy.next_move(ok, sol, carry.plan, carry.u_last, k == 0, loop.limits)
+    return _policy.next_move(ok, sol, carry.plan, carry.u_last, k == 0, loop.limits), calm
 
 
 def run(system: System, controller: Controller, settings: mpc.MPCSettings, *, steps: int,
@@ -258,7 +321,8 @@ def run(system: System, controller: Controller, settings: mpc.MPCSettings, *, st
     u_last = np.asarray(u_prev, np.float64)
     carry = _Carry(u_last, np.tile(u_last, (settings.M, 1)), np.full((settings.P, nx), np.nan),
                    np.zeros(nx), None, None,
-                   None if loop.est is None else loop.est.init(x0, u_prev))
+                   None if loop.est is None else loop.est.init(x0, u_prev),
+                   0 if loop.guard is None else loop.guard.settings.hysteresis + 1)
     compile_s = _compile(loop, carry, x0, nx)
     x_ref = np.zeros(nx)
     x_plant = rec["x_plant"]
@@ -272,13 +336,14 @@ def run(system: System, controller: Controller, settings: mpc.MPCSettings, *, st
         x_ref[tr] = setpoint[k]
         xm, meas_ok, carry = _observe(k, xm, carry, loop, settings, rec)
         rec["disturbance"][k] = carry.dist
-        move = _control(k, xm, meas_ok, x_ref, carry, loop, settings, rec, nx)
+        move, calm = _control(k, xm, meas_ok, x_ref, carry, loop, settings, rec, nx)
         rec["u"][k] = move.u
         x_plant[k + 1] = np.asarray(loop.plant(x_plant[k], move.u))
         est_state = (carry.est_state if loop.est is None
                      else loop.est.predict(carry.est_state, move.u))
         last = (xm, move.u) if meas_ok else (carry.last_meas, carry.last_u)
-        carry = _Carry(move.u, move.plan, move.x_warm, carry.dist, *last, est_state)
+        carry = _Carry(move.u, move.plan, move.x_warm, carry.dist, *last, est_state, calm,
+                       bool(rec["guard_active"][k]))
         bar.set_postfix_str(" ".join(f"{system.state_names[i]}={x_plant[k + 1, i]:.4g}"
                                      f"(sp {setpoint[k, j]:.4g})" for j, i in enumerate(tracked))
                             + f" {1e3 * rec['solve_time_s'][k]:.2f} ms", refresh=False)
@@ -296,7 +361,8 @@ def _run_summary(system: System, controller: Controller, settings: mpc.MPCSettin
     """``summary.json``: the shared figures (``summarise`` on this one scenario), the seed,
     the estimator and the solve times."""
     keys = ("x_plant", "setpoint", "u", "u_prev", "x_measured", "x_estimate", "iterations",
-            "converged", "fallback", "solver_failed", "domain_excess", "plan_state_excess")
+            "converged", "fallback", "solver_failed", "domain_excess", "plan_state_excess",
+            "predictor_failed", "guard_bound", "guard_active")
     shared = _summary.single(_summary.summarise(
         system, settings, {k: rec[k][None] for k in keys}, tracked, predictor=controller.name,
         compile_time_s=compile_s))
@@ -312,7 +378,9 @@ def _run_summary(system: System, controller: Controller, settings: mpc.MPCSettin
                          "time_ms": _ms_stats(rec["estimator_time_s"]),
                          "iterations": {"median": float(np.median(rec["estimator_iterations"])),
                                         "max": int(np.max(rec["estimator_iterations"]))}})
-    return {**shared, "seed": seed, "estimator": est_info, "solve_time_ms": _ms_stats(timed)}
+    guard = None if loop.guard is None else dict(loop.guard.settings._asdict())
+    return {**shared, "seed": seed, "estimator": est_info, "solve_time_ms": _ms_stats(timed),
+            "guard": guard}
 
 
 def _ms_stats(t: np.ndarray) -> dict[str, float]:

@@ -33,7 +33,7 @@ AGGREGATED = ("max_bound_violation", "max_move_violation", "state_violation_max"
               "state_violation_steps", "state_violation_per_state",
               "predicted_state_violation_max", "predicted_state_violation_steps", "fallbacks",
               "solver_failures", "not_converged", "steps_outside_domain", "max_domain_excess",
-              "iterations")
+              "iterations", "predictor_failures", "guard_steps", "guard_bound_max")
 """Figures taken over all scenarios of a batch (largest value or total count), each also
 listed per scenario as ``<name>_per_scenario``."""
 
@@ -95,8 +95,17 @@ def _scenario(system: System, rec: Mapping[str, np.ndarray], x_excess: np.ndarra
         "steps_outside_domain": int(np.sum(rec["domain_excess"] > 1e-9)),
         "max_domain_excess": float(np.max(rec["domain_excess"])),
         "iterations": {"median": float(np.median(iters)), "max": int(np.max(iters))},
+        "predictor_failures": int(np.sum(rec.get("predictor_failed", 0))),
+        "guard_steps": int(np.sum(rec.get("guard_active", 0))),
+        "guard_bound_max": _finite_max(rec.get("guard_bound", np.zeros(1))),
     })
     return out
+
+
+def _finite_max(a: np.ndarray) -> float:
+    """The largest entry of ``a``; 1e300 standing in for inf (JSON has no infinity)."""
+    m = float(np.max(np.asarray(a, np.float64)))
+    return m if np.isfinite(m) else 1e300
 
 
 def _aggregate(rows: list[dict[str, Any]], records: Mapping[str, np.ndarray]

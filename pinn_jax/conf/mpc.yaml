@@ -39,6 +39,13 @@ mpc:
   trust_region: 0.0
   peer_elements: 2        # model=casadi: Radau IIA finite elements per sampling step
   peer_degree: 3          # model=casadi: collocation points per element
+  guard:                  # model=pinn: each plan's error bound (pinn_jax.certify) checked every sample
+    enabled: true
+    tolerance: 0.01       # largest admissible bound, fraction of each state's range (or one per state)
+    steps: 0              # horizon steps checked (0: all P)
+    fallback: accurate    # above tolerance the sample is solved on this error-controlled true model:
+                          # accurate (adaptive Dopri8, rtol 1e-10) | stiff (adaptive Kvaerno5, rtol 1e-8)
+    hysteresis: 3         # samples under tolerance after a trigger before the PINN is used again
 
 closed_loop:
   measured: null          # measured state indices (null: every state); a partial list needs an estimator,

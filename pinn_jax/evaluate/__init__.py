@@ -114,7 +114,8 @@ def evaluate(model: PINNModel, settings: EvalSettings) -> dict[str, Any]:
     return out
 
 
-__all__ = ["CALIBRATION_FOLD", "EvalSettings", "bound_report", "box_set", "calibrate", "error_scale", "error_units", "evaluate",
+__all__ = ["CALIBRATION_FOLD", "EvalSettings", "bound_report", "box_set", "calibrate",
+           "error_scale", "error_units", "evaluate",
            "extrapolation_inputs", "format_bound_table", "format_table", "in_blocks", "near_set", "public",
            "rollout_bounds", "rollout_inputs", "rollout_set", "set_bounds", "stats",
            "true_step_fn"]

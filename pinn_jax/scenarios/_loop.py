@@ -43,6 +43,8 @@ class _Carry(NamedTuple):
     last_u: Array
     have_last: Array
     k: Array
+    calm: Array  # guard: samples in a row under the tolerance (N,)
+    guarded: Array  # guard: the last move came from the fallback (N,)
 
 
 def make_batch_loop(system: System, controller: Controller, settings: mpc.MPCSettings,
@@ -51,7 +53,8 @@ def make_batch_loop(system: System, controller: Controller, settings: mpc.MPCSet
     """A jitted ``loop(x0 (N, nx), u_prev (N, nu), setpoint (N, steps, n_tr), noise (N, steps,
     nx), params {name: (N,)}) -> records`` running N closed loops; records are arrays with
     leading axes (N, steps).  Each step is the sequential loop's, per scenario: the policy of
-    ``closed_loop`` (``filter_offset``, ``accept``, ``next_move``, ``step_record``)."""
+    ``closed_loop`` (``filter_offset``, ``accept``, ``next_move``, ``step_record``, and with a
+    ``controller.guard`` the guard's decision and fallback solves)."""
     if controller.make_step is not None:
         raise ValueError(f"controller {controller.name!r} has its own (non-JAX) step and cannot "
                          "run batched; use model=pinn or model=true")
@@ -68,27 +71,38 @@ def make_batch_loop(system: System, controller: Controller, settings: mpc.MPCSet
         return reference.step(system, x, u, jnp.asarray(system.dt),
                               {**reference.params(system, None), **p}, plant)
 
+    guard = controller.guard
+    fb = None if guard is None else _GuardParts(
+        guard, mpc.make_batch_step(guard.fallback.predictor, s, None, capacity),
+        jax.vmap(guard.fallback.predictor))
+
     def body(c: _Carry, inp):
         noise_k, sp_k, params = inp  # params: {name: (N,)}
         xm = c.x + noise_k
         meas_ok = jnp.all(jnp.isfinite(xm), axis=-1)
         dist = c.dist
         if s.offset_free:
-            innov = xm - pred1(c.last_meas, c.last_u)
+            innov = xm - _innovation_prediction(pred1, fb, c)
             dist = closed_loop.filter_offset(c.dist, innov, s.offset_filter, c.have_last & meas_ok)
         x_ref = jnp.zeros_like(xm).at[:, tr].set(sp_k)
         x_in = jnp.where(meas_ok[:, None], xm, c.x)  # a finite stand-in; the result is discarded
         sol = step(x_in, c.u_last, x_ref, dist, c.plan, c.x_warm)
         first = jnp.broadcast_to(c.k == 0, meas_ok.shape)
+        calm, active, ratio = c.calm, jnp.zeros_like(meas_ok), jnp.zeros(meas_ok.shape)
+        if fb is not None:
+            sol, calm, active, ratio = _guarded_batch(fb, sol, (x_in, c.u_last, x_ref, dist),
+                                                      c, limits, meas_ok, first)
         ok = closed_loop.accept(sol, c.u_last, limits, meas_ok, first)
         move = closed_loop.next_move(ok, sol, c.plan, c.u_last, first, limits)
         x_next = jax.vmap(plant_step)(c.x, move.u, params)
         new = _Carry(x_next, move.u, move.plan, move.x_warm, dist,
                      jnp.where(meas_ok[:, None], xm, c.last_meas),
                      jnp.where(meas_ok[:, None], move.u, c.last_u), c.have_last | meas_ok,
-                     c.k + 1)
+                     c.k + 1, calm, jnp.where(meas_ok, active, c.guarded))
         rec = {"x_next": x_next, "x_measured": xm, "u": move.u,
-               **closed_loop.step_record(ok, meas_ok, sol), "disturbance": dist}
+               **closed_loop.step_record(ok, meas_ok, sol), "disturbance": dist,
+               "predictor_failed": meas_ok & ~jnp.all(jnp.isfinite(sol.x_pred), axis=(1, 2)),
+               "guard_bound": ratio, "guard_active": active}
         return new, rec
 
     @jax.jit
@@ -96,7 +110,9 @@ def make_batch_loop(system: System, controller: Controller, settings: mpc.MPCSet
         n = x0.shape[0]
         carry = _Carry(x0, u_prev, jnp.broadcast_to(u_prev[:, None, :], (n, s.M, system.nu)),
                        jnp.full((n, s.P, nx), jnp.nan), jnp.zeros((n, nx)), x0, u_prev,
-                       jnp.zeros(n, bool), jnp.asarray(0))
+                       jnp.zeros(n, bool), jnp.asarray(0),
+                       jnp.full(n, 0 if guard is None else guard.settings.hysteresis + 1),
+                       jnp.zeros(n, bool))
         steps = noise.shape[1]
         params_seq = jax.tree_util.tree_map(
             lambda a: jnp.broadcast_to(a, (steps,) + a.shape), params)
@@ -105,6 +121,51 @@ def make_batch_loop(system: System, controller: Controller, settings: mpc.MPCSet
         return jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, 1), recs)
 
     return loop
+
+
+class _GuardParts(NamedTuple):
+    guard: Any
+    step: Any  # the fallback's batched MPC step
+    predict: Any  # the fallback's one-step predictor, vmapped
+
+
+def _innovation_prediction(pred1, fb: _GuardParts | None, c: _Carry) -> Array:
+    """The one-step predictions (N, nx) from the last measurements: the fallback's where the
+    last move came from it (computed only in a step where some scenario needs it)."""
+    p = pred1(c.last_meas, c.last_u)
+    if fb is None:
+        return p
+    pf = jax.lax.cond(jnp.any(c.guarded), lambda: fb.predict(c.last_meas, c.last_u).astype(p.dtype),
+                      lambda: p)
+    return jnp.where(c.guarded[:, None], pf, p)
+
+
+def _guarded_batch(fb: _GuardParts, sol: Any, args: tuple, c: _Carry, limits: Any,
+                   meas_ok: Array, first: Array) -> tuple[Any, Array, Array, Array]:
+    """The guard of the sequential loop for N scenarios: each PINN plan's bound over the
+    tolerance, the decision, and where it fires the fallback solved from the carried warm
+    start and from the PINN's plan, the lower objective kept (the fallback solves run only in
+    a step where some scenario fires)."""
+    g = fb.guard
+    ok_p = closed_loop.accept(sol, c.u_last, limits, meas_ok, first)
+    ratio = jax.vmap(lambda x, p, xs: g.bound(x, p, xs)[0])(args[0], sol.plan, sol.x_pred)
+    ratio = jnp.where(ok_p, ratio, jnp.inf)
+    use, calm = closed_loop.guard_decision(ratio, c.calm, g.settings.hysteresis)
+    use = use & meas_ok
+    calm = jnp.where(meas_ok, calm, c.calm)
+    nodes = jnp.full_like(c.x_warm, jnp.nan)
+
+    def solve_fallback():
+        a = fb.step(*args, c.plan, nodes)
+        b = fb.step(*args, jnp.where(ok_p[:, None, None], sol.plan, c.plan), nodes)
+        pick = b.value < a.value
+        return jax.tree_util.tree_map(lambda u, v: jnp.where(
+            pick.reshape(pick.shape + (1,) * (u.ndim - 1)), v, u), a, b)
+
+    alt = jax.lax.cond(jnp.any(use), solve_fallback, lambda: sol)
+    sol = jax.tree_util.tree_map(lambda u, v: jnp.where(
+        use.reshape(use.shape + (1,) * (u.ndim - 1)), v, u), sol, alt)
+    return sol, calm, use, jnp.where(meas_ok, ratio, 0.0)
 
 
 def _pad(a: np.ndarray, n: int) -> np.ndarray:
@@ -183,7 +244,9 @@ def run_batch(system: System, controller: Controller, settings: mpc.MPCSettings,
     summary.update({"n": n, "steps_total": n * scenarios.steps, "chunk": chunk,
                     "wall_s": wall_s, "steps_per_s": n * scenarios.steps / wall_s,
                     "seeds": scenarios.seeds.tolist(), "params": sorted(scenarios.params),
-                    "plant_integrator": _plant.describe(plant), "plant_check": check})
+                    "plant_integrator": _plant.describe(plant), "plant_check": check,
+                    "guard": (None if controller.guard is None
+                              else dict(controller.guard.settings._asdict()))})
     return {"summary": with_deprecated_names(summary), "records": records}
 
 

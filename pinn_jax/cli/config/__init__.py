@@ -21,6 +21,7 @@ from pinn_jax.cli.config._checks import fail, model_name, system
 from pinn_jax.cli.config._closed_loop import (
                                         check_mpc_extras,
                                         estimator_settings,
+                                        guard_settings,
                                         measured,
                                         mpc_settings,
                                         setpoint_table,
@@ -70,7 +71,8 @@ __all__ = ["CONFIG_KEYS", "CONF_DIR", "AdamConfig", "AppConfig", "ClosedLoopConf
            "NetConfig", "RayLauncherFallback", "SamplingConfig", "ScenarioSettings",
            "ScenariosConfig", "TrainConfig", "TrainRun", "TuneConfig", "TuneSet", "TuneSetConfig",
            "TuneSettings", "check_config_dir", "check_mpc_extras", "compose", "config_dir_of",
-           "estimator_settings", "eval_settings", "experiment", "fail", "guard_config_dir", "measured",
+           "estimator_settings", "eval_settings", "experiment", "fail", "guard_config_dir",
+           "guard_settings", "measured",
            "model_name", "mpc_settings", "register", "scenario_settings", "setpoint_table",
            "shadowed_keys", "structured", "system", "tracked", "train_run", "train_settings",
            "tune_settings", "validate_closed_loop", "validate_scenarios", "validate_train",

@@ -16,6 +16,7 @@ from pinn_jax.cli.config._checks import fail, model_name, plain
 from pinn_jax.cli.config._closed_loop import (
     check_mpc_extras,
     estimator_settings,
+    guard_settings,
     measured,
     mpc_settings,
     setpoint_table,
@@ -29,7 +30,8 @@ class Experiment(NamedTuple):
 
     ``setpoint`` is (steps, n_tracked), segments starting at ``setpoint_steps``; ``tracked``
     the tracked and ``measured`` the measured state indices; ``model`` the controller kind
-    (pinn | true | casadi | casadi_pinn), the PINN read from ``model_dir`` in ``pinn_dtype`` (float32 |
+    (pinn | true | casadi | casadi_pinn; ``guard``: the PINN-MPC's guard, ``mpc.guard``), the
+    PINN read from ``model_dir`` in ``pinn_dtype`` (float32 |
     float64); the true-model MPC integrates with ``true_integrator`` (``rk4_substeps`` RK4
     steps per sampling step for rk4); the CasADi peer collocates with ``peer_elements`` x
     ``peer_degree``; ``figures`` whether the CLIs draw figures; ``provenance`` the versions,
@@ -63,6 +65,7 @@ class Experiment(NamedTuple):
     tune: TuneSettings | None = None
     plant_system: System | None = None
     model_system: System | None = None
+    guard: closed_loop.GuardSettings | None = None
 
     def run(self, controller: closed_loop.Controller, settings: mpc.MPCSettings | None = None,
             *, seed: int | None = None, steps: int | None = None, progress: bool = True,
@@ -176,7 +179,7 @@ def experiment(cfg: Any, steps: int | None = None, *, batch: bool = False, tune:
         str(cfg.model_dir), str(m.pinn_dtype), str(m.true_integrator), int(m.rk4_substeps),
         int(m.peer_elements), int(m.peer_degree), bool(cfg.eval.figures),
         provenance.provenance(cfg), scen, tuning, plant_system(cfg, system),
-        model_system(cfg, system))
+        model_system(cfg, system), guard_settings(system, m, settings.P))
 
 
 def validate_closed_loop(cfg: Any) -> Experiment:

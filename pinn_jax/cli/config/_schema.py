@@ -207,6 +207,15 @@ class EvalConfig:
 
 
 @dataclass
+class GuardConfig:
+    enabled: bool = True  # check each PINN plan's error bound; above tolerance, solve on fallback
+    tolerance: Any = 0.01  # largest bound, fraction of each state's range (one, or one per state)
+    steps: int = 0  # horizon steps checked (0: all P)
+    fallback: str = "accurate"  # error-controlled true model: accurate (Dopri8) | stiff (Kvaerno5)
+    hysteresis: int = 3  # samples under tolerance after a trigger before the PINN is used again
+
+
+@dataclass
 class MPCConfig:
     P: int = 20
     M: int = 6
@@ -235,6 +244,7 @@ class MPCConfig:
     rti_damping: float = 0.1
     rti_tol: float = 0.05
     rk4_substeps: int = 10  # true_integrator=rk4: explicit RK4 steps per sampling step
+    guard: GuardConfig = field(default_factory=GuardConfig)
 
 
 @dataclass

@@ -1,0 +1,123 @@
+"""The guard of a PINN-MPC: each sample the error bound of the planned horizon
+(``pinn_jax.certify``) is checked against a tolerance, and above it that sample is solved on
+an error-controlled true model instead, warm-started from the PINN's plan.
+
+The decision is part of the one control policy (``guard_decision``, NumPy and JAX alike):
+a sample fires when the bound of its PINN plan exceeds the tolerance (or is not finite, or
+the PINN solve was rejected); it and the next ``hysteresis`` samples run on the fallback, and
+the PINN is used again after ``hysteresis`` samples in a row under the tolerance.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pinn_jax import certify, mpc, reference
+from pinn_jax._types import Array
+from pinn_jax.closed_loop._controllers import Controller, true_controller_on
+from pinn_jax.closed_loop._policy import namespace
+from pinn_jax.systems.base import System
+
+FALLBACKS = {
+    "accurate": reference.ACCURATE._replace(throw=False),
+    "stiff": reference.Integrator(solver="kvaerno5", rtol=1e-8, atol=1e-10, throw=False),
+}
+"""The fallback predictors, both error-controlled and valid across the box: ``accurate``
+(the reference, adaptive Dopri8 at rtol 1e-10) and ``stiff`` (adaptive Kvaerno5 at rtol
+1e-8, implicit, for plants too stiff for an explicit method); failures give NaN states."""
+
+
+class GuardSettings(NamedTuple):
+    """``mpc.guard``: ``enabled``; ``tolerance``, the largest admissible bound per state as a
+    fraction of its box range (one value for every state, or one per state); ``steps``, the
+    horizon steps checked (0: all P); ``fallback``, a name of ``FALLBACKS``; ``hysteresis``,
+    the samples under tolerance after a trigger before the PINN is used again."""
+
+    enabled: bool = True
+    tolerance: tuple[float, ...] = (0.01,)
+    steps: int = 0
+    fallback: str = "accurate"
+    hysteresis: int = 3
+
+
+def _fail(key: str, value: Any, why: str) -> None:
+    raise ValueError(f"config mpc.guard.{key}={value!r}: {why}")
+
+
+def validate(g: GuardSettings, system: System, P: int) -> None:
+    """``ValueError`` naming the ``mpc.guard`` key and its bad value."""
+    tol = list(g.tolerance)
+    if len(tol) not in (1, system.nx) or not all(
+            isinstance(t, (int, float)) and math.isfinite(t) and t > 0 for t in tol):
+        _fail("tolerance", tol, f"needs one number > 0 or one per state ({system.nx}: "
+              f"{', '.join(system.state_names)}), fractions of each state's range")
+    if not (isinstance(g.steps, int) and 0 <= g.steps <= P):
+        _fail("steps", g.steps, f"must be an integer in [0, P={P}] (0: the whole horizon)")
+    if g.fallback not in FALLBACKS:
+        _fail("fallback", g.fallback, f"must be one of {sorted(FALLBACKS)} (error-controlled)")
+    if not (isinstance(g.hysteresis, int) and g.hysteresis >= 0):
+        _fail("hysteresis", g.hysteresis, "must be an integer >= 0")
+
+
+class Guard(NamedTuple):
+    """A guard ready to run: its settings, ``bound(x, plan, x_pred) -> (ratio, B)`` (jitted;
+    ratio: the largest bound over tolerance on the checked steps, B (steps, nx) the bound in
+    state units) and the fallback controller."""
+
+    settings: GuardSettings
+    bound: Callable[[Array, Array, Array], tuple[Array, Array]]
+    fallback: Controller
+
+
+def tolerance(g: GuardSettings, system: System) -> np.ndarray:
+    """The tolerance per state (nx,) in state units."""
+    return np.broadcast_to(np.asarray(g.tolerance, np.float64), (system.nx,)) * (
+        system.x_hi - system.x_lo)
+
+
+def bound_ratio(model: Any, s: mpc.MPCSettings, g: GuardSettings
+                ) -> Callable[[Array, Array, Array], tuple[Array, Array]]:
+    """The guard's check of one plan, unjitted: the bound of the first ``steps`` predicted
+    states from x (nx,) under the plan (M, nu) (its predictions x_pred (P, nx)) over the
+    tolerance, maximised over steps and states, and the bound itself."""
+    system = model.system
+    n = g.steps or s.P
+    tol = jnp.asarray(tolerance(g, system))
+    settings = model.bound_settings
+
+    def ratio(x, plan, x_pred):
+        us = mpc.horizon_inputs(plan, s.P)[:n]
+        B = certify.horizon_bound(model, x, us, settings, xs=x_pred[:n])
+        r = jnp.max(B / tol)
+        return jnp.where(jnp.isfinite(r), r, jnp.inf), B
+
+    return ratio
+
+
+def make_guard(model: Any, s: mpc.MPCSettings, g: GuardSettings) -> Guard:
+    """The guard of the PINN ``model`` under the MPC settings ``s``: its bound check and the
+    true model on ``FALLBACKS[g.fallback]`` as the fallback."""
+    validate(g, model.system, s.P)
+    fb = true_controller_on(model.system, FALLBACKS[g.fallback], f"true[{g.fallback}]")
+    return Guard(g, jax.jit(bound_ratio(model, s, g)), fb)
+
+
+def guard_decision(ratio: Array, calm: Array, hysteresis: int) -> tuple[Array, Array]:
+    """Whether a sample runs on the fallback, and the new count of samples in a row under
+    the tolerance: a ratio above 1 (or not finite) fires and resets the count to 0; the
+    fallback runs while the count is at most ``hysteresis``.  Start the count at
+    ``hysteresis + 1``.  Any leading axes."""
+    xp = namespace(ratio, calm)
+    fire = ~(xp.asarray(ratio) <= 1.0)
+    calm = xp.where(fire, 0, xp.asarray(calm) + 1)
+    return calm <= hysteresis, calm
+
+
+__all__ = ["FALLBACKS", "Guard", "GuardSettings", "bound_ratio", "guard_decision",
+           "make_guard", "tolerance", "validate"]
