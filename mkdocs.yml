@@ -64,6 +64,7 @@ nav:
       - pinn_jax.training: api/training.md
       - pinn_jax.data: api/data.md
       - pinn_jax.model: api/model.md
+      - pinn_jax.certify: api/certify.md
       - pinn_jax.evaluate: api/evaluate.md
       - pinn_jax.mpc: api/mpc.md
       - pinn_jax.closed_loop: api/closed_loop.md

@@ -12,6 +12,7 @@ jax.config.update("jax_enable_x64", True)
 
 from pinn_jax import (  # noqa: E402
     casadi_nmpc,
+    certify,
     closed_loop,
     data,
     estimation,
@@ -36,6 +37,7 @@ __all__ = [
     "PINNModel",
     "System",
     "casadi_nmpc",
+    "certify",
     "closed_loop",
     "data",
     "estimation",

@@ -103,7 +103,7 @@ def _reduced(system: Any, p: Mapping[str, Array], x: Array, z: Array, u: Array
     return system.f(x, z_star, u, p), fx + fz @ dz, z_star
 
 
-def _expm(A: Array) -> Array:
+def expm(A: Array) -> Array:
     """exp(A) for a small square A: Taylor of degree ``_TAYLOR`` on A / 2^s, s from the
     1-norm (at most ``_SQUARINGS``), squared back s times; branch-free, so cheap under vmap
     (``jax.scipy.linalg.expm`` evaluates every Pade order there)."""
@@ -125,7 +125,7 @@ def _linearised(J: Array, r: Array, h: Array) -> tuple[Array, Array]:
     and the half interval after s_k, and Φ(t, 0) (signed); J (n, nd, nd), r (n, nd) at the
     midpoints."""
     nd = J.shape[-1]
-    half = jax.vmap(lambda a: _expm(a * (0.5 * h)))(J)
+    half = jax.vmap(lambda a: expm(a * (0.5 * h)))(J)
 
     def body(G, er):
         e, rk = er
@@ -147,7 +147,7 @@ def _comparison(J: Array, r: Array, h: Array) -> tuple[Array, Array]:
         b, G = c
         Mk, rk = mr
         A = jnp.zeros((nd + 1, nd + 1), J.dtype).at[:nd, :nd].set(Mk * h).at[:nd, nd].set(rk * h)
-        E = _expm(A)
+        E = expm(A)
         return (E[:nd, :nd] @ b + E[:nd, nd], E[:nd, :nd] @ G), None
 
     (b, G), _ = jax.lax.scan(body, (jnp.zeros(nd, J.dtype), jnp.eye(nd, dtype=J.dtype)), (M, r))
@@ -300,6 +300,7 @@ __all__ = [
     "METHODS",
     "BoundSettings",
     "conformal_factor",
+    "expm",
     "coverage",
     "horizon_bound",
     "local_bound",

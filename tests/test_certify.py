@@ -76,7 +76,7 @@ def test_horizon_bound_carries_the_error_by_the_plant_transition():
 
 def test_expm_matches_scipy():
     A = jnp.array([[-30.0, 5.0], [40.0, -2.0]]) * 0.1
-    np.testing.assert_allclose(np.asarray(certify._expm(A)),
+    np.testing.assert_allclose(np.asarray(certify.expm(A)),
                                np.asarray(jax.scipy.linalg.expm(A)), rtol=1e-9, atol=1e-12)
 
 
