@@ -85,12 +85,14 @@ _SQUARINGS = 16
 
 
 def _reduced(system: Any, p: Mapping[str, Array], x: Array, z: Array, u: Array
-             ) -> tuple[Array, Array, Array]:
-    """The reduced rate f(x, z*(x, u), u) (n_diff,), its Jacobian in x (n_diff, n_diff) and
-    z* (n_alg,) at one point; z* by ``_NEWTON`` Newton steps on g from the guess ``z`` (the
-    PINN's algebraic prediction, already close to the root).  ODE: z is empty."""
+             ) -> tuple[Array, Array, Array, Array]:
+    """At one point: the reduced rate f(x, z*(x, u), u) (n_diff,), its Jacobian in x (n_diff,
+    n_diff), z* (n_alg,) and dz*/dx (n_alg, n_diff); z* by ``_NEWTON`` Newton steps on g from
+    the guess ``z`` (the PINN's algebraic prediction, already close to the root).  ODE: z is
+    empty."""
     if not system.is_dae:
-        return system.f(x, z, u, p), jax.jacfwd(lambda a: system.f(a, z, u, p))(x), z
+        return (system.f(x, z, u, p), jax.jacfwd(lambda a: system.f(a, z, u, p))(x), z,
+                jnp.zeros((0, x.shape[0]), x.dtype))
 
     def newton(zk, _):
         g = system.g(x, zk, u, p)
@@ -100,7 +102,7 @@ def _reduced(system: Any, p: Mapping[str, Array], x: Array, z: Array, u: Array
     fx, fz = jax.jacfwd(lambda a, c: system.f(a, c, u, p), argnums=(0, 1))(x, z_star)
     gx, gz = jax.jacfwd(lambda a, c: system.g(a, c, u, p), argnums=(0, 1))(x, z_star)
     dz = -jnp.linalg.solve(gz, gx)
-    return system.f(x, z_star, u, p), fx + fz @ dz, z_star
+    return system.f(x, z_star, u, p), fx + fz @ dz, z_star, dz
 
 
 def expm(A: Array) -> Array:
@@ -176,19 +178,17 @@ def _local(model: Any, x0: Array, u: Array, t: Array, settings: BoundSettings) -
     def pred(tt):
         return model.predict(x0, u, tt).astype(jnp.float64)
 
+    if system.is_dae:  # the end point too, for the algebraic states
+        s = jnp.concatenate([s, t[None]])
     X, dX = jax.jvp(pred, (s,), (jnp.ones_like(s),))
-    rate, J, _ = jax.vmap(lambda a, c: _reduced(system, p, a, c, u))(X[:, :nd], X[:, nd:])
-    r = jnp.abs(dX[:, :nd] - rate)
-    b, growth = (_linearised if settings.method == "linearised" else _comparison)(J, r, h)
+    rate, J, z_star, dz = jax.vmap(lambda a, c: _reduced(system, p, a, c, u))(
+        X[:, :nd], X[:, nd:])
+    r = jnp.abs(dX[:, :nd] - rate)[:n]
+    b, growth = (_linearised if settings.method == "linearised" else _comparison)(J[:n], r, h)
     b = settings.factor * b
     if not system.is_dae:
         return _Local(b, growth, jnp.zeros(0), jnp.zeros((0, nd)))
-    X_t = pred(t)
-    z_t = X_t[nd:]
-    _, _, z_star = _reduced(system, p, X_t[:nd], z_t, u)
-    gx, gz = jax.jacfwd(lambda a, c: system.g(a, c, u, p), argnums=(0, 1))(X_t[:nd], z_star)
-    dz = jnp.abs(jnp.linalg.solve(gz, gx))
-    return _Local(b, growth, settings.factor * jnp.abs(z_t - z_star), dz)
+    return _Local(b, growth, settings.factor * jnp.abs(X[n, nd:] - z_star[n]), jnp.abs(dz[n]))
 
 
 def local_bound(model: Any, x0: Array, u: Array, t: Array,

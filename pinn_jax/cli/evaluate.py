@@ -14,18 +14,19 @@ from pinn_jax.model import ModelFileError, load_pinn, record_bound
 
 def _recorded_settings(path: str, seed: int) -> evaluate.EvalSettings:
     """The evaluation settings the model was trained with (the ``eval`` section of its
-    ``config.yaml``; the defaults where it has none), with ``seed``."""
+    ``config.yaml``, checked by ``config.eval_settings``; the defaults where it has none),
+    with ``seed``."""
     import dataclasses
 
     from omegaconf import OmegaConf
 
+    from pinn_jax.cli import config
+
     cfg_path = os.path.join(path, "config.yaml")
-    recorded = {}
-    if os.path.isfile(cfg_path):
-        cfg = OmegaConf.to_container(OmegaConf.load(cfg_path)) or {}
-        fields = {f.name for f in dataclasses.fields(evaluate.EvalSettings)}
-        recorded = {k: v for k, v in (cfg.get("eval") or {}).items() if k in fields}
-    return evaluate.EvalSettings(**{**recorded, "seed": seed})
+    cfg = OmegaConf.load(cfg_path) if os.path.isfile(cfg_path) else None
+    if cfg is None or "eval" not in cfg:
+        return evaluate.EvalSettings(seed=seed)
+    return dataclasses.replace(config.eval_settings(cfg), seed=seed)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -52,7 +53,11 @@ def main(argv: list[str] | None = None) -> int:
     except ModelFileError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    settings = _recorded_settings(model.path, args.seed)
+    try:
+        settings = _recorded_settings(model.path, args.seed)
+    except ValueError as err:
+        print(f"error: {model.path}/config.yaml: {err}", file=sys.stderr)
+        return 2
     if args.calibrate:
         rec = evaluate.calibrate(model, settings, args.alpha)
         record_bound(model.path, rec)

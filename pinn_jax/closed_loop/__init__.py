@@ -63,6 +63,7 @@ from pinn_jax.closed_loop._guard import (
     GuardSettings,
     bound_ratio,
     guard_decision,
+    lower_objective,
     make_guard,
 )
 from pinn_jax.closed_loop._guard import tolerance as guard_tolerance
@@ -109,6 +110,7 @@ __all__ = [
     "bound_ratio",
     "guard_decision",
     "guard_tolerance",
+    "lower_objective",
     "make_guard",
     "true_controller_on",
     "validate_guard",

@@ -57,7 +57,7 @@ def true_controller(system: System, integrator: str = "fast", rk4_substeps: int 
     rk4_substeps)``) as the MPC's predictor."""
     integ = true_integrator(integrator, rk4_substeps)
     name = f"true[rk4x{int(rk4_substeps)}]" if integrator == "rk4" else f"true[{integrator}]"
-    return Controller(_true_predictor(system, integ), None, name)
+    return true_controller_on(system, integ, name)
 
 
 def true_controller_on(system: System, integ: reference.Integrator, name: str) -> Controller:

@@ -20,12 +20,12 @@ import numpy as np
 
 from pinn_jax import certify, mpc, reference
 from pinn_jax._types import Array
-from pinn_jax.closed_loop._controllers import Controller, true_controller_on
+from pinn_jax.closed_loop._controllers import TRUE_INTEGRATORS, Controller, true_controller_on
 from pinn_jax.closed_loop._policy import namespace
 from pinn_jax.systems.base import System
 
 FALLBACKS = {
-    "accurate": reference.ACCURATE._replace(throw=False),
+    "accurate": TRUE_INTEGRATORS["accurate"],
     "stiff": reference.Integrator(solver="kvaerno5", rtol=1e-8, atol=1e-10, throw=False),
 }
 """The fallback predictors, both error-controlled and valid across the box: ``accurate``
@@ -119,5 +119,15 @@ def guard_decision(ratio: Array, calm: Array, hysteresis: int) -> tuple[Array, A
     return calm <= hysteresis, calm
 
 
+def lower_objective(a: Any, b: Any) -> Any:
+    """Of two solves of the same problem (``mpc.StepOutput``, leading axes (...)), the one with
+    the lower objective, per problem: ``b`` where its value is below ``a``'s or ``a``'s is not
+    finite while ``b``'s is, else ``a``."""
+    xp = namespace(a.value, b.value)
+    pick = (b.value < a.value) | (~xp.isfinite(a.value) & xp.isfinite(b.value))
+    return type(a)(*(xp.where(xp.reshape(pick, pick.shape + (1,) * (xp.ndim(u) - pick.ndim)), v, u)
+                     for u, v in zip(a, b, strict=True)))
+
+
 __all__ = ["FALLBACKS", "Guard", "GuardSettings", "bound_ratio", "guard_decision",
-           "make_guard", "tolerance", "validate"]
+           "lower_objective", "make_guard", "tolerance", "validate"]

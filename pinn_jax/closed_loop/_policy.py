@@ -119,7 +119,8 @@ def next_move(accepted: Any, sol: Any, plan: Array, u_last: Array, first: Any,
 
 def step_record(accepted: Any, measured_ok: Any, sol: Any) -> dict[str, Array]:
     """The records of one step: the solve's objective (NaN when rejected), iterations (0),
-    whether it converged, fell back, failed with a finite measurement, its trained-domain
+    whether it converged, fell back, failed with a finite measurement, whether its predictor
+    failed (non-finite predicted states from a finite measurement), its trained-domain
     excess and its plan's state-limit excess (0 when rejected)."""
     xp = namespace(accepted, measured_ok, sol.value)
     acc, meas = xp.asarray(accepted), xp.asarray(measured_ok)
@@ -127,6 +128,7 @@ def step_record(accepted: Any, measured_ok: Any, sol: Any) -> dict[str, Array]:
             "iterations": xp.where(acc, sol.iters, 0),
             "converged": acc & xp.asarray(sol.converged, bool),
             "fallback": ~acc, "solver_failed": ~acc & meas,
+            "predictor_failed": meas & ~xp.all(xp.isfinite(sol.x_pred), axis=(-2, -1)),
             "domain_excess": xp.where(acc, sol.domain_excess, 0.0),
             "plan_state_excess": xp.broadcast_to(xp.where(acc, sol.state_excess, 0.0),
                                                  acc.shape)}

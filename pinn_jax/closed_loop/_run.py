@@ -16,6 +16,7 @@ from tqdm.auto import tqdm
 from pinn_jax import estimation, mpc, reference
 from pinn_jax.closed_loop import _policy, _summary
 from pinn_jax.closed_loop._controllers import Controller
+from pinn_jax.closed_loop._guard import guard_decision, lower_objective
 from pinn_jax.systems.base import System
 
 
@@ -176,7 +177,8 @@ def _compile(loop: _Loop, carry: _Carry, x0: np.ndarray, nx: int) -> float:
     _solve(loop.step_fn, args)  # a failure here is the loop's to report, at its step
     if loop.guard is not None:
         _solve(loop.fallback_step, args)
-        jax.block_until_ready(loop.guard.bound(x0, carry.plan, np.tile(x0, (settings_p(carry), 1))))
+        jax.block_until_ready(loop.guard.bound(x0, carry.plan, np.broadcast_to(
+            x0, carry.x_warm.shape)))
     if loop.est is not None:
         m_idx = np.asarray(loop.measured)
         jax.block_until_ready(loop.est.predict(loop.est.correct(carry.est_state, x0[m_idx])[0],
@@ -187,49 +189,37 @@ def _compile(loop: _Loop, carry: _Carry, x0: np.ndarray, nx: int) -> float:
     return compile_s
 
 
-def settings_p(carry: _Carry) -> int:
-    """The horizon length P of the loop whose carry this is."""
-    return carry.x_warm.shape[0]
-
-
-def _solve(step_fn: Callable, args: tuple) -> Any:
-    """The step's solve as host arrays, or None when the predictor failed with an error (an
-    integrator's linear solver raising on a non-finite stage, say): a counted event, not a
-    traceback."""
+def _solve(step_fn: Callable, args: tuple, failed: Any = None) -> Any:
+    """The step's solve as host arrays, or ``failed`` when the predictor failed with an error
+    (an integrator's linear solver raising on a non-finite stage, say): a counted event, not
+    a traceback."""
     try:
         return jax.device_get(jax.block_until_ready(step_fn(*args)))
     except jax.errors.JaxRuntimeError:
-        return None
+        return failed
 
 
-def _guarded(k: int, xm: np.ndarray, sol: Any, args: tuple, carry: _Carry, loop: _Loop,
-             rec: dict[str, np.ndarray], first: bool) -> tuple[Any, int]:
-    """The guard at step k: the bound of the PINN plan ``sol`` (None: the solve failed) over
-    the tolerance, the decision, and on the fallback its solves from the carried warm start
-    and from the PINN's plan, the one with the lower objective kept; returns the solve to
-    use and the new count of calm samples."""
+def _guarded(k: int, xm: np.ndarray, sol: Any, args: tuple, failed: Any, carry: _Carry,
+             loop: _Loop, rec: dict[str, np.ndarray], first: bool) -> tuple[Any, int]:
+    """The guard at step k: the bound of the PINN plan ``sol`` over the tolerance (a rejected
+    solve fires), the decision, and on the fallback its solves from the carried warm start
+    and from the PINN's plan, the one with the lower objective kept (``lower_objective``);
+    a fallback solve that raises stands as ``failed``; returns the solve to use and the new
+    count of calm samples."""
     g = loop.guard
-    ok = sol is not None and bool(_policy.accept(sol, carry.u_last, loop.limits, True, first))
+    ok = bool(_policy.accept(sol, carry.u_last, loop.limits, True, first))
     ratio = float(g.bound(xm, sol.plan, sol.x_pred)[0]) if ok else float("inf")
-    use, calm = _guard_decision(ratio, carry.calm, g.settings.hysteresis)
+    use, calm = guard_decision(np.float64(ratio), np.int64(carry.calm), g.settings.hysteresis)
     rec["guard_bound"][k] = ratio
     if not use:
-        return sol, calm
+        return sol, int(calm)
     rec["guard_active"][k] = True
     no_nodes = np.full_like(carry.x_warm, np.nan)
-    best = _solve(loop.fallback_step, (*args[:4], carry.plan, no_nodes))
+    best = _solve(loop.fallback_step, (*args[:4], carry.plan, no_nodes), failed)
     if ok:
-        alt = _solve(loop.fallback_step, (*args[:4], sol.plan, no_nodes))
-        if alt is not None and (best is None or not alt.value >= best.value):
-            best = alt
-    return best, calm
-
-
-def _guard_decision(ratio: float, calm: int, hysteresis: int) -> tuple[bool, int]:
-    from pinn_jax.closed_loop._guard import guard_decision
-
-    use, calm = guard_decision(np.float64(ratio), np.int64(calm), hysteresis)
-    return bool(use), int(calm)
+        best = lower_objective(best, _solve(loop.fallback_step, (*args[:4], sol.plan, no_nodes),
+                                            failed))
+    return best, int(calm)
 
 
 def _observe(k: int, xm: np.ndarray, carry: _Carry, loop: _Loop, settings: mpc.MPCSettings,
@@ -261,18 +251,18 @@ def _observe(k: int, xm: np.ndarray, carry: _Carry, loop: _Loop, settings: mpc.M
 
 def _control(k: int, xm: np.ndarray, meas_ok: bool, x_ref: np.ndarray, carry: _Carry,
              loop: _Loop, settings: mpc.MPCSettings, rec: dict[str, np.ndarray], nx: int
-             ) -> _policy.Move:
-    """Solve at step k (when the measurement is finite) and choose the move by the policy."""
-    sol, calm = None, carry.calm
+             ) -> tuple[_policy.Move, int]:
+    """Solve at step k (when the measurement is finite) and choose the move by the policy;
+    the move and the guard's new count of calm samples."""
+    failed = _policy.no_solve(settings, nx)
+    sol, calm = failed, carry.calm
     if meas_ok:
         t0 = time.perf_counter()
         args = (xm, carry.u_last, x_ref, carry.dist, carry.plan, carry.x_warm)
-        sol = _solve(loop.step_fn, args)
+        sol = _solve(loop.step_fn, args, failed)
         if loop.guard is not None:
-            sol, calm = _guarded(k, xm, sol, args, carry, loop, rec, k == 0)
+            sol, calm = _guarded(k, xm, sol, args, failed, carry, loop, rec, k == 0)
         rec["solve_time_s"][k] = time.perf_counter() - t0
-        rec["predictor_failed"][k] = sol is None or not bool(np.all(np.isfinite(sol.x_pred)))
-    sol = _policy.no_solve(settings, nx) if sol is None else sol
     ok = bool(_policy.accept(sol, carry.u_last, loop.limits, meas_ok, k == 0))
     for key, v in _policy.step_record(ok, meas_ok, sol).items():
         rec[key][k] = v

@@ -29,6 +29,7 @@ from pinn_jax import reference
 from pinn_jax.evaluate._bounds import (
     CALIBRATION_FOLD,
     bound_report,
+    bound_samples,
     calibrate,
     rollout_bounds,
     set_bounds,
@@ -42,8 +43,12 @@ from pinn_jax.evaluate._report import (
     stats,
 )
 from pinn_jax.evaluate._sets import (
+    OneStep,
+    Rollouts,
     box_set,
+    draw,
     extrapolation_inputs,
+    in_blocks,
     rollout_inputs,
     rollout_set,
 )
@@ -52,53 +57,21 @@ from pinn_jax.model import PINNModel
 from pinn_jax.training import near_set, true_step_fn
 
 
-def in_blocks(fn: Any, *arrays: np.ndarray, size: int = 256) -> np.ndarray:
-    """``fn`` over the leading axis of ``arrays`` in blocks of ``size`` rows, concatenated; a
-    short last block is padded with copies of its last row (and those rows dropped), so that
-    ``fn`` is compiled for one shape only."""
-    n = arrays[0].shape[0]
-    outs = []
-    for i in range(0, n, size):
-        rows = min(size, n - i)
-        block = [a[i:i + rows] for a in arrays]
-        if rows < size and n > size:
-            block = [np.concatenate([b, np.repeat(b[-1:], size - rows, axis=0)]) for b in block]
-        outs.append(np.asarray(fn(*block))[:rows])
-    return np.concatenate(outs, axis=0)
-
-
 def evaluate(model: PINNModel, settings: EvalSettings) -> dict[str, Any]:
     """All four accuracy sets for ``model`` with the sizes and seed of ``settings``; returns a
     JSON-able dict (errors per state: median, p95, max, mean) plus raw arrays under "_arrays"."""
     system = model.system
     scale = error_scale(system)
     names = system.state_names
-    key = jax.random.PRNGKey(int(settings.seed))
-    k_box, k_near, k_roll = jax.random.split(key, 3)
-    true_step = true_step_fn(system)
-    pinn_step = jax.jit(lambda x, u: model.step(x, u))
+    sets, roll = draw(model, jax.random.PRNGKey(int(settings.seed)), settings)
     out: dict[str, Any] = {"error_units": error_units(system)}
-    arrays: dict[str, np.ndarray] = {}
-
-    x, u = box_set(system, k_box, int(settings.box_samples))
-    err = np.abs(in_blocks(pinn_step, x, u) - in_blocks(true_step, x, u)) / scale
-    out["box"] = stats(err, names)
-    bound_err, bound_raw = {"box": err * scale}, {"box": set_bounds(model, x, u)}
-
-    x, u = near_set(system, k_near, int(settings.near_trajectories), int(settings.near_steps),
-                    int(settings.near_samples), int(settings.near_hold))
-    err = np.abs(in_blocks(pinn_step, x, u) - in_blocks(true_step, x, u)) / scale
-    out["near"] = stats(err, names)
-    bound_err["near"], bound_raw["near"] = err * scale, set_bounds(model, x, u)
-
-    us, true_roll, x0, out["rollout_set"] = rollout_set(system, k_roll, settings)
-    pinn_roll = np.asarray(jax.jit(jax.vmap(lambda v: model.rollout(x0, v)))(us))
-    err = np.max(np.abs(pinn_roll - true_roll) / scale, axis=1)
-    out["rollout"] = stats(err, names)
-    bound_err["rollout"] = np.abs(pinn_roll - true_roll).reshape(-1, system.nx)
-    bound_raw["rollout"] = rollout_bounds(model, x0, us).reshape(-1, system.nx)
-    out["bound"] = bound_report(model, bound_err, bound_raw)
-    arrays.update(rollout_us=us, rollout_true=true_roll, rollout_pinn=pinn_roll)
+    for name, st in sets.items():
+        out[name] = stats(np.abs(st.pinn - st.true) / scale, names)
+    x0, out["rollout_set"] = roll.x0, roll.info
+    out["rollout"] = stats(np.max(np.abs(roll.pinn - roll.true) / scale, axis=1), names)
+    out["bound"] = bound_report(model, *bound_samples(model, sets, roll))
+    arrays: dict[str, np.ndarray] = {"rollout_us": roll.us, "rollout_true": roll.true,
+                                     "rollout_pinn": roll.pinn}
 
     us, outside = extrapolation_inputs(system, int(settings.extrapolation_steps))
     true_ex = np.asarray(reference.rollout(system, x0, us))
@@ -114,8 +87,8 @@ def evaluate(model: PINNModel, settings: EvalSettings) -> dict[str, Any]:
     return out
 
 
-__all__ = ["CALIBRATION_FOLD", "EvalSettings", "bound_report", "box_set", "calibrate",
-           "error_scale", "error_units", "evaluate",
-           "extrapolation_inputs", "format_bound_table", "format_table", "in_blocks", "near_set", "public",
-           "rollout_bounds", "rollout_inputs", "rollout_set", "set_bounds", "stats",
-           "true_step_fn"]
+__all__ = ["CALIBRATION_FOLD", "EvalSettings", "OneStep", "Rollouts", "bound_report",
+           "bound_samples", "box_set", "calibrate", "draw", "error_scale", "error_units",
+           "evaluate", "extrapolation_inputs", "format_bound_table", "format_table", "in_blocks",
+           "near_set", "public", "rollout_bounds", "rollout_inputs", "rollout_set", "set_bounds",
+           "stats", "true_step_fn"]

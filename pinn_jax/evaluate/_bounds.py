@@ -10,9 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from pinn_jax import certify
-from pinn_jax.evaluate._sets import box_set, rollout_set
+from pinn_jax.evaluate._sets import OneStep, Rollouts, draw, in_blocks
 from pinn_jax.evaluate._settings import EvalSettings
-from pinn_jax.training import near_set, true_step_fn
 
 CALIBRATION_FOLD = 1
 """The calibration sets are drawn from ``fold_in(PRNGKey(eval seed), CALIBRATION_FOLD)``:
@@ -20,18 +19,12 @@ samples of the evaluation's own distributions that neither the training nor the 
 sets hold."""
 
 
-def _blocks(fn: Any, *arrays: np.ndarray, size: int = 256) -> np.ndarray:
-    from pinn_jax.evaluate import in_blocks
-
-    return in_blocks(fn, *arrays, size=size)
-
-
 def set_bounds(model: Any, x: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Uncalibrated one-step bounds (n, nx) at the samples x (n, nx), u (n, nu)."""
     dt = model.system.dt
     fn = jax.jit(lambda a, b: model.error_bound(a, b, jnp.full(a.shape[:1], dt),
                                                  calibrated=False))
-    return _blocks(fn, x, u)
+    return in_blocks(fn, x, u)
 
 
 def rollout_bounds(model: Any, x0: np.ndarray, us: np.ndarray) -> np.ndarray:
@@ -39,26 +32,16 @@ def rollout_bounds(model: Any, x0: np.ndarray, us: np.ndarray) -> np.ndarray:
     return np.asarray(jax.jit(lambda v: model.rollout_bound(x0, v, calibrated=False))(us))
 
 
-def _draw(model: Any, key: Any, settings: EvalSettings) -> dict[str, tuple]:
-    """The three kinds of samples with their true errors (state units) and raw bounds."""
-    system = model.system
-    k_box, k_near, k_roll = jax.random.split(key, 3)
-    true_step = true_step_fn(system)
-    pinn_step = jax.jit(lambda a, b: model.step(a, b))
-    out = {}
-    sets = {"box": box_set(system, k_box, int(settings.box_samples)),
-            "near": near_set(system, k_near, int(settings.near_trajectories),
-                             int(settings.near_steps), int(settings.near_samples),
-                             int(settings.near_hold))}
-    for name, (x, u) in sets.items():
-        err = np.abs(_blocks(pinn_step, x, u) - _blocks(true_step, x, u))
-        out[name] = (err, set_bounds(model, x, u))
-    us, true_roll, x0, _ = rollout_set(system, k_roll, settings)
-    pinn_roll = np.asarray(jax.jit(jax.vmap(lambda v: model.rollout(x0, v)))(us))
-    nx = system.nx
-    out["rollout"] = (np.abs(pinn_roll - true_roll).reshape(-1, nx),
-                      rollout_bounds(model, x0, us).reshape(-1, nx))
-    return out
+def bound_samples(model: Any, sets: dict[str, OneStep], roll: Rollouts
+                  ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The true errors and the uncalibrated bounds (n, nx each, state units) of the one-step
+    ``sets`` and of every step of the rollouts ``roll``, by set name (box, near, rollout)."""
+    nx = model.system.nx
+    errors = {k: np.abs(v.pinn - v.true) for k, v in sets.items()}
+    bounds = {k: set_bounds(model, v.x, v.u) for k, v in sets.items()}
+    errors["rollout"] = np.abs(roll.pinn - roll.true).reshape(-1, nx)
+    bounds["rollout"] = rollout_bounds(model, roll.x0, roll.us).reshape(-1, nx)
+    return errors, bounds
 
 
 def calibrate(model: Any, settings: EvalSettings, alpha: float = 0.01) -> dict[str, Any]:
@@ -69,9 +52,10 @@ def calibrate(model: Any, settings: EvalSettings, alpha: float = 0.01) -> dict[s
     if not 0.0 < alpha < 1.0:
         raise ValueError(f"bound calibration alpha={alpha!r}: must be in (0, 1)")
     key = jax.random.fold_in(jax.random.PRNGKey(int(settings.seed)), CALIBRATION_FOLD)
+    errors, bounds = bound_samples(model, *draw(model, key, settings))
     per_set = {}
-    for name, (err, bnd) in _draw(model, key, settings).items():
-        sc = certify.scores(err, bnd)
+    for name, err in errors.items():
+        sc = certify.scores(err, bounds[name])
         per_set[name] = {"n": int(sc.size), "factor": certify.conformal_factor(sc, alpha)}
     factor = max(v["factor"] for v in per_set.values())
     if not np.isfinite(factor):

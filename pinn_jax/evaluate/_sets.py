@@ -3,7 +3,7 @@ rollouts that stay in the box, and the extrapolation sequence."""
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -13,7 +13,68 @@ from pinn_jax import reference
 from pinn_jax._types import Array
 from pinn_jax.evaluate._settings import EvalSettings
 from pinn_jax.systems.base import System
-from pinn_jax.training import in_box, random_input_sequences, random_level_sequences
+from pinn_jax.training import (
+    in_box,
+    near_set,
+    random_input_sequences,
+    random_level_sequences,
+    true_step_fn,
+)
+
+
+class OneStep(NamedTuple):
+    """One-step samples: start states x (n, nx), inputs u (n, nu), the PINN's and the true
+    state after one step (n, nx) each."""
+
+    x: np.ndarray
+    u: np.ndarray
+    pinn: np.ndarray
+    true: np.ndarray
+
+
+class Rollouts(NamedTuple):
+    """Rollouts from x0 (nx,) under us (n, N, nu): the true and the PINN's states (n, N, nx)
+    and the record of the draw (``rollout_set``)."""
+
+    us: np.ndarray
+    true: np.ndarray
+    pinn: np.ndarray
+    x0: np.ndarray
+    info: dict[str, Any]
+
+
+def in_blocks(fn: Any, *arrays: np.ndarray, size: int = 256) -> np.ndarray:
+    """``fn`` over the leading axis of ``arrays`` in blocks of ``size`` rows, concatenated; a
+    short last block is padded with copies of its last row (and those rows dropped), so that
+    ``fn`` is compiled for one shape only."""
+    n = arrays[0].shape[0]
+    outs = []
+    for i in range(0, n, size):
+        rows = min(size, n - i)
+        block = [a[i:i + rows] for a in arrays]
+        if rows < size and n > size:
+            block = [np.concatenate([b, np.repeat(b[-1:], size - rows, axis=0)]) for b in block]
+        outs.append(np.asarray(fn(*block))[:rows])
+    return np.concatenate(outs, axis=0)
+
+
+def draw(model: Any, key: Array, settings: EvalSettings
+         ) -> tuple[dict[str, OneStep], Rollouts]:
+    """The box and near-operation one-step sets and the rollout set of ``settings`` from
+    ``key`` (split in three, one per set), with the PINN's and the true predictions."""
+    system = model.system
+    k_box, k_near, k_roll = jax.random.split(key, 3)
+    true_step = true_step_fn(system)
+    pinn_step = jax.jit(lambda x, u: model.step(x, u))
+    starts = {"box": box_set(system, k_box, int(settings.box_samples)),
+              "near": near_set(system, k_near, int(settings.near_trajectories),
+                               int(settings.near_steps), int(settings.near_samples),
+                               int(settings.near_hold))}
+    sets = {name: OneStep(x, u, in_blocks(pinn_step, x, u), in_blocks(true_step, x, u))
+            for name, (x, u) in starts.items()}
+    us, true_roll, x0, info = rollout_set(system, k_roll, settings)
+    pinn_roll = np.asarray(jax.jit(jax.vmap(lambda v: model.rollout(x0, v)))(us))
+    return sets, Rollouts(us, true_roll, pinn_roll, x0, info)
 
 
 def box_set(system: System, key: Array, n: int) -> tuple[np.ndarray, np.ndarray]:

@@ -101,7 +101,6 @@ def make_batch_loop(system: System, controller: Controller, settings: mpc.MPCSet
                      c.k + 1, calm, jnp.where(meas_ok, active, c.guarded))
         rec = {"x_next": x_next, "x_measured": xm, "u": move.u,
                **closed_loop.step_record(ok, meas_ok, sol), "disturbance": dist,
-               "predictor_failed": meas_ok & ~jnp.all(jnp.isfinite(sol.x_pred), axis=(1, 2)),
                "guard_bound": ratio, "guard_active": active}
         return new, rec
 
@@ -156,11 +155,9 @@ def _guarded_batch(fb: _GuardParts, sol: Any, args: tuple, c: _Carry, limits: An
     nodes = jnp.full_like(c.x_warm, jnp.nan)
 
     def solve_fallback():
-        a = fb.step(*args, c.plan, nodes)
-        b = fb.step(*args, jnp.where(ok_p[:, None, None], sol.plan, c.plan), nodes)
-        pick = b.value < a.value
-        return jax.tree_util.tree_map(lambda u, v: jnp.where(
-            pick.reshape(pick.shape + (1,) * (u.ndim - 1)), v, u), a, b)
+        return closed_loop.lower_objective(
+            fb.step(*args, c.plan, nodes),
+            fb.step(*args, jnp.where(ok_p[:, None, None], sol.plan, c.plan), nodes))
 
     alt = jax.lax.cond(jnp.any(use), solve_fallback, lambda: sol)
     sol = jax.tree_util.tree_map(lambda u, v: jnp.where(
