@@ -79,6 +79,19 @@ def validate(settings: BoundSettings) -> None:
         raise ValueError(f"bound factor={settings.factor!r}: must be finite and > 0")
 
 
+def settings_of(record: Mapping[str, Any]) -> BoundSettings:
+    """The ``BoundSettings`` of a ``model.json`` ``"bound"`` record (``record``), checked
+    (``ValueError`` naming the bad entry)."""
+    if not isinstance(record, Mapping) or not {"points", "method", "factor"} <= set(record):
+        raise ValueError(f"bound record {record!r}: needs points, method and factor")
+    points, method, factor = record["points"], record["method"], record["factor"]
+    if not isinstance(factor, (int, float)) or isinstance(factor, bool):
+        raise ValueError(f"bound factor={factor!r}: must be finite and > 0")
+    s = BoundSettings(points, method, float(factor))
+    validate(s)
+    return s
+
+
 _NEWTON = 2
 _TAYLOR = 8
 _SQUARINGS = 16
@@ -306,6 +319,7 @@ __all__ = [
     "local_bound",
     "record",
     "scores",
+    "settings_of",
     "step_bound",
     "validate",
 ]

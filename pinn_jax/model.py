@@ -140,9 +140,7 @@ class PINNModel:
         """The settings of ``error_bound`` and ``rollout_bound``: those ``model.json`` records
         under ``"bound"`` (its calibration factor), else the defaults (factor 1: uncalibrated)."""
         rec = self.meta.get("bound") if isinstance(self.meta, Mapping) else None
-        if not rec:
-            return certify.BoundSettings()
-        return certify.BoundSettings(int(rec["points"]), str(rec["method"]), float(rec["factor"]))
+        return certify.DEFAULT if not rec else certify.settings_of(rec)
 
     def _bound_settings(self, calibrated: bool) -> certify.BoundSettings:
         s = self.bound_settings
@@ -155,6 +153,8 @@ class PINNModel:
         none is recorded)."""
         system = self.system
         x0, u, t = (jnp.asarray(a, jnp.float64) for a in (x0, u, t))
+        if not _is_tracer(t) and (np.any(~np.isfinite(np.asarray(t))) or np.any(np.asarray(t) < 0)):
+            raise ValueError(f"error_bound: t must be finite and >= 0, got {np.asarray(t).tolist()}")
         if x0.ndim < 1 or x0.shape[-1] != system.nx or u.ndim < 1 or u.shape[-1] != system.nu:
             raise ValueError(f"error_bound: x0 must have shape (..., {system.nx}) and u (..., "
                              f"{system.nu}), got {x0.shape} and {u.shape}")
@@ -168,8 +168,9 @@ class PINNModel:
 
     def rollout_bound(self, x0: Array, us: Array, calibrated: bool = True) -> Array:
         """A bound (..., N, nx) on the error of ``rollout(x0, us)`` per step and state: each
-        step's residual bound carried on by the predictor's sensitivity
-        (``pinn_jax.certify.horizon_bound``); shapes as in ``rollout``."""
+        step's residual bound carried to the later steps by the transitions of the
+        linearisation along the prediction (``pinn_jax.certify.horizon_bound``); shapes as in
+        ``rollout``."""
         system = self.system
         x0, us = jnp.asarray(x0, jnp.float64), jnp.asarray(us, jnp.float64)
         if x0.ndim < 1 or x0.shape[-1] != system.nx or us.ndim < 2 or us.shape[-1] != system.nu:
@@ -307,10 +308,10 @@ def record_bound(path: str, bound: Mapping[str, Any]) -> str:
     touched); returns the directory."""
     path = find_model_dir(path)
     meta, _ = _read_meta(path)
-    factor = bound.get("factor") if isinstance(bound, Mapping) else None
-    if not (isinstance(factor, (int, float)) and math.isfinite(factor) and factor > 0):
-        raise ModelFileError(f"bound calibration for {path!r} needs a finite factor > 0, got "
-                             f"{factor!r}")
+    try:
+        certify.settings_of(bound)
+    except ValueError as err:
+        raise ModelFileError(f"bound calibration for {path!r}: {err}") from err
     meta["bound"] = dict(bound)
     write_json(os.path.join(path, "model.json"), meta)
     return path
@@ -467,6 +468,11 @@ def load_pinn(path: str, *, system: str | System | None = None,
         except ValueError as err:
             raise ModelFileError(f"model in {path!r} (system {system!r}): {err}") from err
     _check_network(path, meta, scaling, system, net)
+    if meta.get("bound") is not None:
+        try:
+            certify.settings_of(meta["bound"])
+        except ValueError as err:
+            raise ModelFileError(f"model.json in {path!r} is corrupt: {err}") from err
     system = _calibrated(path, system, _recorded_calibration(path, meta))
     net_meta = meta["net"]
     stored = jnp.float32 if meta.get("dtype") == "float32" else jnp.float64

@@ -132,3 +132,16 @@ def test_record_bound_round_trips_and_rejects_a_bad_factor(tmp_path):
     assert (dst / "model.json").read_text() == before
     assert json.loads(before)["bound"]["seed"] == 7
     assert os.path.exists(dst / "params.msgpack")
+
+
+def test_a_corrupt_bound_record_fails_at_load_and_a_negative_time_is_refused(tmp_path):
+    dst = tmp_path / "cstr"
+    shutil.copytree(pj.model.find_model_dir("models/cstr"), dst)
+    meta = json.loads((dst / "model.json").read_text())
+    meta["bound"]["method"] = "guess"
+    (dst / "model.json").write_text(json.dumps(meta))
+    with pytest.raises(ModelFileError, match="method='guess'"):
+        pj.load_pinn(str(dst))
+    model = pj.load_pinn("models/cstr")
+    with pytest.raises(ValueError, match="t must be finite and >= 0"):
+        model.error_bound(model.system.x_nominal, model.system.u_nominal, -0.1)

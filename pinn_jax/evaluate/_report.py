@@ -57,7 +57,6 @@ def format_table(res: dict[str, Any], system: System) -> str:
     return "\n".join(lines)
 
 
-
 def format_bound_table(bound: dict[str, Any], system: System) -> str:
     """Markdown table of the error bounds' coverage and tightness (``evaluate``'s
     ``"bound"``), raw and calibrated."""
