@@ -21,7 +21,7 @@ MODELS  := pinn_jax/models
 PIN     := $(shell command -v taskset >/dev/null 2>&1 && echo taskset -c 0)
 PIN1    := $(shell command -v taskset >/dev/null 2>&1 && echo taskset -c 1)
 
-.PHONY: install test test-all lint docs demo train train-cstr train-electrochem train-fourtank evaluate mpc bench study estimation scenarios tune mismatch mismatch-seeds clean
+.PHONY: install test test-all lint docs demo stress train train-cstr train-electrochem train-fourtank evaluate mpc bench study estimation scenarios tune mismatch mismatch-seeds clean
 
 install: $(STAMP)
 
@@ -161,6 +161,16 @@ mismatch-seeds: install
 	($(PIN1) $(BIN)/python scripts/mismatch_study.py --cases fourtank --seeds 0 1 2 3 4 \
 		> results/mismatch/fourtank_seeds.log 2>&1) & \
 	wait; $(BIN)/python scripts/docs_results
+
+# The guarded PINN-MPC away from operation (results/stress/): starts across each state box under
+# the unguarded and guarded PINN-MPC and the true-model MPC, randomized batched loops with the
+# guard on, the bound's coverage; the CSTR and the electrode, then the four-tank, each pinned
+stress: install
+	@mkdir -p results/stress
+	$(PIN) $(BIN)/python scripts/stress_study.py --cases cstr electrochem \
+		> results/stress/cstr_electrochem.log 2>&1
+	$(PIN1) $(BIN)/python scripts/stress_study.py --cases fourtank > results/stress/fourtank.log 2>&1
+	$(BIN)/python scripts/stress_study.py --table-only
 
 # State limits and the real-time-iteration mode over seeds 0-4, every case (results/mpc_study/)
 study: install

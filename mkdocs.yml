@@ -53,6 +53,7 @@ nav:
       - Reliability and batched throughput: results/scenarios.md
       - Tuning: results/tuning.md
       - Plant-model mismatch: results/mismatch.md
+      - Error bounds and the guarded MPC: results/stress.md
   - Training ablations: ablations.md
   - API reference:
       - api/index.md

@@ -42,3 +42,27 @@ def test_demo_reports_a_missing_model_directory(tmp_path, capsys):
     assert demo.main(["--cases", "cstr", "--models", str(tmp_path / "none"), "--out",
                       str(tmp_path / "o"), "--no-progress"]) == 2
     assert "make train" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_stress_study_writes_its_record_and_table(tmp_path):
+    import subprocess
+    import sys
+
+    script = os.path.join(ROOT, "scripts", "stress_study.py")
+    out = tmp_path / "stress"
+    p = subprocess.run([sys.executable, script, "--cases", "cstr",
+                        "--starts", "1", "--steps", "2", "--random-n", "0", "--out", str(out)],
+                       capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr[-2000:]
+    rec = json.loads((out / "stress.json").read_text())
+    case = rec["cases"]["cstr"]
+    assert set(case["starts"][0]) == {"x0", "unguarded", "guarded", "true"}
+    assert 0.0 <= case["guard_share"] <= 1.0
+    assert case["coverage"]["calibrated"] is True
+    assert "| cstr |" in (out / "stress.md").read_text()
+    bad = subprocess.run([sys.executable, script, "--starts", "0",
+                          "--out", str(tmp_path / "bad")], capture_output=True, text=True,
+                         timeout=300)
+    assert bad.returncode == 2 and "--starts=0" in bad.stderr
+    assert not (tmp_path / "bad").exists()

@@ -12,7 +12,7 @@ from pinn_jax.io import write_json
 from pinn_jax.model import ModelFileError, load_pinn, record_bound
 
 
-def _recorded_settings(path: str, seed: int) -> evaluate.EvalSettings:
+def recorded_settings(path: str, seed: int) -> evaluate.EvalSettings:
     """The evaluation settings the model was trained with (the ``eval`` section of its
     ``config.yaml``, checked by ``config.eval_settings``; the defaults where it has none),
     with ``seed``."""
@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     try:
-        settings = _recorded_settings(model.path, args.seed)
+        settings = recorded_settings(model.path, args.seed)
     except ValueError as err:
         print(f"error: {model.path}/config.yaml: {err}", file=sys.stderr)
         return 2

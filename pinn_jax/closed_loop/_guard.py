@@ -50,18 +50,23 @@ def _fail(key: str, value: Any, why: str) -> None:
     raise ValueError(f"config mpc.guard.{key}={value!r}: {why}")
 
 
+def _integer(v: Any) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+
 def validate(g: GuardSettings, system: System, P: int) -> None:
     """``ValueError`` naming the ``mpc.guard`` key and its bad value."""
-    tol = list(g.tolerance)
+    tol = list(np.atleast_1d(np.asarray(g.tolerance, dtype=object)))
     if len(tol) not in (1, system.nx) or not all(
-            isinstance(t, (int, float)) and math.isfinite(t) and t > 0 for t in tol):
-        _fail("tolerance", tol, f"needs one number > 0 or one per state ({system.nx}: "
+            isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t) and t > 0
+            for t in tol):
+        _fail("tolerance", g.tolerance, f"needs one number > 0 or one per state ({system.nx}: "
               f"{', '.join(system.state_names)}), fractions of each state's range")
-    if not (isinstance(g.steps, int) and 0 <= g.steps <= P):
+    if not (_integer(g.steps) and 0 <= g.steps <= P):
         _fail("steps", g.steps, f"must be an integer in [0, P={P}] (0: the whole horizon)")
     if g.fallback not in FALLBACKS:
         _fail("fallback", g.fallback, f"must be one of {sorted(FALLBACKS)} (error-controlled)")
-    if not (isinstance(g.hysteresis, int) and g.hysteresis >= 0):
+    if not (_integer(g.hysteresis) and g.hysteresis >= 0):
         _fail("hysteresis", g.hysteresis, "must be an integer >= 0")
 
 

@@ -28,6 +28,7 @@ from ._estimation import estimation_update
 from ._export import export_section
 from ._export_loops import export_closed_loops
 from ._export_rti import export_rti
+from ._guard import guard_section
 from ._mpc import mpc_runs, plain_command, step_breakdown
 from ._numerics import gradient, prediction, rk4, scaling
 from ._report import markdown, scaling_plot
@@ -42,6 +43,7 @@ SECTIONS: dict[str, Callable[[Case], Any]] = {
     "rk4": rk4,
     "mpc": mpc_runs,
     "step_breakdown": step_breakdown,
+    "guard": guard_section,
     "plain_command": plain_command,
     "scaling": scaling,
     "training": adam_throughput,

@@ -165,11 +165,26 @@ def _recipe_rows(case: str, r: dict) -> list[str]:
             f"{rc['final_error_ratio_adam_vs_default']:.1f}x |"]
 
 
+def _guard_rows(case: str, r: dict) -> list[str]:
+    g = r.get("guard")
+    if not g:
+        return []
+    u, v = g["unguarded"], g["guarded"]
+    return [f"| {case} | guard: P-step horizon bound latency (ms) vs the unguarded median "
+            f"PINN-MPC step | {g['bound_ms']:.3g} | {u['solve_time_ms']['median']:.3g} | "
+            f"{100 * g['bound_share_of_step']:.0f} % of the step |",
+            f"| {case} | guarded / unguarded median PINN-MPC step (ms), nominal schedule | "
+            f"{v['solve_time_ms']['median']:.3g} | {u['solve_time_ms']['median']:.3g} | "
+            f"{g['guarded_over_unguarded_step']:.2f}x ({v['guard_steps']} guarded steps, ISE "
+            f"{'bitwise equal' if g['ise_bitwise'] else 'differs'}) |"]
+
+
 def markdown(results: dict) -> str:
     """The benchmark's summary table (``benchmark.md``) from ``benchmark.json``'s content."""
     lines = ["| case | quantity | PINN | reference | ratio |", "|---|---|---|---|---|"]
     for case, r in results["cases"].items():
-        lines += _numerics_rows(case, r) + _mpc_rows(case, r) + _estimation_rows(case, r)
+        lines += _numerics_rows(case, r) + _mpc_rows(case, r) + _guard_rows(case, r)
+        lines += _estimation_rows(case, r)
         lines += _batch_rows(case, r) + _export_rows(case, r) + _export_loop_rows(case, r)
         lines += _export_rti_rows(case, r) + _recipe_rows(case, r)
         t = r["training"]

@@ -21,6 +21,7 @@ from . import (
     _mpc_study,
     _scenarios,
     _speed,
+    _stress,
     _tuning,
 )
 from ._format import ROOT
@@ -37,6 +38,7 @@ PAGES: dict[str, Callable[[], str]] = {
     "scenarios.md": _scenarios.render,
     "tuning.md": _tuning.render,
     "mismatch.md": _mismatch.render,
+    "stress.md": _stress.render,
 }
 
 __all__ = ["OUT", "PAGES", "main", "render_all", "stale"]

@@ -13,7 +13,8 @@ PAGES = (("accuracy.md", "PINN accuracy", f"`{MODELS}/<case>/metrics.json`"),
          ("scenarios.md", "Batched closed loops and reliability",
           "`results/benchmark.json`, `results/scenarios_<case>/study.json`"),
          ("tuning.md", "Tuning by gradient", "`results/tune_<case>/tune.json`, `results/benchmark.json`"),
-         ("mismatch.md", "Plant-model mismatch", "`results/mismatch/<case>/<case>.json`"))
+         ("mismatch.md", "Plant-model mismatch", "`results/mismatch/<case>/<case>.json`"),
+         ("stress.md", "Error bounds and the guarded MPC", "`results/stress/stress.json`"))
 
 
 def render() -> str:

@@ -146,19 +146,13 @@ def estimator_settings(cfg: Any, system: System, measured_states: tuple[int, ...
 
 
 def guard_settings(system: System, m: Any, P: int) -> Any:
-    """``closed_loop.GuardSettings`` of the ``mpc.guard`` section, validated (the key and the
-    bad value named)."""
+    """``closed_loop.GuardSettings`` of the ``mpc.guard`` section, validated by
+    ``closed_loop.validate_guard`` (the key and the bad value named)."""
     from pinn_jax import closed_loop
 
     g = m.guard
     raw = plain(g.tolerance)
-    tol = raw if isinstance(raw, list) else [raw]
-    for key, v in (("steps", g.steps), ("hysteresis", g.hysteresis)):
-        if isinstance(v, bool) or not isinstance(v, int):
-            fail(f"mpc.guard.{key}", v, "must be an integer")
-    if not all(isinstance(t, (int, float)) and not isinstance(t, bool) for t in tol):
-        fail("mpc.guard.tolerance", raw, "must be a number or a list of numbers")
-    gs = closed_loop.GuardSettings(bool(g.enabled), tuple(float(t) for t in tol), int(g.steps),
-                                   str(g.fallback), int(g.hysteresis))
+    gs = closed_loop.GuardSettings(bool(g.enabled), tuple(raw) if isinstance(raw, list) else (raw,),
+                                   plain(g.steps), str(g.fallback), plain(g.hysteresis))
     closed_loop.validate_guard(gs, system, P)
-    return gs
+    return gs._replace(tolerance=tuple(float(t) for t in gs.tolerance))
