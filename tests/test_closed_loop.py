@@ -352,7 +352,8 @@ def test_comparison_runs_pair_each_model_with_both_offset_modes():
 
     exp = setup.experiment(config.compose("mpc", ["case=cstr"]))
     s = exp.settings
-    model = SimpleNamespace(step=lambda x, u: x, domain_excess=lambda xs, us: 0.0)
+    model = SimpleNamespace(step=lambda x, u: x, domain_excess=lambda xs, us: 0.0,
+                            system=exp.system, bound_settings=pj.certify.DEFAULT)
     runs = setup.comparison_runs(exp, model)
     alt, alt_s = closed_loop.other_offset_mode(s)
     want = ["pinn", f"pinn-{alt}", "true", f"true-{alt}"]
@@ -362,6 +363,7 @@ def test_comparison_runs_pair_each_model_with_both_offset_modes():
     assert [r[2] for r in runs] == [s, alt_s, s, alt_s] + [s] * (len(want) - 4)
     assert [r[1].name for r in runs[:4]] == ["pinn", "pinn", "true[fast]", "true[fast]"]
     assert runs[0][1].predictor is model.step
+    assert runs[0][1].guard is not None and runs[2][1].guard is None  # mpc.guard: the PINN's
 
 
 def test_state_limits_are_reported_and_rti_survives_faults(tiny_models):
