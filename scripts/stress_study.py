@@ -40,10 +40,12 @@ from pinn_jax.cli.evaluate import recorded_settings
 from pinn_jax.cli.provenance import versions
 from pinn_jax.io import write_json, write_text
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: docs_results
+from docs_results._stress import CONTROLLERS, report  # noqa: E402
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CASES = ("cstr", "electrochem", "fourtank")
 CONFIG_DIRS = {"fourtank": os.path.join(ROOT, "examples", "fourtank")}
-CONTROLLERS = ("unguarded", "guarded", "true")
 
 
 def experiment(case: str, steps: int) -> Any:
@@ -131,57 +133,6 @@ def study_case(case: str, args: argparse.Namespace) -> dict[str, Any]:
     out["coverage"] = evaluate.evaluate(
         full, recorded_settings(full.path, evaluate.EvalSettings.seed))["bound"]
     return out
-
-
-def _fmt(x: float) -> str:
-    return f"{x:.4g}"
-
-
-def report(record: dict[str, Any]) -> str:
-    """``stress.md``: one table of the starts, one of the randomized runs, one of coverage."""
-    lines = ["# Stress study: the guarded PINN-MPC away from operation", "",
-             f"{record['config']['starts']} starts per case over the inner 90 % of the box, "
-             f"{record['config']['steps']} steps, seed {record['config']['seed']}; the true "
-             "model on adaptive Dopri8 (rtol 1e-10).", "",
-             "| case | unguarded / true ISE (median, p95, max) | guarded / true ISE (median, "
-             "p95, max) | steps on the fallback | predictor failures (guarded) | largest bound "
-             "or move violation | median step ms (unguarded / guarded / true) |",
-             "|---|---|---|---|---|---|---|"]
-    for case, r in record["cases"].items():
-        u, g = r["ise_ratio"]["unguarded"], r["ise_ratio"]["guarded"]
-        viol = max(max(row[n]["max_bound_violation"], row[n]["max_move_violation"])
-                   for row in r["starts"] for n in CONTROLLERS)
-        fails = sum(row["guarded"]["predictor_failures"] for row in r["starts"])
-        ms = r["solve_ms_median"]
-        lines.append(f"| {case} | {_fmt(u['median'])}, {_fmt(u['p95'])}, {_fmt(u['max'])} | "
-                     f"{_fmt(g['median'])}, {_fmt(g['p95'])}, {_fmt(g['max'])} | "
-                     f"{100 * r['guard_share']:.1f} % | {fails} | {viol:.2g} | "
-                     f"{_fmt(ms['unguarded'])} / {_fmt(ms['guarded'])} / {_fmt(ms['true'])} |")
-    lines += ["", "Randomized batched closed loops with the guard on:", "",
-              "| case | scenarios | closed-loop steps | steps on the fallback | largest bound / "
-              "tolerance | predictor failures | bound / move violation | steps/s |",
-              "|---|---|---|---|---|---|---|---|"]
-    for case, r in record["cases"].items():
-        z = r.get("randomized")
-        if z:
-            lines.append(f"| {case} | {z['n']} | {z['steps_total']} | {z['guard_steps']} "
-                         f"({100 * z['guard_share']:.2f} %) | {_fmt(z['guard_bound_max'])} | "
-                         f"{z['predictor_failures']} | {z['max_bound_violation']:.2g} / "
-                         f"{z['max_move_violation']:.2g} | {z['steps_per_s']:.0f} |")
-    lines += ["", "Bound coverage on the evaluation sets (raw / calibrated) and the calibrated "
-              "tightness (median bound over true error):", "",
-              "| case | set | state | coverage raw | coverage calibrated | tightness median |",
-              "|---|---|---|---|---|---|"]
-    for case, r in record["cases"].items():
-        cov = r["coverage"]
-        for st in ("box", "near", "rollout"):
-            for name, v in cov[st]["raw"].items():
-                if name == "joint_coverage":
-                    continue
-                c = cov[st]["calibrated"][name]
-                lines.append(f"| {case} | {st} | {name} | {v['coverage']:.4f} | "
-                             f"{c['coverage']:.4f} | {_fmt(c['tightness_median'])} |")
-    return "\n".join(lines) + "\n"
 
 
 def _merged(path: str, config: dict[str, Any], cases: dict[str, Any]) -> dict[str, Any]:

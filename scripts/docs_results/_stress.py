@@ -1,19 +1,72 @@
 """The stress page (the guarded PINN-MPC away from operation and the bound's coverage), from
-``results/stress/stress.json``, in the tables of ``scripts/stress_study.py``."""
+``results/stress/stress.json``; ``report`` is also the study's own ``stress.md``."""
 
 from __future__ import annotations
+
+from typing import Any
 
 from ._format import RESULTS, exists, load, machine, page
 
 RECORD = f"{RESULTS}/stress/stress.json"
+CONTROLLERS = ("unguarded", "guarded", "true")
+"""The controllers of each start (``scripts/stress_study.py``)."""
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.4g}"
+
+
+def report(record: dict[str, Any]) -> str:
+    """``stress.md``: one table of the starts, one of the randomized runs, one of coverage."""
+    lines = ["# Stress study: the guarded PINN-MPC away from operation", "",
+             f"{record['config']['starts']} starts per case over the inner 90 % of the box, "
+             f"{record['config']['steps']} steps, seed {record['config']['seed']}; the true "
+             "model on adaptive Dopri8 (rtol 1e-10).", "",
+             "| case | unguarded / true ISE (median, p95, max) | guarded / true ISE (median, "
+             "p95, max) | steps on the fallback | predictor failures (guarded) | largest bound "
+             "or move violation | median step ms (unguarded / guarded / true) |",
+             "|---|---|---|---|---|---|---|"]
+    for case, r in record["cases"].items():
+        u, g = r["ise_ratio"]["unguarded"], r["ise_ratio"]["guarded"]
+        viol = max(max(row[n]["max_bound_violation"], row[n]["max_move_violation"])
+                   for row in r["starts"] for n in CONTROLLERS)
+        fails = sum(row["guarded"]["predictor_failures"] for row in r["starts"])
+        ms = r["solve_ms_median"]
+        lines.append(f"| {case} | {_fmt(u['median'])}, {_fmt(u['p95'])}, {_fmt(u['max'])} | "
+                     f"{_fmt(g['median'])}, {_fmt(g['p95'])}, {_fmt(g['max'])} | "
+                     f"{100 * r['guard_share']:.1f} % | {fails} | {viol:.2g} | "
+                     f"{_fmt(ms['unguarded'])} / {_fmt(ms['guarded'])} / {_fmt(ms['true'])} |")
+    lines += ["", "Randomized batched closed loops with the guard on:", "",
+              "| case | scenarios | closed-loop steps | steps on the fallback | largest bound / "
+              "tolerance | predictor failures | bound / move violation | steps/s |",
+              "|---|---|---|---|---|---|---|---|"]
+    for case, r in record["cases"].items():
+        z = r.get("randomized")
+        if z:
+            lines.append(f"| {case} | {z['n']} | {z['steps_total']} | {z['guard_steps']} "
+                         f"({100 * z['guard_share']:.2f} %) | {_fmt(z['guard_bound_max'])} | "
+                         f"{z['predictor_failures']} | {z['max_bound_violation']:.2g} / "
+                         f"{z['max_move_violation']:.2g} | {z['steps_per_s']:.0f} |")
+    lines += ["", "Bound coverage on the evaluation sets (raw / calibrated) and the calibrated "
+              "tightness (median bound over true error):", "",
+              "| case | set | state | coverage raw | coverage calibrated | tightness median |",
+              "|---|---|---|---|---|---|"]
+    for case, r in record["cases"].items():
+        cov = r["coverage"]
+        for st in ("box", "near", "rollout"):
+            for name, v in cov[st]["raw"].items():
+                if name == "joint_coverage":
+                    continue
+                c = cov[st]["calibrated"][name]
+                lines.append(f"| {case} | {st} | {name} | {v['coverage']:.4f} | "
+                             f"{c['coverage']:.4f} | {_fmt(c['tightness_median'])} |")
+    return "\n".join(lines) + "\n"
 
 
 def render() -> str:
     title = "Error bounds and the guarded MPC"
     if not exists(RECORD):
         return page(title, f"No record yet: `make stress` writes `{RECORD}`.")
-    from stress_study import report
-
     record = load(RECORD)
     body = report(record).split("\n", 2)[2]  # without the report's own title
     return page(title,
