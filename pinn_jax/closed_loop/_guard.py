@@ -71,13 +71,15 @@ def validate(g: GuardSettings, system: System, P: int) -> None:
 
 
 class Guard(NamedTuple):
-    """A guard ready to run: its settings, ``bound(x, plan, x_pred) -> (ratio, B)`` (jitted;
-    ratio: the largest bound over tolerance on the checked steps, B (steps, nx) the bound in
-    state units) and the fallback controller."""
+    """A guard ready to run: its settings, ``check(x, plan, x_pred) -> (ratio, B)`` (ratio:
+    the largest bound over tolerance on the checked steps, B (steps, nx) the bound in state
+    units; unjitted, for a loop to fuse into its MPC step), ``bound``, the same jitted, and
+    the fallback controller."""
 
     settings: GuardSettings
     bound: Callable[[Array, Array, Array], tuple[Array, Array]]
     fallback: Controller
+    check: Callable[[Array, Array, Array], tuple[Array, Array]]
 
 
 def tolerance(g: GuardSettings, system: System) -> np.ndarray:
@@ -110,7 +112,8 @@ def make_guard(model: Any, s: mpc.MPCSettings, g: GuardSettings) -> Guard:
     true model on ``FALLBACKS[g.fallback]`` as the fallback."""
     validate(g, model.system, s.P)
     fb = true_controller_on(model.system, FALLBACKS[g.fallback], f"true[{g.fallback}]")
-    return Guard(g, jax.jit(bound_ratio(model, s, g)), fb)
+    check = bound_ratio(model, s, g)
+    return Guard(g, jax.jit(check), fb, check)
 
 
 def guard_decision(ratio: Array, calm: Array, hysteresis: int) -> tuple[Array, Array]:

@@ -28,6 +28,26 @@ def _jax_step(predictor: Callable, settings: mpc.MPCSettings, domain_fn: Callabl
 
 
 @functools.lru_cache(maxsize=16)
+def _guarded_step(predictor: Callable, settings: mpc.MPCSettings, domain_fn: Callable | None,
+                  check: Callable, system: System, hysteresis: int) -> Callable:
+    """The MPC step with the guard fused in one jitted call: ``(*step args, calm, first) ->
+    (StepOutput, ratio, use, calm)``, the plan's bound over the tolerance (inf for a
+    rejected solve), whether the sample runs on the fallback and the new calm count
+    (``guard_decision``)."""
+    step = mpc.make_step(predictor, settings, domain_fn)
+    lim = _policy.input_limits(system, jnp)
+
+    def fused(x, u_last, x_ref, dist, plan, x_warm, calm, first):
+        sol = step(x, u_last, x_ref, dist, plan, x_warm)
+        ok = _policy.accept(sol, u_last, lim, True, first)
+        ratio = jnp.where(ok, check(x, sol.plan, sol.x_pred)[0], jnp.inf)
+        use, calm = guard_decision(ratio, calm, hysteresis)
+        return sol, ratio, use, calm
+
+    return jax.jit(fused)
+
+
+@functools.lru_cache(maxsize=16)
 def _plant(system: System, integrator: reference.Integrator | None = None) -> Callable:
     integ = reference.ACCURATE if integrator is None else integrator
     return jax.jit(lambda x, u: reference.simulate(system, x, u, system.dt, integrator=integ))
@@ -140,12 +160,18 @@ def _build(system: System, controller: Controller, settings: mpc.MPCSettings, x0
         est = estimation.make_estimator(controller.predictor, system, estimator)
         observ = estimation.check_observable(controller.predictor, system, estimator, x0, u_prev,
                                              checked=True)
+    guard = controller.guard
     if controller.make_step is not None:
+        if guard is not None:
+            raise ValueError(f"controller {controller.name!r} has its own (non-JAX) step; the "
+                             "guard runs on a JAX step (model=pinn)")
         step_fn = controller.make_step(settings)
+    elif guard is not None:
+        step_fn = _guarded_step(controller.predictor, settings, controller.domain_fn,
+                                guard.check, system, guard.settings.hysteresis)
     else:
         step_fn = _jax_step(controller.predictor, settings, controller.domain_fn)
     plant_fn = _plant(system if plant_system is None else plant_system, plant)
-    guard = controller.guard
     fb_step = None if guard is None else _jax_step(guard.fallback.predictor, settings, None)
     fb_pred = None if guard is None else _jitted(guard.fallback.predictor)
     return _Loop(step_fn, _jitted(controller.predictor), plant_fn, est, estimator,
@@ -174,11 +200,10 @@ def _compile(loop: _Loop, carry: _Carry, x0: np.ndarray, nx: int) -> float:
     """Compile the step (and the estimator) outside the timed loop; the compile time (s)."""
     t_c = time.perf_counter()
     args = (x0, carry.u_last, np.zeros(nx), carry.dist, carry.plan, carry.x_warm)
-    _solve(loop.step_fn, args)  # a failure here is the loop's to report, at its step
+    # a failure here is the loop's to report, at its step
+    _solve(loop.step_fn, args if loop.guard is None else (*args, 0, True))
     if loop.guard is not None:
         _solve(loop.fallback_step, args)
-        jax.block_until_ready(loop.guard.bound(x0, carry.plan, np.broadcast_to(
-            x0, carry.x_warm.shape)))
     if loop.est is not None:
         m_idx = np.asarray(loop.measured)
         jax.block_until_ready(loop.est.predict(loop.est.correct(carry.est_state, x0[m_idx])[0],
@@ -199,21 +224,26 @@ def _solve(step_fn: Callable, args: tuple, failed: Any = None) -> Any:
         return failed
 
 
-def _guarded(k: int, xm: np.ndarray, sol: Any, args: tuple, failed: Any, carry: _Carry,
-             loop: _Loop, rec: dict[str, np.ndarray], first: bool) -> tuple[Any, int]:
-    """The guard at step k: the bound of the PINN plan ``sol`` over the tolerance (a rejected
-    solve fires), the decision, and on the fallback its solves from the carried warm start
-    and from the PINN's plan, the one with the lower objective kept (``lower_objective``);
-    a fallback solve that raises stands as ``failed``; returns the solve to use and the new
-    count of calm samples."""
-    g = loop.guard
-    ok = bool(_policy.accept(sol, carry.u_last, loop.limits, True, first))
-    ratio = float(g.bound(xm, sol.plan, sol.x_pred)[0]) if ok else float("inf")
-    use, calm = guard_decision(np.float64(ratio), np.int64(carry.calm), g.settings.hysteresis)
-    rec["guard_bound"][k] = ratio
+def _guarded(k: int, out: Any, args: tuple, failed: Any, carry: _Carry, loop: _Loop,
+             rec: dict[str, np.ndarray], first: bool) -> tuple[Any, int]:
+    """The guard at step k from the fused step's output ``out`` (the PINN solve, its plan's
+    bound over the tolerance, the decision and the new calm count; ``None`` when the step
+    raised, which fires): on the fallback its solves from the carried warm start and from
+    the PINN's plan, the one with the lower objective kept (``lower_objective``); a fallback
+    solve that raises stands as ``failed``; returns the solve to use and the new count of
+    calm samples."""
+    if out is None:
+        sol = failed
+        use, calm = guard_decision(np.float64(np.inf), np.int64(carry.calm),
+                                   loop.guard.settings.hysteresis)
+        rec["guard_bound"][k] = np.inf
+    else:
+        sol, ratio, use, calm = out
+        rec["guard_bound"][k] = ratio
     if not use:
         return sol, int(calm)
     rec["guard_active"][k] = True
+    ok = bool(_policy.accept(sol, carry.u_last, loop.limits, True, first))
     no_nodes = np.full_like(carry.x_warm, np.nan)
     best = _solve(loop.fallback_step, (*args[:4], carry.plan, no_nodes), failed)
     if ok:
@@ -259,9 +289,11 @@ def _control(k: int, xm: np.ndarray, meas_ok: bool, x_ref: np.ndarray, carry: _C
     if meas_ok:
         t0 = time.perf_counter()
         args = (xm, carry.u_last, x_ref, carry.dist, carry.plan, carry.x_warm)
-        sol = _solve(loop.step_fn, args, failed)
-        if loop.guard is not None:
-            sol, calm = _guarded(k, xm, sol, args, failed, carry, loop, rec, k == 0)
+        if loop.guard is None:
+            sol = _solve(loop.step_fn, args, failed)
+        else:
+            out = _solve(loop.step_fn, (*args, carry.calm, k == 0))
+            sol, calm = _guarded(k, out, args, failed, carry, loop, rec, k == 0)
         rec["solve_time_s"][k] = time.perf_counter() - t0
     ok = bool(_policy.accept(sol, carry.u_last, loop.limits, meas_ok, k == 0))
     for key, v in _policy.step_record(ok, meas_ok, sol).items():

@@ -48,7 +48,7 @@ multi-start, step, batch, solution map) and their public names are re-exported h
 projected Gauss-Newton solve on its own, which ``pinn_jax.estimation``'s MHE uses too.
 """
 
-from pinn_jax.mpc._batch import make_batch_step
+from pinn_jax.mpc._batch import make_batch_step, masked_blocks
 from pinn_jax.mpc._input_map import (
     decision_to_inputs,
     feasibility,
@@ -119,6 +119,7 @@ __all__ = [
     "linearise",
     "make_batch_solution",
     "make_batch_step",
+    "masked_blocks",
     "make_solution",
     "make_step",
     "node_jacobians",

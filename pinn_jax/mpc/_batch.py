@@ -4,6 +4,7 @@ computation, batched without paying for the slowest problem N times."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -53,31 +54,36 @@ def _solve_others_batch(parts: StepParts, problems: Problem, U_warm: Array, d_w:
                                     jax.tree_util.tree_map(unflat, infs))
 
 
+def masked_blocks(fn: Callable[..., Any], mask: Array, args: Any, out: Any, k: int) -> Any:
+    """``fn`` over the rows where ``mask`` (N,) of ``args`` (pytree, leading axis N), gathered
+    into blocks of ``k`` rows and run in ceil(n_masked / k) rounds (a ``fori_loop``), each
+    block's results written into ``out`` (pytree, leading axis N) at its rows; the other rows
+    of ``out`` are kept.  ``fn`` maps a block (leading axis k) to a pytree shaped as ``out``'s
+    rows; results are cast to ``out``'s dtypes."""
+    n = mask.shape[0]
+    n_need = jnp.sum(mask)
+    order = jnp.argsort(~mask, stable=True)  # the masked rows first
+    n_pad = -(-n // k) * k
+    order = jnp.concatenate([order, jnp.full(n_pad - n, n, order.dtype)])
+
+    def block(b, acc):
+        pos = b * k + jnp.arange(k)
+        idx = jax.lax.dynamic_slice(order, (b * k,), (k,))
+        idx = jnp.where(pos < n_need, idx, n)  # n: out of range, dropped on write
+        res = fn(*jax.tree_util.tree_map(lambda a: jnp.take(a, idx, axis=0, mode="clip"), args))
+        return jax.tree_util.tree_map(
+            lambda a, v: a.at[idx].set(v.astype(a.dtype), mode="drop"), acc, res)
+
+    return jax.lax.fori_loop(0, (n_need + k - 1) // k, block, out)
+
+
 def _solve_triggered(parts: StepParts, problems: Problem, U_warm: Array, d_w: Array,
                      info_w: SolveInfo, k: int) -> tuple[Array, SolveInfo]:
     """The other starts only for the problems whose warm solution triggers them
     (``need_others``), gathered into blocks of k, in ceil(n_triggered / k) rounds."""
-    n = problems.x.shape[0]
     need = jax.vmap(lambda d, i, u: need_others(parts, d, i, u))(d_w, info_w, problems.u_prev)
-    n_need = jnp.sum(need)
-    order = jnp.argsort(~need, stable=True)  # the triggered problems first
-    n_pad = -(-n // k) * k
-    order = jnp.concatenate([order, jnp.full(n_pad - n, n, order.dtype)])
-
-    def block(b, carry):
-        d_b, info_b = carry
-        pos = b * k + jnp.arange(k)
-        idx = jax.lax.dynamic_slice(order, (b * k,), (k,))
-        idx = jnp.where(pos < n_need, idx, n)  # n: out of range, dropped on write
-        take = lambda a: jnp.take(a, idx, axis=0, mode="clip")  # noqa: E731
-        d_o, info_o = _solve_others_batch(parts, jax.tree_util.tree_map(take, problems),
-                                          take(U_warm), take(d_w),
-                                          jax.tree_util.tree_map(take, info_w))
-        put = lambda a, v: a.at[idx].set(v, mode="drop")  # noqa: E731
-        return put(d_b, d_o), jax.tree_util.tree_map(put, info_b, info_o)
-
-    n_blocks = (n_need + k - 1) // k
-    return jax.lax.fori_loop(0, n_blocks, block, (d_w, info_w))
+    return masked_blocks(lambda p, u, d, i: _solve_others_batch(parts, p, u, d, i), need,
+                         (problems, U_warm, d_w, info_w), (d_w, info_w), k)
 
 
 def batch_decisions(parts: StepParts, problems: Problem, U_warm: Array, X_warm: Array | None,

@@ -74,7 +74,7 @@ def make_batch_loop(system: System, controller: Controller, settings: mpc.MPCSet
     guard = controller.guard
     fb = None if guard is None else _GuardParts(
         guard, mpc.make_batch_step(guard.fallback.predictor, s, None, capacity),
-        jax.vmap(guard.fallback.predictor))
+        jax.vmap(guard.fallback.predictor), capacity)
 
     def body(c: _Carry, inp):
         noise_k, sp_k, params = inp  # params: {name: (N,)}
@@ -126,17 +126,20 @@ class _GuardParts(NamedTuple):
     guard: Any
     step: Any  # the fallback's batched MPC step
     predict: Any  # the fallback's one-step predictor, vmapped
+    capacity: int | None  # the fallback's block size (None: N // 8, at least 1)
+
+    def block(self, n: int) -> int:
+        return max(1, n // 8) if self.capacity is None else max(1, min(int(self.capacity), n))
 
 
 def _innovation_prediction(pred1, fb: _GuardParts | None, c: _Carry) -> Array:
     """The one-step predictions (N, nx) from the last measurements: the fallback's where the
-    last move came from it (computed only in a step where some scenario needs it)."""
+    last move came from it (computed only for those scenarios, in blocks)."""
     p = pred1(c.last_meas, c.last_u)
     if fb is None:
         return p
-    pf = jax.lax.cond(jnp.any(c.guarded), lambda: fb.predict(c.last_meas, c.last_u).astype(p.dtype),
-                      lambda: p)
-    return jnp.where(c.guarded[:, None], pf, p)
+    return mpc.masked_blocks(fb.predict, c.guarded, (c.last_meas, c.last_u), p,
+                             fb.block(p.shape[0]))
 
 
 def _guarded_batch(fb: _GuardParts, sol: Any, args: tuple, c: _Carry, limits: Any,
@@ -144,24 +147,23 @@ def _guarded_batch(fb: _GuardParts, sol: Any, args: tuple, c: _Carry, limits: An
     """The guard of the sequential loop for N scenarios: each PINN plan's bound over the
     tolerance, the decision, and where it fires the fallback solved from the carried warm
     start and from the PINN's plan, the lower objective kept (the fallback solves run only in
-    a step where some scenario fires)."""
+    the scenarios that fire, gathered into blocks of ``capacity``: ``mpc.masked_blocks``)."""
     g = fb.guard
     ok_p = closed_loop.accept(sol, c.u_last, limits, meas_ok, first)
-    ratio = jax.vmap(lambda x, p, xs: g.bound(x, p, xs)[0])(args[0], sol.plan, sol.x_pred)
+    ratio = jax.vmap(lambda x, p, xs: g.check(x, p, xs)[0])(args[0], sol.plan, sol.x_pred)
     ratio = jnp.where(ok_p, ratio, jnp.inf)
     use, calm = closed_loop.guard_decision(ratio, c.calm, g.settings.hysteresis)
     use = use & meas_ok
     calm = jnp.where(meas_ok, calm, c.calm)
     nodes = jnp.full_like(c.x_warm, jnp.nan)
 
-    def solve_fallback():
+    def solve_fallback(x, u_last, x_ref, dist, plan, pinn_plan, ok, nodes):
         return closed_loop.lower_objective(
-            fb.step(*args, c.plan, nodes),
-            fb.step(*args, jnp.where(ok_p[:, None, None], sol.plan, c.plan), nodes))
+            fb.step(x, u_last, x_ref, dist, plan, nodes),
+            fb.step(x, u_last, x_ref, dist, jnp.where(ok[:, None, None], pinn_plan, plan), nodes))
 
-    alt = jax.lax.cond(jnp.any(use), solve_fallback, lambda: sol)
-    sol = jax.tree_util.tree_map(lambda u, v: jnp.where(
-        use.reshape(use.shape + (1,) * (u.ndim - 1)), v, u), sol, alt)
+    sol = mpc.masked_blocks(solve_fallback, use, (*args, c.plan, sol.plan, ok_p, nodes), sol,
+                            fb.block(use.shape[0]))
     return sol, calm, use, jnp.where(meas_ok, ratio, 0.0)
 
 

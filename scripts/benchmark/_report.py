@@ -169,14 +169,23 @@ def _guard_rows(case: str, r: dict) -> list[str]:
     g = r.get("guard")
     if not g:
         return []
-    u, v = g["unguarded"], g["guarded"]
-    return [f"| {case} | guard: P-step horizon bound latency (ms) vs the unguarded median "
-            f"PINN-MPC step | {g['bound_ms']:.3g} | {u['solve_time_ms']['median']:.3g} | "
-            f"{100 * g['bound_share_of_step']:.0f} % of the step |",
-            f"| {case} | guarded / unguarded median PINN-MPC step (ms), nominal schedule | "
-            f"{v['solve_time_ms']['median']:.3g} | {u['solve_time_ms']['median']:.3g} | "
-            f"{g['guarded_over_unguarded_step']:.2f}x ({v['guard_steps']} guarded steps, ISE "
-            f"{'bitwise equal' if g['ise_bitwise'] else 'differs'}) |"]
+    v = g["guarded"]
+    med = g.get("step_median_ms") or {k: g[k]["solve_time_ms"]["median"]
+                                      for k in ("unguarded", "guarded")}
+    rows = [f"| {case} | guard: P-step horizon bound latency (ms) vs the unguarded median "
+            f"PINN-MPC step | {g['bound_ms']:.3g} | {med['unguarded']:.3g} | "
+            f"{100 * g['bound_share_of_step']:.0f} % of the step |"]
+    if "bound_in_step_ms" in g:
+        rows.append(f"| {case} | guard: the bound's marginal cost fused in the MPC step (ms: "
+                    f"step with bound - step alone) vs the unguarded median PINN-MPC step | "
+                    f"{g['step_with_bound_ms']:.3g} - {g['step_ms']:.3g} = "
+                    f"{g['bound_in_step_ms']:.3g} | {med['unguarded']:.3g} | "
+                    f"{100 * g['bound_in_step_share']:.0f} % of the step |")
+    rows.append(f"| {case} | guarded / unguarded median PINN-MPC step (ms), nominal schedule | "
+                f"{med['guarded']:.3g} | {med['unguarded']:.3g} | "
+                f"{g['guarded_over_unguarded_step']:.2f}x ({v['guard_steps']} guarded steps, "
+                f"ISE {'bitwise equal' if g['ise_bitwise'] else 'differs'}) |")
+    return rows
 
 
 def markdown(results: dict) -> str:
