@@ -16,8 +16,21 @@ For each case (the CSTR, the electrode, the four-tank):
   a steady start, three reachable setpoints, fresh noise) of the case's schedule length, run
   batched with the guard on: the share of steps on the fallback, the largest bound over
   tolerance, predictor failures and violations.
+- ``disturbances``: from the case's start and schedule, ``--disturbance-seeds`` noise seeds
+  of each step of ``DISTURBANCES`` (a plant parameter stepped at mid-run through the
+  scenario's parameters, the model nominal) and of setpoints at the edge of the reachable
+  steady states, run batched under the three controllers: the ISE ratios per kind, the
+  guard's share of steps, failures and violations.
+- ``tolerance``: the randomized set under the true-model MPC and under the PINN-MPC guarded
+  at each of ``--tolerances``: the ISE ratios and the share of steps on the fallback, the
+  trade-off that sets ``mpc.guard.tolerance``.
 - ``coverage``: the shipped model's bound coverage and tightness on the evaluation sets
   (``pinn_jax.evaluate``), raw and calibrated.
+- ``scale``: ``--scale-steps`` randomized guarded closed-loop steps (default 10^6; seed
+  ``--seed`` + 1, ``--scale-chunk`` scenarios at a time): the trigger rate and violations
+  of nominal operation at scale.
+
+``--sections`` runs some of them and merges them into the record of the same config.
 
     python scripts/stress_study.py [--cases cstr electrochem fourtank] [--starts 8]
     python scripts/stress_study.py --table-only      # rebuild stress.md from stress.json
@@ -45,6 +58,7 @@ from docs_results._stress import CONTROLLERS, report  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CASES = ("cstr", "electrochem", "fourtank")
+SECTIONS = ("starts", "randomized", "disturbances", "tolerance", "coverage", "scale")
 CONFIG_DIRS = {"fourtank": os.path.join(ROOT, "examples", "fourtank")}
 
 
@@ -92,19 +106,17 @@ def run_starts(exp: Any, model: Any, xs0: np.ndarray) -> list[dict[str, Any]]:
 
 
 def ratios(rows: list[dict[str, Any]], name: str) -> dict[str, float]:
-    r = np.array([row[name]["ise"] / row["true"]["ise"] for row in rows])
-    return {"median": float(np.median(r)), "p95": float(np.percentile(r, 95)),
-            "max": float(np.max(r))}
+    return _stats(np.array([row[name]["ise"] / row["true"]["ise"] for row in rows]))
 
 
-def randomized(exp: Any, model: Any, n: int, seed: int) -> dict[str, Any]:
-    """``n`` randomized batched closed loops with the guard on."""
+def randomized(exp: Any, model: Any, n: int, seed: int, chunk: int = 64) -> dict[str, Any]:
+    """``n`` randomized batched closed loops with the guard on, ``chunk`` at a time."""
     system = exp.system
     steady = scenarios.steady_state_map(system, 200, seed)
     sc = scenarios.randomized(system, n=n, steps=exp.steps, tracked=exp.tracked, segments=3,
                               seed=seed, steady=steady)
     res = scenarios.run_batch(system, setup.controller(exp, "pinn", model), exp.settings, sc,
-                              tracked=exp.tracked, chunk=min(n, 64), progress=False)
+                              tracked=exp.tracked, chunk=min(n, chunk), progress=False)
     s = res["summary"]
     total = int(s["steps_total"])
     return {"n": n, "steps_total": total, "guard_steps": int(s["guard_steps"]),
@@ -112,32 +124,162 @@ def randomized(exp: Any, model: Any, n: int, seed: int) -> dict[str, Any]:
             "predictor_failures": s["predictor_failures"], "fallbacks": s["fallbacks"],
             "max_bound_violation": s["max_bound_violation"],
             "max_move_violation": s["max_move_violation"], "wall_s": s["wall_s"],
-            "steps_per_s": s["steps_per_s"]}
+            "steps_per_s": s["steps_per_s"], "compile_s": s["compile_time_s"],
+            "plant": s["plant_integrator"]}
+
+
+DISTURBANCES = {
+    "cstr": (("feed", "CA0", 1.10), ("parameter", "a", 0.80)),
+    "electrochem": (("parameter", "i01", 0.70), ("side reaction", "i02", 2.0)),
+    "fourtank": (("feed", "k1", 0.90), ("parameter", "gamma1", 0.6 / 0.7)),
+}
+"""Per case, the steps in a plant parameter at mid-run: (kind, parameter, factor on its
+nominal value).  CSTR: the feed concentration CA0 +10 %, the heat-transfer coefficient a
+-20 % (fouling); electrode: the exchange current i01 -30 % and i02 x 2 (ageing); four-tank:
+pump 1's gain k1 -10 % (the feed) and valve 1's split gamma1 0.7 -> 0.6."""
+
+
+def edge_setpoints(exp: Any, seed: int) -> np.ndarray:
+    """(2, n_tracked) setpoints at the edge of the reachable steady states: the steady states
+    of the map (``scenarios.steady_state_map``) at the 2nd and 98th percentile of the mean
+    of the tracked states scaled to their ranges."""
+    system = exp.system
+    _, X = scenarios.steady_state_map(system, 200, seed)
+    tr = list(exp.tracked)
+    z = np.mean((X[:, tr] - system.x_lo[tr]) / (system.x_hi[tr] - system.x_lo[tr]), axis=1)
+    pick = [int(np.argmin(np.abs(z - np.percentile(z, q)))) for q in (2, 98)]
+    return X[pick][:, tr]
+
+
+def disturbance_set(exp: Any, seeds: int, seed: int) -> tuple[scenarios.ScenarioSet, list[str]]:
+    """The disturbance scenarios from the case's start and schedule, ``seeds`` noise seeds
+    each: every step of ``DISTURBANCES`` (the parameter stepped at mid-run), and setpoints at
+    the edge (``edge_setpoints``: the low edge for the first half, the high edge after);
+    the scenario set (parameters (N, steps)) and each scenario's kind."""
+    system, steps = exp.system, exp.steps
+    half = steps // 2
+    kinds, sps, params = [], [], {k: [] for _, k, _ in DISTURBANCES[system.name]}
+    edge = edge_setpoints(exp, seed)
+    for kind, name, factor in (*DISTURBANCES[system.name], ("edge setpoints", None, 1.0)):
+        for _ in range(seeds):
+            kinds.append(kind if name is None else f"{kind}: {name} x {factor:.3g}")
+            sps.append(exp.setpoint if name is not None else
+                       np.concatenate([np.repeat(edge[:1], half, 0),
+                                       np.repeat(edge[1:], steps - half, 0)]))
+            for k in params:
+                v = np.full(steps, float(system.params[k]))
+                if k == name:
+                    v[half:] *= factor
+                params[k].append(v)
+    n = len(kinds)
+    noise_seeds = np.tile(np.arange(seeds), n // seeds)
+    sc = scenarios.ScenarioSet(
+        np.tile(exp.x0, (n, 1)), np.tile(exp.u_prev, (n, 1)), np.stack(sps),
+        np.stack([scenarios.noise_of_seed(system, int(s), steps) for s in noise_seeds]),
+        {k: np.stack(v) for k, v in params.items()}, noise_seeds)
+    return sc, kinds
+
+
+def disturbance_study(exp: Any, model: Any, seeds: int, seed: int = 0) -> dict[str, Any]:
+    """The disturbance scenarios under the three controllers, batched on the accurate plant:
+    per kind the ISE ratios against the true-model MPC, the guard's share of steps,
+    predictor failures and violations."""
+    sc, kinds = disturbance_set(exp, seeds, seed)
+    ctrls = {"unguarded": closed_loop.pinn_controller(model),
+             "guarded": setup.controller(exp, "pinn", model),
+             "true": setup.controller(exp, "true")}
+    runs = {name: scenarios.run_batch(exp.system, c, exp.settings, sc, tracked=exp.tracked,
+                                      progress=False) for name, c in ctrls.items()}
+    ise = {n: np.asarray(r["summary"]["ise"]) for n, r in runs.items()}
+    active = runs["guarded"]["records"]["guard_active"]
+    out: dict[str, Any] = {"setpoint_edges": edge_setpoints(exp, seed).tolist(),
+                           "kinds": {}, "wall_s": {n: r["summary"]["wall_s"]
+                                                   for n, r in runs.items()}}
+    for kind in dict.fromkeys(kinds):
+        idx = [i for i, k in enumerate(kinds) if k == kind]
+        out["kinds"][kind] = {
+            **{f"{n}_over_true": _stats(ise[n][idx] / ise["true"][idx])
+               for n in ("unguarded", "guarded")},
+            "guard_share": float(np.mean(active[idx])),
+            "predictor_failures": int(np.sum(
+                runs["guarded"]["records"]["predictor_failed"][idx])),
+            "max_violation": max(max(r["summary"][f"max_{v}_violation_per_scenario"][i]
+                                     for i in idx for v in ("bound", "move"))
+                                 for r in runs.values())}
+    return out
+
+
+def tolerance_study(exp: Any, model: Any, n: int, seed: int, tolerances: list[float]
+                    ) -> dict[str, Any]:
+    """The randomized set of ``randomized`` (``n`` scenarios, ``seed``) under the true-model
+    MPC and under the PINN-MPC guarded at each tolerance: per tolerance the ISE ratios
+    against the true-model MPC per scenario and the share of steps on the fallback."""
+    system = exp.system
+    steady = scenarios.steady_state_map(system, 200, seed)
+    sc = scenarios.randomized(system, n=n, steps=exp.steps, tracked=exp.tracked, segments=3,
+                              seed=seed, steady=steady)
+
+    def run(ctrl):
+        return scenarios.run_batch(system, ctrl, exp.settings, sc, tracked=exp.tracked,
+                                   chunk=min(n, 64), progress=False)["summary"]
+
+    true = np.asarray(run(setup.controller(exp, "true"))["ise"])
+    plain = closed_loop.pinn_controller(model)
+    out: dict[str, Any] = {"n": n, "steps_total": n * exp.steps, "tolerances": {},
+                           "unguarded_over_true": _stats(np.asarray(run(plain)["ise"]) / true)}
+    for tol in tolerances:
+        g = exp.guard._replace(tolerance=(float(tol),))
+        s = run(plain._replace(guard=closed_loop.make_guard(model, exp.settings, g)))
+        out["tolerances"][repr(float(tol))] = {
+            "guarded_over_true": _stats(np.asarray(s["ise"]) / true),
+            "guard_share": s["guard_steps"] / (n * exp.steps), "guard_steps": s["guard_steps"],
+            "max_violation": max(s["max_bound_violation"], s["max_move_violation"]),
+            "predictor_failures": s["predictor_failures"]}
+    return out
+
+
+def _stats(r: np.ndarray) -> dict[str, float]:
+    return {"median": float(np.median(r)), "p95": float(np.percentile(r, 95)),
+            "max": float(np.max(r))}
 
 
 def study_case(case: str, args: argparse.Namespace) -> dict[str, Any]:
+    """The sections ``args.sections`` of one case."""
     exp = experiment(case, args.steps)
     model = setup.load_model(exp)
-    t0 = time.perf_counter()
-    rows = run_starts(exp, model, start_states(exp.system, args.starts, args.seed))
-    steps = sum(r["guarded"]["guard_steps"] for r in rows)
-    out = {"steps": exp.steps, "starts": rows, "guard": dict(exp.guard._asdict()),
-           "ise_ratio": {n: ratios(rows, n) for n in ("unguarded", "guarded")},
-           "guard_share": steps / (len(rows) * exp.steps),
-           "solve_ms_median": {n: float(np.median([r[n]["solve_ms_median"] for r in rows]))
-                               for n in CONTROLLERS},
-           "starts_wall_s": time.perf_counter() - t0}
-    if args.random_n > 0:
+    out: dict[str, Any] = {}
+    if "starts" in args.sections:
+        t0 = time.perf_counter()
+        rows = run_starts(exp, model, start_states(exp.system, args.starts, args.seed))
+        steps = sum(r["guarded"]["guard_steps"] for r in rows)
+        out.update({"steps": exp.steps, "starts": rows, "guard": dict(exp.guard._asdict()),
+                    "ise_ratio": {n: ratios(rows, n) for n in ("unguarded", "guarded")},
+                    "guard_share": steps / (len(rows) * exp.steps),
+                    "solve_ms_median": {n: float(np.median([r[n]["solve_ms_median"]
+                                                            for r in rows]))
+                                        for n in CONTROLLERS},
+                    "starts_wall_s": time.perf_counter() - t0})
+    if "randomized" in args.sections and args.random_n > 0:
         out["randomized"] = randomized(exp, model, args.random_n, args.seed)
-    full = pj.load_pinn(model.path, system=exp.system)  # float64, as evaluate reads it
-    out["coverage"] = evaluate.evaluate(
-        full, recorded_settings(full.path, evaluate.EvalSettings.seed))["bound"]
+    if "scale" in args.sections and args.scale_steps > 0:
+        n = -(-args.scale_steps // exp.steps)
+        out["scale"] = randomized(exp, model, n, args.seed + 1, chunk=args.scale_chunk)
+    if "disturbances" in args.sections:
+        out["disturbances"] = disturbance_study(exp, model, args.disturbance_seeds)
+    if "tolerance" in args.sections:
+        out["tolerance"] = tolerance_study(exp, model, args.random_n, args.seed,
+                                           args.tolerances)
+    if "coverage" in args.sections:
+        full = pj.load_pinn(model.path, system=exp.system)  # float64, as evaluate reads it
+        out["coverage"] = evaluate.evaluate(
+            full, recorded_settings(full.path, evaluate.EvalSettings.seed))["bound"]
     return out
 
 
 def _merged(path: str, config: dict[str, Any], cases: dict[str, Any]) -> dict[str, Any]:
-    """The record at ``path`` with ``cases`` replaced (the other cases kept when they were run
-    with the same ``config``; a record of another config is replaced whole)."""
+    """The record at ``path`` with the sections of ``cases`` replaced (the other sections and
+    cases kept when they were run with the same ``config``; a record of another config is
+    replaced whole)."""
     import json
 
     old = {}
@@ -146,7 +288,7 @@ def _merged(path: str, config: dict[str, Any], cases: dict[str, Any]) -> dict[st
             old = json.load(fh)
     kept = old.get("cases", {}) if old.get("config") == config else {}
     order = [c for c in CASES if c in kept or c in cases]
-    merged = {**kept, **cases}
+    merged = {c: {**kept.get(c, {}), **cases.get(c, {})} for c in order}
     return {"config": config, "versions": versions(), "cases": {c: merged[c] for c in order}}
 
 
@@ -157,6 +299,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--random-n", type=int, default=64)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--sections", nargs="+", default=list(SECTIONS), choices=SECTIONS)
+    ap.add_argument("--scale-steps", type=int, default=1_000_000,
+                    help="section scale: randomized guarded closed-loop steps per case")
+    ap.add_argument("--scale-chunk", type=int, default=256)
+    ap.add_argument("--tolerances", nargs="+", type=float, default=[0.005, 0.01, 0.02, 0.03],
+                    help="section tolerance: the guard tolerances tried on the randomized set")
+    ap.add_argument("--disturbance-seeds", type=int, default=4,
+                    help="section disturbances: noise seeds per disturbance")
     ap.add_argument("--out", default=os.path.join(ROOT, "results", "stress"))
     ap.add_argument("--table-only", action="store_true")
     args = ap.parse_args(argv)
@@ -167,9 +317,12 @@ def main(argv: list[str] | None = None) -> int:
         with open(path) as fh:
             write_text(os.path.join(args.out, "stress.md"), report(json.load(fh)))
         return 0
-    if args.starts < 1 or args.steps < 1 or args.random_n < 0:
-        print(f"error: --starts={args.starts} and --steps={args.steps} must be >= 1, "
-              f"--random-n={args.random_n} >= 0", file=sys.stderr)
+    if (args.starts < 1 or args.steps < 1 or args.random_n < 0 or args.scale_steps < 0
+            or args.scale_chunk < 1 or args.disturbance_seeds < 1):
+        print(f"error: --starts={args.starts}, --steps={args.steps}, --scale-chunk="
+              f"{args.scale_chunk} and --disturbance-seeds={args.disturbance_seeds} must be "
+              f">= 1, --random-n={args.random_n} and --scale-steps={args.scale_steps} >= 0",
+              file=sys.stderr)
         return 2
     config = {"starts": args.starts, "steps": args.steps, "random_n": args.random_n,
               "seed": args.seed}

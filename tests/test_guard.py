@@ -74,3 +74,34 @@ def test_fast_true_model_from_an_igniting_start_runs_to_the_end():
     assert res["summary"]["predictor_failures"] >= 1
     assert res["summary"]["fallbacks"] >= res["summary"]["predictor_failures"]
     assert np.all(np.isfinite(res["records"]["x_plant"]))
+
+
+@pytest.mark.slow
+def test_the_differentiable_loop_runs_the_guard():
+    # from a start where the PINN mispredicts the runaway: the guarded differentiable cost
+    # is below the unguarded one, a guard that never fires leaves it bitwise, and its
+    # gradient is finite
+    import jax
+    import jax.numpy as jnp
+
+    from pinn_jax import scenarios
+
+    exp = setup.experiment(setup.compose_case(
+        "cstr", ["closed_loop.x0=[0.8,420.0]", "closed_loop.steps=4"]))
+    model = setup.load_model(exp)
+    plain = closed_loop.pinn_controller(model)
+    never = exp.guard._replace(tolerance=(1e9,))
+    ctrls = {"plain": plain, "guarded": setup.guarded(exp, plain, model),
+             "never": plain._replace(guard=closed_loop.make_guard(model, exp.settings, never))}
+    plant = closed_loop.true_integrator("rk4", 4 * exp.rk4_substeps)
+    scen = scenarios.from_seeds(exp.system, exp.x0, exp.u_prev, exp.setpoint, [0])
+    args = tuple(jnp.asarray(a) for a in (scen.x0, scen.u_prev, scen.setpoint, scen.noise))
+    params = {"beta": jnp.asarray(exp.settings.beta)}
+    costs = {k: scenarios.make_closed_loop_cost(exp.system, c.predictor, exp.settings,
+                                                exp.tracked, plant, c.domain_fn, guard=c.guard)
+             for k, c in ctrls.items()}
+    v = {k: float(f(params, *args)) for k, f in costs.items()}
+    assert v["never"] == v["plain"]
+    assert v["guarded"] < 0.5 * v["plain"]
+    g = jax.grad(costs["guarded"])(params, *args)
+    assert np.all(np.isfinite(np.asarray(g["beta"])))

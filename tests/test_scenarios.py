@@ -298,3 +298,46 @@ def test_move_cost_is_one_definition_in_numpy_jax_and_the_summary():
            "plan_state_excess": np.zeros(shape)}
     summ = scenarios.summarise(CSTR, _settings(), rec, (0,))
     np.testing.assert_allclose(summ["move_cost"], expect, rtol=1e-14)
+
+
+def test_run_batch_rejects_a_parameter_of_the_wrong_shape(tiny_models):
+    ctrl = closed_loop.pinn_controller(tiny_models["cstr"])
+    x0, u0 = closed_loop.initial_state(CSTR, None, None)
+    scen = scenarios.from_seeds(CSTR, x0, u0, _schedule(3), [0, 1])
+    bad = scen._replace(params={"k0": np.full((2, 4), CSTR.params["k0"])})
+    with pytest.raises(ValueError, match=r"'k0' has shape \(2, 4\).*\(2, 3\)"):
+        scenarios.run_batch(CSTR, ctrl, _settings(), bad, tracked=0, progress=False)
+
+
+def test_the_plant_check_follows_a_parameter_that_steps_during_the_run():
+    # a plant whose k0 steps up 5 % after the first of three steps: checked against the
+    # stepping parameter it passes, against the first value held it fails
+    steady = scenarios.steady_state_map(CSTR, 16, seed=1, settle_steps=80)
+    x0, u = steady[1][0], steady[0][0]
+    k0 = np.asarray(CSTR.params["k0"]) * np.array([1.0, 1.05, 1.05])
+    xs = [x0]
+    for k in range(3):
+        xs.append(np.asarray(reference.simulate(CSTR, xs[-1], u, CSTR.dt,
+                                                params={"k0": k0[k]})))
+    rec = {"x_plant": np.stack(xs)[None], "u": np.tile(u, (1, 3, 1))}
+    stepping = scenarios.check_plant(CSTR, None, rec, {"k0": k0[None]}, states=3)
+    held = scenarios.check_plant(CSTR, None, rec, {"k0": k0[:1]}, states=3)
+    assert stepping["ok"] and stepping["max_rel_error"] < 1e-8
+    assert not held["ok"] and held["max_rel_error"] > 1e-4
+
+
+def test_masked_blocks_runs_only_the_masked_rows_in_blocks():
+    x = jnp.arange(7.0)
+    mask = jnp.array([True, False, True, True, False, False, True])
+    calls = []
+
+    def fn(a):
+        calls.append(a.shape)
+        return (10.0 * a).astype(jnp.float32)
+
+    for k in (1, 3, 7):
+        out = mpc.masked_blocks(fn, mask, (x,), -x, k)
+        np.testing.assert_array_equal(out, np.where(mask, 10.0 * x, -x))
+        assert out.dtype == x.dtype and calls[-1] == (k,)
+    none = mpc.masked_blocks(fn, jnp.zeros(7, bool), (x,), -x, 2)
+    np.testing.assert_array_equal(none, -x)

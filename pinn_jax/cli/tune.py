@@ -58,7 +58,8 @@ def prepare(cfg: Any) -> Prepared:
     t = exp.tune
     if kind == "pinn":
         dtype = jnp.float64 if t.grad_dtype == "float64" else jnp.float32
-        grad_ctrl = closed_loop.pinn_controller(setup.load_model(exp, dtype=dtype))
+        m = setup.load_model(exp, dtype=dtype)
+        grad_ctrl = setup.guarded(exp, closed_loop.pinn_controller(m), m)
         deployed = {"pinn": setup.controller(exp, "pinn"), "true": setup.controller(exp, "true")}
     else:
         grad_ctrl = setup.controller(exp, "true")
@@ -135,7 +136,7 @@ def finish(prep: Prepared, out_dir: str, progress: bool = True) -> dict[str, Any
     mw = float(t.move_weight)
     ctrl = prep.grad_ctrl
     cost_fn = scenarios.make_closed_loop_cost(system, ctrl.predictor, exp.settings, exp.tracked,
-                                              plant, ctrl.domain_fn, mw, capacity)
+                                              plant, ctrl.domain_fn, mw, capacity, ctrl.guard)
     tr = prep.train
     args = tuple(jnp.asarray(a) for a in (tr.x0, tr.u_prev, tr.setpoint, tr.noise))
     pp = {k: jnp.asarray(v, jnp.float64) for k, v in tr.params.items()}

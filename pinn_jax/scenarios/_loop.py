@@ -33,6 +33,12 @@ DEPRECATED = {
 them, those of ``summary.json``; ``iterations_median`` is ``iterations["median"]``."""
 
 
+FALLBACK_BLOCK = 1
+"""The scenarios solved together on the guard's fallback: one at a time.  Its adaptive
+integrator under ``vmap`` would step every scenario of a block to the block's slowest, and
+the fallback is rare, so a loop over the firing scenarios costs least."""
+
+
 class _Carry(NamedTuple):
     x: Array  # plant state (N, nx)
     u_last: Array
@@ -51,7 +57,8 @@ def make_batch_loop(system: System, controller: Controller, settings: mpc.MPCSet
                     tracked: tuple[int, ...], plant: reference.Integrator | None = None,
                     capacity: int | None = None):
     """A jitted ``loop(x0 (N, nx), u_prev (N, nu), setpoint (N, steps, n_tr), noise (N, steps,
-    nx), params {name: (N,)}) -> records`` running N closed loops; records are arrays with
+    nx), params {name: (N,) or (N, steps)}) -> records`` running N closed loops (a parameter
+    (N, steps) changes the plant from step to step: a disturbance); records are arrays with
     leading axes (N, steps).  Each step is the sequential loop's, per scenario: the policy of
     ``closed_loop`` (``filter_offset``, ``accept``, ``next_move``, ``step_record``, and with a
     ``controller.guard`` the guard's decision and fallback solves)."""
@@ -74,7 +81,7 @@ def make_batch_loop(system: System, controller: Controller, settings: mpc.MPCSet
     guard = controller.guard
     fb = None if guard is None else _GuardParts(
         guard, mpc.make_batch_step(guard.fallback.predictor, s, None, capacity),
-        jax.vmap(guard.fallback.predictor), capacity)
+        jax.vmap(guard.fallback.predictor))
 
     def body(c: _Carry, inp):
         noise_k, sp_k, params = inp  # params: {name: (N,)}
@@ -113,8 +120,9 @@ def make_batch_loop(system: System, controller: Controller, settings: mpc.MPCSet
                        jnp.full(n, 0 if guard is None else guard.settings.hysteresis + 1),
                        jnp.zeros(n, bool))
         steps = noise.shape[1]
-        params_seq = jax.tree_util.tree_map(
-            lambda a: jnp.broadcast_to(a, (steps,) + a.shape), params)
+        params_seq = jax.tree_util.tree_map(  # (N,): constant; (N, steps): one per step
+            lambda a: jnp.moveaxis(a, 1, 0) if a.ndim == 2 else jnp.broadcast_to(
+                a, (steps,) + a.shape), params)
         _, recs = jax.lax.scan(body, carry, (jnp.moveaxis(noise, 1, 0),
                                              jnp.moveaxis(setpoint, 1, 0), params_seq))
         return jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, 1), recs)
@@ -126,10 +134,6 @@ class _GuardParts(NamedTuple):
     guard: Any
     step: Any  # the fallback's batched MPC step
     predict: Any  # the fallback's one-step predictor, vmapped
-    capacity: int | None  # the fallback's block size (None: N // 8, at least 1)
-
-    def block(self, n: int) -> int:
-        return max(1, n // 8) if self.capacity is None else max(1, min(int(self.capacity), n))
 
 
 def _innovation_prediction(pred1, fb: _GuardParts | None, c: _Carry) -> Array:
@@ -138,8 +142,7 @@ def _innovation_prediction(pred1, fb: _GuardParts | None, c: _Carry) -> Array:
     p = pred1(c.last_meas, c.last_u)
     if fb is None:
         return p
-    return mpc.masked_blocks(fb.predict, c.guarded, (c.last_meas, c.last_u), p,
-                             fb.block(p.shape[0]))
+    return mpc.masked_blocks(fb.predict, c.guarded, (c.last_meas, c.last_u), p, FALLBACK_BLOCK)
 
 
 def _guarded_batch(fb: _GuardParts, sol: Any, args: tuple, c: _Carry, limits: Any,
@@ -147,7 +150,7 @@ def _guarded_batch(fb: _GuardParts, sol: Any, args: tuple, c: _Carry, limits: An
     """The guard of the sequential loop for N scenarios: each PINN plan's bound over the
     tolerance, the decision, and where it fires the fallback solved from the carried warm
     start and from the PINN's plan, the lower objective kept (the fallback solves run only in
-    the scenarios that fire, gathered into blocks of ``capacity``: ``mpc.masked_blocks``)."""
+    the scenarios that fire, ``FALLBACK_BLOCK`` at a time: ``mpc.masked_blocks``)."""
     g = fb.guard
     ok_p = closed_loop.accept(sol, c.u_last, limits, meas_ok, first)
     ratio = jax.vmap(lambda x, p, xs: g.check(x, p, xs)[0])(args[0], sol.plan, sol.x_pred)
@@ -163,7 +166,7 @@ def _guarded_batch(fb: _GuardParts, sol: Any, args: tuple, c: _Carry, limits: An
             fb.step(x, u_last, x_ref, dist, jnp.where(ok[:, None, None], pinn_plan, plan), nodes))
 
     sol = mpc.masked_blocks(solve_fallback, use, (*args, c.plan, sol.plan, ok_p, nodes), sol,
-                            fb.block(use.shape[0]))
+                            FALLBACK_BLOCK)
     return sol, calm, use, jnp.where(meas_ok, ratio, 0.0)
 
 
@@ -226,6 +229,10 @@ def run_batch(system: System, controller: Controller, settings: mpc.MPCSettings,
     if unknown:
         raise ValueError(f"scenario parameters {sorted(unknown)} are not parameters of "
                          f"{system.name!r} ({sorted(system.params)})")
+    for k, v in scenarios.params.items():
+        if np.shape(v) not in ((n,), (n, scenarios.steps)):
+            raise ValueError(f"scenario parameter {k!r} has shape {np.shape(v)}: needs (n,) = "
+                             f"({n},) or (n, steps) = ({n}, {scenarios.steps})")
     loop = make_batch_loop(system, controller, settings, tracked, plant, capacity)
     records, compile_s, wall_s = _run_chunks(loop, scenarios, chunk,
                                              f"scenarios {system.name} [{controller.name}]",

@@ -90,13 +90,20 @@ def _pick(change: np.ndarray, states: int) -> np.ndarray:
     return np.union1d(top, spread)
 
 
+def _per_step(v: np.ndarray, steps: int) -> np.ndarray:
+    """A parameter override (N,) or (N, steps) as one value per visited step (N * steps,),
+    scenario-major."""
+    v = np.asarray(v, np.float64)
+    return (v if v.ndim == 2 else np.repeat(v[:, None], steps, axis=1)).reshape(-1)
+
+
 def check_plant(system: System, plant: reference.Integrator | None,
                 records: Mapping[str, np.ndarray], params: Mapping[str, np.ndarray], *,
                 states: int = 64, tol: float = CHECK_TOL) -> dict[str, Any]:
     """Check a batched run's plant steps against the accurate integrator.
 
     ``records``: ``x_plant`` (N, steps + 1, nx) and ``u`` (N, steps, nu) of ``run_batch``;
-    ``params``: the scenarios' plant-parameter overrides {name: (N,)}.  Of the visited steps
+    ``params``: the scenarios' plant-parameter overrides {name: (N,) or (N, steps)}.  Of the visited steps
     (x_plant[i, k], u[i, k]) -> x_plant[i, k + 1] with finite values, ``states`` are checked:
     half those with the largest state change (relative to each state's range, where an
     integrator works hardest), half spread evenly over the others.  The deviation of a step
@@ -116,7 +123,7 @@ def check_plant(system: System, plant: reference.Integrator | None,
     span = np.asarray(system.x_hi - system.x_lo, np.float64)
     change = np.max(np.abs(x_next[visited] - x[visited]) / span, axis=1)
     sel = visited[_pick(change, int(states))]
-    p_sel = {k: jnp.asarray(np.asarray(v, np.float64)[scen[sel]]) for k, v in params.items()}
+    p_sel = {k: jnp.asarray(_per_step(v, steps)[sel]) for k, v in params.items()}
     x_acc = np.asarray(_accurate_steps(system)(jnp.asarray(x[sel]), jnp.asarray(u[sel]), p_sel))
     rel = np.abs(x_next[sel] - x_acc) / np.maximum(np.abs(x_acc), 1e-6 * span)
     rel = np.where(np.isfinite(rel), rel, np.inf)  # an accurate step that failed counts

@@ -22,7 +22,8 @@ class ScenarioSet(NamedTuple):
         u_prev: (N, nu) inputs applied before the first step.
         setpoint: (N, steps, n_tracked) setpoints of the tracked states at each step.
         noise: (N, steps, nx) measurement noise added to the plant state at each step.
-        params: plant-parameter overrides, each (N,) (the model stays nominal); may be empty.
+        params: plant-parameter overrides, each (N,), or (N, steps) for a parameter that
+            changes during the run (a disturbance); the model stays nominal; may be empty.
         seeds: (N,) the noise seed of each scenario (for the records).
     """
 
