@@ -163,8 +163,10 @@ mismatch-seeds: install
 	wait; $(BIN)/python scripts/docs_results
 
 # The guarded PINN-MPC away from operation (results/stress/): starts across each state box under
-# the unguarded and guarded PINN-MPC and the true-model MPC, randomized batched loops with the
-# guard on, the bound's coverage; the CSTR and the electrode, then the four-tank, each pinned
+# the unguarded and guarded PINN-MPC and the true-model MPC, mid-run disturbances and edge
+# setpoints, randomized batched loops with the guard on (64 loops, a tolerance sweep, and 10^6
+# steps per case), the bound's coverage; the CSTR and the electrode, then the four-tank, each
+# pinned; hours on one core (the four-tank's 10^6 steps most of it)
 stress: install
 	@mkdir -p results/stress
 	$(PIN) $(BIN)/python scripts/stress_study.py --cases cstr electrochem \
