@@ -266,7 +266,7 @@ def study_case(case: str, args: argparse.Namespace) -> dict[str, Any]:
         out["scale"] = randomized(exp, model, n, args.seed + 1, chunk=args.scale_chunk)
     if "disturbances" in args.sections:
         out["disturbances"] = disturbance_study(exp, model, args.disturbance_seeds)
-    if "tolerance" in args.sections:
+    if "tolerance" in args.sections and args.random_n > 0:
         out["tolerance"] = tolerance_study(exp, model, args.random_n, args.seed,
                                            args.tolerances)
     if "coverage" in args.sections:

@@ -52,7 +52,8 @@ def test_stress_study_writes_its_record_and_table(tmp_path):
     script = os.path.join(ROOT, "scripts", "stress_study.py")
     out = tmp_path / "stress"
     p = subprocess.run([sys.executable, script, "--cases", "cstr",
-                        "--starts", "1", "--steps", "2", "--random-n", "0", "--out", str(out)],
+                        "--starts", "1", "--steps", "2", "--random-n", "0", "--sections", "starts",
+                        "coverage", "--out", str(out)],
                        capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-2000:]
     rec = json.loads((out / "stress.json").read_text())
