@@ -42,13 +42,11 @@ def make_closed_loop_cost(system: System, predictor, settings: mpc.MPCSettings,
     ``multistart="on_bounds"``): batched, the jaxopt solvers run every problem for as long as
     the slowest.
 
-    With a ``guard`` (``closed_loop.make_guard``, the controller's), each step checks the bound
-    of each PINN plan and decides as the other loops do (``closed_loop.guard_decision``, the
-    hysteresis carried); where it fires, the move comes from the fallback solved from the
-    PINN's plan (the scenarios that fire only, one at a time), and after a guarded step the
-    innovation uses the fallback's prediction.  In the derivative the decisions and the
-    fallback's moves are fixed: the error-controlled integrator is differentiated by reverse
-    mode only, which the solution map's implicit derivative cannot take."""
+    With a ``guard`` (``closed_loop.make_guard``), each step decides as the other loops do
+    (``closed_loop.guard_decision``); where it fires, the move is the fallback's, solved from
+    the PINN's plan, and the next innovation uses the fallback's prediction.  In the
+    derivative the decisions and the fallback's moves are fixed: the error-controlled
+    integrator is reverse-mode only, and the implicit derivative needs forward mode."""
     s = settings
     solve = mpc.make_batch_solution(predictor, s, domain_fn, capacity)
     tr = jnp.asarray(tracked)
@@ -79,12 +77,8 @@ def make_closed_loop_cost(system: System, predictor, settings: mpc.MPCSettings,
             x_ref = jnp.zeros_like(xm).at[:, tr].set(sp_k)
             U = solve(xm, u_last, x_ref, dist, plan, w)
             if g is not None:
-                const = jax.lax.stop_gradient
-                use, calm = closed_loop.guard_decision(g.ratio(const(xm), const(U)), calm,
-                                                       guard.settings.hysteresis)
-                U = _fallback_where(lambda *a: g.solve(*a, const(w)), use,
-                                    (xm, u_last, x_ref, dist, U), U)
-                guarded = use
+                U, calm, guarded = _guarded_plan(g, guard.settings.hysteresis,
+                                                 (xm, u_last, x_ref, dist), U, w, calm)
             u = U[:, 0]
             x_next = plant_step(x, u, pp)
             c_k = (jnp.sum((x_next[:, tr] - sp_k) ** 2, axis=1)
@@ -119,6 +113,18 @@ def _guard_parts(guard: Any, s: mpc.MPCSettings, predictor: Callable,
     fb = guard.fallback.predictor
     return _Guard(jax.vmap(ratio), mpc.make_batch_solution(fb, s, None, capacity),
                   jax.vmap(fb))
+
+
+def _guarded_plan(g: _Guard, hysteresis: int, problem: tuple, U: Array, w: Any, calm: Array
+                  ) -> tuple[Array, Array, Array]:
+    """The guard on the PINN plans U (N, M, nu) of the problems (x, u_last, x_ref, dist): the
+    decision (``closed_loop.guard_decision``), and where it fires the fallback's plan from U;
+    the plans, the new calm count and which scenarios ran on the fallback."""
+    const = jax.lax.stop_gradient
+    use, calm = closed_loop.guard_decision(g.ratio(const(problem[0]), const(U)), calm,
+                                           hysteresis)
+    U = _fallback_where(lambda *a: g.solve(*a, const(w)), use, (*problem, U), U)
+    return U, calm, use
 
 
 def _fallback_where(fn: Callable, use: Array, args: tuple, out: Array) -> Array:
