@@ -109,12 +109,18 @@ def ratios(rows: list[dict[str, Any]], name: str) -> dict[str, float]:
     return _stats(np.array([row[name]["ise"] / row["true"]["ise"] for row in rows]))
 
 
+def randomized_set(exp: Any, n: int, seed: int) -> scenarios.ScenarioSet:
+    """``n`` randomized scenarios of the case's schedule length from its steady-state map
+    (``scenarios.randomized``: a steady start, three reachable setpoints, fresh noise)."""
+    steady = scenarios.steady_state_map(exp.system, 200, seed)
+    return scenarios.randomized(exp.system, n=n, steps=exp.steps, tracked=exp.tracked,
+                                segments=3, seed=seed, steady=steady)
+
+
 def randomized(exp: Any, model: Any, n: int, seed: int, chunk: int = 64) -> dict[str, Any]:
     """``n`` randomized batched closed loops with the guard on, ``chunk`` at a time."""
     system = exp.system
-    steady = scenarios.steady_state_map(system, 200, seed)
-    sc = scenarios.randomized(system, n=n, steps=exp.steps, tracked=exp.tracked, segments=3,
-                              seed=seed, steady=steady)
+    sc = randomized_set(exp, n, seed)
     res = scenarios.run_batch(system, setup.controller(exp, "pinn", model), exp.settings, sc,
                               tracked=exp.tracked, chunk=min(n, chunk), progress=False)
     s = res["summary"]
@@ -151,15 +157,15 @@ def edge_setpoints(exp: Any, seed: int) -> np.ndarray:
     return X[pick][:, tr]
 
 
-def disturbance_set(exp: Any, seeds: int, seed: int) -> tuple[scenarios.ScenarioSet, list[str]]:
+def disturbance_set(exp: Any, seeds: int, edge: np.ndarray
+                    ) -> tuple[scenarios.ScenarioSet, list[str]]:
     """The disturbance scenarios from the case's start and schedule, ``seeds`` noise seeds
     each: every step of ``DISTURBANCES`` (the parameter stepped at mid-run), and setpoints at
-    the edge (``edge_setpoints``: the low edge for the first half, the high edge after);
-    the scenario set (parameters (N, steps)) and each scenario's kind."""
+    the edge ``edge`` (2, n_tracked) (``edge_setpoints``: the low edge for the first half,
+    the high edge after); the scenario set (parameters (N, steps)) and each scenario's kind."""
     system, steps = exp.system, exp.steps
     half = steps // 2
     kinds, sps, params = [], [], {k: [] for _, k, _ in DISTURBANCES[system.name]}
-    edge = edge_setpoints(exp, seed)
     for kind, name, factor in (*DISTURBANCES[system.name], ("edge setpoints", None, 1.0)):
         for _ in range(seeds):
             kinds.append(kind if name is None else f"{kind}: {name} x {factor:.3g}")
@@ -184,7 +190,8 @@ def disturbance_study(exp: Any, model: Any, seeds: int, seed: int = 0) -> dict[s
     """The disturbance scenarios under the three controllers, batched on the accurate plant:
     per kind the ISE ratios against the true-model MPC, the guard's share of steps,
     predictor failures and violations."""
-    sc, kinds = disturbance_set(exp, seeds, seed)
+    edge = edge_setpoints(exp, seed)
+    sc, kinds = disturbance_set(exp, seeds, edge)
     ctrls = {"unguarded": closed_loop.pinn_controller(model),
              "guarded": setup.controller(exp, "pinn", model),
              "true": setup.controller(exp, "true")}
@@ -192,7 +199,7 @@ def disturbance_study(exp: Any, model: Any, seeds: int, seed: int = 0) -> dict[s
                                       progress=False) for name, c in ctrls.items()}
     ise = {n: np.asarray(r["summary"]["ise"]) for n, r in runs.items()}
     active = runs["guarded"]["records"]["guard_active"]
-    out: dict[str, Any] = {"setpoint_edges": edge_setpoints(exp, seed).tolist(),
+    out: dict[str, Any] = {"setpoint_edges": edge.tolist(),
                            "kinds": {}, "wall_s": {n: r["summary"]["wall_s"]
                                                    for n, r in runs.items()}}
     for kind in dict.fromkeys(kinds):
@@ -215,9 +222,7 @@ def tolerance_study(exp: Any, model: Any, n: int, seed: int, tolerances: list[fl
     MPC and under the PINN-MPC guarded at each tolerance: per tolerance the ISE ratios
     against the true-model MPC per scenario and the share of steps on the fallback."""
     system = exp.system
-    steady = scenarios.steady_state_map(system, 200, seed)
-    sc = scenarios.randomized(system, n=n, steps=exp.steps, tracked=exp.tracked, segments=3,
-                              seed=seed, steady=steady)
+    sc = randomized_set(exp, n, seed)
 
     def run(ctrl):
         return scenarios.run_batch(system, ctrl, exp.settings, sc, tracked=exp.tracked,

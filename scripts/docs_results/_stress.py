@@ -16,6 +16,31 @@ def _fmt(x: float) -> str:
     return f"{x:.4g}"
 
 
+def _spread(r: dict[str, float]) -> str:
+    """A ratio's median, p95 and max."""
+    return f"{_fmt(r['median'])}, {_fmt(r['p95'])}, {_fmt(r['max'])}"
+
+
+def _batch_table(record: dict[str, Any], key: str, title: str, share_digits: int
+                 ) -> list[str]:
+    """The table of the batched guarded runs under ``key`` of each case (``randomized``,
+    ``scale``), the share of steps on the fallback to ``share_digits`` decimals (percent)."""
+    rows = [(case, r[key]) for case, r in record["cases"].items() if r.get(key)]
+    if not rows:
+        return []
+    lines = ["", title, "",
+             "| case | scenarios | closed-loop steps | steps on the fallback | largest bound / "
+             "tolerance | predictor failures | bound / move violation | steps/s |",
+             "|---|---|---|---|---|---|---|---|"]
+    for case, z in rows:
+        lines.append(f"| {case} | {z['n']} | {z['steps_total']} | {z['guard_steps']} "
+                     f"({100 * z['guard_share']:.{share_digits}f} %) | "
+                     f"{_fmt(z['guard_bound_max'])} | {z['predictor_failures']} | "
+                     f"{z['max_bound_violation']:.2g} / {z['max_move_violation']:.2g} | "
+                     f"{z['steps_per_s']:.0f} |")
+    return lines
+
+
 def report(record: dict[str, Any]) -> str:
     """``stress.md``: one table of the starts, one of the randomized runs, one of coverage."""
     lines = ["# Stress study: the guarded PINN-MPC away from operation", "",
@@ -34,22 +59,14 @@ def report(record: dict[str, Any]) -> str:
                    for row in r["starts"] for n in CONTROLLERS)
         fails = sum(row["guarded"]["predictor_failures"] for row in r["starts"])
         ms = r["solve_ms_median"]
-        lines.append(f"| {case} | {_fmt(u['median'])}, {_fmt(u['p95'])}, {_fmt(u['max'])} | "
-                     f"{_fmt(g['median'])}, {_fmt(g['p95'])}, {_fmt(g['max'])} | "
+        lines.append(f"| {case} | {_spread(u)} | {_spread(g)} | "
                      f"{100 * r['guard_share']:.1f} % | {fails} | {viol:.2g} | "
                      f"{_fmt(ms['unguarded'])} / {_fmt(ms['guarded'])} / {_fmt(ms['true'])} |")
-    lines += ["", "Randomized batched closed loops with the guard on:", "",
-              "| case | scenarios | closed-loop steps | steps on the fallback | largest bound / "
-              "tolerance | predictor failures | bound / move violation | steps/s |",
-              "|---|---|---|---|---|---|---|---|"]
-    for case, r in record["cases"].items():
-        z = r.get("randomized")
-        if z:
-            lines.append(f"| {case} | {z['n']} | {z['steps_total']} | {z['guard_steps']} "
-                         f"({100 * z['guard_share']:.2f} %) | {_fmt(z['guard_bound_max'])} | "
-                         f"{z['predictor_failures']} | {z['max_bound_violation']:.2g} / "
-                         f"{z['max_move_violation']:.2g} | {z['steps_per_s']:.0f} |")
-    lines += _disturbance_lines(record) + _tolerance_lines(record) + _scale_lines(record)
+    lines += _batch_table(record, "randomized", "Randomized batched closed loops with the "
+                          "guard on:", 2)
+    lines += _disturbance_lines(record) + _tolerance_lines(record) + _batch_table(
+        record, "scale", "Nominal operation at scale (randomized batched closed loops with the "
+        "guard on, the accurate plant):", 3)
     lines += ["", "Bound coverage on the evaluation sets (raw / calibrated) and the calibrated "
               "tightness (median bound over true error):", "",
               "| case | set | state | coverage raw | coverage calibrated | tightness median |",
@@ -81,9 +98,8 @@ def _disturbance_lines(record: dict[str, Any]) -> list[str]:
              "bound or move violation |", "|---|---|---|---|---|---|---|"]
     for case, kind, v in rows:
         u, g = v["unguarded_over_true"], v["guarded_over_true"]
-        lines.append(f"| {case} | {kind} | {_fmt(u['median'])}, {_fmt(u['p95'])}, "
-                     f"{_fmt(u['max'])} | {_fmt(g['median'])}, {_fmt(g['p95'])}, "
-                     f"{_fmt(g['max'])} | {100 * v['guard_share']:.1f} % | "
+        lines.append(f"| {case} | {kind} | {_spread(u)} | {_spread(g)} | "
+                     f"{100 * v['guard_share']:.1f} % | "
                      f"{v['predictor_failures']} | {v['max_violation']:.2g} |")
     return lines
 
@@ -98,30 +114,11 @@ def _tolerance_lines(record: dict[str, Any]) -> list[str]:
              "fallback | largest bound or move violation |", "|---|---|---|---|---|"]
     for case, z in rows:
         u = z["unguarded_over_true"]
-        lines.append(f"| {case} | none (unguarded) | {_fmt(u['median'])}, {_fmt(u['p95'])}, "
-                     f"{_fmt(u['max'])} | 0 | |")
+        lines.append(f"| {case} | none (unguarded) | {_spread(u)} | 0 | |")
         for tol, v in z["tolerances"].items():
             g = v["guarded_over_true"]
-            lines.append(f"| {case} | {tol} | {_fmt(g['median'])}, {_fmt(g['p95'])}, "
-                         f"{_fmt(g['max'])} | {100 * v['guard_share']:.2f} % | "
+            lines.append(f"| {case} | {tol} | {_spread(g)} | {100 * v['guard_share']:.2f} % | "
                          f"{v['max_violation']:.2g} |")
-    return lines
-
-
-def _scale_lines(record: dict[str, Any]) -> list[str]:
-    rows = [(case, r["scale"]) for case, r in record["cases"].items() if r.get("scale")]
-    if not rows:
-        return []
-    lines = ["", "Nominal operation at scale (randomized batched closed loops with the guard "
-             "on, the accurate plant):", "",
-             "| case | scenarios | closed-loop steps | steps on the fallback | largest bound / "
-             "tolerance | predictor failures | bound / move violation | steps/s |",
-             "|---|---|---|---|---|---|---|---|"]
-    for case, z in rows:
-        lines.append(f"| {case} | {z['n']} | {z['steps_total']} | {z['guard_steps']} "
-                     f"({100 * z['guard_share']:.3f} %) | {_fmt(z['guard_bound_max'])} | "
-                     f"{z['predictor_failures']} | {z['max_bound_violation']:.2g} / "
-                     f"{z['max_move_violation']:.2g} | {z['steps_per_s']:.0f} |")
     return lines
 
 
