@@ -97,6 +97,13 @@ _TAYLOR = 8
 _SQUARINGS = 16
 
 
+def _solve(A: Array, b: Array) -> Array:
+    """A^{-1} b for a small square A (n, n) and b (n,) or (n, m); a division when n = 1."""
+    if A.shape[-1] == 1:
+        return b / A[0, 0]
+    return jnp.linalg.solve(A, b)
+
+
 def _reduced(system: Any, p: Mapping[str, Array], x: Array, z: Array, u: Array
              ) -> tuple[Array, Array, Array, Array]:
     """At one point: the reduced rate f(x, z*(x, u), u) (n_diff,), its Jacobian in x (n_diff,
@@ -109,12 +116,12 @@ def _reduced(system: Any, p: Mapping[str, Array], x: Array, z: Array, u: Array
 
     def newton(zk, _):
         g = system.g(x, zk, u, p)
-        return zk - jnp.linalg.solve(jax.jacfwd(lambda c: system.g(x, c, u, p))(zk), g), None
+        return zk - _solve(jax.jacfwd(lambda c: system.g(x, c, u, p))(zk), g), None
 
-    z_star, _ = jax.lax.scan(newton, z, None, length=_NEWTON)
+    z_star, _ = jax.lax.scan(newton, z, None, length=_NEWTON, unroll=True)
     fx, fz = jax.jacfwd(lambda a, c: system.f(a, c, u, p), argnums=(0, 1))(x, z_star)
     gx, gz = jax.jacfwd(lambda a, c: system.g(a, c, u, p), argnums=(0, 1))(x, z_star)
-    dz = -jnp.linalg.solve(gz, gx)
+    dz = -_solve(gz, gx)
     return system.f(x, z_star, u, p), fx + fz @ dz, z_star, dz
 
 
@@ -123,6 +130,8 @@ def expm(A: Array) -> Array:
     1-norm (at most ``_SQUARINGS``), squared back s times; branch-free, so cheap under vmap
     (``jax.scipy.linalg.expm`` evaluates every Pade order there)."""
     n = A.shape[-1]
+    if n == 1:
+        return jnp.exp(A)
     norm = jnp.max(jnp.sum(jnp.abs(A), axis=-2))
     sq = jnp.clip(jnp.ceil(jnp.log2(jnp.maximum(norm, 1e-300))) + 1, 0, _SQUARINGS)
     B = A / 2.0**sq
@@ -218,6 +227,40 @@ def step_bound(model: Any, x: Array, u: Array, settings: BoundSettings = DEFAULT
     return local_bound(model, x, u, model.system.dt, settings)
 
 
+_DENSE_MAX = 48
+"""The largest N n_diff for which a horizon's transitions come from one triangular solve
+(``_propagate_dense``) rather than a scan over the steps."""
+
+
+def _propagate_scan(growth: Array, b: Array) -> Array:
+    """B_k = sum_{j <= k} |Φ_k ... Φ_{j+1}| b_j (N, nd) for growth Φ (N, nd, nd), b (N, nd)."""
+    n, nd = b.shape
+    eye = jnp.eye(nd, dtype=b.dtype)
+
+    def body(T, k):
+        # T[j] = Φ_{k-1} ... Φ_{j+1} for j < k (identity at j = k - 1); now add step k
+        T = jnp.einsum("ab,jbc->jac", growth[k], T)
+        T = T.at[k].set(eye)
+        live = (jnp.arange(n) <= k)[:, None]
+        B = jnp.sum(jnp.where(live, jnp.einsum("jab,jb->ja", jnp.abs(T), b), 0.0), axis=0)
+        return T, B
+
+    return jax.lax.scan(body, jnp.zeros((n, nd, nd), b.dtype), jnp.arange(n))[1]
+
+
+def _propagate_dense(growth: Array, b: Array) -> Array:
+    """As ``_propagate_scan``: e_k = Φ_k e_{k-1} + l_k, so e = (I - L)^{-1} l with Φ_k on the
+    block subdiagonal of L, and the block (k, j) of (I - L)^{-1} is Φ_k ... Φ_{j+1} (forward
+    substitution, one triangular solve)."""
+    n, nd = b.shape
+    sub = jnp.zeros((n, nd, n, nd), b.dtype).at[jnp.arange(1, n), :, jnp.arange(n - 1)].set(
+        growth[1:])
+    eye = jnp.eye(n * nd, dtype=b.dtype)
+    T = jax.scipy.linalg.solve_triangular(eye - sub.reshape(n * nd, n * nd), eye, lower=True,
+                                          unit_diagonal=True)
+    return (jnp.abs(T) @ b.reshape(-1)).reshape(n, nd)
+
+
 def horizon_bound(model: Any, x0: Array, us: Array, settings: BoundSettings = DEFAULT,
                   xs: Array | None = None) -> Array:
     """The bound (N, nx) on the error of the recursive prediction over N steps from x0 (nx,)
@@ -237,17 +280,7 @@ def horizon_bound(model: Any, x0: Array, us: Array, settings: BoundSettings = DE
     dt = jnp.asarray(system.dt, jnp.float64)
     loc = jax.vmap(lambda x, u: _local(model, x, u, dt, settings))(starts, us)
     n = us.shape[0]
-    eye = jnp.eye(nd, dtype=jnp.float64)
-
-    def body(T, k):
-        # T[j] = Φ_{k-1} ... Φ_{j+1} for j < k (identity at j = k - 1); now add step k
-        T = jnp.einsum("ab,jbc->jac", loc.growth[k], T)
-        T = T.at[k].set(eye)
-        live = (jnp.arange(n) <= k)[:, None]
-        B = jnp.sum(jnp.where(live, jnp.einsum("jab,jb->ja", jnp.abs(T), loc.b), 0.0), axis=0)
-        return T, B
-
-    _, Bx = jax.lax.scan(body, jnp.zeros((n, nd, nd), jnp.float64), jnp.arange(n))
+    Bx = (_propagate_dense if n * nd <= _DENSE_MAX else _propagate_scan)(loc.growth, loc.b)
     Bz = loc.alg + jnp.einsum("kij,kj->ki", loc.dz, Bx)
     return jnp.concatenate([Bx, Bz], axis=-1)
 
