@@ -28,6 +28,9 @@ hold ``guard_bound`` (bound over tolerance) and ``guard_active``, the summary
 integrator's linear solver raising) or returns non-finite states is counted in
 ``predictor_failures`` and its step falls back as above; it never stops the loop.
 
+One sample of the policy is ``cycle`` (on a ``Loop`` from ``build_loop``, from the state
+``start`` gives): the sequential loop and the plant-network service (``pinn_jax.opcua``) call it.
+
 One summary builder (``summarise``; ``single`` for one scenario) gives ``summary.json`` and
 ``scenarios.json`` the same figures under the same names (``SUMMARY_KEYS``).
 
@@ -56,6 +59,15 @@ from pinn_jax.closed_loop._controllers import (
     true_controller,
     true_controller_on,
     true_integrator,
+)
+from pinn_jax.closed_loop._cycle import (
+    Loop,
+    LoopState,
+    build_loop,
+    compile_loop,
+    cycle,
+    new_records,
+    start,
 )
 from pinn_jax.closed_loop._guard import (
     FALLBACKS,
@@ -103,6 +115,13 @@ from pinn_jax.closed_loop._summary import (
 )
 
 __all__ = [
+    "Loop",
+    "LoopState",
+    "build_loop",
+    "compile_loop",
+    "cycle",
+    "new_records",
+    "start",
     "AGGREGATED",
     "FALLBACKS",
     "Guard",
