@@ -285,7 +285,7 @@ def find_model_dir(path: str) -> str:
     ``path`` itself when it is a directory; otherwise a relative ``models/NAME`` (the configs'
     ``model_dir``) names the shipped model ``NAME`` in ``SHIPPED_DIR``, so that an installed
     package finds its models from any working directory.  Raises ``ModelFileError`` naming
-    ``path`` when neither exists.
+    ``path`` and the locations tried when neither exists.
     """
     if not isinstance(path, (str, os.PathLike)):
         raise ModelFileError(f"model directory must be a path, got {path!r}")
@@ -298,8 +298,9 @@ def find_model_dir(path: str) -> str:
         if os.path.isdir(shipped):
             return shipped
         raise ModelFileError(f"model directory {path!r} does not exist, and {parts[1]!r} is not "
-                             f"a shipped model ({', '.join(shipped_models()) or 'none'})")
-    raise ModelFileError(f"model directory {path!r} does not exist")
+                             f"a shipped model ({', '.join(shipped_models()) or 'none'}); tried "
+                             f"{os.path.abspath(path)}, {shipped}")
+    raise ModelFileError(f"model directory {path!r} does not exist; tried {os.path.abspath(path)}")
 
 
 def record_bound(path: str, bound: Mapping[str, Any]) -> str:

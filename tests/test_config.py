@@ -182,3 +182,34 @@ def test_mpc_cli_exits_2_naming_the_folder_to_rename(tmp_path):
     assert "holds a folder 'model'" in p.stderr and "rename that folder" in p.stderr
     assert "No match in the defaults list" not in p.stderr
     assert not (tmp_path / "outputs").exists()
+
+
+def test_init_from_resolves_a_models_path_as_load_pinn_does(tmp_path, monkeypatch):
+    import os
+
+    from pinn_jax import model
+
+    if "cstr" not in model.shipped_models():
+        pytest.skip("no shipped cstr model")
+    monkeypatch.chdir(tmp_path)  # no models/cstr here: the shipped model
+    shipped = os.path.join(model.SHIPPED_DIR, "cstr")
+    assert config.init_from_dir("models/cstr") == shipped == model.find_model_dir("models/cstr")
+    run = config.train_run(config.compose("train", ["case=cstr", "train.init_from=models/cstr"]))
+    assert run.init_from == shipped
+
+
+def test_a_bad_init_from_names_the_key_and_the_locations_tried(tmp_path, monkeypatch):
+    import os
+
+    from pinn_jax import model
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ValueError, match=r"config train.init_from='models/nothing': is not a "
+                                         r"model directory.*; tried ") as err:
+        config.init_from_dir("models/nothing")
+    assert str(tmp_path / "models" / "nothing") in str(err.value)
+    assert os.path.join(model.SHIPPED_DIR, "nothing") in str(err.value)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match=r"train.init_from='empty': is not a model directory "
+                                         r"\(no model.json in "):
+        config.init_from_dir("empty")

@@ -217,7 +217,8 @@ def test_a_relative_models_path_falls_back_to_the_shipped_model(tmp_path, monkey
     with pytest.raises(model.ModelFileError, match="'models/nothing' does not exist, and "
                                                    "'nothing' is not a shipped model"):
         model.find_model_dir("models/nothing")
-    with pytest.raises(model.ModelFileError, match="'elsewhere/cstr' does not exist$"):
+    with pytest.raises(model.ModelFileError,
+                       match=r"'elsewhere/cstr' does not exist; tried .*elsewhere/cstr$"):
         model.find_model_dir("elsewhere/cstr")
     # a local directory of that name comes first
     local = tmp_path / "models" / "cstr"

@@ -63,7 +63,14 @@ from pinn_jax.cli.config._schema import (
                                         TuneSetConfig,
                                         structured,
 )
-from pinn_jax.cli.config._train import TrainRun, eval_settings, train_run, train_settings, validate_train
+from pinn_jax.cli.config._train import (
+                                        TrainRun,
+                                        eval_settings,
+                                        init_from_dir,
+                                        train_run,
+                                        train_settings,
+                                        validate_train,
+)
 
 __all__ = ["CONFIG_KEYS", "CONF_DIR", "AdamConfig", "AppConfig", "ClosedLoopConfig",
            "EstimatorConfig", "EvalConfig", "Experiment", "LBFGSConfig", "MODELS", "MPCConfig",
@@ -72,7 +79,7 @@ __all__ = ["CONFIG_KEYS", "CONF_DIR", "AdamConfig", "AppConfig", "ClosedLoopConf
            "ScenariosConfig", "TrainConfig", "TrainRun", "TuneConfig", "TuneSet", "TuneSetConfig",
            "TuneSettings", "check_config_dir", "check_mpc_extras", "compose", "config_dir_of",
            "estimator_settings", "eval_settings", "experiment", "fail", "guard_config_dir",
-           "guard_settings", "measured",
+           "guard_settings", "init_from_dir", "measured",
            "model_name", "mpc_settings", "register", "scenario_settings", "setpoint_table",
            "shadowed_keys", "structured", "system", "tracked", "train_run", "train_settings",
            "tune_settings", "validate_closed_loop", "validate_scenarios", "validate_train",

@@ -205,8 +205,7 @@ def train_run(cfg: Any) -> TrainRun:
     t = cfg.train
     if t.fine_tune and t.init_from is None:
         fail("train.init_from", None, "preset=finetune needs train.init_from=<model directory>")
-    if t.init_from is not None and not os.path.isfile(os.path.join(str(t.init_from), "model.json")):
-        fail("train.init_from", t.init_from, "is not a model directory (no model.json)")
+    init_from = None if t.init_from is None else init_from_dir(str(t.init_from))
     gn = settings.gauss_newton
     if "gauss_newton" in settings.stages and gn.steps > 0:
         runs = [settings] + ([training.local_run_settings(settings)]
@@ -218,9 +217,24 @@ def train_run(cfg: Any) -> TrainRun:
                      f"the {run.net.depth} x {run.net.width} network has {n} parameters; the "
                      "Gauss-Newton stage forms J^T J explicitly: use a smaller network or "
                      "raise the limit")
-    return TrainRun(system, settings, ev, int(cfg.seed),
-                    None if t.init_from is None else str(t.init_from), bool(cfg.eval.figures),
+    return TrainRun(system, settings, ev, int(cfg.seed), init_from, bool(cfg.eval.figures),
                     _plant_data(system, settings))
+
+
+def init_from_dir(path: str) -> str:
+    """The model directory that ``train.init_from=path`` names, resolved as ``load_pinn`` and
+    ``model_dir`` resolve theirs (``pinn_jax.model.find_model_dir``: a relative
+    ``models/NAME`` that does not exist here is the shipped model ``NAME``), as an absolute
+    path.  Raises ``ValueError`` naming the key, the value and the locations tried."""
+    from pinn_jax.model import ModelFileError, find_model_dir
+
+    try:
+        found = find_model_dir(path)
+    except ModelFileError as err:
+        fail("train.init_from", path, f"is not a model directory: {err}")
+    if not os.path.isfile(os.path.join(found, "model.json")):
+        fail("train.init_from", path, f"is not a model directory (no model.json in {found})")
+    return found
 
 
 def _plant_data(system: System, settings: training.TrainSettings) -> Any:
