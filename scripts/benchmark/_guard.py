@@ -48,8 +48,9 @@ def guard_section(case: Case) -> dict[str, Any]:
     step = mpc.make_step(m.step, s)
     sol = step(x0, up, ref, jnp.zeros(exp.system.nx), jnp.tile(up, (s.M, 1)))
     args = (x0, up, ref, jnp.zeros(exp.system.nx), sol.plan, sol.x_pred)  # warm, as in the loop
-    fused = jax.jit(lambda *a: guarded.guard.check(a[0], *(lambda o: (o.plan, o.x_pred))(
-        step(*a)))[0])
+    # the solve is an output as in the loop, so that no part of the step is dead code here
+    fused = jax.jit(lambda *a: (lambda o: (o, guarded.guard.check(a[0], o.plan, o.x_pred)[0]))(
+        step(*a)))
     lat = {"bound": [], "step": [], "fused": []}
     for _ in range(ROUNDS):
         lat["bound"].append(latency(guarded.guard.bound, x0, sol.plan, sol.x_pred, n=400))
