@@ -28,7 +28,7 @@ install: $(STAMP)
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e ".[dev,peers,sweeps,interop]"
+	$(BIN)/pip install --quiet -e ".[dev,peers,sweeps,interop,opcua]"
 	touch $(STAMP)
 
 # the tests run in TEST_JOBS single-threaded worker processes (pytest-xdist), one per core; the

@@ -67,6 +67,7 @@ from pinn_jax.closed_loop._cycle import (
     compile_loop,
     cycle,
     new_records,
+    plant_step,
     start,
 )
 from pinn_jax.closed_loop._guard import (
@@ -121,6 +122,7 @@ __all__ = [
     "compile_loop",
     "cycle",
     "new_records",
+    "plant_step",
     "start",
     "AGGREGATED",
     "FALLBACKS",

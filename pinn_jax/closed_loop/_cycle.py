@@ -49,7 +49,9 @@ def _guarded_step(predictor: Callable, settings: mpc.MPCSettings, domain_fn: Cal
 
 
 @functools.lru_cache(maxsize=16)
-def _plant(system: System, integrator: reference.Integrator | None = None) -> Callable:
+def plant_step(system: System, integrator: reference.Integrator | None = None) -> Callable:
+    """The plant's sampling step ``(x, u) -> x_next``, jitted, on ``integrator`` (default: the
+    accurate reference); one function per (system, integrator), shared by every loop."""
     integ = reference.ACCURATE if integrator is None else integrator
     return jax.jit(lambda x, u: reference.simulate(system, x, u, system.dt, integrator=integ))
 
@@ -121,7 +123,7 @@ def build_loop(system: System, controller: Controller, settings: mpc.MPCSettings
                                 guard.check, system, guard.settings.hysteresis)
     else:
         step_fn = _jax_step(controller.predictor, settings, controller.domain_fn)
-    plant_fn = _plant(system if plant_system is None else plant_system, plant)
+    plant_fn = plant_step(system if plant_system is None else plant_system, plant)
     fb_step = None if guard is None else _jax_step(guard.fallback.predictor, settings, None)
     fb_pred = None if guard is None else _jitted(guard.fallback.predictor)
     return Loop(step_fn, _jitted(controller.predictor), plant_fn, est, estimator,

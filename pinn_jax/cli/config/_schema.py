@@ -180,6 +180,21 @@ class PlantConfig:
 
 
 @dataclass
+class OpcuaConfig:
+    # the plant network (pinn_jax.plant_server, pinn_jax.serve; extra "opcua")
+    endpoint: str = "opc.tcp://127.0.0.1:4840/pinn_jax/"
+    deterministic: bool = False  # the plant advances one sample per controller cycle
+    time_factor: float = 1.0  # plant time per wall time (real time: 1)
+    staleness_s: float | None = None  # plant seconds a measurement may lag; null: 1.5 dt
+    reject_limit: int = 3  # cycles in a row with a rejected measurement before holding
+    cycles: int = 0  # controller cycles to run (0: until stopped)
+    duration_s: float = 0.0  # plant_server in real time: wall seconds to serve (0: forever)
+    historian: str | None = "historian.db"  # SQLite file of the cycles (null: none)
+    tags: dict[str, Any] = field(default_factory=dict)  # node ids replacing the defaults
+    allow_insecure: bool = False
+
+
+@dataclass
 class SimulateConfig:
     steps: int = 200  # samples in the file
     inputs: str = "walk"  # walk: a random walk within the move limits | closed_loop: the MPC of model
@@ -322,6 +337,7 @@ class AppConfig:
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     scenarios: ScenariosConfig = field(default_factory=ScenariosConfig)
     tune: TuneConfig = field(default_factory=TuneConfig)
+    opcua: OpcuaConfig = field(default_factory=OpcuaConfig)
 
 
 def structured(overrides: dict | None = None) -> DictConfig:

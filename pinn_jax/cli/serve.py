@@ -1,0 +1,129 @@
+"""Hydra entry points of the plant network: ``python -m pinn_jax.plant_server`` (a simulated
+plant as an OPC UA server) and ``python -m pinn_jax.serve`` (the controller as an OPC UA
+client service), both on the closed-loop config (``case=``, ``plant.params``, ``mpc.*``)
+plus ``opcua.*``.
+
+    python -m pinn_jax.plant_server case=cstr opcua.allow_insecure=true opcua.time_factor=60
+    python -m pinn_jax.serve case=cstr model=pinn opcua.endpoint=opc.tcp://HOST:PORT/pinn_jax/
+
+A bad config (an unknown tag, a staleness limit <= 0, an endpoint that is not opc.tcp)
+exits 2 naming the key, before anything is written to the plant.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import sys
+from typing import Any
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from pinn_jax.cli import config, setup
+from pinn_jax.cli.runs import discard_run_dir
+
+config.register()
+log = logging.getLogger("pinn_jax.serve")
+
+
+def _opcua(cfg: Any) -> Any:
+    """The checked ``opcua`` section (``ValueError`` naming the key)."""
+    o = cfg.opcua
+    if not str(o.endpoint).startswith("opc.tcp://"):
+        raise ValueError(f"config opcua.endpoint={o.endpoint!r}: must be opc.tcp://HOST:PORT/PATH")
+    if o.staleness_s is not None and not o.staleness_s > 0:
+        raise ValueError(f"config opcua.staleness_s={o.staleness_s!r}: must be > 0 (plant s)")
+    if not o.time_factor > 0:
+        raise ValueError(f"config opcua.time_factor={o.time_factor!r}: must be > 0")
+    if o.reject_limit < 1 or o.cycles < 0:
+        raise ValueError(f"config opcua.reject_limit={o.reject_limit} / cycles={o.cycles}: "
+                         "need reject_limit >= 1 and cycles >= 0")
+    if not o.allow_insecure:
+        raise ValueError("config opcua.allow_insecure=false: this connection would be "
+                         "unsecured (no certificate or user configured); set "
+                         "opcua.allow_insecure=true to accept that")
+    log.warning("unsecured OPC UA connection to %s (opcua.allow_insecure=true)", o.endpoint)
+    return o
+
+
+def _tags(exp: Any, o: Any) -> Any:
+    from pinn_jax import opcua
+
+    return opcua.tag_map(exp.system, exp.tracked, OmegaConf.to_container(o.tags) or None)
+
+
+def plant_server(cfg: Any) -> dict[str, Any]:
+    """Serve the plant of ``cfg`` until ``opcua.duration_s`` (real time) or forever."""
+    from pinn_jax import opcua
+
+    exp = setup.experiment(cfg)
+    o = _opcua(cfg)
+    srv = opcua.PlantServer(exp.system, _tags(exp, o), exp.x0, exp.u_prev, exp.setpoint,
+                            endpoint=o.endpoint, seed=exp.seed,
+                            deterministic=bool(o.deterministic),
+                            time_factor=float(o.time_factor), plant_system=exp.plant_system)
+
+    async def main() -> None:
+        await srv.start()
+        try:
+            if o.deterministic or o.duration_s <= 0:
+                await asyncio.Event().wait() if o.duration_s <= 0 else asyncio.sleep(o.duration_s)
+            else:
+                await srv.run(float(o.duration_s))
+        finally:
+            await srv.stop()
+
+    asyncio.run(main())
+    return {"samples": srv.state.k}
+
+
+def serve(cfg: Any) -> dict[str, Any]:
+    """Run the controller service of ``cfg``; its summary."""
+    from pinn_jax import historian, opcua
+
+    exp = setup.experiment(cfg)
+    o = _opcua(cfg)
+    tags = _tags(exp, o)
+    ctrl = setup.controller(exp)
+    plan = opcua.Plan(exp.system, ctrl, exp.settings, exp.tracked, exp.measured, exp.estimator,
+                      exp.x0, exp.u_prev)
+    s = opcua.ServiceSettings(str(o.endpoint), bool(o.deterministic), float(o.time_factor),
+                              o.staleness_s, int(o.reject_limit), int(o.cycles))
+    h = None if o.historian is None else historian.Historian(str(o.historian),
+                                                             historian.meta_of(exp.system))
+    try:
+        return asyncio.run(opcua.Service(plan, tags, s, h).run())
+    finally:
+        if h is not None:
+            h.close()
+
+
+def _main(fn: Any, cfg: DictConfig) -> None:
+    from hydra.core.hydra_config import HydraConfig
+
+    logging.getLogger("asyncua").setLevel(logging.WARNING)
+    out_dir = HydraConfig.get().runtime.output_dir
+    try:
+        out = fn(cfg)
+    except (ValueError, ImportError) as err:
+        discard_run_dir(out_dir)
+        print(f"error: {err}", file=sys.stderr)
+        raise SystemExit(2) from err
+    print(json.dumps(out, indent=1, default=str))
+
+
+@config.guard_config_dir
+@hydra.main(version_base="1.3", config_path=config.CONF_DIR, config_name="mpc")
+def main_plant_server(cfg: DictConfig) -> None:
+    _main(plant_server, cfg)
+
+
+@config.guard_config_dir
+@hydra.main(version_base="1.3", config_path=config.CONF_DIR, config_name="mpc")
+def main_serve(cfg: DictConfig) -> None:
+    _main(serve, cfg)
+
+
+__all__ = ["main_plant_server", "main_serve", "plant_server", "serve"]

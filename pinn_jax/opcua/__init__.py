@@ -1,0 +1,14 @@
+"""pinn_jax on the plant network: a simulated plant as an OPC UA server (``PlantServer``,
+``python -m pinn_jax.plant_server``) and the controller as an OPC UA client service
+(``Service``, ``python -m pinn_jax.serve``), with the tag map (``tag_map``), the measurement
+checks (``check``) and the historian (``pinn_jax.historian``).  Needs the extra ``opcua``
+(asyncua)."""
+
+from pinn_jax.opcua._checks import REASONS, Reading, alarms, check
+from pinn_jax.opcua._plant import EPOCH, FAULTS, PlantServer
+from pinn_jax.opcua._service import Plan, Service, ServiceSettings, state_from_json, state_json
+from pinn_jax.opcua._tags import MODES, STATUS_TAGS, TagMap, default_tags, tag_map
+
+__all__ = ["EPOCH", "FAULTS", "MODES", "REASONS", "STATUS_TAGS", "Plan", "PlantServer",
+           "Reading", "Service", "ServiceSettings", "TagMap", "alarms", "check", "default_tags",
+           "state_from_json", "state_json", "tag_map"]

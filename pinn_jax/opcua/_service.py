@@ -1,0 +1,344 @@
+"""The controller as an OPC UA client service: each cycle it reads the measurements, checks
+them (``_checks``), runs one sample of the closed-loop policy (``closed_loop.cycle``: the
+estimator, the guarded MPC step, the fallback rules), writes the moves within the bounds and
+move limits, writes its status tags and appends the cycle to the historian.
+
+Modes (the operator-writable ``mode`` tag): ``auto`` moves the inputs; in ``manual`` and
+``hold`` the service writes no move and tracks the inputs it reads back, so that a switch to
+auto is bumpless.  Faults never escape the loop: a rejected measurement is replaced by the
+model's prediction (or skipped by the estimator); ``reject_limit`` cycles in a row with a
+rejection, or a failed predictor, hold the last move with an alarm; a lost connection is
+retried with backoff and the loop resumes from the inputs read back.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from typing import Any, NamedTuple
+
+import jax
+import numpy as np
+
+from pinn_jax import closed_loop, mpc
+from pinn_jax.opcua import _checks
+from pinn_jax.opcua._plant import EPOCH
+from pinn_jax.opcua._tags import MODES, TagMap
+from pinn_jax.systems.base import System
+
+log = logging.getLogger("pinn_jax.serve")
+
+
+class ServiceSettings(NamedTuple):
+    """``opcua.*``: the server ``endpoint``; ``deterministic`` (advance the plant server one
+    sample per cycle) or real time scaled by ``time_factor``; ``staleness_s`` (plant
+    seconds a measurement may lag the newest one; None: 1.5 sampling periods);
+    ``reject_limit`` (cycles in a row with a rejected measurement before holding);
+    ``cycles`` (0: until stopped); the reconnect backoff, from ``reconnect_s`` doubling up
+    to ``reconnect_max_s``."""
+
+    endpoint: str
+    deterministic: bool = False
+    time_factor: float = 1.0
+    staleness_s: float | None = None
+    reject_limit: int = 3
+    cycles: int = 0
+    reconnect_s: float = 0.2
+    reconnect_max_s: float = 5.0
+
+
+class Plan(NamedTuple):
+    """What the service controls: the system, the controller and its MPC settings, the
+    tracked and measured states, the estimator, the start state and input."""
+
+    system: System
+    controller: closed_loop.Controller
+    settings: mpc.MPCSettings
+    tracked: tuple[int, ...]
+    measured: tuple[int, ...] | None
+    estimator: Any
+    x0: np.ndarray
+    u_prev: np.ndarray
+
+
+_IO_ERRORS = (OSError, ConnectionError, asyncio.TimeoutError, EOFError)
+
+
+def _is_io_error(err: BaseException) -> bool:
+    from asyncua import ua
+
+    return isinstance(err, (*_IO_ERRORS, ua.UaError))
+
+
+def state_json(state: closed_loop.LoopState) -> dict[str, Any]:
+    """The controller state as JSON-ready lists (the estimator's state as its leaves)."""
+    leaves = None if state.est_state is None else [
+        np.asarray(a).tolist() for a in jax.tree_util.tree_leaves(state.est_state)]
+    arr = lambda a: None if a is None else np.asarray(a, np.float64).tolist()  # noqa: E731
+    return {"u_last": arr(state.u_last), "plan": arr(state.plan), "x_warm": arr(state.x_warm),
+            "dist": arr(state.dist), "last_meas": arr(state.last_meas),
+            "last_u": arr(state.last_u), "est": leaves, "calm": int(state.calm),
+            "guarded": bool(state.guarded)}
+
+
+def state_from_json(js: dict[str, Any], start: closed_loop.LoopState
+                    ) -> closed_loop.LoopState:
+    """The controller state of ``state_json``, the estimator's structure from ``start``."""
+    arr = lambda a: None if a is None else np.asarray(  # noqa: E731
+        [[np.nan if v is None else v for v in r] if isinstance(r, list) else
+         (np.nan if r is None else r) for r in a], np.float64)
+    est = start.est_state
+    if est is not None and js["est"] is not None:
+        treedef = jax.tree_util.tree_structure(est)
+        est = jax.tree_util.tree_unflatten(treedef, [np.asarray(v) for v in js["est"]])
+    return closed_loop.LoopState(arr(js["u_last"]), arr(js["plan"]), arr(js["x_warm"]),
+                                 arr(js["dist"]), arr(js["last_meas"]), arr(js["last_u"]),
+                                 est, int(js["calm"]), bool(js["guarded"]))
+
+
+class Service:
+    """One control loop on an OPC UA server: ``await run()`` connects, cycles and returns a
+    summary; ``moves`` holds every move written."""
+
+    def __init__(self, plan: Plan, tags: TagMap, settings: ServiceSettings,
+                 historian: Any = None, security: Any = None) -> None:
+        self.plan, self.tags, self.s = plan, tags, settings
+        self.historian, self.security = historian, security
+        sysm = plan.system
+        self.loop = closed_loop.build_loop(sysm, plan.controller, plan.settings, plan.x0,
+                                           plan.u_prev, plan.measured, plan.estimator, None)
+        self.state = closed_loop.start(self.loop, plan.settings, plan.x0, plan.u_prev)
+        self.compile_s = closed_loop.compile_loop(self.loop, self.state, plan.x0, sysm.nx)
+        self.k, self.first, self.mode = 0, True, "auto"
+        self.period = sysm.dt * sysm.seconds_per_time_unit
+        self.staleness = 1.5 * self.period if settings.staleness_s is None else float(
+            settings.staleness_s)
+        self.limits = closed_loop.input_limits(sysm)
+        self.client: Any = None
+        self.nodes: dict[str, list[Any]] = {}
+        self.moves: list[np.ndarray] = []
+        self.counts = {"cycles": 0, "rejected": 0, "held": 0, "reconnects": 0,
+                       "overruns": 0, "predictor_failures": 0, "guard_steps": 0}
+        self.solve_ms: list[float] = []
+        self.cycle_ms: list[float] = []
+        self.rejected_run = 0
+        if historian is not None:
+            self._resume(historian.last())
+
+    def _resume(self, last: dict[str, Any] | None) -> None:
+        """Continue after the historian's last committed cycle: its controller state, mode
+        and cycle count."""
+        if last is None or last["state"] is None:
+            return
+        self.state = state_from_json(last["state"], self.state)
+        self.k, self.first, self.mode = int(last["k"]) + 1, False, str(last["mode"])
+
+    # ------------------------------------------------------------------ connection
+    async def connect(self) -> None:
+        """Connect and resolve every tag (``ValueError`` naming an unknown node id)."""
+        from asyncua import Client, ua
+
+        self.client = Client(self.s.endpoint, timeout=4)
+        if self.security is not None:
+            await self.security.apply_client(self.client)
+        await self.client.connect()
+        t = self.tags
+        groups = {"states": t.states, "inputs": t.inputs, "setpoints": t.setpoints,
+                  "status": tuple(t.status[k] for k in sorted(t.status))}
+        self.nodes = {g: [self.client.get_node(ua.NodeId.from_string(n)) for n in ids]
+                      for g, ids in groups.items()}
+        self.status_names = sorted(t.status)
+        every = [n for g in groups for n in self.nodes[g]]
+        values = await self.client.read_attributes(every, ua.AttributeIds.NodeClass)
+        for node, dv in zip(every, values, strict=True):
+            if not dv.StatusCode.is_good():
+                await self.client.disconnect()
+                raise ValueError(f"config opcua.tags: node {node.nodeid.to_string()!r} is "
+                                 f"unknown on {self.s.endpoint} ({dv.StatusCode.name})")
+        self.plant_obj = self.client.get_node(ua.NodeId.from_string(t.plant))
+        self.advance = self.client.get_node(ua.NodeId.from_string(t.advance))
+
+    async def _reconnect(self) -> None:
+        """Retry the connection with doubling backoff until it holds."""
+        wait = self.s.reconnect_s
+        while True:
+            self.counts["reconnects"] += 1
+            try:
+                if self.client is not None:
+                    try:
+                        await self.client.disconnect()
+                    except Exception:  # the old session is gone either way
+                        pass
+                await self.connect()
+                log.warning("reconnected to %s", self.s.endpoint)
+                return
+            except Exception as err:  # noqa: BLE001 - every failure retries
+                if isinstance(err, ValueError):
+                    raise
+                log.warning("reconnect to %s failed (%s); retry in %.1f s", self.s.endpoint,
+                            type(err).__name__, wait)
+                await asyncio.sleep(wait)
+                wait = min(2 * wait, self.s.reconnect_max_s)
+
+    # ------------------------------------------------------------------ one cycle
+    async def _read(self) -> tuple[_checks.Reading, np.ndarray, np.ndarray, str]:
+        from asyncua import ua
+
+        sysm = self.plan.system
+        n = self.nodes
+        every = [*n["states"], *n["inputs"], *n["setpoints"], *n["status"]]
+        dvs = await self.client.read_attributes(every, ua.AttributeIds.Value)
+        xs, us = dvs[:sysm.nx], dvs[sysm.nx:sysm.nx + sysm.nu]
+        sps = dvs[sysm.nx + sysm.nu:sysm.nx + sysm.nu + len(n["setpoints"])]
+        status = dict(zip(self.status_names, dvs[len(every) - len(n["status"]):], strict=True))
+        val = np.array([np.nan if d.Value is None or d.Value.Value is None else
+                        float(d.Value.Value) for d in xs])
+        code = np.array([int(d.StatusCode.value) for d in xs], np.int64)
+        stamps = [d.SourceTimestamp for d in xs]
+        secs = np.array([np.nan if s is None else (s.replace(tzinfo=EPOCH.tzinfo) - EPOCH)
+                         .total_seconds() for s in stamps])
+        newest = np.nanmax(secs) if np.any(np.isfinite(secs)) else np.nan
+        age = np.where(np.isfinite(secs), newest - secs, np.inf)
+        u_read = np.array([float(d.Value.Value) for d in us], np.float64)
+        sp = np.array([float(d.Value.Value) for d in sps], np.float64)
+        mode = str(status["mode"].Value.Value)
+        return _checks.Reading(val, code, age), u_read, sp, mode
+
+    def _measurement(self, reading: _checks.Reading, why: np.ndarray) -> np.ndarray:
+        """The measurement the policy sees: rejected states replaced by the model's one-step
+        prediction from the last state used (with an estimator: NaN, which it skips)."""
+        xm = np.where(why == 0, reading.value, np.nan)
+        if not np.any(why) or self.loop.est is not None or self.state.last_meas is None:
+            return xm
+        pred = np.asarray(self.loop.predict1(self.state.last_meas, self.state.last_u))
+        return np.where(why == 0, xm, pred)
+
+    def _control(self, xm: np.ndarray, sp: np.ndarray, u_read: np.ndarray, hold: bool
+                 ) -> tuple[np.ndarray | None, dict[str, Any]]:
+        """One sample of the policy; the move to write (None: none) and the record row."""
+        sysm, st = self.plan.system, self.plan.settings
+        rec = closed_loop.new_records(sysm, st, 1, xm)
+        x_ref = np.zeros(sysm.nx)
+        x_ref[np.asarray(self.plan.tracked)] = sp
+        u, state = closed_loop.cycle(0, self.first, xm, x_ref, self.state, self.loop, st, rec)
+        if hold or self.mode != "auto":
+            held = np.tile(u_read, (st.M, 1))
+            state = state._replace(u_last=u_read, plan=held, x_warm=np.full_like(state.x_warm,
+                                                                                 np.nan),
+                                   last_u=None if state.last_meas is None else u_read)
+            u = None
+        self.state, self.first = state, False
+        return u, rec
+
+    def _safe(self, u: np.ndarray, u_read: np.ndarray) -> np.ndarray:
+        """``u`` within the input bounds and one move limit of the input read back."""
+        lim = self.limits
+        u = np.clip(u, np.maximum(lim.u_lo, u_read - lim.du_max),
+                    np.minimum(lim.u_hi, u_read + lim.du_max))
+        return np.asarray(u, np.float64)
+
+    async def _write_status(self, alarms: list[str], solve_ms: float, guard: bool) -> None:
+        from asyncua import ua
+
+        vals = {"heartbeat": ua.Variant(self.k, ua.VariantType.Int64),
+                "solve_ms": ua.Variant(float(solve_ms), ua.VariantType.Double),
+                "alarms": ua.Variant("; ".join(alarms), ua.VariantType.String),
+                "guard": ua.Variant(bool(guard), ua.VariantType.Boolean),
+                "overruns": ua.Variant(self.counts["overruns"], ua.VariantType.Int64)}
+        nodes = dict(zip(self.status_names, self.nodes["status"], strict=True))
+        names = [k for k in vals if k in nodes]
+        await self.client.write_values([nodes[k] for k in names], [vals[k] for k in names])
+
+    async def cycle(self) -> dict[str, Any]:
+        """One cycle: read, check, solve, write, record; the historian row."""
+        from asyncua import ua
+
+        t0 = time.perf_counter()
+        reading, u_read, sp, mode = await self._read()
+        if mode not in MODES:
+            mode = "hold"
+        self.mode = mode
+        sysm = self.plan.system
+        why = _checks.check(sysm, reading, self.staleness)
+        alarms = _checks.alarms(sysm, why)
+        self.rejected_run = self.rejected_run + 1 if np.any(why) else 0
+        self.counts["rejected"] += int(np.any(why))
+        hold = self.rejected_run >= self.s.reject_limit
+        if hold:
+            alarms.append(f"measurements rejected {self.rejected_run} cycles in a row: hold")
+        u, rec = self._control(self._measurement(reading, why), sp, u_read, hold)
+        if bool(rec["predictor_failed"][0]) or bool(rec["fallback"][0]) and not self.first:
+            if bool(rec["predictor_failed"][0]):
+                self.counts["predictor_failures"] += 1
+                alarms.append("predictor failed: hold")
+                u = None
+        if u is not None:
+            u = self._safe(u, u_read)
+            await self.client.write_values(self.nodes["inputs"], [
+                ua.Variant(float(v), ua.VariantType.Double) for v in u])
+        applied = u_read if u is None else u
+        self.counts["held"] += int(u is None and self.mode == "auto")
+        self.counts["guard_steps"] += int(rec["guard_active"][0])
+        solve_ms = 1e3 * float(rec["solve_time_s"][0])
+        await self._write_status(alarms, solve_ms, bool(rec["guard_active"][0]))
+        row = {"k": self.k, "t": self.k * sysm.dt, "wall_time": time.time(), "mode": self.mode,
+               "x_raw": reading.value, "status": reading.status, "rejected": why,
+               "x_estimate": rec["x_estimate"][0], "setpoint": sp, "u": applied,
+               "solve_ms": solve_ms, "guard": bool(rec["guard_active"][0]),
+               "guard_bound": float(rec["guard_bound"][0]), "alarms": alarms,
+               "state": state_json(self.state)}
+        if self.historian is not None:
+            self.historian.append(row)
+        self.moves.append(np.asarray(applied))
+        self.solve_ms.append(solve_ms)
+        self.cycle_ms.append(1e3 * (time.perf_counter() - t0))
+        self.counts["cycles"] += 1
+        self.k += 1
+        return row
+
+    async def run(self) -> dict[str, Any]:
+        """Cycle until ``settings.cycles`` are done (0: until cancelled); the summary."""
+        from asyncua import ua
+
+        await self.connect()
+        loop = asyncio.get_running_loop()
+        period = self.period / self.s.time_factor
+        t_next = loop.time()
+        done = 0
+        try:
+            while self.s.cycles == 0 or done < self.s.cycles:
+                try:
+                    await self.cycle()
+                    if self.s.deterministic:
+                        await self.plant_obj.call_method(self.advance)
+                except Exception as err:  # noqa: BLE001 - no fault escapes the loop
+                    if not _is_io_error(err) and not isinstance(err, ua.UaStatusCodeError):
+                        raise
+                    log.warning("cycle %d: %s: %s", self.k, type(err).__name__, err)
+                    await self._reconnect()
+                    continue
+                done += 1
+                if not self.s.deterministic:
+                    t_next += period
+                    lag = loop.time() - t_next
+                    if lag > 0:
+                        self.counts["overruns"] += 1
+                        t_next = loop.time()
+                    await asyncio.sleep(max(0.0, t_next - loop.time()))
+        finally:
+            try:
+                await self.client.disconnect()
+            except Exception:  # noqa: BLE001 - the connection may be gone already
+                pass
+        return self.summary()
+
+    def summary(self) -> dict[str, Any]:
+        """Counts, and the median / p95 of the solve and whole-cycle times (ms)."""
+        def stats(v: list[float]) -> dict[str, float]:
+            a = np.asarray(v if v else [np.nan])
+            return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95))}
+
+        return {**self.counts, "solve_ms": stats(self.solve_ms), "cycle_ms": stats(self.cycle_ms),
+                "overhead_ms": stats(list(np.subtract(self.cycle_ms, self.solve_ms))),
+                "mode": self.mode, "compile_s": self.compile_s}

@@ -1,0 +1,205 @@
+"""The plant network against a real asyncua server on localhost: the deterministic closed loop
+over OPC UA equals ``closed_loop.run`` bitwise; injected faults are rejected, alarmed and
+recorded, never escape; manual mode and a restart from the historian are bumpless; bad tags
+and settings name their key."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+
+import numpy as np
+import pytest
+
+pytest.importorskip("asyncua")
+
+from pinn_jax import data, historian, opcua  # noqa: E402
+from pinn_jax.cli import setup  # noqa: E402
+from pinn_jax.cli.serve import serve  # noqa: E402
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _exp(case: str = "cstr", steps: int = 12, config_dir: str | None = None):
+    return setup.experiment(setup.compose_case(case, ["seed=0"], config_dir=config_dir), steps)
+
+
+async def _loop(exp, ctrl, cycles, *, db=None, faults=(), actions=None, reject_limit=3):
+    """A plant server and a service on one event loop; faults (cycle, kind, state, samples,
+    value) are injected before the plant publishes that cycle's sample."""
+    tags = opcua.default_tags(exp.system, exp.tracked)
+    ep = f"opc.tcp://127.0.0.1:{_port()}/pinn_jax/"
+    srv = opcua.PlantServer(exp.system, tags, exp.x0, exp.u_prev, exp.setpoint, endpoint=ep,
+                            seed=exp.seed, deterministic=True, plant_system=exp.plant_system)
+    await srv.start()
+    plan = opcua.Plan(exp.system, ctrl, exp.settings, exp.tracked, exp.measured, exp.estimator,
+                      exp.x0, exp.u_prev)
+    settings = opcua.ServiceSettings(ep, deterministic=True, reject_limit=reject_limit)
+    svc = opcua.Service(plan, tags, settings, db)
+    rows = []
+    try:
+        await svc.connect()
+        for k in range(cycles):
+            for f in faults:
+                if f[0] == k + 1:
+                    srv.inject(*f[1:])
+            if actions and k in actions:
+                await actions[k](srv)
+            rows.append(await svc.cycle())
+            await svc.plant_obj.call_method(svc.advance)
+        await svc.client.disconnect()
+    finally:
+        await srv.stop()
+    return svc, srv, rows
+
+
+@pytest.fixture(scope="module")
+def cstr():
+    exp = _exp()
+    return exp, setup.controller(exp)
+
+
+def test_deterministic_loop_over_opcua_equals_the_closed_loop_bitwise(cstr):
+    exp, ctrl = cstr
+    ref = exp.run(ctrl, progress=False)["records"]
+    svc, srv, _ = asyncio.run(_loop(exp, ctrl, exp.steps))
+    tr = srv.trajectory()
+    assert np.array_equal(tr["u"], ref["u"])
+    assert np.array_equal(tr["x_plant"], ref["x_plant"])
+    assert svc.summary()["rejected"] == 0 and svc.summary()["held"] == 0
+
+
+@pytest.mark.parametrize("kind,value,reason", [("nan", 0.0, "nan"), ("bad", 0.0, "status"),
+                                               ("spike", 50.0, "range"),
+                                               ("freeze", 0.0, "stale")])
+def test_a_faulty_measurement_is_rejected_alarmed_recorded_and_the_moves_stay_feasible(
+        cstr, tmp_path, kind, value, reason):
+    exp, ctrl = cstr
+    h = historian.Historian(str(tmp_path / "h.db"), historian.meta_of(exp.system))
+    state = exp.system.state_names[0] if kind != "spike" else exp.system.state_names[0]
+    samples = 3 if kind != "freeze" else 4
+    svc, srv, rows = asyncio.run(_loop(exp, ctrl, exp.steps, db=h,
+                                       faults=[(2, kind, state, samples, value)]))
+    why = np.array([r["rejected"][0] for r in rows])
+    assert np.any(why == opcua.REASONS.index(reason)), why
+    assert any(f"{state}: {reason}" in "; ".join(r["alarms"]) for r in rows)
+    u = np.asarray(srv.trajectory()["u"])
+    lo, hi, du = exp.system.u_lo, exp.system.u_hi, exp.system.du_max
+    assert np.all(u >= lo) and np.all(u <= hi)
+    prev = np.vstack([exp.u_prev, u[:-1]])
+    assert np.all(np.abs(u - prev) <= du * (1 + 1e-12))
+    assert len(h.rows()) == exp.steps
+    h.close()
+
+
+def test_rejections_in_a_row_hold_the_last_move_with_an_alarm(cstr):
+    exp, ctrl = cstr
+    state = exp.system.state_names[1]
+    svc, srv, rows = asyncio.run(_loop(exp, ctrl, 8, faults=[(2, "bad", state, 6, 0.0)],
+                                       reject_limit=2))
+    held = [r for r in rows if any("hold" in a for a in r["alarms"])]
+    assert held and svc.summary()["held"] == len(held)
+    u = srv.trajectory()["u"]
+    first = rows.index(held[0])
+    assert np.array_equal(u[first], u[first - 1])
+
+
+def test_manual_mode_tracks_the_operator_and_auto_resumes_within_one_move(cstr):
+    exp, ctrl = cstr
+    u_op = np.clip(exp.u_prev + 0.5 * exp.system.du_max, exp.system.u_lo, exp.system.u_hi)
+
+    async def manual(srv):
+        await srv.nodes["mode"].write_value("manual")
+        for j, v in enumerate(u_op):
+            await srv.nodes[f"u{j}"].write_value(float(v))
+
+    async def auto(srv):
+        await srv.nodes["mode"].write_value("auto")
+
+    svc, srv, rows = asyncio.run(_loop(exp, ctrl, 8, actions={3: manual, 6: auto}))
+    u = srv.trajectory()["u"]
+    assert [r["mode"] for r in rows][3:6] == ["manual"] * 3
+    assert np.array_equal(u[5], u_op)  # the operator's input stands
+    assert np.all(np.abs(u[6] - u[5]) <= exp.system.du_max * (1 + 1e-12))
+
+
+def test_a_restarted_service_resumes_from_the_historian(cstr, tmp_path):
+    exp, ctrl = cstr
+    path = str(tmp_path / "h.db")
+    h = historian.Historian(path, historian.meta_of(exp.system))
+    asyncio.run(_loop(exp, ctrl, 4, db=h))
+    h.close()
+    h2 = historian.Historian(path, historian.meta_of(exp.system))
+    plan = opcua.Plan(exp.system, ctrl, exp.settings, exp.tracked, exp.measured, exp.estimator,
+                      exp.x0, exp.u_prev)
+    svc = opcua.Service(plan, opcua.default_tags(exp.system, exp.tracked),
+                        opcua.ServiceSettings("opc.tcp://127.0.0.1:1/"), h2)
+    last = h2.last()
+    assert svc.k == 4 and not svc.first
+    assert np.array_equal(svc.state.u_last, last["u"]) and np.array_equal(
+        svc.state.plan, np.asarray(last["state"]["plan"]))
+    h2.close()
+
+
+def test_history_export_is_plant_data(cstr, tmp_path):
+    exp, ctrl = cstr
+    path = str(tmp_path / "h.db")
+    h = historian.Historian(path, historian.meta_of(exp.system))
+    _, srv, _ = asyncio.run(_loop(exp, ctrl, 6, db=h, faults=[(3, "nan", "T", 1, 0.0)]))
+    h.close()
+    from pinn_jax.history import main
+
+    out = tmp_path / "run.csv"
+    assert main(["export", path, "--out", str(out)]) == 0
+    tr = data.read(str(out), exp.system)
+    assert tr.x.shape == (6, exp.system.nx) and np.isnan(tr.x[3, 1])
+    assert np.array_equal(tr.u, srv.trajectory()["u"])
+    assert main(["export", str(tmp_path / "none.db"), "--out", str(tmp_path / "x.csv")]) == 2
+    assert not (tmp_path / "x.csv").exists()
+
+
+def test_historian_of_another_plant_is_refused(tmp_path):
+    exp = _exp()
+    path = str(tmp_path / "h.db")
+    historian.Historian(path, historian.meta_of(exp.system)).close()
+    with pytest.raises(ValueError, match="another plant"):
+        historian.Historian(path, {**historian.meta_of(exp.system), "dt": 1.0})
+
+
+def test_bad_tags_and_settings_name_their_key():
+    exp = _exp()
+    with pytest.raises(ValueError, match="opcua.tags.states.nope"):
+        opcua.tag_map(exp.system, exp.tracked, {"states": {"nope": "ns=2;s=x"}})
+    with pytest.raises(ValueError, match="opcua.tags.inputs.F"):
+        opcua.tag_map(exp.system, exp.tracked, {"inputs": {exp.system.input_names[0]: 3}})
+    cfg = setup.compose_case("cstr", ["opcua.staleness_s=0", "opcua.allow_insecure=true"])
+    with pytest.raises(ValueError, match="opcua.staleness_s"):
+        serve(cfg)
+    with pytest.raises(ValueError, match="opcua.allow_insecure"):
+        serve(setup.compose_case("cstr", []))
+
+
+def test_an_unknown_node_id_is_refused_before_any_write(cstr):
+    exp, ctrl = cstr
+
+    async def go():
+        tags = opcua.default_tags(exp.system, exp.tracked)
+        ep = f"opc.tcp://127.0.0.1:{_port()}/pinn_jax/"
+        srv = opcua.PlantServer(exp.system, tags, exp.x0, exp.u_prev, exp.setpoint,
+                                endpoint=ep, seed=0, deterministic=True)
+        await srv.start()
+        bad = tags._replace(inputs=("ns=2;s=no.such.input",) + tags.inputs[1:])
+        plan = opcua.Plan(exp.system, ctrl, exp.settings, exp.tracked, None, None, exp.x0,
+                          exp.u_prev)
+        try:
+            with pytest.raises(ValueError, match="no.such.input"):
+                await opcua.Service(plan, bad, opcua.ServiceSettings(ep)).connect()
+            return [await srv.nodes[f"u{j}"].read_value() for j in range(exp.system.nu)]
+        finally:
+            await srv.stop()
+
+    assert np.array_equal(asyncio.run(go()), exp.u_prev)
