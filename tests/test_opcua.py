@@ -203,3 +203,95 @@ def test_an_unknown_node_id_is_refused_before_any_write(cstr):
             await srv.stop()
 
     assert np.array_equal(asyncio.run(go()), exp.u_prev)
+
+
+async def _run_with(exp, ctrl, cycles, event, *, db=None, security=(None, None), keep=None):
+    """``Service.run`` for ``cycles`` deterministic cycles while ``event(srv)`` runs once the
+    plant reaches sample 3 (a dropped connection, a restart)."""
+    tags = opcua.default_tags(exp.system, exp.tracked)
+    ep = f"opc.tcp://127.0.0.1:{_port()}/pinn_jax/"
+    srv = opcua.PlantServer(exp.system, tags, exp.x0, exp.u_prev, exp.setpoint, endpoint=ep,
+                            seed=exp.seed, deterministic=True, security=security[0])
+    await srv.start()
+    plan = opcua.Plan(exp.system, ctrl, exp.settings, exp.tracked, None, None, exp.x0,
+                      exp.u_prev)
+    svc = opcua.Service(plan, tags, opcua.ServiceSettings(ep, deterministic=True, cycles=cycles,
+                                                          reconnect_s=0.1), db, security[1])
+
+    async def trigger():
+        while srv.state.k < 3:
+            await asyncio.sleep(0.01)
+        if event is not None:
+            await event(srv)
+
+    try:
+        task = asyncio.create_task(trigger())
+        summary = await svc.run()
+        task.cancel()
+    finally:
+        if keep is not None:
+            keep.update(k=srv.state.k, u=[await srv.nodes[f"u{j}"].read_value()
+                                          for j in range(exp.system.nu)])
+        await srv.stop()
+    return svc, srv, summary
+
+
+@pytest.mark.parametrize("event", ["drop", "restart"])
+def test_the_loop_survives_a_dropped_connection_and_a_server_restart(cstr, tmp_path, event):
+    exp, ctrl = cstr
+    h = historian.Historian(str(tmp_path / "h.db"), historian.meta_of(exp.system))
+    fn = (lambda srv: srv.drop()) if event == "drop" else (lambda srv: srv.restart(0.3))
+    svc, srv, summary = asyncio.run(_run_with(exp, ctrl, 8, fn, db=h))
+    assert summary["reconnects"] >= 1 and summary["cycles"] == 8
+    assert [r["k"] for r in h.rows()] == list(range(8))
+    u = srv.trajectory()["u"]
+    assert len(u) == 8
+    prev = np.vstack([exp.u_prev, u[:-1]])
+    assert np.all(np.abs(u - prev) <= exp.system.du_max * (1 + 1e-12))
+    h.close()
+
+
+@pytest.fixture(scope="module")
+def certs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("certs")
+    paths = opcua.make_certificates(str(d))
+    users = d / "users"
+    users.write_text("operator:" + opcua.hash_password("s3cret") + "\n")
+    server = opcua.Security("SignAndEncrypt", paths["server_cert"], paths["server_key"],
+                            users_file=str(users))
+    client = lambda **kw: opcua.Security("SignAndEncrypt", paths["client_cert"],  # noqa: E731
+                                         paths["client_key"], paths["server_cert"], **kw)
+    return server, client
+
+
+def test_a_secure_loop_runs_and_the_password_stays_out_of_the_record(cstr, certs, tmp_path):
+    exp, ctrl = cstr
+    server, client = certs
+    h = historian.Historian(str(tmp_path / "h.db"), historian.meta_of(exp.system))
+    sec = client(user="operator", password="s3cret")
+    assert "s3cret" not in repr(sec)
+    _, srv, summary = asyncio.run(_run_with(exp, ctrl, 4, None, db=h, security=(server, sec)))
+    assert summary["cycles"] == 4 and len(srv.trajectory()["u"]) == 4
+    h.close()
+    assert b"s3cret" not in (tmp_path / "h.db").read_bytes()
+
+
+@pytest.mark.parametrize("who,match", [("wrong password", "BadUserAccessDenied"),
+                                       ("no certificate", "a certificate is needed"),
+                                       ("anonymous", "BadUserAccessDenied")])
+def test_refused_sessions_name_the_reason_and_write_nothing(cstr, certs, who, match):
+    exp, ctrl = cstr
+    server, client = certs
+    sec = {"wrong password": client(user="operator", password="nope"),
+           "no certificate": None, "anonymous": client()}[who]
+    state, keep = {}, {}
+
+    async def go():
+        try:
+            await _run_with(exp, ctrl, 2, None, security=(server, sec), keep=keep)
+        except ValueError as err:
+            state["err"] = str(err)
+
+    asyncio.run(go())
+    assert "refused" in state["err"] and match in state["err"]
+    assert keep["k"] == 0 and np.array_equal(keep["u"], exp.u_prev)  # nothing reached the plant

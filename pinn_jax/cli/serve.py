@@ -40,12 +40,33 @@ def _opcua(cfg: Any) -> Any:
     if o.reject_limit < 1 or o.cycles < 0:
         raise ValueError(f"config opcua.reject_limit={o.reject_limit} / cycles={o.cycles}: "
                          "need reject_limit >= 1 and cycles >= 0")
-    if not o.allow_insecure:
-        raise ValueError("config opcua.allow_insecure=false: this connection would be "
-                         "unsecured (no certificate or user configured); set "
-                         "opcua.allow_insecure=true to accept that")
-    log.warning("unsecured OPC UA connection to %s (opcua.allow_insecure=true)", o.endpoint)
+    if o.security.mode not in ("SignAndEncrypt", "Sign"):
+        raise ValueError(f"config opcua.security.mode={o.security.mode!r}: must be "
+                         "SignAndEncrypt or Sign")
+    if o.security.certificate is None:
+        if not o.allow_insecure:
+            raise ValueError("config opcua.allow_insecure=false: this connection would be "
+                             "unsecured (no opcua.security.certificate); set "
+                             "opcua.allow_insecure=true to accept that")
+        log.warning("unsecured OPC UA connection to %s (opcua.allow_insecure=true)", o.endpoint)
     return o
+
+
+def security(o: Any, end: str) -> Any:
+    """The ``Security`` of ``end`` ("server" or "client") from ``opcua.security``, or None;
+    the client's password from its file or environment variable."""
+    from pinn_jax.opcua import Security, password_of
+
+    s = o.security
+    if s.certificate is None:
+        return None
+    if end == "server":
+        if s.users_file is None:
+            raise ValueError("config opcua.security.users_file=None: a secured plant server "
+                             "needs its users (user:hash lines, pinn_jax.opcua.hash_password)")
+        return Security(s.mode, s.certificate, s.private_key, users_file=s.users_file)
+    return Security(s.mode, s.certificate, s.private_key, s.server_certificate, user=s.user,
+                    password=password_of(s.password_file, s.password_env))
 
 
 def _tags(exp: Any, o: Any) -> Any:
@@ -63,7 +84,8 @@ def plant_server(cfg: Any) -> dict[str, Any]:
     srv = opcua.PlantServer(exp.system, _tags(exp, o), exp.x0, exp.u_prev, exp.setpoint,
                             endpoint=o.endpoint, seed=exp.seed,
                             deterministic=bool(o.deterministic),
-                            time_factor=float(o.time_factor), plant_system=exp.plant_system)
+                            time_factor=float(o.time_factor), plant_system=exp.plant_system,
+                            security=security(o, "server"))
 
     async def main() -> None:
         await srv.start()
@@ -94,7 +116,7 @@ def serve(cfg: Any) -> dict[str, Any]:
     h = None if o.historian is None else historian.Historian(str(o.historian),
                                                              historian.meta_of(exp.system))
     try:
-        return asyncio.run(opcua.Service(plan, tags, s, h).run())
+        return asyncio.run(opcua.Service(plan, tags, s, h, security(o, "client")).run())
     finally:
         if h is not None:
             h.close()
@@ -126,4 +148,4 @@ def main_serve(cfg: DictConfig) -> None:
     _main(serve, cfg)
 
 
-__all__ = ["main_plant_server", "main_serve", "plant_server", "serve"]
+__all__ = ["main_plant_server", "main_serve", "plant_server", "security", "serve"]

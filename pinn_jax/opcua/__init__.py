@@ -6,9 +6,24 @@ checks (``check``) and the historian (``pinn_jax.historian``).  Needs the extra 
 
 from pinn_jax.opcua._checks import REASONS, Reading, alarms, check
 from pinn_jax.opcua._plant import EPOCH, FAULTS, PlantServer
-from pinn_jax.opcua._service import Plan, Service, ServiceSettings, state_from_json, state_json
+from pinn_jax.opcua._security import (
+    Security,
+    hash_password,
+    make_certificates,
+    password_of,
+    read_users,
+)
+from pinn_jax.opcua._service import (
+    Plan,
+    Service,
+    ServiceSettings,
+    refused,
+    state_from_json,
+    state_json,
+)
 from pinn_jax.opcua._tags import MODES, STATUS_TAGS, TagMap, default_tags, tag_map
 
 __all__ = ["EPOCH", "FAULTS", "MODES", "REASONS", "STATUS_TAGS", "Plan", "PlantServer",
-           "Reading", "Service", "ServiceSettings", "TagMap", "alarms", "check", "default_tags",
-           "state_from_json", "state_json", "tag_map"]
+           "Reading", "Security", "Service", "ServiceSettings", "TagMap", "alarms", "check",
+           "default_tags", "hash_password", "make_certificates", "password_of", "read_users",
+           "refused", "state_from_json", "state_json", "tag_map"]

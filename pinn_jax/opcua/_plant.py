@@ -24,10 +24,12 @@ from pinn_jax import closed_loop
 from pinn_jax.opcua._tags import TagMap
 from pinn_jax.systems.base import System
 
-FAULTS = ("freeze", "nan", "bad", "spike", "clear")
-"""Faults on one measured state for some samples: ``freeze`` (the last value and timestamp
+FAULTS = ("freeze", "nan", "bad", "spike", "clear", "drop", "restart")
+"""Faults: on one measured state for some samples ``freeze`` (the last value and timestamp
 held), ``nan`` (a NaN value, good status), ``bad`` (status BadSensorFailure), ``spike`` (the
-value plus an offset in state units), ``clear`` (every fault on the state ended)."""
+value plus an offset in state units), ``clear`` (every fault on the state ended); on the
+server ``drop`` (every client connection closed) and ``restart`` (the server stopped and
+started again after ``value`` seconds, the plant running on)."""
 
 EPOCH = _dt.datetime(2026, 1, 1, tzinfo=_dt.timezone.utc)
 """The wall-clock origin of the plant time in source timestamps (deterministic mode)."""
@@ -86,8 +88,8 @@ class PlantServer:
         self._lock = asyncio.Lock()
 
     # ------------------------------------------------------------------ address space
-    async def start(self) -> None:
-        """Build the address space and start serving; publishes sample 0."""
+    async def start(self, publish: bool = True) -> None:
+        """Build the address space and start serving; publishes sample 0 (``publish``)."""
         from asyncua import Server
 
         ua = _ua()
@@ -110,7 +112,8 @@ class PlantServer:
                               ua.VariantType.Int64, ua.VariantType.Double],
                              [ua.VariantType.String])
         await self.server.start()
-        await self._publish()
+        if publish:
+            await self._publish()
 
     async def _variables(self, obj: Any, idx: int) -> None:
         ua, s = _ua(), self.system
@@ -201,6 +204,10 @@ class PlantServer:
                      ) -> list[Any]:
         ua = _ua()
         kind, state = str(kind.Value), str(state.Value)
+        if kind in ("drop", "restart"):  # after the reply, which the drop would cut off
+            fn = self.drop if kind == "drop" else lambda: self.restart(float(value.Value))
+            asyncio.get_running_loop().call_later(0.05, lambda: asyncio.ensure_future(fn()))
+            return [ua.Variant(kind, ua.VariantType.String)]
         if kind not in FAULTS or state not in self.system.state_names:
             raise ua.UaStatusCodeError(ua.StatusCodes.BadInvalidArgument)
         self.inject(kind, state, int(samples.Value), float(value.Value))
@@ -219,6 +226,27 @@ class PlantServer:
         if kind != "clear":
             faults[i] = Fault(kind, max(int(samples), 1), float(value))
         self.state = self.state._replace(faults=faults)
+
+    async def drop(self) -> None:
+        """Close every client connection; the server keeps listening."""
+        for t in list(self.server.iserver.asyncio_transports):
+            t.close()
+
+    async def restart(self, downtime_s: float = 0.5) -> None:
+        """Stop the server, wait ``downtime_s``, start it again with the inputs, setpoints,
+        status tags and last measurements it held (the plant itself runs on)."""
+        async with self._lock:
+            keep = {k: await v.read_data_value() for k, v in self.nodes.items()
+                    if not k.startswith("x")}
+            await self.stop()
+            await asyncio.sleep(downtime_s)
+            self.nodes = {}
+            await self.start(publish=False)
+            for k, dv in keep.items():
+                await self.nodes[k].write_value(dv.Value)
+            for i, dv in enumerate(self._last_meas):
+                if dv is not None:
+                    await self.nodes[f"x{i}"].write_value(dv)
 
     async def run(self, duration_s: float) -> None:
         """Real time: one sample every ``dt`` of plant time divided by ``time_factor``, for

@@ -65,10 +65,33 @@ class Plan(NamedTuple):
 _IO_ERRORS = (OSError, ConnectionError, asyncio.TimeoutError, EOFError)
 
 
+_REFUSALS = ("BadUserAccessDenied", "BadIdentityTokenInvalid", "BadIdentityTokenRejected",
+             "BadSecurityChecksFailed", "BadCertificateInvalid", "BadCertificateUntrusted",
+             "BadSecurityPolicyRejected", "BadNoValidCertificates")
+
+
 def _is_io_error(err: BaseException) -> bool:
     from asyncua import ua
 
-    return isinstance(err, (*_IO_ERRORS, ua.UaError))
+    return isinstance(err, (*_IO_ERRORS, ua.UaError)) and _refusal(err) is None
+
+
+def _refusal(err: BaseException) -> str | None:
+    """Why the server refused the session or an operation, when it did (a wrong user or
+    password, a missing or untrusted certificate, no write permission); else None."""
+    from asyncua import ua
+
+    if isinstance(err, ua.UaStatusCodeError) and ua.StatusCode(err.code).name in _REFUSALS:
+        return ua.StatusCode(err.code).name
+    if isinstance(err, ua.UaError) and "No matching endpoints" in str(err):
+        return "no endpoint with this security (a certificate is needed)"
+    return None
+
+
+def refused(endpoint: str, err: BaseException) -> ValueError:
+    """The error of a refused connection or write, naming the reason; no retry helps."""
+    return ValueError(f"opcua: {endpoint} refused the service: {_refusal(err)} (check "
+                      "opcua.security: certificate, user and password)")
 
 
 def state_json(state: closed_loop.LoopState) -> dict[str, Any]:
@@ -123,6 +146,7 @@ class Service:
         self.solve_ms: list[float] = []
         self.cycle_ms: list[float] = []
         self.rejected_run = 0
+        self.resync = False  # after a reconnect: the next move starts from the inputs read
         if historian is not None:
             self._resume(historian.last())
 
@@ -142,7 +166,12 @@ class Service:
         self.client = Client(self.s.endpoint, timeout=4)
         if self.security is not None:
             await self.security.apply_client(self.client)
-        await self.client.connect()
+        try:
+            await self.client.connect()
+        except Exception as err:  # noqa: BLE001 - a refusal is a config error, else retried
+            if _refusal(err) is not None:
+                raise refused(self.s.endpoint, err) from err
+            raise
         t = self.tags
         groups = {"states": t.states, "inputs": t.inputs, "setpoints": t.setpoints,
                   "status": tuple(t.status[k] for k in sorted(t.status))}
@@ -172,6 +201,7 @@ class Service:
                         pass
                 await self.connect()
                 log.warning("reconnected to %s", self.s.endpoint)
+                self.resync = True
                 return
             except Exception as err:  # noqa: BLE001 - every failure retries
                 if isinstance(err, ValueError):
@@ -267,6 +297,9 @@ class Service:
         hold = self.rejected_run >= self.s.reject_limit
         if hold:
             alarms.append(f"measurements rejected {self.rejected_run} cycles in a row: hold")
+        if self.resync:  # bumpless after a reconnect: from the inputs the plant holds
+            self.state = self.state._replace(u_last=u_read)
+            self.resync = False
         u, rec = self._control(self._measurement(reading, why), sp, u_read, hold)
         if bool(rec["predictor_failed"][0]) or bool(rec["fallback"][0]) and not self.first:
             if bool(rec["predictor_failed"][0]):
@@ -305,14 +338,19 @@ class Service:
         loop = asyncio.get_running_loop()
         period = self.period / self.s.time_factor
         t_next = loop.time()
-        done = 0
+        done, advance = 0, False
         try:
             while self.s.cycles == 0 or done < self.s.cycles:
                 try:
-                    await self.cycle()
-                    if self.s.deterministic:
+                    if not advance:
+                        await self.cycle()
+                        advance = self.s.deterministic
+                    if advance:
                         await self.plant_obj.call_method(self.advance)
+                        advance = False
                 except Exception as err:  # noqa: BLE001 - no fault escapes the loop
+                    if _refusal(err) is not None:
+                        raise refused(self.s.endpoint, err) from err
                     if not _is_io_error(err) and not isinstance(err, ua.UaStatusCodeError):
                         raise
                     log.warning("cycle %d: %s: %s", self.k, type(err).__name__, err)

@@ -180,6 +180,19 @@ class PlantConfig:
 
 
 @dataclass
+class SecurityConfig:
+    # Basic256Sha256 with certificates (python -m pinn_jax.serve certs --out DIR makes a pair)
+    mode: str = "SignAndEncrypt"  # or Sign
+    certificate: str | None = None  # this end's certificate (null: no security)
+    private_key: str | None = None
+    server_certificate: str | None = None  # serve: the server's (null: from its endpoint)
+    users_file: str | None = None  # plant_server: user:pbkdf2 hash lines
+    user: str | None = None  # serve: the session's user
+    password_file: str | None = None  # serve: its password, first line of this file
+    password_env: str | None = None  # ... or this environment variable
+
+
+@dataclass
 class OpcuaConfig:
     # the plant network (pinn_jax.plant_server, pinn_jax.serve; extra "opcua")
     endpoint: str = "opc.tcp://127.0.0.1:4840/pinn_jax/"
@@ -191,7 +204,8 @@ class OpcuaConfig:
     duration_s: float = 0.0  # plant_server in real time: wall seconds to serve (0: forever)
     historian: str | None = "historian.db"  # SQLite file of the cycles (null: none)
     tags: dict[str, Any] = field(default_factory=dict)  # node ids replacing the defaults
-    allow_insecure: bool = False
+    allow_insecure: bool = False  # an unsecured connection (no certificate) must be allowed
+    security: SecurityConfig = field(default_factory=SecurityConfig)
 
 
 @dataclass
