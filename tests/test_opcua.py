@@ -295,3 +295,114 @@ def test_refused_sessions_name_the_reason_and_write_nothing(cstr, certs, who, ma
     asyncio.run(go())
     assert "refused" in state["err"] and match in state["err"]
     assert keep["k"] == 0 and np.array_equal(keep["u"], exp.u_prev)  # nothing reached the plant
+
+
+def _server_thread(exp, port):
+    """A deterministic plant server on its own event loop in a thread; (server, loop, stop)."""
+    import threading
+
+    tags = opcua.default_tags(exp.system, exp.tracked)
+    srv = opcua.PlantServer(exp.system, tags, exp.x0, exp.u_prev, exp.setpoint,
+                            endpoint=f"opc.tcp://127.0.0.1:{port}/pinn_jax/", seed=exp.seed,
+                            deterministic=True)
+    loop = asyncio.new_event_loop()
+    ready = threading.Event()
+
+    def main():
+        asyncio.set_event_loop(loop)
+        loop.run_until_complete(srv.start())
+        ready.set()
+        loop.run_forever()
+
+    threading.Thread(target=main, daemon=True).start()
+    assert ready.wait(60)
+    stop = lambda: asyncio.run_coroutine_threadsafe(srv.stop(), loop).result(30)  # noqa: E731
+    return srv, loop, stop
+
+
+@pytest.mark.slow
+def test_kill_9_loses_no_committed_cycle_and_the_restart_is_bumpless(cstr, tmp_path):
+    import os
+    import signal
+    import sqlite3
+    import subprocess
+    import sys
+    import time
+
+    exp, ctrl = cstr
+    port = _port()
+    srv, loop, stop = _server_thread(exp, port)
+    db = str(tmp_path / "h.db")
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pinn_jax.serve", "case=cstr", "opcua.allow_insecure=true",
+         "opcua.deterministic=true", f"opcua.endpoint=opc.tcp://127.0.0.1:{port}/pinn_jax/",
+         f"opcua.historian={db}", f"hydra.run.dir={tmp_path / 'run'}"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    try:
+        t0 = time.time()
+        while time.time() - t0 < 240:
+            time.sleep(0.05)
+            if os.path.exists(db):
+                with sqlite3.connect(db) as con:
+                    try:
+                        if con.execute("SELECT COUNT(*) FROM cycles").fetchone()[0] >= 6:
+                            break
+                    except sqlite3.OperationalError:
+                        pass
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(30)
+        con = sqlite3.connect(db)
+        assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+        ks = [r[0] for r in con.execute("SELECT k FROM cycles ORDER BY k")]
+        con.close()
+        assert ks == list(range(len(ks))) and len(ks) >= 6
+        h = historian.Historian(db, historian.meta_of(exp.system))
+        last = h.last()
+        plan = opcua.Plan(exp.system, ctrl, exp.settings, exp.tracked, None, None, exp.x0,
+                          exp.u_prev)
+        svc = opcua.Service(plan, opcua.default_tags(exp.system, exp.tracked),
+                            opcua.ServiceSettings(f"opc.tcp://127.0.0.1:{port}/pinn_jax/",
+                                                  deterministic=True, cycles=2), h)
+        summary = asyncio.run(svc.run())
+        rows = h.rows()
+        h.close()
+    finally:
+        stop()
+        loop.call_soon_threadsafe(loop.stop)
+    assert summary["cycles"] == 2 and rows[-2]["k"] == last["k"] + 1
+    assert np.all(np.abs(rows[-2]["u"] - last["u"]) <= exp.system.du_max * (1 + 1e-12))
+
+
+def test_a_solve_past_its_deadline_applies_the_shifted_plan_and_is_counted(cstr):
+    exp, ctrl = cstr
+    tags = opcua.default_tags(exp.system, exp.tracked)
+
+    async def go():
+        ep = f"opc.tcp://127.0.0.1:{_port()}/pinn_jax/"
+        srv = opcua.PlantServer(exp.system, tags, exp.x0, exp.u_prev, exp.setpoint,
+                                endpoint=ep, seed=0, deterministic=False, time_factor=400.0)
+        await srv.start()
+        plan = opcua.Plan(exp.system, ctrl, exp.settings, exp.tracked, None, None, exp.x0,
+                          exp.u_prev)
+        svc = opcua.Service(plan, tags, opcua.ServiceSettings(
+            ep, time_factor=400.0, cycles=6, deadline_s=1e-5), None)
+        try:
+            return svc, await svc.run()
+        finally:
+            await srv.stop()
+
+    svc, summary = asyncio.run(go())
+    assert summary["overruns"] >= 5 and summary["cycles"] == 6
+    u = np.asarray(svc.moves)
+    assert np.all(u >= exp.system.u_lo) and np.all(u <= exp.system.u_hi)
+
+
+@pytest.mark.slow
+def test_deterministic_loop_over_opcua_equals_the_closed_loop_on_the_fourtank():
+    exp = _exp("fourtank", 10, "examples/fourtank")
+    ctrl = setup.controller(exp)
+    ref = exp.run(ctrl, progress=False)["records"]
+    _, srv, _ = asyncio.run(_loop(exp, ctrl, exp.steps))
+    assert np.array_equal(srv.trajectory()["u"], ref["u"])
+    assert np.array_equal(srv.trajectory()["x_plant"], ref["x_plant"])

@@ -37,6 +37,10 @@ def _opcua(cfg: Any) -> Any:
         raise ValueError(f"config opcua.staleness_s={o.staleness_s!r}: must be > 0 (plant s)")
     if not o.time_factor > 0:
         raise ValueError(f"config opcua.time_factor={o.time_factor!r}: must be > 0")
+    if o.loops < 1:
+        raise ValueError(f"config opcua.loops={o.loops!r}: must be >= 1")
+    if o.loops > 1 and o.tags:
+        raise ValueError("config opcua.tags: a tag map is for one loop (opcua.loops=1)")
     if o.reject_limit < 1 or o.cycles < 0:
         raise ValueError(f"config opcua.reject_limit={o.reject_limit} / cycles={o.cycles}: "
                          "need reject_limit >= 1 and cycles >= 0")
@@ -85,7 +89,8 @@ def plant_server(cfg: Any) -> dict[str, Any]:
                             endpoint=o.endpoint, seed=exp.seed,
                             deterministic=bool(o.deterministic),
                             time_factor=float(o.time_factor), plant_system=exp.plant_system,
-                            security=security(o, "server"))
+                            security=security(o, "server"), plants=int(o.loops),
+                            tracked=exp.tracked)
 
     async def main() -> None:
         await srv.start()
@@ -102,24 +107,42 @@ def plant_server(cfg: Any) -> dict[str, Any]:
 
 
 def serve(cfg: Any) -> dict[str, Any]:
-    """Run the controller service of ``cfg``; its summary."""
+    """Run the controller service of ``cfg`` (``opcua.loops`` loops, each on its own cycle,
+    spread over the cycle, with its own historian ``NAME_{i}.db``); its summary (one per
+    loop under ``loops`` when there are several)."""
     from pinn_jax import historian, opcua
 
     exp = setup.experiment(cfg)
     o = _opcua(cfg)
-    tags = _tags(exp, o)
+    n = int(o.loops)
     ctrl = setup.controller(exp)
     plan = opcua.Plan(exp.system, ctrl, exp.settings, exp.tracked, exp.measured, exp.estimator,
                       exp.x0, exp.u_prev)
-    s = opcua.ServiceSettings(str(o.endpoint), bool(o.deterministic), float(o.time_factor),
-                              o.staleness_s, int(o.reject_limit), int(o.cycles))
-    h = None if o.historian is None else historian.Historian(str(o.historian),
-                                                             historian.meta_of(exp.system))
+    period = exp.system.dt * exp.system.seconds_per_time_unit / float(o.time_factor)
+    sec = security(o, "client")
+    services, dbs = [], []
+    for i in range(n):
+        tags = _tags(exp, o) if n == 1 else opcua.default_tags(
+            exp.system, exp.tracked, prefix=f"{exp.system.name}_{i}")
+        s = opcua.ServiceSettings(str(o.endpoint), bool(o.deterministic), float(o.time_factor),
+                                  o.staleness_s, int(o.reject_limit), int(o.cycles),
+                                  phase_s=i * period / n)
+        path = None if o.historian is None else (
+            str(o.historian) if n == 1 else str(o.historian).replace(".db", "") + f"_{i}.db")
+        h = None if path is None else historian.Historian(path, historian.meta_of(exp.system))
+        dbs.append(h)
+        services.append(opcua.Service(plan, tags, s, h, sec))
+
+    async def main() -> list[dict[str, Any]]:
+        return list(await asyncio.gather(*(svc.run() for svc in services)))
+
     try:
-        return asyncio.run(opcua.Service(plan, tags, s, h, security(o, "client")).run())
+        out = asyncio.run(main())
     finally:
-        if h is not None:
-            h.close()
+        for h in dbs:
+            if h is not None:
+                h.close()
+    return out[0] if n == 1 else {"loops": out}
 
 
 def _main(fn: Any, cfg: DictConfig) -> None:

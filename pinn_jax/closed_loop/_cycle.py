@@ -149,13 +149,16 @@ def new_records(system: System, settings: mpc.MPCSettings, steps: int, x0: np.nd
 
 
 def compile_loop(loop: Loop, carry: LoopState, x0: np.ndarray, nx: int) -> float:
-    """Compile the step (and the estimator) outside the timed loop; the compile time (s)."""
+    """Compile the step, the one-step predictors (and the estimator) outside the timed loop;
+    the compile time (s)."""
     t_c = time.perf_counter()
     args = (x0, carry.u_last, np.zeros(nx), carry.dist, carry.plan, carry.x_warm)
     # a failure here is the loop's to report, at its step
     _solve(loop.step_fn, args if loop.guard is None else (*args, 0, True))
+    _solve(loop.predict1, (x0, carry.u_last))
     if loop.guard is not None:
         _solve(loop.fallback_step, args)
+        _solve(loop.fallback_predict, (x0, carry.u_last))
     if loop.est is not None:
         m_idx = np.asarray(loop.measured)
         jax.block_until_ready(loop.est.predict(loop.est.correct(carry.est_state, x0[m_idx])[0],

@@ -60,50 +60,33 @@ def _ua():
     return ua
 
 
-class PlantServer:
-    """The plant behind an asyncua server at ``endpoint``: ``await start()``, then either
-    ``await run(stop_after_s)`` (real time) or let a client call ``advance``; ``await stop()``.
-    ``plant_system`` holds the plant's equations (with any parameter mismatch), ``system``
-    names the tags; ``x0``/``u0`` the start; ``setpoints`` (n_tracked,) the setpoints, or
-    (N, n_tracked) an operator's schedule written on the setpoint tags at each sample (held
-    after its end)."""
+class Plant:
+    """One simulated plant on a plant server: its tags, the reference integration of
+    ``plant_system`` (the plant's equations, with any parameter mismatch), its noise stream
+    ``default_rng(seed)``, faults and trajectory.  ``setpoints`` (n_tracked,) the setpoints,
+    or (N, n_tracked) an operator's schedule written on the setpoint tags at each sample
+    (held after its end)."""
 
     def __init__(self, system: System, tags: TagMap, x0: np.ndarray, u0: np.ndarray,
-                 setpoints: np.ndarray, *, endpoint: str, seed: int, deterministic: bool,
-                 time_factor: float = 1.0, plant_system: System | None = None,
-                 security: Any = None) -> None:
-        self.system, self.tags, self.endpoint = system, tags, endpoint
-        self.deterministic, self.time_factor = bool(deterministic), float(time_factor)
+                 setpoints: np.ndarray, seed: int, plant_system: System | None = None) -> None:
+        self.system, self.tags = system, tags
         self.plant = closed_loop.plant_step(plant_system or system)
         self.rng = np.random.default_rng(seed)
         sp = np.asarray(setpoints, np.float64)
         self.schedule = sp[None] if sp.ndim == 1 else sp
-        self.security = security
         x0 = np.asarray(x0, np.float64)
         self.state = PlantState(0, x0, [x0], [], {})
         self.u = np.asarray(u0, np.float64).copy()
-        self.server: Any = None
         self.nodes: dict[str, Any] = {}
         self._last_meas: list[Any] = [None] * system.nx
-        self._lock = asyncio.Lock()
+        self.host: Any = None
 
-    # ------------------------------------------------------------------ address space
-    async def start(self, publish: bool = True) -> None:
-        """Build the address space and start serving; publishes sample 0 (``publish``)."""
-        from asyncua import Server
-
+    async def add(self, server: Any, idx: int) -> None:
+        """This plant's object, variables and methods in ``server``'s namespace ``idx``."""
         ua = _ua()
-        self.server = Server()
-        await self.server.init()
-        self.server.set_endpoint(self.endpoint)
-        self.server.set_server_name(f"pinn_jax plant {self.system.name}")
-        if self.security is not None:
-            await self.security.apply_server(self.server)
-        idx = await self.server.register_namespace(f"urn:pinn_jax:plant:{self.system.name}")
-        if idx != 2:
-            raise RuntimeError(f"plant namespace got index {idx}, the tags expect 2")
-        obj = await self.server.nodes.objects.add_object(ua.NodeId.from_string(self.tags.plant),
-                                                         f"{self.system.name}")
+        self.nodes = {}
+        obj = await server.nodes.objects.add_object(ua.NodeId.from_string(self.tags.plant),
+                                                    self.tags.plant.rsplit("=", 1)[-1])
         await self._variables(obj, idx)
         await obj.add_method(ua.NodeId.from_string(self.tags.advance), "advance", self._advance,
                              [], [ua.VariantType.Int64])
@@ -111,9 +94,6 @@ class PlantServer:
                              [ua.VariantType.String, ua.VariantType.String,
                               ua.VariantType.Int64, ua.VariantType.Double],
                              [ua.VariantType.String])
-        await self.server.start()
-        if publish:
-            await self._publish()
 
     async def _variables(self, obj: Any, idx: int) -> None:
         ua, s = _ua(), self.system
@@ -145,7 +125,6 @@ class PlantServer:
             await v.set_writable()
             self.nodes[tag] = v
 
-    # ------------------------------------------------------------------ the plant
     def _measurement(self, i: int, value: float, stamp: _dt.datetime) -> Any:
         ua = _ua()
         f = self.state.faults.get(i)
@@ -181,7 +160,7 @@ class PlantServer:
     async def step(self) -> int:
         """Integrate one sample under the inputs now on the input tags; publish the next
         measurement; the new sample index."""
-        async with self._lock:
+        async with self.host.lock:
             u = np.array([await self.nodes[f"u{j}"].read_value()
                           for j in range(self.system.nu)], np.float64)
             x = np.asarray(self.plant(self.state.x, u), np.float64)
@@ -196,7 +175,7 @@ class PlantServer:
 
     async def _advance(self, parent: Any) -> list[Any]:
         ua = _ua()
-        if not self.deterministic:
+        if not self.host.deterministic:
             raise ua.UaStatusCodeError(ua.StatusCodes.BadNotSupported)
         return [ua.Variant(await self.step(), ua.VariantType.Int64)]
 
@@ -205,7 +184,8 @@ class PlantServer:
         ua = _ua()
         kind, state = str(kind.Value), str(state.Value)
         if kind in ("drop", "restart"):  # after the reply, which the drop would cut off
-            fn = self.drop if kind == "drop" else lambda: self.restart(float(value.Value))
+            host = self.host
+            fn = host.drop if kind == "drop" else lambda: host.restart(float(value.Value))
             asyncio.get_running_loop().call_later(0.05, lambda: asyncio.ensure_future(fn()))
             return [ua.Variant(kind, ua.VariantType.String)]
         if kind not in FAULTS or state not in self.system.state_names:
@@ -227,6 +207,77 @@ class PlantServer:
             faults[i] = Fault(kind, max(int(samples), 1), float(value))
         self.state = self.state._replace(faults=faults)
 
+    def trajectory(self) -> dict[str, np.ndarray]:
+        """The true states (k + 1, nx) and the inputs applied (k, nu) so far."""
+        return {"x_plant": np.stack(self.state.xs),
+                "u": np.asarray(self.state.us, np.float64).reshape(-1, self.system.nu)}
+
+
+class PlantServer:
+    """Simulated plants behind one asyncua server at ``endpoint``: ``await start()``, then
+    either ``await run(duration_s)`` (real time, every plant stepped each sample) or let
+    each plant's controller call its ``advance`` (``deterministic``); ``await stop()``.
+    With ``plants`` > 1 the plants are copies with their own tags (``{case}_{i}.x.CA``,
+    ``default_tags(prefix=...)``) and noise seeds ``seed + i``; ``self.plants`` lists them,
+    and ``state``, ``nodes``, ``step``, ``inject``, ``trajectory`` are the first one's."""
+
+    def __init__(self, system: System, tags: TagMap, x0: np.ndarray, u0: np.ndarray,
+                 setpoints: np.ndarray, *, endpoint: str, seed: int, deterministic: bool,
+                 time_factor: float = 1.0, plant_system: System | None = None,
+                 security: Any = None, plants: int = 1, tracked: tuple[int, ...] = ()
+                 ) -> None:
+        from pinn_jax.opcua._tags import default_tags
+
+        self.system, self.endpoint = system, endpoint
+        self.deterministic, self.time_factor = bool(deterministic), float(time_factor)
+        self.security = security
+        each = [tags] if plants == 1 else [default_tags(system, tracked, prefix=f"{system.name}_{i}")
+                                           for i in range(plants)]
+        self.plants = [Plant(system, t, x0, u0, setpoints, seed + i, plant_system)
+                       for i, t in enumerate(each)]
+        for p in self.plants:
+            p.host = self
+        self.server: Any = None
+        self.lock = asyncio.Lock()
+
+    @property
+    def state(self) -> PlantState:
+        return self.plants[0].state
+
+    @property
+    def nodes(self) -> dict[str, Any]:
+        return self.plants[0].nodes
+
+    async def step(self) -> int:
+        return await self.plants[0].step()
+
+    def inject(self, kind: str, state: str, samples: int = 1, value: float = 0.0) -> None:
+        """``Plant.inject`` on the first plant."""
+        self.plants[0].inject(kind, state, samples, value)
+
+    def trajectory(self) -> dict[str, np.ndarray]:
+        return self.plants[0].trajectory()
+
+    async def start(self, publish: bool = True) -> None:
+        """Build the address space and start serving; publishes sample 0 (``publish``)."""
+        from asyncua import Server
+
+        self.server = Server()
+        await self.server.init()
+        self.server.set_endpoint(self.endpoint)
+        self.server.set_server_name(f"pinn_jax plant {self.system.name}")
+        if self.security is not None:
+            await self.security.apply_server(self.server)
+        idx = await self.server.register_namespace(f"urn:pinn_jax:plant:{self.system.name}")
+        if idx != 2:
+            raise RuntimeError(f"plant namespace got index {idx}, the tags expect 2")
+        for p in self.plants:
+            await p.add(self.server, idx)
+        await self.server.start()
+        if publish:
+            for p in self.plants:
+                await p._publish()
+
     async def drop(self) -> None:
         """Close every client connection; the server keeps listening."""
         for t in list(self.server.iserver.asyncio_transports):
@@ -234,19 +285,19 @@ class PlantServer:
 
     async def restart(self, downtime_s: float = 0.5) -> None:
         """Stop the server, wait ``downtime_s``, start it again with the inputs, setpoints,
-        status tags and last measurements it held (the plant itself runs on)."""
-        async with self._lock:
-            keep = {k: await v.read_data_value() for k, v in self.nodes.items()
-                    if not k.startswith("x")}
+        status tags and last measurements it held (the plants themselves run on)."""
+        async with self.lock:
+            keep = [{k: await v.read_data_value() for k, v in p.nodes.items()
+                     if not k.startswith("x")} for p in self.plants]
             await self.stop()
             await asyncio.sleep(downtime_s)
-            self.nodes = {}
             await self.start(publish=False)
-            for k, dv in keep.items():
-                await self.nodes[k].write_value(dv.Value)
-            for i, dv in enumerate(self._last_meas):
-                if dv is not None:
-                    await self.nodes[f"x{i}"].write_value(dv)
+            for p, kept in zip(self.plants, keep, strict=True):
+                for k, dv in kept.items():
+                    await p.nodes[k].write_value(dv.Value)
+                for i, dv in enumerate(p._last_meas):
+                    if dv is not None:
+                        await p.nodes[f"x{i}"].write_value(dv)
 
     async def run(self, duration_s: float) -> None:
         """Real time: one sample every ``dt`` of plant time divided by ``time_factor``, for
@@ -257,15 +308,11 @@ class PlantServer:
         n = int(duration_s / period)
         for i in range(1, n + 1):
             await asyncio.sleep(max(0.0, t0 + i * period - loop.time()))
-            await self.step()
+            for p in self.plants:
+                await p.step()
 
     async def stop(self) -> None:
         """Stop serving."""
         if self.server is not None:
             await self.server.stop()
             self.server = None
-
-    def trajectory(self) -> dict[str, np.ndarray]:
-        """The true states (k + 1, nx) and the inputs applied (k, nu) so far."""
-        return {"x_plant": np.stack(self.state.xs),
-                "u": np.asarray(self.state.us, np.float64).reshape(-1, self.system.nu)}

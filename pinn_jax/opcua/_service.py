@@ -36,7 +36,9 @@ class ServiceSettings(NamedTuple):
     seconds a measurement may lag the newest one; None: 1.5 sampling periods);
     ``reject_limit`` (cycles in a row with a rejected measurement before holding);
     ``cycles`` (0: until stopped); the reconnect backoff, from ``reconnect_s`` doubling up
-    to ``reconnect_max_s``."""
+    to ``reconnect_max_s``; ``deadline_s``, the wall seconds a solve may take in real time
+    before the shifted plan is applied instead (None: half the cycle); ``phase_s``, the
+    offset of this loop's cycles (several loops in one process spread over the cycle)."""
 
     endpoint: str
     deterministic: bool = False
@@ -46,6 +48,8 @@ class ServiceSettings(NamedTuple):
     cycles: int = 0
     reconnect_s: float = 0.2
     reconnect_max_s: float = 5.0
+    deadline_s: float | None = None
+    phase_s: float = 0.0
 
 
 class Plan(NamedTuple):
@@ -138,15 +142,21 @@ class Service:
         self.staleness = 1.5 * self.period if settings.staleness_s is None else float(
             settings.staleness_s)
         self.limits = closed_loop.input_limits(sysm)
+        if settings.deadline_s is None and not settings.deterministic:
+            self.s = settings._replace(deadline_s=0.5 * self.period / settings.time_factor)
         self.client: Any = None
         self.nodes: dict[str, list[Any]] = {}
         self.moves: list[np.ndarray] = []
         self.counts = {"cycles": 0, "rejected": 0, "held": 0, "reconnects": 0,
-                       "overruns": 0, "predictor_failures": 0, "guard_steps": 0}
+                       "overruns": 0, "late_cycles": 0, "predictor_failures": 0,
+                       "guard_steps": 0}
+        self.start_lag_ms: list[float] = []
         self.solve_ms: list[float] = []
         self.cycle_ms: list[float] = []
         self.rejected_run = 0
         self.resync = False  # after a reconnect: the next move starts from the inputs read
+        self.pending: Any = None  # a solve past its deadline, still running
+        self._overruns_seen = 0
         if historian is not None:
             self._resume(historian.last())
 
@@ -244,18 +254,53 @@ class Service:
         pred = np.asarray(self.loop.predict1(self.state.last_meas, self.state.last_u))
         return np.where(why == 0, xm, pred)
 
-    def _control(self, xm: np.ndarray, sp: np.ndarray, u_read: np.ndarray, hold: bool
-                 ) -> tuple[np.ndarray | None, dict[str, Any]]:
-        """One sample of the policy; the move to write (None: none) and the record row."""
+    def _solve(self, xm: np.ndarray, sp: np.ndarray, state: closed_loop.LoopState,
+               first: bool) -> tuple[np.ndarray, closed_loop.LoopState, dict[str, Any]]:
+        """One sample of the policy from ``state`` (pure: the service commits the result);
+        the move, the next state and the record row."""
         sysm, st = self.plan.system, self.plan.settings
         rec = closed_loop.new_records(sysm, st, 1, xm)
         x_ref = np.zeros(sysm.nx)
         x_ref[np.asarray(self.plan.tracked)] = sp
-        u, state = closed_loop.cycle(0, self.first, xm, x_ref, self.state, self.loop, st, rec)
-        if hold or self.mode != "auto":
-            held = np.tile(u_read, (st.M, 1))
-            state = state._replace(u_last=u_read, plan=held, x_warm=np.full_like(state.x_warm,
-                                                                                 np.nan),
+        u, state = closed_loop.cycle(0, first, xm, x_ref, state, self.loop, st, rec)
+        return u, state, rec
+
+    def _overrun(self, xm: np.ndarray) -> tuple[np.ndarray, closed_loop.LoopState,
+                                                dict[str, Any]]:
+        """The move of a solve that missed its deadline: the previous plan's next move
+        (``closed_loop.fallback_input``), the plan shifted; flagged as a fallback."""
+        st, sysm = self.state, self.plan.system
+        u = np.asarray(closed_loop.fallback_input(st.plan, st.u_last, self.first, self.limits))
+        rec = closed_loop.new_records(sysm, self.plan.settings, 1, xm)
+        rec["fallback"][0] = True
+        rec["x_estimate"][0] = xm
+        state = st._replace(u_last=u, plan=closed_loop.warm_start(st.plan),
+                            x_warm=np.full_like(st.x_warm, np.nan))
+        return u, state, rec
+
+    async def _control(self, xm: np.ndarray, sp: np.ndarray, u_read: np.ndarray, hold: bool
+                       ) -> tuple[np.ndarray | None, dict[str, Any]]:
+        """One sample of the policy within the deadline (real time; the late solve is
+        dropped and the shifted plan applied, counted in ``overruns``); the move to write
+        (None: none in manual, hold or after a predictor failure) and the record row."""
+        if self.pending is not None:  # a late solve still running: let it finish, unused
+            await self.pending
+            self.pending = None
+        if self.s.deterministic or self.s.deadline_s is None:
+            u, state, rec = self._solve(xm, sp, self.state, self.first)
+        else:
+            task = asyncio.ensure_future(asyncio.to_thread(self._solve, xm, sp, self.state,
+                                                           self.first))
+            try:
+                u, state, rec = await asyncio.wait_for(asyncio.shield(task), self.s.deadline_s)
+            except (asyncio.TimeoutError, TimeoutError):
+                self.pending = task
+                self.counts["overruns"] += 1
+                u, state, rec = self._overrun(xm)
+        st = self.plan.settings
+        if hold or self.mode != "auto" or bool(rec["predictor_failed"][0]):
+            state = state._replace(u_last=u_read, plan=np.tile(u_read, (st.M, 1)),
+                                   x_warm=np.full_like(state.x_warm, np.nan),
                                    last_u=None if state.last_meas is None else u_read)
             u = None
         self.state, self.first = state, False
@@ -300,12 +345,13 @@ class Service:
         if self.resync:  # bumpless after a reconnect: from the inputs the plant holds
             self.state = self.state._replace(u_last=u_read)
             self.resync = False
-        u, rec = self._control(self._measurement(reading, why), sp, u_read, hold)
-        if bool(rec["predictor_failed"][0]) or bool(rec["fallback"][0]) and not self.first:
-            if bool(rec["predictor_failed"][0]):
-                self.counts["predictor_failures"] += 1
-                alarms.append("predictor failed: hold")
-                u = None
+        u, rec = await self._control(self._measurement(reading, why), sp, u_read, hold)
+        if bool(rec["predictor_failed"][0]):
+            self.counts["predictor_failures"] += 1
+            alarms.append("predictor failed: hold")
+        if bool(rec["fallback"][0]) and self.counts["overruns"] > self._overruns_seen:
+            alarms.append("solve overran its deadline: the shifted plan applied")
+        self._overruns_seen = self.counts["overruns"]
         if u is not None:
             u = self._safe(u, u_read)
             await self.client.write_values(self.nodes["inputs"], [
@@ -337,12 +383,14 @@ class Service:
         await self.connect()
         loop = asyncio.get_running_loop()
         period = self.period / self.s.time_factor
-        t_next = loop.time()
+        t_next = loop.time() + self.s.phase_s
+        await asyncio.sleep(self.s.phase_s)
         done, advance = 0, False
         try:
             while self.s.cycles == 0 or done < self.s.cycles:
                 try:
                     if not advance:
+                        self.start_lag_ms.append(1e3 * max(0.0, loop.time() - t_next))
                         await self.cycle()
                         advance = self.s.deterministic
                     if advance:
@@ -359,9 +407,8 @@ class Service:
                 done += 1
                 if not self.s.deterministic:
                     t_next += period
-                    lag = loop.time() - t_next
-                    if lag > 0:
-                        self.counts["overruns"] += 1
+                    if loop.time() > t_next:  # the cycle took longer than its period
+                        self.counts["late_cycles"] += 1
                         t_next = loop.time()
                     await asyncio.sleep(max(0.0, t_next - loop.time()))
         finally:
@@ -375,8 +422,10 @@ class Service:
         """Counts, and the median / p95 of the solve and whole-cycle times (ms)."""
         def stats(v: list[float]) -> dict[str, float]:
             a = np.asarray(v if v else [np.nan])
-            return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95))}
+            return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)),
+                    "p99": float(np.percentile(a, 99)), "max": float(np.max(a))}
 
         return {**self.counts, "solve_ms": stats(self.solve_ms), "cycle_ms": stats(self.cycle_ms),
                 "overhead_ms": stats(list(np.subtract(self.cycle_ms, self.solve_ms))),
+                "start_lag_ms": stats(self.start_lag_ms),
                 "mode": self.mode, "compile_s": self.compile_s}

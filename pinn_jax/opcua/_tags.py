@@ -36,9 +36,11 @@ class TagMap(NamedTuple):
     fault: str
 
 
-def default_tags(system: System, tracked: tuple[int, ...], ns: int = 2) -> TagMap:
-    """The plant server's node ids for ``system`` with the tracked states ``tracked``."""
-    c = system.name
+def default_tags(system: System, tracked: tuple[int, ...], ns: int = 2,
+                 prefix: str | None = None) -> TagMap:
+    """The plant server's node ids for ``system`` with the tracked states ``tracked``, under
+    ``prefix`` (default: the system's name; ``cstr_3`` for the fourth of several plants)."""
+    c = system.name if prefix is None else prefix
     sid = lambda s: f"ns={ns};s={c}.{s}"  # noqa: E731
     return TagMap(tuple(sid(f"x.{n}") for n in system.state_names),
                   tuple(sid(f"u.{n}") for n in system.input_names),
