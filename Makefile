@@ -21,7 +21,7 @@ MODELS  := pinn_jax/models
 PIN     := $(shell command -v taskset >/dev/null 2>&1 && echo taskset -c 0)
 PIN1    := $(shell command -v taskset >/dev/null 2>&1 && echo taskset -c 1)
 
-.PHONY: install test test-all lint docs demo stress train train-cstr train-electrochem train-fourtank evaluate mpc bench study estimation scenarios tune mismatch mismatch-seeds clean
+.PHONY: install test test-all lint docs demo stress train train-cstr train-electrochem train-fourtank evaluate mpc bench study estimation scenarios tune mismatch mismatch-seeds plant-demo opcua-load clean
 
 install: $(STAMP)
 
@@ -167,6 +167,15 @@ mismatch-seeds: install
 # setpoints, randomized batched loops with the guard on (64 loops, a tolerance sweep, and 10^6
 # steps per case), the bound's coverage; the CSTR and the electrode, then the four-tank, each
 # pinned; hours on one core (the four-tank's 10^6 steps most of it)
+# the controller on the plant network: plant server + guarded PINN-MPC service over OPC UA
+# (secured, faults injected) on localhost in accelerated time -> results/plant_demo/
+plant-demo: install
+	$(BIN)/python scripts/plant_demo.py --case cstr --cycle-s 0.25 --out results/plant_demo
+
+# 20 loops on one plant server, 10 minutes at a 1 s cycle -> results/opcua/load.json
+opcua-load: install
+	$(BIN)/python scripts/opcua_load.py --loops 20 --minutes 10 --out results/opcua
+
 stress: install
 	@mkdir -p results/stress
 	$(PIN) $(BIN)/python scripts/stress_study.py --cases cstr electrochem \

@@ -50,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--cycle-s", type=float, default=1.0)
     ap.add_argument("--out", default="results/opcua")
+    ap.add_argument("--serve", nargs="*", default=[], help="more overrides for the service")
     args = ap.parse_args(argv)
     from pinn_jax.cli import setup
 
@@ -58,9 +59,10 @@ def main(argv: list[str] | None = None) -> int:
     cycles = int(args.minutes * 60 / args.cycle_s)
     os.makedirs(args.out, exist_ok=True)
     db = os.path.join(args.out, "load_historian.db")
-    for i in range(args.loops):
+    dbs = [db] if args.loops == 1 else [db.replace(".db", f"_{i}.db") for i in range(args.loops)]
+    for path in dbs:
         for ext in ("", "-wal", "-shm"):
-            p = db.replace(".db", f"_{i}.db") + ext
+            p = path + ext
             if os.path.exists(p):
                 os.remove(p)
     port = _free_port()
@@ -74,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         _wait_port(port, 120)
         t0 = time.time()
         svc = subprocess.run([sys.executable, "-m", "pinn_jax.serve", *common,
-                              f"opcua.cycles={cycles}", f"opcua.historian={db}"],
+                              f"opcua.cycles={cycles}", f"opcua.historian={db}", *args.serve],
                              capture_output=True, text=True, check=False)
         wall = time.time() - t0
     finally:
@@ -82,10 +84,11 @@ def main(argv: list[str] | None = None) -> int:
     if svc.returncode != 0:
         print(svc.stderr[-4000:], file=sys.stderr)
         return 1
-    loops = _last_json(svc.stdout)["loops"]
+    res = _last_json(svc.stdout)
+    loops = res["loops"] if "loops" in res else [res]
     hist = []
-    for i in range(args.loops):
-        con = sqlite3.connect(db.replace(".db", f"_{i}.db"))
+    for path in dbs:
+        con = sqlite3.connect(path)
         hist.append({"rows": con.execute("SELECT COUNT(*) FROM cycles").fetchone()[0],
                      "integrity": con.execute("PRAGMA integrity_check").fetchone()[0]})
         con.close()

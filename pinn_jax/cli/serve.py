@@ -37,6 +37,8 @@ def _opcua(cfg: Any) -> Any:
         raise ValueError(f"config opcua.staleness_s={o.staleness_s!r}: must be > 0 (plant s)")
     if not o.time_factor > 0:
         raise ValueError(f"config opcua.time_factor={o.time_factor!r}: must be > 0")
+    if o.deadline_s is not None and not o.deadline_s >= 0:
+        raise ValueError(f"config opcua.deadline_s={o.deadline_s!r}: must be >= 0 (0: none)")
     if o.loops < 1:
         raise ValueError(f"config opcua.loops={o.loops!r}: must be >= 1")
     if o.loops > 1 and o.tags:
@@ -95,10 +97,11 @@ def plant_server(cfg: Any) -> dict[str, Any]:
     async def main() -> None:
         await srv.start()
         try:
-            if o.deterministic or o.duration_s <= 0:
-                await asyncio.Event().wait() if o.duration_s <= 0 else asyncio.sleep(o.duration_s)
+            if o.deterministic:  # the controller's advance calls step the plant
+                await (asyncio.Event().wait() if o.duration_s <= 0
+                       else asyncio.sleep(float(o.duration_s)))
             else:
-                await srv.run(float(o.duration_s))
+                await srv.run(float(o.duration_s) if o.duration_s > 0 else float("inf"))
         finally:
             await srv.stop()
 
@@ -126,7 +129,7 @@ def serve(cfg: Any) -> dict[str, Any]:
             exp.system, exp.tracked, prefix=f"{exp.system.name}_{i}")
         s = opcua.ServiceSettings(str(o.endpoint), bool(o.deterministic), float(o.time_factor),
                                   o.staleness_s, int(o.reject_limit), int(o.cycles),
-                                  phase_s=i * period / n)
+                                  deadline_s=o.deadline_s, phase_s=i * period / n)
         path = None if o.historian is None else (
             str(o.historian) if n == 1 else str(o.historian).replace(".db", "") + f"_{i}.db")
         h = None if path is None else historian.Historian(path, historian.meta_of(exp.system))
@@ -149,6 +152,9 @@ def _main(fn: Any, cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 
     logging.getLogger("asyncua").setLevel(logging.WARNING)
+    # the solve runs in a worker thread (its deadline); a short GIL switch interval hands
+    # its result back to the event loop in 0.1 ms rather than the default 5 ms
+    sys.setswitchinterval(1e-4)
     out_dir = HydraConfig.get().runtime.output_dir
     try:
         out = fn(cfg)

@@ -65,7 +65,8 @@ class Plant:
     ``plant_system`` (the plant's equations, with any parameter mismatch), its noise stream
     ``default_rng(seed)``, faults and trajectory.  ``setpoints`` (n_tracked,) the setpoints,
     or (N, n_tracked) an operator's schedule written on the setpoint tags at each sample
-    (held after its end)."""
+    (held after its end), from the sample at which the controller's heartbeat first
+    appears (its first cycle)."""
 
     def __init__(self, system: System, tags: TagMap, x0: np.ndarray, u0: np.ndarray,
                  setpoints: np.ndarray, seed: int, plant_system: System | None = None) -> None:
@@ -80,6 +81,7 @@ class Plant:
         self.nodes: dict[str, Any] = {}
         self._last_meas: list[Any] = [None] * system.nx
         self.host: Any = None
+        self.schedule_start: int | None = None
 
     async def add(self, server: Any, idx: int) -> None:
         """This plant's object, variables and methods in ``server``'s namespace ``idx``."""
@@ -116,7 +118,7 @@ class Plant:
                                        float(self.schedule[0, j]), varianttype=ua.VariantType.Double)
             await v.set_writable()
             self.nodes[f"sp{j}"] = v
-        init = {"mode": ("auto", ua.VariantType.String), "heartbeat": (0, ua.VariantType.Int64),
+        init = {"mode": ("auto", ua.VariantType.String), "heartbeat": (-1, ua.VariantType.Int64),
                 "solve_ms": (0.0, ua.VariantType.Double), "alarms": ("", ua.VariantType.String),
                 "guard": (False, ua.VariantType.Boolean), "overruns": (0, ua.VariantType.Int64)}
         for tag, node in self.tags.status.items():
@@ -165,9 +167,11 @@ class Plant:
                           for j in range(self.system.nu)], np.float64)
             x = np.asarray(self.plant(self.state.x, u), np.float64)
             st = self.state
+            if self.schedule_start is None and await self.nodes["heartbeat"].read_value() >= 0:
+                self.schedule_start = st.k
             self.state = st._replace(k=st.k + 1, x=x, xs=[*st.xs, x], us=[*st.us, u])
-            k = min(self.state.k, len(self.schedule) - 1)
-            if len(self.schedule) > 1:
+            k = min(self.state.k - (self.schedule_start or 0), len(self.schedule) - 1)
+            if len(self.schedule) > 1 and self.schedule_start is not None:
                 for j in range(self.schedule.shape[1]):
                     await self.nodes[f"sp{j}"].write_value(float(self.schedule[k, j]))
             await self._publish()
@@ -305,8 +309,9 @@ class PlantServer:
         period = self.system.dt * self.system.seconds_per_time_unit / self.time_factor
         loop = asyncio.get_running_loop()
         t0 = loop.time()
-        n = int(duration_s / period)
-        for i in range(1, n + 1):
+        i = 0
+        while (i + 1) * period <= duration_s:
+            i += 1
             await asyncio.sleep(max(0.0, t0 + i * period - loop.time()))
             for p in self.plants:
                 await p.step()

@@ -37,7 +37,8 @@ class ServiceSettings(NamedTuple):
     ``reject_limit`` (cycles in a row with a rejected measurement before holding);
     ``cycles`` (0: until stopped); the reconnect backoff, from ``reconnect_s`` doubling up
     to ``reconnect_max_s``; ``deadline_s``, the wall seconds a solve may take in real time
-    before the shifted plan is applied instead (None: half the cycle); ``phase_s``, the
+    before the shifted plan is applied instead (None: half the cycle; 0: no deadline, the
+    solve runs in the event loop's thread); ``phase_s``, the
     offset of this loop's cycles (several loops in one process spread over the cycle)."""
 
     endpoint: str
@@ -286,7 +287,7 @@ class Service:
         if self.pending is not None:  # a late solve still running: let it finish, unused
             await self.pending
             self.pending = None
-        if self.s.deterministic or self.s.deadline_s is None:
+        if self.s.deterministic or not self.s.deadline_s:
             u, state, rec = self._solve(xm, sp, self.state, self.first)
         else:
             task = asyncio.ensure_future(asyncio.to_thread(self._solve, xm, sp, self.state,
@@ -313,7 +314,9 @@ class Service:
                     np.minimum(lim.u_hi, u_read + lim.du_max))
         return np.asarray(u, np.float64)
 
-    async def _write_status(self, alarms: list[str], solve_ms: float, guard: bool) -> None:
+    def _status(self, alarms: list[str], solve_ms: float, guard: bool
+                ) -> tuple[list[Any], list[Any]]:
+        """The status tags' nodes and values of this cycle."""
         from asyncua import ua
 
         vals = {"heartbeat": ua.Variant(self.k, ua.VariantType.Int64),
@@ -323,7 +326,7 @@ class Service:
                 "overruns": ua.Variant(self.counts["overruns"], ua.VariantType.Int64)}
         nodes = dict(zip(self.status_names, self.nodes["status"], strict=True))
         names = [k for k in vals if k in nodes]
-        await self.client.write_values([nodes[k] for k in names], [vals[k] for k in names])
+        return [nodes[k] for k in names], [vals[k] for k in names]
 
     async def cycle(self) -> dict[str, Any]:
         """One cycle: read, check, solve, write, record; the historian row."""
@@ -352,15 +355,16 @@ class Service:
         if bool(rec["fallback"][0]) and self.counts["overruns"] > self._overruns_seen:
             alarms.append("solve overran its deadline: the shifted plan applied")
         self._overruns_seen = self.counts["overruns"]
-        if u is not None:
+        solve_ms = 1e3 * float(rec["solve_time_s"][0])
+        nodes, vals = self._status(alarms, solve_ms, bool(rec["guard_active"][0]))
+        if u is not None:  # the moves first, then the status, in one request
             u = self._safe(u, u_read)
-            await self.client.write_values(self.nodes["inputs"], [
-                ua.Variant(float(v), ua.VariantType.Double) for v in u])
+            nodes = [*self.nodes["inputs"], *nodes]
+            vals = [*(ua.Variant(float(v), ua.VariantType.Double) for v in u), *vals]
+        await self.client.write_values(nodes, vals)
         applied = u_read if u is None else u
         self.counts["held"] += int(u is None and self.mode == "auto")
         self.counts["guard_steps"] += int(rec["guard_active"][0])
-        solve_ms = 1e3 * float(rec["solve_time_s"][0])
-        await self._write_status(alarms, solve_ms, bool(rec["guard_active"][0]))
         row = {"k": self.k, "t": self.k * sysm.dt, "wall_time": time.time(), "mode": self.mode,
                "x_raw": reading.value, "status": reading.status, "rejected": why,
                "x_estimate": rec["x_estimate"][0], "setpoint": sp, "u": applied,

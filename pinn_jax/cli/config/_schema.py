@@ -201,6 +201,7 @@ class OpcuaConfig:
     staleness_s: float | None = None  # plant seconds a measurement may lag; null: 1.5 dt
     reject_limit: int = 3  # cycles in a row with a rejected measurement before holding
     cycles: int = 0  # controller cycles to run (0: until stopped)
+    deadline_s: float | None = None  # wall s a solve may take (null: half the cycle; 0: none)
     loops: int = 1  # plants on the server / control loops in the service (tags {case}_{i}.*)
     duration_s: float = 0.0  # plant_server in real time: wall seconds to serve (0: forever)
     historian: str | None = "historian.db"  # SQLite file of the cycles (null: none)
