@@ -406,3 +406,21 @@ def test_deterministic_loop_over_opcua_equals_the_closed_loop_on_the_fourtank():
     _, srv, _ = asyncio.run(_loop(exp, ctrl, exp.steps))
     assert np.array_equal(srv.trajectory()["u"], ref["u"])
     assert np.array_equal(srv.trajectory()["x_plant"], ref["x_plant"])
+
+
+def test_a_cycle_that_raises_is_counted_and_alarmed_and_the_loop_goes_on(cstr, monkeypatch):
+    exp, ctrl = cstr
+    calls = {"n": 0}
+    real = opcua.Service._solve
+
+    def flaky(self, *a):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise RuntimeError("injected")
+        return real(self, *a)
+
+    monkeypatch.setattr(opcua.Service, "_solve", flaky)
+    svc, srv, summary = asyncio.run(_run_with(exp, ctrl, 5, None))
+    assert summary["errors"] == 1 and summary["cycles"] == 4 and len(srv.trajectory()["u"]) == 5
+    u = srv.trajectory()["u"]
+    assert np.array_equal(u[2], u[1])  # the failed cycle wrote nothing: the input held

@@ -150,7 +150,7 @@ class Service:
         self.moves: list[np.ndarray] = []
         self.counts = {"cycles": 0, "rejected": 0, "held": 0, "reconnects": 0,
                        "overruns": 0, "late_cycles": 0, "predictor_failures": 0,
-                       "guard_steps": 0}
+                       "guard_steps": 0, "errors": 0}
         self.start_lag_ms: list[float] = []
         self.solve_ms: list[float] = []
         self.cycle_ms: list[float] = []
@@ -380,6 +380,23 @@ class Service:
         self.k += 1
         return row
 
+    async def _cycle_error(self, err: BaseException) -> None:
+        """A cycle that raised (not a lost connection): logged with its traceback, counted
+        in ``errors`` and raised on the alarm tag; no move is written, so the inputs hold."""
+        from asyncua import ua
+
+        self.counts["errors"] += 1
+        self.k += 1  # the sample goes by without a move
+        log.error("cycle %d failed: %s: %s", self.k - 1, type(err).__name__, err, exc_info=err)
+        alarm = f"cycle {self.k - 1} failed ({type(err).__name__}): inputs held"
+        nodes = dict(zip(self.status_names, self.nodes["status"], strict=True))
+        if "alarms" in nodes:
+            try:
+                await self.client.write_values([nodes["alarms"]],
+                                               [ua.Variant(alarm, ua.VariantType.String)])
+            except Exception:  # noqa: BLE001 - the alarm is best effort; the count is not
+                pass
+
     async def run(self) -> dict[str, Any]:
         """Cycle until ``settings.cycles`` are done (0: until cancelled); the summary."""
         from asyncua import ua
@@ -404,7 +421,9 @@ class Service:
                     if _refusal(err) is not None:
                         raise refused(self.s.endpoint, err) from err
                     if not _is_io_error(err) and not isinstance(err, ua.UaStatusCodeError):
-                        raise
+                        await self._cycle_error(err)  # the inputs hold; counted, alarmed
+                        advance = self.s.deterministic
+                        continue
                     log.warning("cycle %d: %s: %s", self.k, type(err).__name__, err)
                     await self._reconnect()
                     continue
