@@ -161,12 +161,14 @@ def main(argv: list[str] | None = None) -> int:
     write_text(os.path.join(args.out, "run.csv"), historian.export_csv(db, exp.system))
     _figure(exp.system, rows, os.path.join(args.out, "fig_plant.png"))
     alarms = sorted({a for r in rows for a in r["alarms"]})
+    gaps = np.diff([r["wall_time"] for r in rows]) / args.cycle_s  # in cycles; 1 on time
     write_json(os.path.join(args.out, "summary.json"),
                {"case": args.case, "cycle_s": args.cycle_s, "time_factor": factor,
                 "faults": [list(f) for f in FAULTS], "service": summary,
-                "historian_rows": len(rows), "alarms": alarms})
-    print(json.dumps({"service": summary, "historian_rows": len(rows), "alarms": alarms},
-                     indent=1))
+                "historian_rows": len(rows), "alarms": alarms,
+                "largest_gap_cycles": float(np.max(gaps))})
+    print(json.dumps({"service": summary, "historian_rows": len(rows), "alarms": alarms,
+                      "largest_gap_cycles": float(np.max(gaps))}, indent=1))
     return 0
 
 

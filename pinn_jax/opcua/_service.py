@@ -228,11 +228,12 @@ class Service:
 
         sysm = self.plan.system
         n = self.nodes
-        every = [*n["states"], *n["inputs"], *n["setpoints"], *n["status"]]
+        mode_node = n["status"][self.status_names.index("mode")]
+        every = [*n["states"], *n["inputs"], *n["setpoints"], mode_node]
         dvs = await self.client.read_attributes(every, ua.AttributeIds.Value)
         xs, us = dvs[:sysm.nx], dvs[sysm.nx:sysm.nx + sysm.nu]
         sps = dvs[sysm.nx + sysm.nu:sysm.nx + sysm.nu + len(n["setpoints"])]
-        status = dict(zip(self.status_names, dvs[len(every) - len(n["status"]):], strict=True))
+        status = {"mode": dvs[-1]}
         val = np.array([np.nan if d.Value is None or d.Value.Value is None else
                         float(d.Value.Value) for d in xs])
         code = np.array([int(d.StatusCode.value) for d in xs], np.int64)

@@ -19,6 +19,7 @@ from . import (
     _index,
     _mismatch,
     _mpc_study,
+    _plant,
     _scenarios,
     _speed,
     _stress,
@@ -39,6 +40,7 @@ PAGES: dict[str, Callable[[], str]] = {
     "tuning.md": _tuning.render,
     "mismatch.md": _mismatch.render,
     "stress.md": _stress.render,
+    "plant.md": _plant.render,
 }
 
 __all__ = ["OUT", "PAGES", "main", "render_all", "stale"]

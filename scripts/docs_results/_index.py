@@ -14,7 +14,9 @@ PAGES = (("accuracy.md", "PINN accuracy", f"`{MODELS}/<case>/metrics.json`"),
           "`results/benchmark.json`, `results/scenarios_<case>/study.json`"),
          ("tuning.md", "Tuning by gradient", "`results/tune_<case>/tune.json`, `results/benchmark.json`"),
          ("mismatch.md", "Plant-model mismatch", "`results/mismatch/<case>/<case>.json`"),
-         ("stress.md", "Error bounds and the guarded MPC", "`results/stress/stress.json`"))
+         ("stress.md", "Error bounds and the guarded MPC", "`results/stress/stress.json`"),
+         ("plant.md", "On the plant network",
+          "`results/plant_demo/summary.json`, `results/opcua/load.json`"))
 
 
 def render() -> str:
