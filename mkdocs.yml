@@ -42,6 +42,7 @@ nav:
   - "Tutorial: your own plant": your_own_plant.md
   - Numerics and defaults: numerics.md
   - Limits and failure behaviour: limits.md
+  - On the plant: plant.md
   - Results:
       - results/index.md
       - PINN accuracy: results/accuracy.md
@@ -54,6 +55,7 @@ nav:
       - Tuning: results/tuning.md
       - Plant-model mismatch: results/mismatch.md
       - Error bounds and the guarded MPC: results/stress.md
+      - On the plant network: results/plant.md
   - Training ablations: ablations.md
   - API reference:
       - api/index.md
