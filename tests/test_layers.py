@@ -12,7 +12,7 @@ import pinn_jax
 PKG = os.path.dirname(pinn_jax.__file__)
 LAUNCHERS = {"pinn_jax.train", "pinn_jax.mpc.__main__", "pinn_jax.evaluate.__main__",
              "pinn_jax.scenarios.__main__", "pinn_jax.tune.__main__", "pinn_jax.export.__main__",
-             "pinn_jax.simulate"}
+             "pinn_jax.simulate", "pinn_jax.plant_server", "pinn_jax.serve", "pinn_jax.history"}
 FORBIDDEN_IN_LIBRARY = ("hydra", "omegaconf", "argparse")
 
 

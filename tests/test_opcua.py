@@ -151,7 +151,7 @@ def test_history_export_is_plant_data(cstr, tmp_path):
     h = historian.Historian(path, historian.meta_of(exp.system))
     _, srv, _ = asyncio.run(_loop(exp, ctrl, 6, db=h, faults=[(3, "nan", "T", 1, 0.0)]))
     h.close()
-    from pinn_jax.history import main
+    from pinn_jax.cli.history import main
 
     out = tmp_path / "run.csv"
     assert main(["export", path, "--out", str(out)]) == 0

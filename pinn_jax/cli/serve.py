@@ -165,6 +165,22 @@ def _main(fn: Any, cfg: DictConfig) -> None:
     print(json.dumps(out, indent=1, default=str))
 
 
+def main_certs(argv: list[str]) -> int:
+    """``python -m pinn_jax.serve certs --out DIR [--host HOST]``: self-signed certificate and
+    key pairs for the plant server and the service."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m pinn_jax.serve certs")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--host", default="127.0.0.1")
+    args = ap.parse_args(argv)
+    from pinn_jax.opcua import make_certificates
+
+    for name, path in make_certificates(args.out, args.host).items():
+        print(f"{name}: {path}")
+    return 0
+
+
 @config.guard_config_dir
 @hydra.main(version_base="1.3", config_path=config.CONF_DIR, config_name="mpc")
 def main_plant_server(cfg: DictConfig) -> None:
@@ -177,4 +193,4 @@ def main_serve(cfg: DictConfig) -> None:
     _main(serve, cfg)
 
 
-__all__ = ["main_plant_server", "main_serve", "plant_server", "security", "serve"]
+__all__ = ["main_certs", "main_plant_server", "main_serve", "plant_server", "security", "serve"]
