@@ -189,6 +189,7 @@ class Service:
         self.nodes = {g: [self.client.get_node(ua.NodeId.from_string(n)) for n in ids]
                       for g, ids in groups.items()}
         self.status_names = sorted(t.status)
+        self.mode_node = self.nodes["status"][self.status_names.index("mode")]
         every = [n for g in groups for n in self.nodes[g]]
         values = await self.client.read_attributes(every, ua.AttributeIds.NodeClass)
         for node, dv in zip(every, values, strict=True):
@@ -228,12 +229,10 @@ class Service:
 
         sysm = self.plan.system
         n = self.nodes
-        mode_node = n["status"][self.status_names.index("mode")]
-        every = [*n["states"], *n["inputs"], *n["setpoints"], mode_node]
+        every = [*n["states"], *n["inputs"], *n["setpoints"], self.mode_node]
         dvs = await self.client.read_attributes(every, ua.AttributeIds.Value)
         xs, us = dvs[:sysm.nx], dvs[sysm.nx:sysm.nx + sysm.nu]
-        sps = dvs[sysm.nx + sysm.nu:sysm.nx + sysm.nu + len(n["setpoints"])]
-        status = {"mode": dvs[-1]}
+        sps = dvs[sysm.nx + sysm.nu:-1]
         val = np.array([np.nan if d.Value is None or d.Value.Value is None else
                         float(d.Value.Value) for d in xs])
         code = np.array([int(d.StatusCode.value) for d in xs], np.int64)
@@ -244,7 +243,7 @@ class Service:
         age = np.where(np.isfinite(secs), newest - secs, np.inf)
         u_read = np.array([float(d.Value.Value) for d in us], np.float64)
         sp = np.array([float(d.Value.Value) for d in sps], np.float64)
-        mode = str(status["mode"].Value.Value)
+        mode = str(dvs[-1].Value.Value)
         return _checks.Reading(val, code, age), u_read, sp, mode
 
     def _measurement(self, reading: _checks.Reading, why: np.ndarray) -> np.ndarray:
@@ -269,16 +268,17 @@ class Service:
 
     def _overrun(self, xm: np.ndarray) -> tuple[np.ndarray, closed_loop.LoopState,
                                                 dict[str, Any]]:
-        """The move of a solve that missed its deadline: the previous plan's next move
-        (``closed_loop.fallback_input``), the plan shifted; flagged as a fallback."""
-        st, sysm = self.state, self.plan.system
-        u = np.asarray(closed_loop.fallback_input(st.plan, st.u_last, self.first, self.limits))
-        rec = closed_loop.new_records(sysm, self.plan.settings, 1, xm)
+        """The move of a solve that missed its deadline, by the policy's rule for a rejected
+        solve (``closed_loop.next_move``: the previous plan's next move, held over the plan);
+        flagged as a fallback."""
+        st, sysm, settings = self.state, self.plan.system, self.plan.settings
+        move = closed_loop.next_move(False, closed_loop.no_solve(settings, sysm.nx), st.plan,
+                                     st.u_last, self.first, self.limits)
+        rec = closed_loop.new_records(sysm, settings, 1, xm)
         rec["fallback"][0] = True
         rec["x_estimate"][0] = xm
-        state = st._replace(u_last=u, plan=closed_loop.warm_start(st.plan),
-                            x_warm=np.full_like(st.x_warm, np.nan))
-        return u, state, rec
+        state = st._replace(u_last=move.u, plan=move.plan, x_warm=move.x_warm)
+        return np.asarray(move.u), state, rec
 
     async def _control(self, xm: np.ndarray, sp: np.ndarray, u_read: np.ndarray, hold: bool
                        ) -> tuple[np.ndarray | None, dict[str, Any]]:
