@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 from typing import Any
 
 import hydra
@@ -23,7 +22,7 @@ from omegaconf import DictConfig
 
 from pinn_jax import closed_loop
 from pinn_jax.cli import config, setup
-from pinn_jax.cli.runs import discard_run_dir
+from pinn_jax.cli.runs import or_exit
 
 config.register()
 
@@ -61,12 +60,7 @@ def main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 
     out_dir = HydraConfig.get().runtime.output_dir
-    try:
-        exp, ctrl = prepare(cfg)
-    except (ValueError, ImportError) as err:  # ModelFileError is a ValueError
-        discard_run_dir(out_dir)
-        print(f"error: {err}", file=sys.stderr)
-        raise SystemExit(2) from err
+    exp, ctrl = or_exit(prepare, cfg, run_dir=out_dir)
     res = finish(exp, ctrl, out_dir)
     print(json.dumps(res["summary"], indent=1, default=str))
 

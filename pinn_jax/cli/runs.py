@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 import time
+from collections.abc import Callable
+from typing import Any
 
 PROCESS_START = time.time()
 """When the CLI layer was imported: before Hydra creates a run directory."""
@@ -40,3 +43,15 @@ def discard_run_dir(run_dir: str, started: float = PROCESS_START) -> None:
         except OSError:
             break
         parent = os.path.dirname(parent)
+
+
+def or_exit(fn: Callable[..., Any], *args: Any, run_dir: str) -> Any:
+    """``fn(*args)``; on a ``ValueError`` or ``ImportError`` (a rejected config, a model file,
+    a missing extra) the run directory discarded (``discard_run_dir``), the error printed and
+    exit code 2."""
+    try:
+        return fn(*args)
+    except (ValueError, ImportError) as err:  # ModelFileError is a ValueError
+        discard_run_dir(run_dir)
+        print(f"error: {err}", file=sys.stderr)
+        raise SystemExit(2) from err

@@ -33,7 +33,7 @@ from omegaconf import DictConfig
 
 from pinn_jax import closed_loop, reference, scenarios
 from pinn_jax.cli import config, setup
-from pinn_jax.cli.runs import discard_run_dir
+from pinn_jax.cli.runs import or_exit
 
 config.register()
 
@@ -117,12 +117,7 @@ def main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 
     out_dir = HydraConfig.get().runtime.output_dir
-    try:
-        exp, ctrl = prepare(cfg)
-    except (ValueError, ImportError) as err:
-        discard_run_dir(out_dir)
-        print(f"error: {err}", file=sys.stderr)
-        raise SystemExit(2) from err
+    exp, ctrl = or_exit(prepare, cfg, run_dir=out_dir)
     res = finish(exp, ctrl, out_dir)
     s = res["summary"]
     keys = ("case", "predictor", "n", "steps_total", "steps_per_s", "wall_s", "compile_time_s",

@@ -22,7 +22,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from pinn_jax.cli import config, setup
-from pinn_jax.cli.runs import discard_run_dir
+from pinn_jax.cli.runs import or_exit
 
 config.register()
 log = logging.getLogger("pinn_jax.serve")
@@ -156,12 +156,7 @@ def _main(fn: Any, cfg: DictConfig) -> None:
     # its result back to the event loop in 0.1 ms rather than the default 5 ms
     sys.setswitchinterval(1e-4)
     out_dir = HydraConfig.get().runtime.output_dir
-    try:
-        out = fn(cfg)
-    except (ValueError, ImportError) as err:
-        discard_run_dir(out_dir)
-        print(f"error: {err}", file=sys.stderr)
-        raise SystemExit(2) from err
+    out = or_exit(fn, cfg, run_dir=out_dir)
     print(json.dumps(out, indent=1, default=str))
 
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 from typing import Any, NamedTuple
 
 import hydra
@@ -32,7 +31,7 @@ from omegaconf import DictConfig
 from pinn_jax import closed_loop, scenarios, tune
 from pinn_jax.cli import config, setup
 from pinn_jax.cli import scenarios as cli_scenarios
-from pinn_jax.cli.runs import discard_run_dir
+from pinn_jax.cli.runs import or_exit
 
 config.register()
 
@@ -184,12 +183,7 @@ def main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 
     out_dir = HydraConfig.get().runtime.output_dir
-    try:
-        prep = prepare(cfg)
-    except (ValueError, ImportError) as err:
-        discard_run_dir(out_dir)
-        print(f"error: {err}", file=sys.stderr)
-        raise SystemExit(2) from err
+    prep = or_exit(prepare, cfg, run_dir=out_dir)
     s = finish(prep, out_dir)
     brief = {"case": s["case"], "model": s["model"], "initial": s["initial"],
              "tuned": s["tuned"], "train_cost": [s["train_cost"][0], min(s["train_cost"])],
