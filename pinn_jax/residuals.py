@@ -39,11 +39,48 @@ from pinn_jax.systems.base import System
 
 
 class Batch(NamedTuple):
-    """Collocation points: x (B, n_diff) start states, u (B, nu) inputs, t (B,) times."""
+    """Collocation points: x (B, n_diff) start states, u (B, nu) inputs, t (B,) times;
+    ``stiff`` (B,) the stiffness weights of ``stiffness_weighting="start"`` when precomputed
+    for the pool (``with_stiffness``; None: computed with the residuals)."""
 
     x: Array
     u: Array
     t: Array
+    stiff: Array | None = None
+
+
+STIFF_CHUNK = 256
+"""Points per vectorised chunk of ``with_stiffness`` (bounds the (chunk, n, n) Jacobians)."""
+
+
+def stiffness_weight(system: System, scaling: Scaling, rate: Any, x: Array, z: Array,
+                     u: Array) -> Array:
+    """1 / (1 + t_max ||diag(1/S) df/dx diag(S)||_F) per point (B,) at states x (B, n_diff),
+    algebraic states z (B, n_alg) and inputs u (B, nu), gradient stopped."""
+    dtype = x.dtype
+    s = jnp.asarray(scaling.out_scale, dtype)[: system.n_diff]
+    jac = jax.vmap(jax.jacfwd(rate))(
+        jax.lax.stop_gradient(x), jax.lax.stop_gradient(z), jax.lax.stop_gradient(u))
+    jac = jac * s[None, None, :] / s[None, :, None]
+    return 1.0 / (1.0 + scaling.t_max * jnp.sqrt(jnp.sum(jac**2, axis=(1, 2))))
+
+
+def with_stiffness(system: System, scaling: Scaling, batch: Batch,
+                   stiffness_weighting: bool | str, dae_residual: str = "reduced") -> Batch:
+    """``batch`` with its ``stiff`` weights computed once (an ODE under
+    ``stiffness_weighting="start"``, where they depend on the point alone); else unchanged.
+    The Jacobians are formed ``STIFF_CHUNK`` points at a time."""
+    if stiffness_weighting != "start" or system.is_dae or batch.stiff is not None:
+        return batch
+    rate = _rate_fn(system, batch.t.dtype, dae_residual)
+    nz = jnp.zeros((0,), batch.t.dtype)
+
+    def one(xu):
+        x, u = xu
+        return stiffness_weight(system, scaling, rate, x[None], nz[None], u[None])[0]
+
+    w = jax.lax.map(one, (batch.x, batch.u), batch_size=STIFF_CHUNK)
+    return batch._replace(stiff=w)
 
 
 def term_names(system: System) -> tuple[str, ...]:
@@ -107,15 +144,15 @@ def residuals(net: nn.Module, params: Any, scaling: Scaling, system: System, bat
     rate = _rate_fn(system, dtype, dae_residual, phys)
     f = jax.vmap(rate)
     r = (dX[:, :nd] - f(x, z, batch.u)) * (scaling.t_max / s[:nd])
-    if stiffness_weighting:
+    if stiffness_weighting == "start" and batch.stiff is not None:
+        r = r * batch.stiff[:, None]
+    elif stiffness_weighting:
         at = batch.x if stiffness_weighting == "start" else x
-        jac = jax.vmap(jax.jacfwd(rate))(
-            jax.lax.stop_gradient(at), jax.lax.stop_gradient(z), batch.u)
-        jac = jac * s[None, None, :nd] / s[None, :nd, None]
-        norm = jnp.sqrt(jnp.sum(jac**2, axis=(1, 2)))
-        r = r / (1.0 + scaling.t_max * norm)[:, None]
+        r = r * stiffness_weight(system, scaling, rate, at, z, batch.u)[:, None]
     names = term_names(system)
-    out = {names[i]: r[:, i] for i in range(nd)}
+    # one split (its transpose one concatenate): per-column slices cost a scatter each in the
+    # reverse pass, 5x the whole residual's gradient at 82 states
+    out = dict(zip(names[:nd], (c[0] for c in jnp.split(r.T, nd, axis=0)), strict=True))
     if system.is_dae:
         # the algebraic equation is posed on the box: outside it (an untrained network) g(z)
         # need not be monotone and dg/dz may vanish

@@ -133,11 +133,46 @@ def test_bad_stage_budget_or_target_is_rejected(key, value, words):
     assert words in str(err.value)
 
 
-def test_a_network_too_large_for_gauss_newton_is_rejected_before_training():
-    cfg = tiny_cfg(**{"stages": ["adam", "gauss_newton"], "gauss_newton.steps": 5,
-                      "gauss_newton.max_params": 50})
+def test_a_network_too_large_for_an_explicit_gram_is_rejected_or_goes_matrix_free():
+    over = {"stages": ["adam", "gauss_newton"], "gauss_newton.steps": 5,
+            "gauss_newton.max_params": 50}
     with pytest.raises(ValueError, match="train.gauss_newton.max_params=50.*138 parameters"):
-        config.train_run(cfg)
+        config.train_run(tiny_cfg(**over, **{"gauss_newton.linalg": "host"}))
+    gs = config.train_run(tiny_cfg(**over)).train.gauss_newton  # auto: accepted
+    assert training.resolved_linalg(gs, 138, 1.0) == "matrix_free"
+    assert training.resolved_linalg(gs, 40, 2e3) == "matrix_free"  # Jacobian over 1 GiB
+    assert training.resolved_linalg(gs, 40, 1.0) in ("host", "xla")
+    for key, bad in (("gauss_newton.linalg", "cholesky"), ("gauss_newton.matrix_free_steps", 0),
+                     ("gauss_newton.matrix_free_tol", -1.0),
+                     ("gauss_newton.max_jacobian_mb", float("nan"))):
+        with pytest.raises(ValueError, match=f"train.{key}="):
+            config.validate_train(tiny_cfg(**{key: bad}))
+
+
+def test_matrix_free_cg_solves_the_damped_system_and_hutchinson_is_exact_when_diagonal():
+    rng = np.random.default_rng(3)
+    J, r = rng.standard_normal((60, 20)), rng.standard_normal(60)
+    mu = 0.05 * np.sum(J**2) / 20
+    want = np.linalg.solve(J.T @ J + mu * np.eye(20), J.T @ r)
+    Jj = jnp.asarray(J)
+    got = training.damped_cg(lambda v: Jj.T @ (Jj @ v) + mu * v, Jj.T @ jnp.asarray(r), 50, 1e-12)
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-8, atol=1e-10)
+    part = training.damped_cg(lambda v: Jj.T @ (Jj @ v) + mu * v, Jj.T @ jnp.asarray(r), 3, 0.0)
+    assert float(jnp.asarray(r) @ (Jj @ part)) > 0  # a truncated step still descends
+    Q = np.linalg.qr(rng.standard_normal((60, 20)))[0] * np.logspace(0, 2, 20)  # J^T J diagonal
+    est = training.frobenius_sq(lambda v: jnp.asarray(Q) @ v, 20, jnp.float64)
+    np.testing.assert_allclose(float(est), np.sum(Q**2), rtol=1e-10)
+
+
+def test_the_matrix_free_stage_trains_like_the_explicit_one():
+    base = {"adam.steps": 40, "precision": "float64", "stages": ["adam", "gauss_newton"],
+            "gauss_newton.steps": 15, "gauss_newton.points": 64}
+    h = {la: training.train(CSTR, tiny_settings(**base, **{"gauss_newton.linalg": la}), seed=0,
+                            progress=False).history["gauss_newton"]
+         for la in ("host", "matrix_free")}
+    assert h["matrix_free"]["linalg"] == "matrix_free" and h["host"]["linalg"] == "host"
+    first, mf, ex = h["host"]["loss"][0], h["matrix_free"]["loss"][-1], h["host"]["loss"][-1]
+    assert mf < 0.1 * first and mf < 10 * ex, (first, mf, ex)
 
 
 def test_train_cli_rejects_an_unknown_stage_with_exit_2_and_writes_nothing(tmp_path):
@@ -256,7 +291,7 @@ def test_host_and_xla_linear_algebra_give_the_same_stage():
     assert runs[0]["damping"] == runs[1]["damping"]
     assert training.resolved_linalg(training.TrainSettings().gauss_newton) == (
         "host" if jax.default_backend() == "cpu" else "xla")
-    with pytest.raises(ValueError, match="train.gauss_newton.linalg='gpu'.*must be auto, host or xla"):
+    with pytest.raises(ValueError, match="train.gauss_newton.linalg='gpu'.*must be auto, host, xla or matrix_free"):
         config.validate_train(tiny_cfg(**{"gauss_newton.linalg": "gpu"}))
 
 

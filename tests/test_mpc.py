@@ -201,3 +201,26 @@ def test_inputs_and_jacobian_equal_jacfwd_of_the_input_map_ties_included():
         ref = ref_jac(jnp.asarray(d), u_prev, lo, hi, du)
         np.testing.assert_array_equal(U, inputs(jnp.asarray(d), u_prev, lo, hi, du))
         np.testing.assert_allclose(dU, ref.reshape(5, 2, 10), rtol=0, atol=1e-15)
+
+
+def _coupled_predictor(x, u):
+    """A nonlinear six-state map driven by two inputs (nodes need not lie on its trajectory)."""
+    A = 0.9 * jnp.eye(6) + 0.05 * jnp.roll(jnp.eye(6), 1, axis=1)
+    return A @ jnp.tanh(x) + 0.1 * jnp.array([u[0], u[1], u[0] * u[1], u[0] ** 2, 0.0, u[1]])
+
+
+def test_forward_linearisation_equals_the_reverse_mode_one_off_the_trajectory():
+    s = mpc.MPCSettings(P=7, M=3, alpha=(1.0,) * 6, beta=(0.1, 0.1), u_lo=(-1.0, -1.0),
+                        u_hi=(1.0, 1.0), du_max=(0.5, 0.5))
+    rng = np.random.default_rng(0)
+    x0, up = jnp.asarray(rng.uniform(-1, 1, 6)), jnp.array([0.2, -0.3])
+    d = jnp.asarray(rng.uniform(-0.9, 0.9, (3, 2)))
+    nodes = jnp.asarray(rng.uniform(-1, 1, (7, 6))).at[0].set(x0)
+    lin = {j: mpc.linearise(_coupled_predictor, d, x0, up, nodes, s._replace(jacobian=j))
+           for j in ("forward", "reverse")}
+    for a, b in zip(lin["forward"], lin["reverse"], strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-13)
+    assert mpc.jacobian_mode(s, 6) == "reverse"  # 2 (3 * 2 + 1) >= 6: the node Jacobians
+    assert mpc.jacobian_mode(s, 82) == "forward"
+    with pytest.raises(ValueError, match=r"mpc\.jacobian='sideways'"):
+        mpc.validate(_settings(jacobian="sideways"), CSTR)

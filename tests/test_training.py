@@ -32,7 +32,7 @@ def test_sample_pool_box_operating_and_t0():
     sc = make_scaling(CSTR)
     bank = (np.tile(CSTR.x_nominal, (10, 1)), np.tile(CSTR.u_nominal, (10, 1)))
     b = training.sample_pool(jax.random.PRNGKey(0), CSTR, sc, 4000, sampling, bank, jnp.float32)
-    x, u, t = (np.asarray(a) for a in b)
+    x, u, t = (np.asarray(a) for a in (b.x, b.u, b.t))
     assert x.dtype == np.float32 and x.shape == (4000, 2)
     assert np.all(x >= CSTR.x_lo - 1e-4) and np.all(x <= CSTR.x_hi + 1e-4)
     assert np.all(u >= CSTR.u_lo - 1e-4) and np.all(u <= CSTR.u_hi + 1e-4)

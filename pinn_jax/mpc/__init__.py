@@ -61,6 +61,8 @@ from pinn_jax.mpc._input_map import (
 from pinn_jax.mpc._linearise import (
     Linearisation,
     chain_linearisation,
+    forward_linearisation,
+    jacobian_mode,
     linearise,
     node_jacobians,
     residual_jacobian,
@@ -116,6 +118,8 @@ __all__ = [
     "input_violations",
     "inputs_and_jacobian",
     "inputs_to_decision",
+    "forward_linearisation",
+    "jacobian_mode",
     "linearise",
     "make_batch_solution",
     "make_batch_step",

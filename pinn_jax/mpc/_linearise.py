@@ -54,8 +54,47 @@ def linearise(predictor: Predictor, d: Array, x0: Array, u_prev: Array, nodes: A
     ``batched``: built to run under ``vmap`` (see ``_chain``)."""
     U, dU = inputs_and_jacobian(d, u_prev, jnp.asarray(s.u_lo), jnp.asarray(s.u_hi),
                                 jnp.asarray(s.du_max))
-    F, A, B = node_jacobians(predictor, nodes, horizon_inputs(U, s.P).astype(nodes.dtype))
+    Up = horizon_inputs(U, s.P).astype(nodes.dtype)
+    if jacobian_mode(s, nodes.shape[-1]) == "forward":
+        return forward_linearisation(predictor, nodes, Up, x0, U, dU, s.P)
+    F, A, B = node_jacobians(predictor, nodes, Up)
     return chain_linearisation(F, A, B, nodes, x0, U, dU, s.P, batched)
+
+
+def jacobian_mode(s: MPCSettings, nx: int) -> str:
+    """How ``linearise`` differentiates the predictor: ``s.jacobian`` (``"reverse"``: the full
+    Jacobians at every node, one cotangent per state, batched over the nodes; ``"forward"``:
+    the M nu decision tangents and the node gap carried along the horizon, a scan over the
+    steps), or for ``"auto"`` forward when its M nu + 1 tangents are fewer than half the nx
+    cotangents of reverse mode."""
+    if s.jacobian != "auto":
+        return str(s.jacobian)
+    return "forward" if 2 * (s.M * len(s.u_lo) + 1) < nx else "reverse"
+
+
+def forward_linearisation(predictor: Predictor, nodes: Array, Up: Array, x0: Array, U: Array,
+                          dU: Array, P: int) -> Linearisation:
+    """The ``Linearisation`` of ``linearise`` by forward mode: at node j the predictor is
+    linearised once and pushes the n decision tangents S_j (nx, n) and the gap x_j - s_j
+    together, x_{j+1} = F_j + A_j (x_j - s_j) + B_j G_j dd, S_{j+1} = A_j S_j + B_j G_j;
+    the same chain as the reverse-mode one, without forming A_j (nx, nx)."""
+    dt = nodes.dtype
+    G = horizon_inputs(dU, P).astype(dt)
+    n, nu = G.shape[-1], Up.shape[-1]
+
+    def body(carry, inp):
+        x, S = carry
+        s_j, u_j, G_j = inp
+        F_j, jvp = jax.linearize(predictor, s_j, u_j)
+        tx = jnp.concatenate([(x - s_j)[:, None], S], axis=1)
+        tu = jnp.concatenate([jnp.zeros((nu, 1), dt), G_j], axis=1)
+        T = jax.vmap(jvp, in_axes=(1, 1), out_axes=1)(tx, tu).astype(dt)
+        xn = F_j.astype(dt) + T[:, 0]
+        return (xn, T[:, 1:]), (xn, T[:, 1:])
+
+    init = (x0.astype(dt), jnp.zeros((nodes.shape[-1], n), dt))
+    _, (xs, dxs) = jax.lax.scan(body, init, (nodes, Up, G))
+    return Linearisation(U, xs, dU, dxs)
 
 
 def chain_linearisation(F: Array, A: Array, B: Array, nodes: Array, x0: Array, U: Array,

@@ -46,6 +46,7 @@ class MPCSettings(NamedTuple):
     rti_iterations: int = 4
     rti_damping: float = 0.1
     rti_tol: float = 0.05
+    jacobian: str = "auto"
 
 
 def _fail(key: str, value: Any, why: str) -> None:
@@ -94,6 +95,8 @@ def validate(s: MPCSettings, system: System) -> None:
         _fail("rti_damping", s.rti_damping, "must be >= 0")
     if not s.rti_tol > 0:
         _fail("rti_tol", s.rti_tol, "must be > 0")
+    if s.jacobian not in ("auto", "forward", "reverse"):
+        _fail("jacobian", s.jacobian, "must be auto, forward or reverse")
     if s.mode == "rti" and s.solver != "gn":
         _fail("mode", s.mode, f"rti needs solver=gn (got solver={s.solver!r})")
 

@@ -23,36 +23,37 @@ from pinn_jax.training._gauss_newton import (
 from pinn_jax.training._lbfgs import lbfgs
 from pinn_jax.training._local import combine, local_run_settings, window_centres, window_spread
 from pinn_jax.training._loop import init_params, make_net, n_params, train
+from pinn_jax.training._matrix_free import damped_cg, frobenius_sq, matrix_free_iteration
 from pinn_jax.training._objective import Objective, initial_coords, make_objective, to_physical
 from pinn_jax.training._parallel import DATA_AXIS, Placement, data_devices, placement, resolve_devices
 from pinn_jax.training._sampling import (
-                                         box_walk,
-                                         in_box,
-                                         near_set,
-                                         operating_bank,
-                                         random_input_sequences,
-                                         random_level_sequences,
-                                         sample_pool,
-                                         true_step_fn,
+    box_walk,
+    in_box,
+    near_set,
+    operating_bank,
+    random_input_sequences,
+    random_level_sequences,
+    sample_pool,
+    true_step_fn,
 )
 from pinn_jax.training._settings import (
-                                         AdamSettings,
-                                         GaussNewtonSettings,
-                                         LBFGSSettings,
-                                         LocalSettings,
-                                         NetSettings,
-                                         NTKSettings,
-                                         SamplingSettings,
-                                         TrainSettings,
-                                         ValidationSettings,
-                                         dtype_of,
+    AdamSettings,
+    GaussNewtonSettings,
+    LBFGSSettings,
+    LocalSettings,
+    NetSettings,
+    NTKSettings,
+    SamplingSettings,
+    TrainSettings,
+    ValidationSettings,
+    dtype_of,
 )
 from pinn_jax.training._state import (
-                                         TrainingDiverged,
-                                         TrainResult,
-                                         TrainState,
-                                         load_checkpoint,
-                                         save_checkpoint,
+    TrainingDiverged,
+    TrainResult,
+    TrainState,
+    load_checkpoint,
+    save_checkpoint,
 )
 from pinn_jax.training._steer import STAGES, Steer, make_validation, validation_set
 
@@ -60,11 +61,13 @@ __all__ = ["DATA_AXIS", "STAGES", "AdamSettings", "GNStep", "GaussNewtonSettings
            "LocalSettings",
            "NTKSettings", "NetSettings", "Objective", "Placement", "SamplingSettings", "Steer", "TrainResult",
            "TrainSettings", "TrainState", "TrainingDiverged", "ValidationSettings",
-           "adam_schedule", "box_walk", "calibrated", "check_learnable", "combine", "data_devices",
-           "dtype_of", "gauss_newton",
+           "adam_schedule", "box_walk", "calibrated", "check_learnable", "combine", "damped_cg",
+           "data_devices",
+           "dtype_of", "frobenius_sq", "gauss_newton",
            "gauss_newton_direction", "gauss_newton_iteration", "host_direction", "in_box",
            "init_params", "initial_coords", "lbfgs",
            "load_checkpoint", "local_run_settings", "make_net", "make_objective", "make_validation",
+           "matrix_free_iteration",
            "n_params", "near_set", "next_damping",
            "operating_bank", "placement", "random_input_sequences", "random_level_sequences",
            "refine", "residual_pool", "resolve_devices", "resolved_linalg", "sample_pool", "save_checkpoint",

@@ -27,7 +27,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -39,28 +39,26 @@ from tqdm.auto import tqdm
 
 from pinn_jax._types import Array
 from pinn_jax.nets import Scaling, apply_pinn
-from pinn_jax.residuals import Batch, term_names
+from pinn_jax.residuals import Batch, term_names, with_stiffness
 from pinn_jax.systems.base import System
+from pinn_jax.training._matrix_free import (
+    GNStep,
+    jacobian_mb,
+    line_search,
+    matrix_free_iteration,
+    point_rows,
+    pool_residual,
+    scale_rows,
+)
 from pinn_jax.training._objective import Objective, make_objective, weighted_data_rows
 from pinn_jax.training._sampling import (
     random_input_sequences,
     random_level_sequences,
     sample_pool,
 )
-from pinn_jax.training._settings import GaussNewtonSettings, TrainSettings
+from pinn_jax.training._settings import GaussNewtonSettings, TrainSettings, stiffness_mode
 
 LAM_MIN, LAM_MAX = 1e-9, 1e6
-
-
-class GNStep(NamedTuple):
-    """One Gauss-Newton iteration's outcome: the step to add, the loss before and after it
-    (inf: no finite trial), the step size taken and whether any trial was not finite."""
-
-    delta: Array
-    loss: Array
-    loss_new: Array
-    eta: Array
-    nonfinite: Array
 
 
 def stacked_residual(net: nn.Module, scaling: Scaling, system: System, settings: TrainSettings,
@@ -72,8 +70,9 @@ def stacked_residual(net: nn.Module, scaling: Scaling, system: System, settings:
     names = term_names(system)
     obj = make_objective(net, scaling, system, settings) if objective is None else objective
 
-    def one(theta, x, u, t):
-        res = obj.point_residuals(unravel(theta), Batch(x[None], u[None], t[None]))
+    def one(theta, x, u, t, stiff=None):
+        pt = Batch(x[None], u[None], t[None], None if stiff is None else stiff[None])
+        res = obj.point_residuals(unravel(theta), pt)
         return jnp.stack([jnp.sqrt(weights[k]) * res[k][0] for k in names])
 
     return one
@@ -168,34 +167,15 @@ def gauss_newton_iteration(point_res: Callable, n_search: int,
     ``loss_new`` is inf (the step is not taken) and ``nonfinite`` is set.  The iteration's
     optional fourth argument ``w`` (B,) weighs the points: the loss is then the ``w``-weighted
     mean of the squared point residuals."""
-    etas = 2.0 ** -np.arange(n_search)
-
-    def scaled(rows, b, w):
-        """Point rows (B, ...) scaled to the rows of the mean (``w`` None) or the ``w``-weighted
-        mean of the squares, flattened to (B * k, ...)."""
-        if w is None:
-            return rows.reshape((-1,) + rows.shape[2:]) / jnp.sqrt(b.t.shape[0])
-        f = jnp.sqrt(w / jnp.sum(w)).astype(rows.dtype)
-        return (rows * f.reshape((-1,) + (1,) * (rows.ndim - 1))).reshape((-1,) + rows.shape[2:])
-
-    def resid(theta, b, w):
-        r = scaled(jax.vmap(point_res, in_axes=(None, 0, 0, 0))(theta, b.x, b.u, b.t), b, w)
-        return r if extra is None else jnp.concatenate([r, extra(theta)])
+    resid = pool_residual(point_res, extra)
+    search = line_search(resid, n_search)
 
     def linearise(theta, b, w):
-        J = jax.vmap(jax.jacrev(point_res), in_axes=(None, 0, 0, 0))(theta, b.x, b.u, b.t)
-        J = scaled(J, b, w)
+        J = point_rows(point_res, theta, b, jax.jacrev)
+        J = scale_rows(J, b, w)
         if extra is not None:
             J = jnp.concatenate([J, jax.jacrev(extra)(theta)], axis=0)
         return J, resid(theta, b, w)
-
-    def search(theta, b, delta, r, w):
-        eta = jnp.asarray(etas, theta.dtype)
-        trials = jax.vmap(lambda e: jnp.sum(resid(theta - e * delta, b, w) ** 2))(eta)
-        bad = ~jnp.isfinite(trials) | ~jnp.all(jnp.isfinite(delta))
-        trials = jnp.where(bad, jnp.inf, trials)
-        k = jnp.argmin(trials)
-        return GNStep(-eta[k] * delta, jnp.sum(r**2), trials[k], eta[k], jnp.any(bad))
 
     if linalg == "xla":
         @jax.jit
@@ -216,11 +196,16 @@ def gauss_newton_iteration(point_res: Callable, n_search: int,
     return host_iteration
 
 
-def resolved_linalg(gs: Any) -> str:
-    """Where the stage's linear algebra runs: ``gs.linalg`` ("host" or "xla"), or for "auto"
-    the host when JAX runs on the CPU, else XLA."""
+def resolved_linalg(gs: Any, n_params: int | None = None, jac_mb: float | None = None) -> str:
+    """Where the stage's linear algebra runs: ``gs.linalg`` ("host", "xla" or "matrix_free"),
+    or for "auto" matrix-free when the network has more than ``gs.max_params`` parameters or
+    the pool's explicit Jacobian (``jac_mb`` MiB) exceeds ``gs.max_jacobian_mb``, else the host
+    when JAX runs on the CPU and XLA elsewhere."""
     if gs.linalg != "auto":
         return str(gs.linalg)
+    if (n_params is not None and n_params > gs.max_params) or (
+            jac_mb is not None and jac_mb > gs.max_jacobian_mb):
+        return "matrix_free"
     return "host" if jax.default_backend() == "cpu" else "xla"
 
 
@@ -289,7 +274,7 @@ def residual_pool(point_res: Callable, draw: Callable[[Array], Batch], n: int
     def pool(key, theta):
         k_draw, k_pick = jax.random.split(key)
         cand = draw(k_draw)
-        r = jax.vmap(point_res, in_axes=(None, 0, 0, 0))(theta, cand.x, cand.u, cand.t)
+        r = point_rows(point_res, theta, cand)
         e = jnp.sum(r**2, axis=-1)
         e = jnp.where(jnp.isfinite(e), e, 0.0)
         p = e / (jnp.mean(e) + jnp.finfo(e.dtype).tiny) + 1.0
@@ -368,8 +353,23 @@ def _pool(net: nn.Module, scaling: Scaling, system: System, settings: TrainSetti
         pool = _with_self_loop(pool, self_loop_points(
             net, scaling, system, net_params, n_self, int(gs.self_loop_steps),
             int(settings.sampling.operating_hold), dtype))
+    pool = _with_weights(pool, system, scaling, settings)
     return pool if float(gs.robust_scale) == 0.0 else \
         _robust(pool, point_res, float(gs.robust_scale))
+
+
+def _with_weights(pool: Callable, system: System, scaling: Scaling, settings: TrainSettings
+                  ) -> Callable[[Array, Array], tuple[Batch, Array | None]]:
+    """``pool(key, theta)`` with its points' stiffness weights computed once per pool
+    (``residuals.with_stiffness``), not in every residual evaluation of the iterations."""
+    stiff, dae = stiffness_mode(settings), str(settings.dae_residual)
+    weigh = jax.jit(lambda b: with_stiffness(system, scaling, b, stiff, dae))
+
+    def weighed(key, theta):
+        b, w = pool(key, theta)
+        return weigh(b), w
+
+    return weighed
 
 
 def _with_self_loop(pool: Callable, self_loop: Callable
@@ -379,7 +379,7 @@ def _with_self_loop(pool: Callable, self_loop: Callable
     def both(key, theta):
         k_pool, k_self = jax.random.split(key)
         (a, w), b = pool(k_pool, theta), self_loop(k_self, theta)
-        joined = Batch(*(jnp.concatenate([p, q], axis=0) for p, q in zip(a, b, strict=True)))
+        joined = jax.tree_util.tree_map(lambda p, q: jnp.concatenate([p, q], axis=0), a, b)
         n_self = b.t.shape[0]
         return joined, None if w is None else jnp.concatenate([w, jnp.ones(n_self, w.dtype)])
 
@@ -395,7 +395,7 @@ def _robust(pool: Callable, point_res: Callable, c: float
 
     @jax.jit
     def reweigh(theta, b, w):
-        r = jax.vmap(point_res, in_axes=(None, 0, 0, 0))(theta, b.x, b.u, b.t)
+        r = point_rows(point_res, theta, b)
         e = jnp.sqrt(jnp.sum(r**2, axis=-1))
         ok = jnp.isfinite(e)
         s = c * jnp.median(jnp.where(ok, e, jnp.inf)) + jnp.finfo(e.dtype).tiny
@@ -442,12 +442,21 @@ def gauss_newton(net: nn.Module, scaling: Scaling, system: System, settings: Tra
     theta, unravel = ravel_pytree(params)
     point_res = stacked_residual(net, scaling, system, settings, weights, unravel, obj)
     rows = weighted_data_rows(obj, weights)
-    iteration = gauss_newton_iteration(
-        point_res, int(gs.line_search), None if rows is None else lambda th: rows(unravel(th)),
-        None if gs.gram == "float64" else jnp.float32, int(gs.cg_steps), resolved_linalg(gs))
+    extra = None if rows is None else (lambda th: rows(unravel(th)))
     pool = _pool(net, scaling, system, settings, point_res, bank, dtype,
                  lambda th: obj.net_params(unravel(th)))
+    linalg = resolved_linalg(gs, theta.shape[0], jacobian_mb(
+        point_res, theta, int(gs.points), system.nx, system.nu,
+        0 if extra is None else jax.eval_shape(extra, theta).shape[0]))
+    if linalg == "matrix_free":
+        iteration = matrix_free_iteration(point_res, int(gs.line_search), extra,
+                                          int(gs.matrix_free_steps), float(gs.matrix_free_tol))
+    else:
+        iteration = gauss_newton_iteration(
+            point_res, int(gs.line_search), extra,
+            None if gs.gram == "float64" else jnp.float32, int(gs.cg_steps), linalg)
     hist = empty_history()
+    hist["linalg"] = linalg
     lam, total, every = float(gs.damping), int(gs.steps), max(1, int(gs.resample_every))
     bar = tqdm(total=total, desc=f"gauss-newton {system.name}", disable=not progress,
                mininterval=2.0, dynamic_ncols=True)

@@ -75,7 +75,7 @@ class GaussNewtonSettings:
     """The Gauss-Newton (Levenberg-Marquardt) stage: ``steps`` iterations on pools of
     ``points`` points, a fresh pool every ``resample_every`` iterations; initial ``damping``
     (relative to the mean diagonal of J^T J) and ``line_search`` step sizes 1, 1/2, ...;
-    ``max_params``: the largest network it accepts (J^T J or J J^T is formed explicitly);
+    ``max_params``: the largest network whose J^T J or J J^T is formed explicitly;
     ``rar_candidates`` > 0: each pool is chosen by residual from that many candidate points
     (RAR-D), 0: drawn like the Adam pool; a share ``self_loop_fraction`` of each pool at the
     states the network itself visits in self-loop rollouts of ``self_loop_steps`` steps from
@@ -84,7 +84,11 @@ class GaussNewtonSettings:
     damping at least its rounding error, and used as the preconditioner of ``cg_steps``
     conjugate-gradient iterations in float64); ``linalg``: where the Gram matrix and its
     Cholesky solve run, ``"host"`` (numpy/scipy between two jitted parts), ``"xla"`` (inside
-    one jitted iteration) or ``"auto"`` (host on a CPU backend, else XLA); ``box_weight``: the
+    one jitted iteration), ``"matrix_free"`` (no Gram matrix: at most ``matrix_free_steps``
+    conjugate-gradient iterations to a relative residual ``matrix_free_tol`` on Jacobian-vector
+    products, J never formed) or ``"auto"`` (matrix-free for a
+    network above ``max_params`` parameters or a pool Jacobian above ``max_jacobian_mb`` MiB,
+    else host on a CPU backend and XLA elsewhere); ``box_weight``: the
     loss weight of the pool's points drawn uniform over the box, relative to those near the
     operating bank (the loss is the weighted mean); ``robust_scale`` c > 0: each pool's points
     also weighted by 1 / (1 + (e / (c median e))^2), e a point's residual norm at the pool's
@@ -104,6 +108,9 @@ class GaussNewtonSettings:
     gram: str = "float64"
     cg_steps: int = 5
     linalg: str = "auto"
+    max_jacobian_mb: float = 1024.0
+    matrix_free_steps: int = 50
+    matrix_free_tol: float = 1.0e-4
     box_weight: float = 1.0
     robust_scale: float = 5.0
     short_step: float = 0.125

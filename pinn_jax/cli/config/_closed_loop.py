@@ -39,7 +39,7 @@ def mpc_settings(system: System, m: Any) -> mpc.MPCSettings:
         x_scale=tuple((system.x_hi - system.x_lo).tolist()) if bounded else (),
         state_penalty=float(m.state_penalty), state_penalty_width=float(m.state_penalty_width),
         mode=str(m.mode), rti_iterations=int(m.rti_iterations),
-        rti_damping=float(m.rti_damping), rti_tol=float(m.rti_tol))
+        rti_damping=float(m.rti_damping), rti_tol=float(m.rti_tol), jacobian=str(m.jacobian))
     mpc.validate(s, system)
     return s
 

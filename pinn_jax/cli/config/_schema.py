@@ -68,15 +68,20 @@ class GaussNewtonConfig:
     resample_every: int = _GN.resample_every  # iterations between pools
     damping: float = _GN.damping  # initial damping, relative to the mean diagonal of J^T J
     line_search: int = _GN.line_search  # step sizes 1, 1/2, ..., 2^(1 - line_search)
-    max_params: int = _GN.max_params  # the largest network the stage accepts
+    max_params: int = _GN.max_params  # the largest network whose J^T J is formed (host, xla)
     rar_candidates: int = _GN.rar_candidates  # > 0: pools chosen by residual (RAR-D)
     self_loop_fraction: float = _GN.self_loop_fraction  # share at states the network visits
     self_loop_steps: int = _GN.self_loop_steps  # length of those self-loop rollouts
     gram: str = _GN.gram  # float64 | float32 (preconditioner of cg_steps float64 CG steps)
     cg_steps: int = _GN.cg_steps
-    # where the Gram matrix and its Cholesky solve run: host (numpy/scipy) | xla | auto (host on
-    # a CPU backend, else xla)
+    # where the Gram matrix and its Cholesky solve run: host (numpy/scipy) | xla | matrix_free |
+    # auto (host on a CPU backend, else xla)
     linalg: str = _GN.linalg
+    # auto picks matrix_free (conjugate gradients on Jacobian-vector products, J never formed)
+    # for a network above max_params or a pool Jacobian above max_jacobian_mb MiB
+    max_jacobian_mb: float = _GN.max_jacobian_mb
+    matrix_free_steps: int = _GN.matrix_free_steps  # matrix_free: CG iterations at most
+    matrix_free_tol: float = _GN.matrix_free_tol  # matrix_free: CG relative residual
     # loss weight of the pool's points uniform over the box, relative to those near the
     # operating bank (a weighted mean); 1: all equal
     box_weight: float = _GN.box_weight
@@ -274,6 +279,7 @@ class MPCConfig:
     rti_iterations: int = 4  # at most; further steps only while a step moves a decision > rti_tol
     rti_damping: float = 0.1
     rti_tol: float = 0.05
+    jacobian: str = "auto"  # the predictor's derivative: auto | forward | reverse
     rk4_substeps: int = 10  # true_integrator=rk4: explicit RK4 steps per sampling step
     guard: GuardConfig = field(default_factory=GuardConfig)
 

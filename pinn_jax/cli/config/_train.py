@@ -56,8 +56,11 @@ def _check_stages(t: Any) -> None:
     gn = t.gauss_newton
     if gn.gram not in ("float64", "float32"):
         fail("train.gauss_newton.gram", gn.gram, "must be float64 or float32")
-    if gn.linalg not in ("auto", "host", "xla"):
-        fail("train.gauss_newton.linalg", gn.linalg, "must be auto, host or xla")
+    if gn.linalg not in ("auto", "host", "xla", "matrix_free"):
+        fail("train.gauss_newton.linalg", gn.linalg, "must be auto, host, xla or matrix_free")
+    for key in ("max_jacobian_mb", "matrix_free_steps", "matrix_free_tol"):
+        if not (math.isfinite(gn[key]) and gn[key] > 0):
+            fail(f"train.gauss_newton.{key}", gn[key], "must be a finite number > 0")
     if not (math.isfinite(gn.box_weight) and gn.box_weight > 0):
         fail("train.gauss_newton.box_weight", gn.box_weight, "must be a finite number > 0")
     if gn.box_weight != 1.0 and gn.rar_candidates > 0:
@@ -212,11 +215,11 @@ def train_run(cfg: Any) -> TrainRun:
                              if settings.local.enabled else [])
         for run in runs:
             n = training.n_params(system, run)
-            if n > gn.max_params:
+            if n > gn.max_params and gn.linalg in ("host", "xla"):
                 fail("train.gauss_newton.max_params", gn.max_params,
-                     f"the {run.net.depth} x {run.net.width} network has {n} parameters; the "
-                     "Gauss-Newton stage forms J^T J explicitly: use a smaller network or "
-                     "raise the limit")
+                     f"the {run.net.depth} x {run.net.width} network has {n} parameters; "
+                     f"gauss_newton.linalg={gn.linalg} forms J^T J explicitly: use a smaller "
+                     "network, raise the limit or set linalg to auto or matrix_free")
     return TrainRun(system, settings, ev, int(cfg.seed), init_from, bool(cfg.eval.figures),
                     _plant_data(system, settings))
 
