@@ -385,9 +385,11 @@ def make_estimator(predictor: Predictor, system: System, es: EstimatorSettings) 
 def observability(predictor: Predictor, system: System, es: EstimatorSettings, x: Array,
                   u: Array) -> dict[str, Any]:
     """The local observability of the augmented model at (x (nx,), u (nu,)): the singular values
-    of the observability matrix [H; H A; ...; H A^(na-1)], states scaled by their box range and
-    measurements by their noise std.  Returns ``observable`` (smallest / largest singular value
-    above 1e-8), ``sigma_min_rel`` and the augmented dimension ``na``."""
+    of the observability matrix [H; H A; ...; H A^(na-1)] (up to ``KALMAN_MAX`` augmented
+    states; above, the Hautus test of detectability of the slow modes, ``_hautus``), states
+    scaled by their box range and measurements by their noise std.  Returns ``observable``
+    (smallest / largest singular value above 1e-8), ``sigma_min_rel``, the augmented
+    dimension ``na`` and the ``test`` used."""
     m = _model(predictor, system, es)
     a = jnp.concatenate([jnp.asarray(x, jnp.float64)[: system.n_diff], jnp.zeros(m.na - system.n_diff)])
     u = jnp.asarray(u, jnp.float64)
@@ -395,6 +397,10 @@ def observability(predictor: Predictor, system: System, es: EstimatorSettings, x
     H = np.asarray(_jac(m.h, a, u))
     D = np.diag(np.asarray(m.hi - m.lo) / 2.0)
     As, Hs = np.linalg.solve(D, A @ D), (H @ D) / np.asarray(m.R_std)[:, None]
+    if m.na > KALMAN_MAX:
+        rel = _hautus(As, Hs)
+        return {"observable": rel > 1e-8, "sigma_min_rel": rel, "na": m.na,
+                "disturbances": m.na - system.n_diff, "test": "hautus"}
     rows, Hk = [], Hs
     for _ in range(m.na):
         rows.append(Hk)
@@ -402,7 +408,33 @@ def observability(predictor: Predictor, system: System, es: EstimatorSettings, x
     sv = np.linalg.svd(np.concatenate(rows, axis=0), compute_uv=False)
     rel = float(sv[-1] / sv[0]) if sv[0] > 0 and len(sv) >= m.na else 0.0
     return {"observable": bool(len(sv) >= m.na and rel > 1e-8), "sigma_min_rel": rel,
-            "na": m.na, "disturbances": m.na - system.n_diff}
+            "na": m.na, "disturbances": m.na - system.n_diff, "test": "kalman"}
+
+
+KALMAN_MAX = 12
+"""The largest augmented model whose observability is the rank of [H; H A; ...; H A^(na-1)];
+above it the powers of A lose the slow modes to rounding, and ``_hautus`` tests
+detectability instead."""
+
+SLOW = 1e-3
+"""Modes with |lambda| >= 1 - SLOW per sample (time constants beyond 1000 samples, the
+disturbances' integrators, unstable modes) must be seen by the measurements (``_hautus``)."""
+
+
+def _hautus(A: np.ndarray, H: np.ndarray) -> float:
+    """The smallest relative singular value of [lambda I - A; H] over the eigenvalues lambda
+    of A with |lambda| >= 1 - SLOW and over lambda = 1 (the Hautus test of detectability:
+    the modes that do not decay within the estimator's horizon are observable); 1 when there
+    are none."""
+    lam = np.linalg.eigvals(A)
+    slow = np.concatenate([lam[np.abs(lam) >= 1.0 - SLOW], [1.0]])
+    eye = np.eye(A.shape[0])
+    worst = 1.0
+    for v in slow:
+        sv = np.linalg.svd(np.concatenate([v * eye - A, H.astype(complex)], axis=0),
+                           compute_uv=False)
+        worst = min(worst, float(sv[-1] / max(sv[0], np.finfo(float).tiny)))
+    return worst
 
 
 def check_observable(predictor: Predictor, system: System, es: EstimatorSettings, x: Array,
@@ -419,12 +451,15 @@ def check_observable(predictor: Predictor, system: System, es: EstimatorSettings
                  if obs["disturbances"] else "")
         raise ValueError(f"config closed_loop.measured={list(es.measured)}: the states "
                          f"{list(system.state_names)}{extra} are not observable from {names} at the "
-                         f"start point (smallest relative singular value of the observability "
-                         f"matrix {obs['sigma_min_rel']:.2e}); measure more states"
+                         f"start point (smallest relative singular value of the "
+                         + ("observability matrix" if obs["test"] == "kalman" else
+                            "Hautus matrix of a mode slower than 1000 samples")
+                         + f" {obs['sigma_min_rel']:.2e}); measure more states"
                          + (" or set mpc.offset_free=false" if obs["disturbances"] else ""))
     return obs
 
 
 __all__ = ["Estimate", "Estimator", "EstimatorSettings", "EstimatorState", "KINDS",
-           "check_measured", "check_observable", "default_settings", "make_estimator",
+           "KALMAN_MAX", "SLOW", "check_measured", "check_observable", "default_settings",
+           "make_estimator",
            "observability", "validate"]

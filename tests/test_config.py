@@ -102,16 +102,22 @@ def test_typed_settings_mirror_the_schema():
         return {k: tupled(v) if isinstance(v, dict) else tuple(v) if isinstance(v, list) else v
                 for k, v in d.items()}
 
-    assert fields(training.TrainSettings) == tupled(fields(config.TrainConfig,
-                                                           ("init_from", "fine_tune")))
-    assert fields(evaluate.EvalSettings) == fields(config.EvalConfig, ("figures",))
+    schema = tupled(fields(config.TrainConfig, ("init_from", "fine_tune")))
+    for key, small in training.size_defaults(2).items():  # null in the schema: by plant size
+        section, name = key.split(".")
+        assert schema[section][name] is None
+        schema[section][name] = small
+    assert fields(training.TrainSettings) == schema
+    ev = fields(config.EvalConfig, ("figures",))
+    assert ev["rollout_inputs"] is None
+    assert fields(evaluate.EvalSettings) == {**ev, "rollout_inputs": "levels"}
     assert set(fields(config.ScenarioSettings)) == set(fields(config.ScenariosConfig))
     assert set(fields(config.TuneSettings)) == set(fields(config.TuneConfig))
     c = config.compose("train", ["case=electrochem", "train.net.out_scale=[1.0,2.0]"])
     run = config.train_run(c)
     assert isinstance(run.train, training.TrainSettings) and run.train.net.out_scale == (1.0, 2.0)
     assert run.train.gauss_newton.steps == 600 and run.eval == evaluate.EvalSettings(
-        **{k: c.eval[k] for k in fields(evaluate.EvalSettings)})
+        **{k: c.eval[k] for k in fields(evaluate.EvalSettings) if k != "rollout_inputs"})
     with pytest.raises(dataclasses.FrozenInstanceError):
         run.train.adam.steps = 3  # type: ignore[misc]
 
@@ -213,3 +219,21 @@ def test_a_bad_init_from_names_the_key_and_the_locations_tried(tmp_path, monkeyp
     with pytest.raises(ValueError, match=r"train.init_from='empty': is not a model directory "
                                          r"\(no model.json in "):
         config.init_from_dir("empty")
+
+
+def test_the_recipe_sizes_follow_the_state_count_unless_the_config_sets_them():
+    from pinn_jax import training
+
+    small = training.size_defaults(training.LARGE_PLANT)
+    net, samp = training.NetSettings, training.SamplingSettings
+    assert small == {"net.width": net.width, "net.depth": net.depth,
+                     "sampling.operating_fraction": samp.operating_fraction,
+                     "sampling.operating_level_fraction": samp.operating_level_fraction,
+                     "sampling.operating_jitter": samp.operating_jitter}
+    big = training.size_defaults(82)
+    assert big["sampling.operating_fraction"] == 1.0 and big["sampling.operating_jitter"] == 0.0
+    assert big["sampling.operating_level_fraction"] == 0.0 and big["net.width"] == net.width
+    c = config.compose("train", ["case=cstr", "train.net.width=16"])
+    node = config.sized(c.train, big)  # a set value wins over the size rule
+    assert node.net.width == 16 and node.sampling.operating_fraction == 1.0
+    assert c.train.sampling.operating_fraction is None  # the config itself is left as it was

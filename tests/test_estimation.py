@@ -342,3 +342,23 @@ def test_mpc_cli_exits_2_on_a_partial_measurement_without_estimator(tmp_path):
     assert out.returncode == 2, out.stderr[-2000:]
     assert "estimator.kind='none'" in out.stderr
     assert not (tmp_path / "run").exists()
+
+
+def test_a_large_model_needs_its_slow_modes_seen_not_every_mode():
+    """Above KALMAN_MAX augmented states the check is the Hautus test of the slow modes: fast
+    unmeasured modes pass (detectable), an unmeasured integrator does not."""
+    n = estimation.KALMAN_MAX + 2
+    system = System(
+        name="chain", state_names=tuple(f"x{i}" for i in range(n)), state_units=("-",) * n,
+        input_names=("u",), input_units=("-",), n_diff=n, f=lambda x, z, u, p: -x + u[0],
+        g=None, params={}, x_lo=(-5.0,) * n, x_hi=(5.0,) * n, u_lo=(-1.0,), u_hi=(1.0,),
+        du_max=(0.5,), dt=1.0, t_max=1.0, x_nominal=(0.0,) * n, u_nominal=(0.0,),
+        noise_std=(0.1,) * n)
+    decay = jnp.linspace(0.2, 0.9, n)
+    es = estimation.default_settings(system, "ekf", (0,), False)
+    obs = estimation.check_observable(lambda x, u: decay * x + u[0], system, es, np.zeros(n),
+                                      np.zeros(1))
+    assert obs["test"] == "hautus" and obs["observable"]
+    with pytest.raises(ValueError, match="Hautus matrix"):
+        estimation.check_observable(lambda x, u: (decay * x).at[3].set(x[3]) + u[0], system, es,
+                                    np.zeros(n), np.zeros(1))

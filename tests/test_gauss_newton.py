@@ -291,7 +291,8 @@ def test_host_and_xla_linear_algebra_give_the_same_stage():
     assert runs[0]["damping"] == runs[1]["damping"]
     assert training.resolved_linalg(training.TrainSettings().gauss_newton) == (
         "host" if jax.default_backend() == "cpu" else "xla")
-    with pytest.raises(ValueError, match="train.gauss_newton.linalg='gpu'.*must be auto, host, xla or matrix_free"):
+    with pytest.raises(ValueError,
+                       match="train.gauss_newton.linalg='gpu'.*must be auto, host, xla or matrix_free"):
         config.validate_train(tiny_cfg(**{"gauss_newton.linalg": "gpu"}))
 
 

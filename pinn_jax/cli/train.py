@@ -92,7 +92,7 @@ def train_and_evaluate(cfg: Any, out_dir: str, progress: bool = True,
                                "devices": [str(d) for d in jax.devices()]}
     if base is not None:
         metrics["init_from"] = base
-    cfg_yaml = OmegaConf.to_yaml(cfg, resolve=True)
+    cfg_yaml = OmegaConf.to_yaml(config.with_sizes(cfg, system), resolve=True)
     res = None
     calib = result.info.get("calibration")
     if evaluate_model:  # a calibrated model is evaluated on the equations it was trained on

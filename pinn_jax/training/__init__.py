@@ -37,6 +37,7 @@ from pinn_jax.training._sampling import (
     true_step_fn,
 )
 from pinn_jax.training._settings import (
+    LARGE_PLANT,
     AdamSettings,
     GaussNewtonSettings,
     LBFGSSettings,
@@ -47,6 +48,7 @@ from pinn_jax.training._settings import (
     TrainSettings,
     ValidationSettings,
     dtype_of,
+    size_defaults,
 )
 from pinn_jax.training._state import (
     TrainingDiverged,
@@ -57,7 +59,8 @@ from pinn_jax.training._state import (
 )
 from pinn_jax.training._steer import STAGES, Steer, make_validation, validation_set
 
-__all__ = ["DATA_AXIS", "STAGES", "AdamSettings", "GNStep", "GaussNewtonSettings", "LBFGSSettings",
+__all__ = ["DATA_AXIS", "LARGE_PLANT", "STAGES",
+           "AdamSettings", "GNStep", "GaussNewtonSettings", "LBFGSSettings",
            "LocalSettings",
            "NTKSettings", "NetSettings", "Objective", "Placement", "SamplingSettings", "Steer", "TrainResult",
            "TrainSettings", "TrainState", "TrainingDiverged", "ValidationSettings",
@@ -71,5 +74,6 @@ __all__ = ["DATA_AXIS", "STAGES", "AdamSettings", "GNStep", "GaussNewtonSettings
            "n_params", "near_set", "next_damping",
            "operating_bank", "placement", "random_input_sequences", "random_level_sequences",
            "refine", "residual_pool", "resolve_devices", "resolved_linalg", "sample_pool", "save_checkpoint",
-           "self_loop_points", "standard_errors", "to_physical", "train", "true_step_fn", "validation_set",
+           "self_loop_points", "size_defaults",
+           "standard_errors", "to_physical", "train", "true_step_fn", "validation_set",
            "window_centres", "window_spread"]

@@ -227,6 +227,30 @@ class TrainSettings:
     polish_share: float = 0.5
 
 
+LARGE_PLANT = 8
+"""States above which the default recipe takes a large plant's sizes (``size_defaults``)."""
+
+
+def size_defaults(nx: int) -> dict[str, Any]:
+    """The recipe's entries that follow the plant's size, by dotted ``train`` key, for a plant
+    of ``nx`` states.  Up to ``LARGE_PLANT`` states: the small plants' recipe (the dataclass
+    defaults).  Above it the box is empty: uniform points in 20-80 dimensions are state
+    profiles no plant reaches, and their residuals are the stiffest of all, so every
+    collocation point lies on the operating bank (``operating_fraction`` 1), the bank is made
+    of input walks only (held random levels anywhere in the bounds drive a large unit onto its
+    box faces) and its states are not jittered (a jitter of each of many states excites the
+    fast modes, whose transients then take the network's capacity).  The network keeps the
+    small plants' size: on the 82-state column a 72-wide one trained worse (``docs/ablations.md``)."""
+    small = {"net.width": NetSettings.width, "net.depth": NetSettings.depth,
+             "sampling.operating_fraction": SamplingSettings.operating_fraction,
+             "sampling.operating_level_fraction": SamplingSettings.operating_level_fraction,
+             "sampling.operating_jitter": SamplingSettings.operating_jitter}
+    if nx <= LARGE_PLANT:
+        return small
+    return {**small, "sampling.operating_fraction": 1.0,
+            "sampling.operating_level_fraction": 0.0, "sampling.operating_jitter": 0.0}
+
+
 def stiffness_mode(settings: TrainSettings) -> bool | str:
     """The residuals' ``stiffness_weighting`` argument: False, or where J is taken
     (``settings.stiffness_state``: ``"start"`` or ``"prediction"``)."""

@@ -67,9 +67,11 @@ from pinn_jax.cli.config._train import (
                                         TrainRun,
                                         eval_settings,
                                         init_from_dir,
+                                        sized,
                                         train_run,
                                         train_settings,
                                         validate_train,
+                                        with_sizes,
 )
 
 __all__ = ["CONFIG_KEYS", "CONF_DIR", "AdamConfig", "AppConfig", "ClosedLoopConfig",
@@ -81,6 +83,6 @@ __all__ = ["CONFIG_KEYS", "CONF_DIR", "AdamConfig", "AppConfig", "ClosedLoopConf
            "estimator_settings", "eval_settings", "experiment", "fail", "guard_config_dir",
            "guard_settings", "init_from_dir", "measured",
            "model_name", "mpc_settings", "register", "scenario_settings", "setpoint_table",
-           "shadowed_keys", "structured", "system", "tracked", "train_run", "train_settings",
+           "shadowed_keys", "sized", "structured", "system", "tracked", "train_run", "train_settings",
            "tune_settings", "validate_closed_loop", "validate_scenarios", "validate_train",
-           "validate_tune"]
+           "validate_tune", "with_sizes"]

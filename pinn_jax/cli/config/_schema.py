@@ -20,8 +20,9 @@ _NTK, _TRAIN = training.NTKSettings, training.TrainSettings
 
 @dataclass
 class NetConfig:
-    width: int = _NET.width
-    depth: int = _NET.depth
+    # null: by the plant's size (pinn_jax.training.size_defaults)
+    width: int | None = None
+    depth: int | None = None
     activation: str = _NET.activation
     out_scale: list[float] | None = None  # S per state; None: the state ranges
     ansatz: str = _NET.ansatz  # "plain" or "exponential" (ODE only; see pinn_jax.nets)
@@ -31,13 +32,14 @@ class NetConfig:
 class SamplingConfig:
     points: int = _SAMPLING.points  # collocation pool size
     t0_fraction: float = _SAMPLING.t0_fraction  # share of pool points at t = 0
-    operating_fraction: float = _SAMPLING.operating_fraction  # share near states met in operation
+    # share near states met in operation; null: by the plant's size (0.7 up to 8 states, else 1)
+    operating_fraction: float | None = None
     operating_trajectories: int = _SAMPLING.operating_trajectories
     operating_steps: int = _SAMPLING.operating_steps
     operating_hold: int = _SAMPLING.operating_hold  # steps between input moves
-    operating_level_fraction: float = _SAMPLING.operating_level_fraction  # under random levels
+    operating_level_fraction: float | None = None  # under random levels; null: by the plant's size
     operating_level_hold: int = _SAMPLING.operating_level_hold  # steps each level is held
-    operating_jitter: float = _SAMPLING.operating_jitter  # Gaussian, fraction of each range
+    operating_jitter: float | None = None  # Gaussian, fraction of each range; null: by the plant's size
     operating_u_spread: float = _SAMPLING.operating_u_spread  # inputs within this many moves
     operating_jump_fraction: float = _SAMPLING.operating_jump_fraction  # inputs uniform in bounds
     resample_every: int = _SAMPLING.resample_every  # Adam steps between pools; 0: one pool
@@ -236,7 +238,9 @@ class EvalConfig:
     rollouts: int = 20
     rollout_steps: int = 90
     rollout_hold: int = 10
-    rollout_inputs: str = "levels"  # "levels": uniform in the bounds; "walk": moves from the last
+    # "levels": uniform in the bounds; "walk": moves from the last; null: by the plant's size
+    # (levels up to 8 states; walk above: uniform levels drive a large plant out of its box)
+    rollout_inputs: str | None = None
     rollout_walk_moves: float = 2.0  # walk: each level change up to this many max moves
     extrapolation_steps: int = 90
     figures: bool = True

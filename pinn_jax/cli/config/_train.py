@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import os
@@ -158,11 +159,36 @@ def _check_train(t: Any) -> None:
     _check_local(t)
 
 
-def train_settings(cfg: Any) -> training.TrainSettings:
-    """The ``train`` section of ``cfg`` (an AppConfig) as ``training.TrainSettings``; a
-    meaningless value raises ``ValueError`` naming the key and the value (``train.devices``
-    is resolved against ``jax.devices()``)."""
-    t = cfg.train
+def sized(node: Any, defaults: dict[str, Any]) -> Any:
+    """A copy of the config ``node`` with each dotted key of ``defaults`` that is null (set
+    by the plant's size) given its value there."""
+    out = copy.deepcopy(node)
+    for key, value in defaults.items():
+        if OmegaConf.select(out, key) is None:
+            OmegaConf.update(out, key, value)
+    return out
+
+
+def with_sizes(cfg: Any, system: System) -> Any:
+    """A copy of ``cfg`` with the size-dependent ``train`` and ``eval`` entries it leaves null
+    resolved for ``system`` (the configuration a trained model records)."""
+    out = copy.deepcopy(cfg)
+    out.train = sized(cfg.train, training.size_defaults(system.nx))
+    out.eval = sized(cfg.eval, {"rollout_inputs": _rollout_default(system.nx)})
+    return out
+
+
+def _rollout_default(nx: int) -> str:
+    return "levels" if nx <= training.LARGE_PLANT else "walk"
+
+
+def train_settings(cfg: Any, system: System | None = None) -> training.TrainSettings:
+    """The ``train`` section of ``cfg`` (an AppConfig) as ``training.TrainSettings``, its
+    size-dependent entries left null resolved for ``system`` (default: ``cfg.system``'s) by
+    ``training.size_defaults``; a meaningless value raises ``ValueError`` naming the key and
+    the value (``train.devices`` is resolved against ``jax.devices()``)."""
+    nx = (_checks.system(cfg) if system is None else system).nx
+    t = sized(cfg.train, training.size_defaults(nx))
     _check_train(t)
     settings = _fill(training.TrainSettings, t)
     if isinstance(settings.devices, bool) or settings.devices != 1:
@@ -170,9 +196,14 @@ def train_settings(cfg: Any) -> training.TrainSettings:
     return settings
 
 
-def eval_settings(cfg: Any) -> evaluate.EvalSettings:
-    """The ``eval`` section of ``cfg`` as ``evaluate.EvalSettings``, checked."""
+def eval_settings(cfg: Any, system: System | None = None) -> evaluate.EvalSettings:
+    """The ``eval`` section of ``cfg`` as ``evaluate.EvalSettings``, checked; a null
+    ``rollout_inputs`` is ``"levels"`` up to ``training.LARGE_PLANT`` states of ``system``
+    (default: ``cfg.system``'s), else ``"walk"``."""
     ev = cfg.eval
+    if ev.rollout_inputs is None:
+        nx = (_checks.system(cfg) if system is None else system).nx
+        ev = sized(ev, {"rollout_inputs": _rollout_default(nx)})
     if ev.rollout_inputs not in ("levels", "walk"):
         fail("eval.rollout_inputs", ev.rollout_inputs, "must be 'levels' or 'walk'")
     if not ev.rollout_walk_moves > 0:
@@ -203,8 +234,8 @@ def train_run(cfg: Any) -> TrainRun:
     """Check ``cfg`` (an AppConfig) for training and build its ``TrainRun``; a meaningless
     value raises ``ValueError`` naming the key and the value, before any work starts."""
     system = _checks.system(cfg)
-    settings = train_settings(cfg)
-    ev = eval_settings(cfg)
+    settings = train_settings(cfg, system)
+    ev = eval_settings(cfg, system)
     t = cfg.train
     if t.fine_tune and t.init_from is None:
         fail("train.init_from", None, "preset=finetune needs train.init_from=<model directory>")
