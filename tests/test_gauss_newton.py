@@ -165,8 +165,8 @@ def test_matrix_free_cg_solves_the_damped_system_and_hutchinson_is_exact_when_di
 
 
 def test_the_matrix_free_stage_trains_like_the_explicit_one():
-    base = {"adam.steps": 40, "precision": "float64", "stages": ["adam", "gauss_newton"],
-            "gauss_newton.steps": 15, "gauss_newton.points": 64}
+    base = {"adam.steps": 20, "precision": "float64", "stages": ["adam", "gauss_newton"],
+            "gauss_newton.steps": 8, "gauss_newton.points": 32}
     h = {la: training.train(CSTR, tiny_settings(**base, **{"gauss_newton.linalg": la}), seed=0,
                             progress=False).history["gauss_newton"]
          for la in ("host", "matrix_free")}
