@@ -428,11 +428,10 @@ def _hautus(A: np.ndarray, H: np.ndarray) -> float:
     are none."""
     lam = np.linalg.eigvals(A)
     slow = np.concatenate([lam[np.abs(lam) >= 1.0 - SLOW], [1.0]])
-    eye = np.eye(A.shape[0])
+    eye, Hc = np.eye(A.shape[0]), H.astype(complex)
     worst = 1.0
     for v in slow:
-        sv = np.linalg.svd(np.concatenate([v * eye - A, H.astype(complex)], axis=0),
-                           compute_uv=False)
+        sv = np.linalg.svd(np.concatenate([v * eye - A, Hc], axis=0), compute_uv=False)
         worst = min(worst, float(sv[-1] / max(sv[0], np.finfo(float).tiny)))
     return worst
 

@@ -39,7 +39,7 @@ from tqdm.auto import tqdm
 
 from pinn_jax._types import Array
 from pinn_jax.nets import Scaling, apply_pinn
-from pinn_jax.residuals import Batch, term_names, with_stiffness
+from pinn_jax.residuals import Batch, term_names
 from pinn_jax.systems.base import System
 from pinn_jax.training._matrix_free import (
     GNStep,
@@ -55,8 +55,9 @@ from pinn_jax.training._sampling import (
     random_input_sequences,
     random_level_sequences,
     sample_pool,
+    weighed,
 )
-from pinn_jax.training._settings import GaussNewtonSettings, TrainSettings, stiffness_mode
+from pinn_jax.training._settings import GaussNewtonSettings, TrainSettings
 
 LAM_MIN, LAM_MAX = 1e-9, 1e6
 
@@ -361,15 +362,14 @@ def _pool(net: nn.Module, scaling: Scaling, system: System, settings: TrainSetti
 def _with_weights(pool: Callable, system: System, scaling: Scaling, settings: TrainSettings
                   ) -> Callable[[Array, Array], tuple[Batch, Array | None]]:
     """``pool(key, theta)`` with its points' stiffness weights computed once per pool
-    (``residuals.with_stiffness``), not in every residual evaluation of the iterations."""
-    stiff, dae = stiffness_mode(settings), str(settings.dae_residual)
-    weigh = jax.jit(lambda b: with_stiffness(system, scaling, b, stiff, dae))
+    (``weighed``), not in every residual evaluation of the iterations."""
+    weigh = jax.jit(lambda b: weighed(system, scaling, b, settings))
 
-    def weighed(key, theta):
+    def with_weights(key, theta):
         b, w = pool(key, theta)
         return weigh(b), w
 
-    return weighed
+    return with_weights
 
 
 def _with_self_loop(pool: Callable, self_loop: Callable

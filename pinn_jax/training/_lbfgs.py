@@ -16,11 +16,11 @@ from tqdm.auto import tqdm
 
 from pinn_jax._types import Array
 from pinn_jax.nets import Scaling
-from pinn_jax.residuals import total_loss, with_stiffness
+from pinn_jax.residuals import total_loss
 from pinn_jax.systems.base import System
 from pinn_jax.training._objective import Objective, make_objective
-from pinn_jax.training._sampling import sample_pool
-from pinn_jax.training._settings import TrainSettings, stiffness_mode
+from pinn_jax.training._sampling import sample_pool, weighed
+from pinn_jax.training._settings import TrainSettings
 from pinn_jax.training._state import TrainingDiverged
 
 
@@ -75,10 +75,9 @@ def lbfgs(net: nn.Module, scaling: Scaling, system: System, settings: TrainSetti
                mininterval=2.0, dynamic_ncols=True)
     it = 0
     for r in range(rounds):
-        batch = shard(with_stiffness(
-            system, scaling, sample_pool(jax.random.fold_in(key, r), system, scaling, n_pts,
-                                         settings.sampling, bank, dtype),
-            stiffness_mode(settings), str(settings.dae_residual)))
+        batch = shard(weighed(system, scaling, sample_pool(
+            jax.random.fold_in(key, r), system, scaling, n_pts, settings.sampling, bank, dtype),
+            settings))
         params, values = run_round(params, batch)
         values = np.asarray(values)
         if not np.all(np.isfinite(values)):

@@ -21,7 +21,7 @@ from tqdm.auto import tqdm
 from pinn_jax._types import Array
 from pinn_jax.data import Transitions
 from pinn_jax.nets import Scaling, init_module, make_module, make_scaling
-from pinn_jax.residuals import term_names, with_stiffness
+from pinn_jax.residuals import term_names
 from pinn_jax.systems.base import System
 from pinn_jax.training._adam import adam_schedule, chunk_end, first_bad, make_chunk, make_traces, ntk_update
 from pinn_jax.training._calibrate import calibrated, calibration_record, check_learnable
@@ -30,8 +30,8 @@ from pinn_jax.training._lbfgs import lbfgs
 from pinn_jax.training._local import combine, local_run_settings, split_init
 from pinn_jax.training._objective import Objective, make_objective, trainable
 from pinn_jax.training._parallel import Placement, data_devices, placement
-from pinn_jax.training._sampling import operating_bank, sample_pool
-from pinn_jax.training._settings import NetSettings, TrainSettings, dtype_of, stiffness_mode
+from pinn_jax.training._sampling import operating_bank, sample_pool, weighed
+from pinn_jax.training._settings import NetSettings, TrainSettings, dtype_of
 from pinn_jax.training._state import (
     TrainingDiverged,
     TrainResult,
@@ -393,10 +393,9 @@ def _train_one(system: System, settings: TrainSettings, seed: int, checkpoint_pa
     plain_bank, t_bank = _bank(system, settings, k_bank) if bank is None else bank
     bank = _with_data(plain_bank, data, float(settings.data_collocation))
     n_pool = int(settings.sampling.points)
-    stiff = stiffness_mode(settings)
-    pool_fn = jax.jit(lambda k: with_stiffness(
+    pool_fn = jax.jit(lambda k: weighed(
         system, scaling, sample_pool(k, system, scaling, n_pool, settings.sampling, bank, dtype),
-        stiff, str(settings.dae_residual)))
+        settings))
     schedule = adam_schedule(settings.adam)
     optimizer = optax.adam(schedule)
     weights = {k: jnp.asarray(1.0, dtype) for k in names}

@@ -13,9 +13,9 @@ import numpy as np
 from pinn_jax import reference
 from pinn_jax._types import Array
 from pinn_jax.nets import Scaling
-from pinn_jax.residuals import Batch
+from pinn_jax.residuals import Batch, with_stiffness
 from pinn_jax.systems.base import System
-from pinn_jax.training._settings import SamplingSettings
+from pinn_jax.training._settings import SamplingSettings, TrainSettings, stiffness_mode
 
 
 def operating_bank(system: System, key: Array, n_traj: int, n_steps: int, hold: int,
@@ -139,6 +139,13 @@ def sample_pool(key: Array, system: System, scaling: Scaling, n: int, sampling: 
     t = jnp.where(jax.random.uniform(k_t0, (n,)) < float(sampling.t0_fraction), 0.0, t)
     b = Batch(x.astype(dtype), u.astype(dtype), t.astype(dtype))
     return (b, use[:, 0]) if regions else b
+
+
+def weighed(system: System, scaling: Scaling, batch: Batch, settings: TrainSettings) -> Batch:
+    """``batch`` with its points' stiffness weights of ``settings`` computed once for the pool
+    (``residuals.with_stiffness``), not in every residual evaluation of a stage."""
+    return with_stiffness(system, scaling, batch, stiffness_mode(settings),
+                          str(settings.dae_residual))
 
 
 def in_box(system: System, xs: np.ndarray) -> np.ndarray:

@@ -173,13 +173,17 @@ def with_sizes(cfg: Any, system: System) -> Any:
     """A copy of ``cfg`` with the size-dependent ``train`` and ``eval`` entries it leaves null
     resolved for ``system`` (the configuration a trained model records)."""
     out = copy.deepcopy(cfg)
-    out.train = sized(cfg.train, training.size_defaults(system.nx))
-    out.eval = sized(cfg.eval, {"rollout_inputs": _rollout_default(system.nx)})
+    out.train = _sized_train(cfg.train, system.nx)
+    out.eval = _sized_eval(cfg.eval, system.nx)
     return out
 
 
-def _rollout_default(nx: int) -> str:
-    return "levels" if nx <= training.LARGE_PLANT else "walk"
+def _sized_train(node: Any, nx: int) -> Any:
+    return sized(node, training.size_defaults(nx))
+
+
+def _sized_eval(node: Any, nx: int) -> Any:
+    return sized(node, {"rollout_inputs": "levels" if nx <= training.LARGE_PLANT else "walk"})
 
 
 def train_settings(cfg: Any, system: System | None = None) -> training.TrainSettings:
@@ -187,8 +191,7 @@ def train_settings(cfg: Any, system: System | None = None) -> training.TrainSett
     size-dependent entries left null resolved for ``system`` (default: ``cfg.system``'s) by
     ``training.size_defaults``; a meaningless value raises ``ValueError`` naming the key and
     the value (``train.devices`` is resolved against ``jax.devices()``)."""
-    nx = (_checks.system(cfg) if system is None else system).nx
-    t = sized(cfg.train, training.size_defaults(nx))
+    t = _sized_train(cfg.train, (_checks.system(cfg) if system is None else system).nx)
     _check_train(t)
     settings = _fill(training.TrainSettings, t)
     if isinstance(settings.devices, bool) or settings.devices != 1:
@@ -202,8 +205,7 @@ def eval_settings(cfg: Any, system: System | None = None) -> evaluate.EvalSettin
     (default: ``cfg.system``'s), else ``"walk"``."""
     ev = cfg.eval
     if ev.rollout_inputs is None:
-        nx = (_checks.system(cfg) if system is None else system).nx
-        ev = sized(ev, {"rollout_inputs": _rollout_default(nx)})
+        ev = _sized_eval(ev, (_checks.system(cfg) if system is None else system).nx)
     if ev.rollout_inputs not in ("levels", "walk"):
         fail("eval.rollout_inputs", ev.rollout_inputs, "must be 'levels' or 'walk'")
     if not ev.rollout_walk_moves > 0:
