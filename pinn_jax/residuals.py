@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 
 from pinn_jax._types import Array
-from pinn_jax.nets import Scaling, apply_pinn
+from pinn_jax.nets import Scaling, apply_pinn, exponential_euler
 from pinn_jax.reference import solve_algebraic
 from pinn_jax.systems.base import System
 
@@ -41,12 +41,23 @@ from pinn_jax.systems.base import System
 class Batch(NamedTuple):
     """Collocation points: x (B, n_diff) start states, u (B, nu) inputs, t (B,) times;
     ``stiff`` (B,) the stiffness weights of ``stiffness_weighting="start"`` when precomputed
-    for the pool (``with_stiffness``; None: computed with the residuals)."""
+    for the pool (``with_stiffness``; None: computed with the residuals); ``prior`` and
+    ``prior_rate`` (B, n_diff) the exponential ansatz's exponential-Euler displacement and its
+    time derivative, which depend on the point alone, when precomputed (``with_prior``)."""
 
     x: Array
     u: Array
     t: Array
     stiff: Array | None = None
+    prior: Array | None = None
+    prior_rate: Array | None = None
+
+
+def point_extras(batch: Batch) -> tuple[Array | None, ...] | None:
+    """The precomputed per-point fields of ``batch`` (stiff, prior, prior_rate), None when it
+    has none."""
+    extra = (batch.stiff, batch.prior, batch.prior_rate)
+    return None if all(e is None for e in extra) else extra
 
 
 STIFF_CHUNK = 256
@@ -83,6 +94,21 @@ def with_stiffness(system: System, scaling: Scaling, batch: Batch,
     return batch._replace(stiff=w)
 
 
+def with_prior(system: System, scaling: Scaling, batch: Batch) -> Batch:
+    """``batch`` with the exponential ansatz's prior and its time derivative computed once
+    (they do not depend on the network), ``STIFF_CHUNK`` points at a time; else unchanged."""
+    if scaling.ansatz != "exponential" or batch.prior is not None:
+        return batch
+
+    def one(xut):
+        x, u, t = xut
+        fn = lambda tt: exponential_euler(system, scaling, x[None], u[None], tt[None])[0]  # noqa: E731
+        return jax.jvp(fn, (t,), (jnp.ones_like(t),))
+
+    prior, rate = jax.lax.map(one, (batch.x, batch.u, batch.t), batch_size=STIFF_CHUNK)
+    return batch._replace(prior=prior, prior_rate=rate)
+
+
 def term_names(system: System) -> tuple[str, ...]:
     """Loss term names: "res_<state>" per differential state, "alg_<state>" per algebraic one."""
     nd = system.n_diff
@@ -96,8 +122,12 @@ def predict_with_rate(net: nn.Module, params: Any, scaling: Scaling, batch: Batc
     """PINN states X(t) (B, nx) and their time derivatives dX/dt (B, nx) by ``jax.jvp`` in t
     (as seen by the loss: see ``apply_pinn(detach=True)``)."""
     fn = lambda t: apply_pinn(net, params, scaling, batch.x, batch.u, t, system,  # noqa: E731
-                              detach=True)
-    return jax.jvp(fn, (batch.t,), (jnp.ones_like(batch.t),))
+                              detach=True, prior=batch.prior)
+    X, dX = jax.jvp(fn, (batch.t,), (jnp.ones_like(batch.t),))
+    if batch.prior is not None:
+        # the precomputed prior is constant in t here: its rate is added
+        dX = dX + jnp.pad(batch.prior_rate, ((0, 0), (0, dX.shape[1] - batch.prior_rate.shape[1])))
+    return X, dX
 
 
 def physical_params(system: System, dtype: Any, phys: Mapping[str, Array] | None = None

@@ -110,3 +110,23 @@ def test_bad_scaling_settings():
         nets.make_scaling(DAE, None, "exponential")
     with pytest.raises(ValueError, match="out_scale"):
         nets.make_scaling(CSTR, [1.0, -2.0])
+
+
+def test_phi1_action_matches_the_dense_exponential_and_stays_finite_when_stiff():
+    rng = np.random.default_rng(4)
+    n = 20
+    a = jnp.asarray(rng.normal(size=(n, n)) * 2.0 - 6.0 * np.eye(n))  # ||A||_1 about 40
+    b = jnp.asarray(rng.normal(size=n))
+    aug = jnp.zeros((n + 1, n + 1)).at[:n, :n].set(a).at[:n, n].set(b)
+    dense = jax.scipy.linalg.expm(aug)[:n, n]
+    np.testing.assert_allclose(nets.phi1_action(a, b), dense, rtol=1e-9, atol=1e-12)
+    # reverse mode through the masked iterations, against central differences
+    g = jax.grad(lambda m: jnp.sum(nets.phi1_action(m, b) ** 2))(a)
+    e = jnp.zeros_like(a).at[2, 3].set(1e-6)
+    fd = (jnp.sum(nets.phi1_action(a + e, b) ** 2) - jnp.sum(nets.phi1_action(a - e, b) ** 2)) / 2e-6
+    np.testing.assert_allclose(g[2, 3], fd, rtol=1e-6)
+    # far beyond the Taylor range the implicit steps settle the stiff modes at -A^-1 b
+    stiff = -1e5 * jnp.eye(n) + a
+    out = nets.phi1_action(stiff, b)
+    assert np.all(np.isfinite(out))
+    np.testing.assert_allclose(out, -jnp.linalg.solve(stiff, b), rtol=1e-3)

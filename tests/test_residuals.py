@@ -114,3 +114,18 @@ def test_start_state_stiffness_weight_makes_the_jacobian_the_residuals_own():
         gaps[mode] = float(jnp.max(jnp.abs(jvp - fd)) / jnp.max(jnp.abs(fd)))
     assert gaps["start"] <= 1e-6, gaps
     assert gaps["prediction"] >= 1e-4, gaps
+
+
+def test_a_precomputed_prior_gives_the_residuals_of_the_inline_one():
+    sc = nets.make_scaling(CSTR, None, "exponential")
+    net = nets.ResMLP(width=8, depth=2, out=CSTR.nx, dtype=jnp.float64)
+    params = nets.init_module(net, sc, jax.random.PRNGKey(2))
+    params = jax.tree_util.tree_map(lambda p: p + 0.1, params)  # a nonzero network output
+    _, _, _, b = _setup(CSTR)
+    pre = residuals.with_prior(CSTR, sc, b)
+    assert pre.prior.shape == b.x.shape and pre.prior_rate.shape == b.x.shape
+    inline = residuals.residuals(net, params, sc, CSTR, b, "start")
+    stored = residuals.residuals(net, params, sc, CSTR, pre, "start")
+    for k in inline:
+        np.testing.assert_allclose(stored[k], inline[k], rtol=1e-10, atol=1e-14)
+    assert residuals.with_prior(CSTR, nets.make_scaling(CSTR), b) is b  # plain ansatz: none

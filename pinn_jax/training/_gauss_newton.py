@@ -52,10 +52,10 @@ from pinn_jax.training._matrix_free import (
 )
 from pinn_jax.training._objective import Objective, make_objective, weighted_data_rows
 from pinn_jax.training._sampling import (
+    prepared,
     random_input_sequences,
     random_level_sequences,
     sample_pool,
-    weighed,
 )
 from pinn_jax.training._settings import GaussNewtonSettings, TrainSettings
 
@@ -66,13 +66,15 @@ def stacked_residual(net: nn.Module, scaling: Scaling, system: System, settings:
                      weights: dict[str, Array], unravel: Callable[[Array], Any],
                      objective: Objective | None = None
                      ) -> Callable[[Array, Array, Array, Array], Array]:
-    """``r(theta, x, u, t) -> (n_terms,)``: one collocation point's residuals, each scaled by
-    the square root of its loss weight (the flat parameters ``theta``)."""
+    """``r(theta, x, u, t[, extra]) -> (n_terms,)``: one collocation point's residuals, each
+    scaled by the square root of its loss weight (the flat parameters ``theta``; ``extra`` the
+    point's precomputed fields, ``residuals.point_extras``)."""
     names = term_names(system)
     obj = make_objective(net, scaling, system, settings) if objective is None else objective
 
-    def one(theta, x, u, t, stiff=None):
-        pt = Batch(x[None], u[None], t[None], None if stiff is None else stiff[None])
+    def one(theta, x, u, t, extra=None):
+        more = (None,) * 3 if extra is None else [None if e is None else e[None] for e in extra]
+        pt = Batch(x[None], u[None], t[None], *more)
         res = obj.point_residuals(unravel(theta), pt)
         return jnp.stack([jnp.sqrt(weights[k]) * res[k][0] for k in names])
 
@@ -361,9 +363,9 @@ def _pool(net: nn.Module, scaling: Scaling, system: System, settings: TrainSetti
 
 def _with_weights(pool: Callable, system: System, scaling: Scaling, settings: TrainSettings
                   ) -> Callable[[Array, Array], tuple[Batch, Array | None]]:
-    """``pool(key, theta)`` with its points' stiffness weights computed once per pool
-    (``weighed``), not in every residual evaluation of the iterations."""
-    weigh = jax.jit(lambda b: weighed(system, scaling, b, settings))
+    """``pool(key, theta)`` with its points' stiffness weights and priors computed once per
+    pool (``prepared``), not in every residual evaluation of the iterations."""
+    weigh = jax.jit(lambda b: prepared(system, scaling, b, settings))
 
     def with_weights(key, theta):
         b, w = pool(key, theta)

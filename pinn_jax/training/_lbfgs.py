@@ -19,7 +19,7 @@ from pinn_jax.nets import Scaling
 from pinn_jax.residuals import total_loss
 from pinn_jax.systems.base import System
 from pinn_jax.training._objective import Objective, make_objective
-from pinn_jax.training._sampling import sample_pool, weighed
+from pinn_jax.training._sampling import prepared, sample_pool
 from pinn_jax.training._settings import TrainSettings
 from pinn_jax.training._state import TrainingDiverged
 
@@ -75,7 +75,7 @@ def lbfgs(net: nn.Module, scaling: Scaling, system: System, settings: TrainSetti
                mininterval=2.0, dynamic_ncols=True)
     it = 0
     for r in range(rounds):
-        batch = shard(weighed(system, scaling, sample_pool(
+        batch = shard(prepared(system, scaling, sample_pool(
             jax.random.fold_in(key, r), system, scaling, n_pts, settings.sampling, bank, dtype),
             settings))
         params, values = run_round(params, batch)

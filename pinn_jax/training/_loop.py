@@ -30,7 +30,7 @@ from pinn_jax.training._lbfgs import lbfgs
 from pinn_jax.training._local import combine, local_run_settings, split_init
 from pinn_jax.training._objective import Objective, make_objective, trainable
 from pinn_jax.training._parallel import Placement, data_devices, placement
-from pinn_jax.training._sampling import operating_bank, sample_pool, weighed
+from pinn_jax.training._sampling import operating_bank, prepared, sample_pool
 from pinn_jax.training._settings import NetSettings, TrainSettings, dtype_of
 from pinn_jax.training._state import (
     TrainingDiverged,
@@ -393,7 +393,7 @@ def _train_one(system: System, settings: TrainSettings, seed: int, checkpoint_pa
     plain_bank, t_bank = _bank(system, settings, k_bank) if bank is None else bank
     bank = _with_data(plain_bank, data, float(settings.data_collocation))
     n_pool = int(settings.sampling.points)
-    pool_fn = jax.jit(lambda k: weighed(
+    pool_fn = jax.jit(lambda k: prepared(
         system, scaling, sample_pool(k, system, scaling, n_pool, settings.sampling, bank, dtype),
         settings))
     schedule = adam_schedule(settings.adam)

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pinn_jax._types import Array
-from pinn_jax.residuals import Batch
+from pinn_jax.residuals import Batch, point_extras
 
 
 class GNStep(NamedTuple):
@@ -58,13 +58,14 @@ def pool_residual(point_res: Callable, extra: Callable[[Array], Array] | None
 
 def point_rows(point_res: Callable, theta: Array, b: Batch, fn: Callable | None = None
                ) -> Array:
-    """``point_res(theta, x, u, t[, stiff])`` (or ``fn(point_res)`` of it, e.g. its
-    ``jax.jacrev``) over the points of ``b``, (B, k, ...); the pool's precomputed stiffness
-    weights passed as the fifth argument when it has them."""
+    """``point_res(theta, x, u, t[, extra])`` (or ``fn(point_res)`` of it, e.g. its
+    ``jax.jacrev``) over the points of ``b``, (B, k, ...); the pool's precomputed per-point
+    fields (``residuals.point_extras``) passed as the fifth argument when it has them."""
     f = point_res if fn is None else fn(point_res)
-    if b.stiff is None:
+    extra = point_extras(b)
+    if extra is None:
         return jax.vmap(f, in_axes=(None, 0, 0, 0))(theta, b.x, b.u, b.t)
-    return jax.vmap(f, in_axes=(None, 0, 0, 0, 0))(theta, b.x, b.u, b.t, b.stiff)
+    return jax.vmap(f, in_axes=(None, 0, 0, 0, 0))(theta, b.x, b.u, b.t, extra)
 
 
 def scale_rows(rows: Array, b: Batch, w: Array | None) -> Array:

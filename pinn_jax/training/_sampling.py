@@ -13,7 +13,7 @@ import numpy as np
 from pinn_jax import reference
 from pinn_jax._types import Array
 from pinn_jax.nets import Scaling
-from pinn_jax.residuals import Batch, with_stiffness
+from pinn_jax.residuals import Batch, with_prior, with_stiffness
 from pinn_jax.systems.base import System
 from pinn_jax.training._settings import SamplingSettings, TrainSettings, stiffness_mode
 
@@ -141,11 +141,13 @@ def sample_pool(key: Array, system: System, scaling: Scaling, n: int, sampling: 
     return (b, use[:, 0]) if regions else b
 
 
-def weighed(system: System, scaling: Scaling, batch: Batch, settings: TrainSettings) -> Batch:
-    """``batch`` with its points' stiffness weights of ``settings`` computed once for the pool
-    (``residuals.with_stiffness``), not in every residual evaluation of a stage."""
-    return with_stiffness(system, scaling, batch, stiffness_mode(settings),
-                          str(settings.dae_residual))
+def prepared(system: System, scaling: Scaling, batch: Batch, settings: TrainSettings) -> Batch:
+    """``batch`` with what depends on its points alone computed once for the pool, not in
+    every residual evaluation of a stage: the stiffness weights of ``settings``
+    (``residuals.with_stiffness``) and the exponential ansatz's prior (``residuals.with_prior``)."""
+    batch = with_stiffness(system, scaling, batch, stiffness_mode(settings),
+                           str(settings.dae_residual))
+    return with_prior(system, scaling, batch)
 
 
 def in_box(system: System, xs: np.ndarray) -> np.ndarray:

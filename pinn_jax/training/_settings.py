@@ -231,7 +231,7 @@ LARGE_PLANT = 8
 """States above which the default recipe takes a large plant's sizes (``size_defaults``)."""
 
 
-def size_defaults(nx: int) -> dict[str, Any]:
+def size_defaults(nx: int, dae: bool = False) -> dict[str, Any]:
     """The recipe's entries that follow the plant's size, by dotted ``train`` key, for a plant
     of ``nx`` states.  Up to ``LARGE_PLANT`` states: the small plants' recipe (the dataclass
     defaults).  Above it the box is empty: uniform points in 20-80 dimensions are state
@@ -240,14 +240,20 @@ def size_defaults(nx: int) -> dict[str, Any]:
     of input walks only (held random levels anywhere in the bounds drive a large unit onto its
     box faces) and its states are not jittered (a jitter of each of many states excites the
     fast modes, whose transients then take the network's capacity).  The network keeps the
-    small plants' size: on the 82-state column a 72-wide one trained worse (``docs/ablations.md``)."""
+    small plants' size: on the 82-state column a 72-wide one trained worse (``docs/ablations.md``).
+    An ODE (``dae`` False) above it takes the exponential ansatz: the exponential-Euler step of
+    the model linearised at the start carries a large unit's many fast modes exactly, and the
+    network learns the nonlinear remainder (on the column the prior alone is within 1e-5 of
+    each range over one step, 2000x closer than no change)."""
     small = {"net.width": NetSettings.width, "net.depth": NetSettings.depth,
+             "net.ansatz": NetSettings.ansatz,
              "sampling.operating_fraction": SamplingSettings.operating_fraction,
              "sampling.operating_level_fraction": SamplingSettings.operating_level_fraction,
              "sampling.operating_jitter": SamplingSettings.operating_jitter}
     if nx <= LARGE_PLANT:
         return small
-    return {**small, "sampling.operating_fraction": 1.0,
+    return {**small, "net.ansatz": NetSettings.ansatz if dae else "exponential",
+            "sampling.operating_fraction": 1.0,
             "sampling.operating_level_fraction": 0.0, "sampling.operating_jitter": 0.0}
 
 

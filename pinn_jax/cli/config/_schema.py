@@ -25,7 +25,8 @@ class NetConfig:
     depth: int | None = None
     activation: str = _NET.activation
     out_scale: list[float] | None = None  # S per state; None: the state ranges
-    ansatz: str = _NET.ansatz  # "plain" or "exponential" (ODE only; see pinn_jax.nets)
+    # "plain" or "exponential" (ODE only; see pinn_jax.nets); null: by the plant's size
+    ansatz: str | None = None
 
 
 @dataclass

@@ -173,13 +173,13 @@ def with_sizes(cfg: Any, system: System) -> Any:
     """A copy of ``cfg`` with the size-dependent ``train`` and ``eval`` entries it leaves null
     resolved for ``system`` (the configuration a trained model records)."""
     out = copy.deepcopy(cfg)
-    out.train = _sized_train(cfg.train, system.nx)
+    out.train = _sized_train(cfg.train, system)
     out.eval = _sized_eval(cfg.eval, system.nx)
     return out
 
 
-def _sized_train(node: Any, nx: int) -> Any:
-    return sized(node, training.size_defaults(nx))
+def _sized_train(node: Any, system: System) -> Any:
+    return sized(node, training.size_defaults(system.nx, system.is_dae))
 
 
 def _sized_eval(node: Any, nx: int) -> Any:
@@ -191,7 +191,7 @@ def train_settings(cfg: Any, system: System | None = None) -> training.TrainSett
     size-dependent entries left null resolved for ``system`` (default: ``cfg.system``'s) by
     ``training.size_defaults``; a meaningless value raises ``ValueError`` naming the key and
     the value (``train.devices`` is resolved against ``jax.devices()``)."""
-    t = _sized_train(cfg.train, (_checks.system(cfg) if system is None else system).nx)
+    t = _sized_train(cfg.train, _checks.system(cfg) if system is None else system)
     _check_train(t)
     settings = _fill(training.TrainSettings, t)
     if isinstance(settings.devices, bool) or settings.devices != 1:
