@@ -216,13 +216,18 @@ class PINNModel:
 def _scaling_to_json(sc: Scaling) -> dict:
     return {"in_lo": sc.in_lo.tolist(), "in_hi": sc.in_hi.tolist(),
             "out_scale": sc.out_scale.tolist(), "out_center": sc.out_center.tolist(),
-            "t_max": sc.t_max, "n_diff": sc.n_diff, "ansatz": sc.ansatz}
+            "t_max": sc.t_max, "n_diff": sc.n_diff, "ansatz": sc.ansatz,
+            "jac_pattern": None if sc.jac_pattern is None else np.argwhere(sc.jac_pattern).tolist()}
 
 
 def _scaling_from_json(d: Mapping[str, Any]) -> Scaling:
+    n, nz = int(d["n_diff"]), d.get("jac_pattern")
+    pattern = None if nz is None else np.zeros((n, n), bool)
+    if nz:
+        pattern[tuple(np.asarray(nz, int).T)] = True
     return Scaling(np.asarray(d["in_lo"], np.float64), np.asarray(d["in_hi"], np.float64),
                    np.asarray(d["out_scale"], np.float64), np.asarray(d["out_center"], np.float64),
-                   float(d["t_max"]), int(d["n_diff"]), str(d.get("ansatz", "plain")))
+                   float(d["t_max"]), n, str(d.get("ansatz", "plain")), pattern)
 
 
 def _net_meta(net: nn.Module) -> dict[str, Any]:

@@ -48,6 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.linalg import expm
 
+from pinn_jax import sparsity
 from pinn_jax._types import Array
 from pinn_jax.systems.base import System
 
@@ -205,6 +206,9 @@ class Scaling(NamedTuple):
         t_max: the time range of one step.
         n_diff: number of differential states.
         ansatz: "plain" or "exponential" (see the module docstring).
+        jac_pattern: (n_diff, n_diff) bool, the nonzeros of df/dx (``sparsity.pattern_of``):
+            the exponential ansatz above ``DENSE_MAX`` states forms J from one tangent per
+            colour of it; None: ``jax.jacfwd``.
     """
 
     in_lo: np.ndarray
@@ -214,6 +218,7 @@ class Scaling(NamedTuple):
     t_max: float
     n_diff: int
     ansatz: str = "plain"
+    jac_pattern: np.ndarray | None = None
 
 
 ANSATZES = ("plain", "exponential", "guided", "manifold")
@@ -239,7 +244,22 @@ def make_scaling(system: System, out_scale: Sequence[float] | None = None, ansat
     center = 0.5 * (system.x_lo + system.x_hi)
     in_lo = np.concatenate([system.x_lo[: system.n_diff], system.u_lo, [0.0]])
     in_hi = np.concatenate([system.x_hi[: system.n_diff], system.u_hi, [system.t_max]])
-    return Scaling(in_lo, in_hi, scale, center, float(system.t_max), system.n_diff, ansatz)
+    pattern = rhs_pattern(system) if ansatz == "exponential" and system.n_diff > DENSE_MAX \
+        else None
+    return Scaling(in_lo, in_hi, scale, center, float(system.t_max), system.n_diff, ansatz,
+                   pattern)
+
+
+def rhs_pattern(system: System) -> np.ndarray:
+    """(n_diff, n_diff) bool: the nonzeros of the ODE's df/dx over its box
+    (``sparsity.pattern_of``)."""
+    p = {k: jnp.asarray(v, jnp.float64) for k, v in system.params.items()}
+    empty = jnp.zeros((0,), jnp.float64)
+    jac = jax.jit(jax.jacfwd(lambda x, u: system.f(x, empty, u, p)))
+    return sparsity.pattern_of(
+        lambda x, u: jac(jnp.asarray(x, jnp.float64), jnp.asarray(u, jnp.float64)),
+        system.x_lo, system.x_hi, system.u_lo, system.u_hi,
+        np.asarray(system.x_nominal, np.float64), np.asarray(system.u_nominal, np.float64))
 
 
 def network_input(scaling: Scaling, x: Array, u: Array, t: Array) -> Array:
@@ -260,32 +280,49 @@ IMPLICIT_STEPS = 4
 modes settle at their quasi-steady state however stiff they are)."""
 
 
-def phi1_action(a: Array, b: Array) -> Array:
-    """phi_1(A) b (n,) for A (n, n), b (n,): y(1) of y' = A y + b, y(0) = 0, by
-    ceil(||A||_1 / 4) (at most ``ACTION_STEPS``) Taylor steps of degree ``ACTION_TERMS`` of
-    matrix-vector products only (n^2 per product against n^3 for ``expm``); a fixed number of
-    masked iterations, so that it differentiates in both modes.  Where ||A||_1 exceeds
-    ``ACTION_STEPS * ACTION_THETA`` (stiff states no plant visits, such as random profiles of
-    a large unit) ``IMPLICIT_STEPS`` linearly implicit Euler steps instead."""
-    norm = jnp.max(jnp.sum(jnp.abs(a), axis=0))
+def phi1_action(a: Array, b: Array, offsets: tuple[int, ...] | None = None,
+                pattern: np.ndarray | None = None) -> Array:
+    """phi_1(A) b (n,) for A (n, n) (or, with ``offsets`` and ``pattern``, its diagonals
+    (diagonals, n), ``sparsity.band_values``), b (n,): y(1) of y' = A y + b, y(0) = 0, by
+    ceil(||A||_inf / 4) (at most ``ACTION_STEPS``) Taylor steps of degree ``ACTION_TERMS`` of
+    matrix-vector products only (n^2 per product, or n per diagonal, against n^3 for
+    ``expm``); a fixed number of masked iterations, so that it differentiates in both modes.
+    Where ||A||_inf exceeds ``ACTION_STEPS * ACTION_THETA`` (stiff states no plant visits,
+    such as random profiles of a large unit) ``IMPLICIT_STEPS`` linearly implicit Euler steps
+    instead."""
+    n = b.shape[0]
+    if offsets is None:
+        mv = lambda a, v: a @ v  # noqa: E731
+        to_dense = lambda a: a  # noqa: E731
+        norm = jnp.max(jnp.sum(jnp.abs(a), axis=1))
+    else:
+        mv = lambda a, v: sparsity.band_matvec(a, offsets, v)  # noqa: E731
+        to_dense = lambda a: sparsity.band_dense(a, pattern)  # noqa: E731
+        norm = jnp.max(jnp.sum(jnp.abs(a), axis=0))
     k = jnp.clip(jnp.ceil(norm / ACTION_THETA), 1.0, float(ACTION_STEPS))
     h = 1.0 / k
 
-    def step(j, y):
-        v = h * (a @ y + b)
-        acc = y + v
-        for i in range(2, ACTION_TERMS + 1):
-            v = (h / i) * (a @ v)
-            acc = acc + v
-        return jnp.where(j < k, acc, y)
+    def taylor(a, b):
+        def step(j, y):
+            v = h * (mv(a, y) + b)
+            acc = y + v
+            for i in range(2, ACTION_TERMS + 1):
+                v = (h / i) * mv(a, v)
+                acc = acc + v
+            return jnp.where(j < k, acc, y)
 
-    taylor = jax.lax.fori_loop(0, ACTION_STEPS, step, jnp.zeros_like(b))
-    hi = 1.0 / IMPLICIT_STEPS
-    lu = jax.scipy.linalg.lu_factor(jnp.eye(a.shape[0], dtype=a.dtype) - hi * a)
-    implicit = jnp.zeros_like(b)
-    for _ in range(IMPLICIT_STEPS):
-        implicit = jax.scipy.linalg.lu_solve(lu, implicit + hi * b)
-    return jnp.where(norm <= ACTION_STEPS * ACTION_THETA, taylor, implicit)
+        return jax.lax.fori_loop(0, ACTION_STEPS, step, jnp.zeros_like(b))
+
+    def implicit(a, b):
+        hi = 1.0 / IMPLICIT_STEPS
+        lu = jax.scipy.linalg.lu_factor(jnp.eye(n, dtype=b.dtype) - hi * to_dense(a))
+        y = jnp.zeros_like(b)
+        for _ in range(IMPLICIT_STEPS):
+            y = jax.scipy.linalg.lu_solve(lu, y + hi * b)
+        return y
+
+    # a cond: one branch runs per point unbatched (the MPC's nodes); under vmap both do
+    return jax.lax.cond(norm <= ACTION_STEPS * ACTION_THETA, taylor, implicit, a, b)
 
 
 def exponential_euler(system: System, scaling: Scaling, x_k: Array, u: Array, t: Array) -> Array:
@@ -300,8 +337,11 @@ def exponential_euler(system: System, scaling: Scaling, x_k: Array, u: Array, t:
     def one(xk, uk, tk):
         fs = lambda y: system.f(xk + s * y, empty, uk, p) / s  # noqa: E731
         zero = jnp.zeros((n,), dtype)
-        f0, jac = fs(zero), jax.jacfwd(fs)(zero)
-        a = tk * jac
+        f0 = fs(zero)
+        pattern = scaling.jac_pattern
+        if pattern is not None:
+            return s * _sat(_sparse_step(fs, zero, pattern, tk, f0))
+        a = tk * jax.jacfwd(fs)(zero)
         # cap the growth rate: the logarithmic norm bounds ||e^A|| <= e^mu; shifting A by
         # (mu - 8) I where mu > 8 keeps expm finite (displacements that large are clipped anyway)
         mu = jnp.max(jnp.diagonal(a) + jnp.sum(jnp.abs(a), axis=1) - jnp.abs(jnp.diagonal(a)))
@@ -312,12 +352,36 @@ def exponential_euler(system: System, scaling: Scaling, x_k: Array, u: Array, t:
             aug = jnp.zeros((n + 1, n + 1), dtype)
             aug = aug.at[:n, :n].set(a).at[:n, n].set(tk * f0)
             v = expm(aug)[:n, n]
-        return s * v / jnp.sqrt(1.0 + (v / 5.0) ** 2)
+        return s * _sat(v)
 
     batch = x_k.shape[:-1]
     flat = lambda a, k: a.reshape((-1,) + a.shape[len(batch):]) if k else a.reshape(-1)  # noqa: E731
     out = jax.vmap(one)(flat(x_k, 1), flat(u, 1), flat(t, 0))
     return out.reshape(batch + (n,))
+
+
+def _sat(v: Array) -> Array:
+    """The soft clip of a displacement at 5 state ranges."""
+    return v / jnp.sqrt(1.0 + (v / 5.0) ** 2)
+
+
+def _sparse_step(fs: Callable[[Array], Array], zero: Array, pattern: np.ndarray, t: Array,
+                 f0: Array) -> Array:
+    """phi_1(t J) t f of ``exponential_euler`` with J (the Jacobian of ``fs`` at ``zero``)
+    from the nonzeros of ``pattern`` (which holds the diagonal), growth rate capped: by
+    diagonals (``sparsity.band_values``) when they are at most a quarter of n, else dense."""
+    n = pattern.shape[0]
+    offsets = sparsity.offsets_of(pattern)
+    if len(offsets) > n // 4:
+        a = t * sparsity.sparse_jacobian(fs, zero, pattern)
+        d = jnp.diagonal(a)
+        mu = jnp.max(d + jnp.sum(jnp.abs(a), axis=1) - jnp.abs(d))
+        return phi1_action(a - jnp.maximum(mu - 8.0, 0.0) * jnp.eye(n, dtype=a.dtype), t * f0)
+    a = t * sparsity.band_values(fs, zero, pattern)
+    k0 = offsets.index(0)
+    mu = jnp.max(a[k0] + jnp.sum(jnp.abs(a), axis=0) - jnp.abs(a[k0]))
+    a = a.at[k0].add(-jnp.maximum(mu - 8.0, 0.0))
+    return phi1_action(a, t * f0, offsets, pattern)
 
 
 def assemble(scaling: Scaling, x_k: Array, t: Array, out: Array, prior: Array | None = None,
