@@ -16,6 +16,7 @@ TRUE_INTEGRATORS = {
     "accurate": reference.ACCURATE._replace(throw=False),
     "fast": reference.Integrator(solver="kvaerno5", fixed_steps=5, rtol=1e-10, atol=1e-10,
                                  throw=False),
+    "stiff": reference.Integrator(solver="kvaerno5", rtol=1e-8, atol=1e-10, throw=False),
 }
 
 
@@ -38,9 +39,10 @@ def pinn_controller(model) -> Controller:
 
 
 def true_integrator(integrator: str = "fast", rk4_substeps: int = 0) -> reference.Integrator:
-    """The true-model MPC's integrator ``"accurate"``, ``"fast"`` (Kvaerno5, 5 fixed steps) or
-    ``"rk4"`` (explicit RK4 with ``rk4_substeps`` equal steps per sampling step); failures
-    give NaN states, not errors."""
+    """The true-model MPC's integrator ``"accurate"``, ``"fast"`` (Kvaerno5, 5 fixed steps),
+    ``"stiff"`` (adaptive Kvaerno5, rtol 1e-8: error-controlled and implicit) or ``"rk4"``
+    (explicit RK4 with ``rk4_substeps`` equal steps per sampling step); failures give NaN
+    states, not errors."""
     if integrator == "rk4":
         if int(rk4_substeps) < 1:
             raise ValueError(f"mpc.rk4_substeps={rk4_substeps!r}: must be >= 1")

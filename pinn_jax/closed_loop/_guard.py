@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pinn_jax import certify, mpc, reference
+from pinn_jax import certify, mpc
 from pinn_jax._types import Array
 from pinn_jax.closed_loop._controllers import TRUE_INTEGRATORS, Controller, true_controller_on
 from pinn_jax.closed_loop._policy import namespace
@@ -26,7 +26,7 @@ from pinn_jax.systems.base import System
 
 FALLBACKS = {
     "accurate": TRUE_INTEGRATORS["accurate"],
-    "stiff": reference.Integrator(solver="kvaerno5", rtol=1e-8, atol=1e-10, throw=False),
+    "stiff": TRUE_INTEGRATORS["stiff"],
 }
 """The fallback predictors, both error-controlled and valid across the box: ``accurate``
 (the reference, adaptive Dopri8 at rtol 1e-10) and ``stiff`` (adaptive Kvaerno5 at rtol

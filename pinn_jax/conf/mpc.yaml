@@ -23,7 +23,8 @@ mpc:
   offset_free: true       # output-disturbance estimate (measured - predicted) carried over the horizon
   offset_filter: 0.1      # its first-order filter gain per step (1: the last innovation, unfiltered)
   true_integrator: fast   # model=true: fast = Kvaerno5 with 5 fixed steps per sampling step;
-                          # accurate = adaptive Dopri8 (rtol 1e-10); rk4 = explicit RK4, rk4_substeps steps
+                          # accurate = adaptive Dopri8 (rtol 1e-10); stiff = adaptive Kvaerno5 (rtol
+                          # 1e-8); rk4 = explicit RK4, rk4_substeps steps
   rk4_substeps: 10        # per sampling step (the case files set the number that meets 1e-4 over the horizon)
   mode: converged         # converged: solve to tol every step | rti: real-time iteration
   rti_iterations: 4       # rti: at most this many damped Gauss-Newton steps per sample, from the shifted

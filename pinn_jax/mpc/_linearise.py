@@ -55,21 +55,34 @@ def linearise(predictor: Predictor, d: Array, x0: Array, u_prev: Array, nodes: A
     U, dU = inputs_and_jacobian(d, u_prev, jnp.asarray(s.u_lo), jnp.asarray(s.u_hi),
                                 jnp.asarray(s.du_max))
     Up = horizon_inputs(U, s.P).astype(nodes.dtype)
-    if jacobian_mode(s, nodes.shape[-1]) == "forward":
+    if jacobian_mode(s, nodes.shape[-1], predictor) == "forward":
         return forward_linearisation(predictor, nodes, Up, x0, U, dU, s.P)
     F, A, B = node_jacobians(predictor, nodes, Up)
     return chain_linearisation(F, A, B, nodes, x0, U, dU, s.P, batched)
 
 
-def jacobian_mode(s: MPCSettings, nx: int) -> str:
+def jacobian_mode(s: MPCSettings, nx: int, predictor: Predictor | None = None) -> str:
     """How ``linearise`` differentiates the predictor: ``s.jacobian`` (``"reverse"``: the full
     Jacobians at every node, one cotangent per state, batched over the nodes; ``"forward"``:
     the M nu decision tangents and the node gap carried along the horizon, a scan over the
     steps), or for ``"auto"`` forward when its M nu + 1 tangents are fewer than half the nx
-    cotangents of reverse mode."""
+    cotangents of reverse mode and the ``predictor`` (when given) has a forward derivative
+    (an adaptive integrator's solve has a reverse one only)."""
     if s.jacobian != "auto":
         return str(s.jacobian)
-    return "forward" if 2 * (s.M * len(s.u_lo) + 1) < nx else "reverse"
+    if not 2 * (s.M * len(s.u_lo) + 1) < nx:
+        return "reverse"
+    return "forward" if predictor is None or _has_jvp(predictor, nx, len(s.u_lo)) else "reverse"
+
+
+def _has_jvp(predictor: Predictor, nx: int, nu: int) -> bool:
+    """Whether ``predictor(x, u)`` traces under ``jax.jvp`` (a ``custom_vjp`` does not)."""
+    x, u = jnp.zeros((nx,)), jnp.zeros((nu,))
+    try:
+        jax.eval_shape(lambda x, u: jax.jvp(predictor, (x, u), (x, u)), x, u)
+    except TypeError:
+        return False
+    return True
 
 
 def forward_linearisation(predictor: Predictor, nodes: Array, Up: Array, x0: Array, U: Array,

@@ -49,8 +49,9 @@ def check_mpc_extras(m: Any) -> None:
     integrator and its RK4 steps, the CasADi peer's collocation."""
     if m.pinn_dtype not in ("float32", "float64"):
         fail("mpc.pinn_dtype", m.pinn_dtype, "must be float32 or float64")
-    if m.true_integrator not in ("accurate", "fast", "rk4"):
-        fail("mpc.true_integrator", m.true_integrator, "must be 'accurate', 'fast' or 'rk4'")
+    if m.true_integrator not in ("accurate", "fast", "stiff", "rk4"):
+        fail("mpc.true_integrator", m.true_integrator,
+             "must be 'accurate', 'fast', 'stiff' or 'rk4'")
     if int(m.rk4_substeps) < 1:
         fail("mpc.rk4_substeps", m.rk4_substeps, "must be >= 1")
     if int(m.peer_elements) < 1 or int(m.peer_degree) < 1:
