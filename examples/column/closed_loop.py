@@ -3,7 +3,7 @@ true model, seeds 0-4, batched (``pinn_jax.scenarios``).
 
 The case's schedule (x_D 0.99 -> 0.995 -> 0.99 and x_B 0.01 -> 0.005 -> 0.01 at steps 10 and
 70 of 120) with, at mid-run (step 60), the feed rate F up 20 % (1.0 -> 1.2 kmol/min) and
-its composition zF from 0.5 to 0.6 (``--steps`` shorter: at half the run), in the plant only: the models stay nominal and the
+its composition zF from 0.5 to 0.6, in the plant only: the models stay nominal and the
 offset-free estimate carries the difference.  The plant is RK4 with 64 substeps per minute,
 checked against the accurate integrator on visited steps.  Written: ``column.json`` (ISE per
 seed and controller, the ratio summed over the seeds, violations, median time per step).
