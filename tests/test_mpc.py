@@ -222,5 +222,14 @@ def test_forward_linearisation_equals_the_reverse_mode_one_off_the_trajectory():
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-13)
     assert mpc.jacobian_mode(s, 6) == "reverse"  # 2 (3 * 2 + 1) >= 6: the node Jacobians
     assert mpc.jacobian_mode(s, 82) == "forward"
+
+    @jax.custom_vjp
+    def reverse_only(x, u):  # as an adaptive solve: a reverse derivative only
+        return 0.9 * x + jnp.sum(u)
+
+    reverse_only.defvjp(lambda x, u: (reverse_only(x, u), u.shape),
+                        lambda shape, g: (0.9 * g, jnp.full(shape, jnp.sum(g))))
+    assert mpc.jacobian_mode(s, 82, reverse_only) == "reverse"
+    assert mpc.jacobian_mode(s, 82, lambda x, u: 0.9 * x + jnp.sum(u)) == "forward"
     with pytest.raises(ValueError, match=r"mpc\.jacobian='sideways'"):
         mpc.validate(_settings(jacobian="sideways"), CSTR)

@@ -19,17 +19,29 @@ samples of the evaluation's own distributions that neither the training nor the 
 sets hold."""
 
 
+BLOCK_ENTRIES = 256 * 16**2
+"""Samples per block of the bounds times n_diff^2: each sample holds (quadrature points,
+n_diff, n_diff) Jacobians and their exponentials, so a large plant takes smaller blocks
+(256 samples up to 16 states, 9 at 82)."""
+
+
+def _block(model: Any) -> int:
+    return max(1, BLOCK_ENTRIES // model.system.n_diff**2)
+
+
 def set_bounds(model: Any, x: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Uncalibrated one-step bounds (n, nx) at the samples x (n, nx), u (n, nu)."""
     dt = model.system.dt
     fn = jax.jit(lambda a, b: model.error_bound(a, b, jnp.full(a.shape[:1], dt),
                                                  calibrated=False))
-    return in_blocks(fn, x, u)
+    return in_blocks(fn, x, u, size=min(256, _block(model)))
 
 
 def rollout_bounds(model: Any, x0: np.ndarray, us: np.ndarray) -> np.ndarray:
-    """Uncalibrated rollout bounds (n, N, nx) from x0 (nx,) under us (n, N, nu)."""
-    return np.asarray(jax.jit(lambda v: model.rollout_bound(x0, v, calibrated=False))(us))
+    """Uncalibrated rollout bounds (n, N, nx) from x0 (nx,) under us (n, N, nu), in blocks
+    of rollouts whose steps fit ``BLOCK_ENTRIES``."""
+    fn = jax.jit(lambda v: model.rollout_bound(x0, v, calibrated=False))
+    return in_blocks(fn, us, size=max(1, min(us.shape[0], _block(model) // us.shape[1])))
 
 
 def bound_samples(model: Any, sets: dict[str, OneStep], roll: Rollouts

@@ -76,10 +76,17 @@ def jacobian_mode(s: MPCSettings, nx: int, predictor: Predictor | None = None) -
 
 
 def _has_jvp(predictor: Predictor, nx: int, nu: int) -> bool:
-    """Whether ``predictor(x, u)`` traces under ``jax.jvp`` (a ``custom_vjp`` does not)."""
-    x, u = jnp.zeros((nx,)), jnp.zeros((nu,))
+    """Whether ``predictor(x, u)`` traces as ``forward_linearisation`` uses it: linearised,
+    its tangent map vmapped (a ``custom_vjp``, such as an adaptive solve's, does not)."""
+    x, u = jnp.ones((nx,)), jnp.ones((nu,))
+
+    def tangents(x, u):
+        jvp = jax.linearize(predictor, x, u)[1]
+        return jax.vmap(jvp, in_axes=(1, 1), out_axes=1)(jnp.stack([x, x], 1),
+                                                          jnp.stack([u, u], 1))
+
     try:
-        jax.eval_shape(lambda x, u: jax.jvp(predictor, (x, u), (x, u)), x, u)
+        jax.eval_shape(tangents, x, u)
     except TypeError:
         return False
     return True
