@@ -64,6 +64,7 @@ nav:
       - pinn_jax.nets: api/nets.md
       - pinn_jax.residuals: api/residuals.md
       - pinn_jax.ntk: api/ntk.md
+      - pinn_jax.sparsity: api/sparsity.md
       - pinn_jax.training: api/training.md
       - pinn_jax.data: api/data.md
       - pinn_jax.model: api/model.md
