@@ -339,9 +339,11 @@ def exponential_euler(system: System, scaling: Scaling, x_k: Array, u: Array, t:
         zero = jnp.zeros((n,), dtype)
         f0 = fs(zero)
         pattern = scaling.jac_pattern
-        if pattern is not None:
-            return s * _sat(_sparse_step(fs, zero, pattern, tk, f0))
-        a = tk * jax.jacfwd(fs)(zero)
+        if pattern is not None and _banded(pattern):
+            return s * _sat(_band_step(fs, zero, pattern, tk, f0))
+        jac = jax.jacfwd(fs)(zero) if pattern is None \
+            else sparsity.sparse_jacobian(fs, zero, pattern)
+        a = tk * jac
         # cap the growth rate: the logarithmic norm bounds ||e^A|| <= e^mu; shifting A by
         # (mu - 8) I where mu > 8 keeps expm finite (displacements that large are clipped anyway)
         mu = jnp.max(jnp.diagonal(a) + jnp.sum(jnp.abs(a), axis=1) - jnp.abs(jnp.diagonal(a)))
@@ -365,18 +367,17 @@ def _sat(v: Array) -> Array:
     return v / jnp.sqrt(1.0 + (v / 5.0) ** 2)
 
 
-def _sparse_step(fs: Callable[[Array], Array], zero: Array, pattern: np.ndarray, t: Array,
-                 f0: Array) -> Array:
+def _banded(pattern: np.ndarray) -> bool:
+    """Whether J is kept by diagonals: they are at most a quarter of n."""
+    return len(sparsity.offsets_of(pattern)) <= pattern.shape[0] // 4
+
+
+def _band_step(fs: Callable[[Array], Array], zero: Array, pattern: np.ndarray, t: Array,
+               f0: Array) -> Array:
     """phi_1(t J) t f of ``exponential_euler`` with J (the Jacobian of ``fs`` at ``zero``)
-    from the nonzeros of ``pattern`` (which holds the diagonal), growth rate capped: by
-    diagonals (``sparsity.band_values``) when they are at most a quarter of n, else dense."""
-    n = pattern.shape[0]
+    kept by the diagonals of ``pattern`` (which holds the main one,
+    ``sparsity.band_values``), its growth rate capped as there."""
     offsets = sparsity.offsets_of(pattern)
-    if len(offsets) > n // 4:
-        a = t * sparsity.sparse_jacobian(fs, zero, pattern)
-        d = jnp.diagonal(a)
-        mu = jnp.max(d + jnp.sum(jnp.abs(a), axis=1) - jnp.abs(d))
-        return phi1_action(a - jnp.maximum(mu - 8.0, 0.0) * jnp.eye(n, dtype=a.dtype), t * f0)
     a = t * sparsity.band_values(fs, zero, pattern)
     k0 = offsets.index(0)
     mu = jnp.max(a[k0] + jnp.sum(jnp.abs(a), axis=0) - jnp.abs(a[k0]))

@@ -73,7 +73,7 @@ def stacked_residual(net: nn.Module, scaling: Scaling, system: System, settings:
     obj = make_objective(net, scaling, system, settings) if objective is None else objective
 
     def one(theta, x, u, t, extra=None):
-        more = (None,) * 3 if extra is None else [None if e is None else e[None] for e in extra]
+        more = (None,) * 3 if extra is None else jax.tree_util.tree_map(lambda e: e[None], extra)
         pt = Batch(x[None], u[None], t[None], *more)
         res = obj.point_residuals(unravel(theta), pt)
         return jnp.stack([jnp.sqrt(weights[k]) * res[k][0] for k in names])
