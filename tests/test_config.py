@@ -229,11 +229,13 @@ def test_the_recipe_sizes_follow_the_state_count_unless_the_config_sets_them():
     assert small == {"net.width": net.width, "net.depth": net.depth, "net.ansatz": net.ansatz,
                      "sampling.operating_fraction": samp.operating_fraction,
                      "sampling.operating_level_fraction": samp.operating_level_fraction,
-                     "sampling.operating_jitter": samp.operating_jitter}
+                     "sampling.operating_jitter": samp.operating_jitter,
+                     "gauss_newton.linalg": training.GaussNewtonSettings.linalg}
     big = training.size_defaults(82)
     assert big["sampling.operating_fraction"] == 1.0 and big["sampling.operating_jitter"] == 0.0
     assert big["sampling.operating_level_fraction"] == 0.0 and big["net.width"] == net.width
     assert big["net.ansatz"] == "exponential"  # an ODE; a large DAE keeps the plain ansatz
+    assert big["gauss_newton.linalg"] == "matrix_free"
     assert training.size_defaults(82, dae=True)["net.ansatz"] == net.ansatz
     c = config.compose("train", ["case=cstr", "train.net.width=16"])
     node = config.sized(c.train, big)  # a set value wins over the size rule

@@ -49,6 +49,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model", default="models/column")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--steps", type=int, default=None, help="default: the case's 120")
+    ap.add_argument("--chunk", type=int, default=None,
+                    help="scenarios solved together (default: all; 1: one at a time)")
     ap.add_argument("--guard", action="store_true", help="the PINN-MPC with mpc.guard on")
     ap.add_argument("--out", default=os.path.join("results", "column"))
     args = ap.parse_args(argv)
@@ -65,7 +67,8 @@ def main(argv: list[str] | None = None) -> int:
     sc = scenario_set(exp, args.seeds)
     ctrls = {"pinn": setup.controller(exp, "pinn"), "true": setup.controller(exp, "true")}
     runs = {n: scenarios.run_batch(exp.system, c, exp.settings, sc, tracked=exp.tracked,
-                                   plant=PLANT, plant_check=16, progress=False)["summary"]
+                                   plant=PLANT, plant_check=16, chunk=args.chunk,
+                                   progress=True)["summary"]
             for n, c in ctrls.items()}
     ise = {n: np.asarray(r["ise"]) for n, r in runs.items()}
     out = {"seeds": args.seeds, "steps": exp.steps, "disturbance": {

@@ -244,17 +244,21 @@ def size_defaults(nx: int, dae: bool = False) -> dict[str, Any]:
     An ODE (``dae`` False) above it takes the exponential ansatz: the exponential-Euler step of
     the model linearised at the start carries a large unit's many fast modes exactly, and the
     network learns the nonlinear remainder (on the column the prior alone is within 1e-5 of
-    each range over one step, 2000x closer than no change)."""
+    each range over one step, 2000x closer than no change).  Its Gauss-Newton stage is
+    matrix-free: forming J^T J costs points x states x parameters^2, 7.6 s an iteration at 20
+    states, against conjugate gradients on Jacobian-vector products."""
     small = {"net.width": NetSettings.width, "net.depth": NetSettings.depth,
              "net.ansatz": NetSettings.ansatz,
              "sampling.operating_fraction": SamplingSettings.operating_fraction,
              "sampling.operating_level_fraction": SamplingSettings.operating_level_fraction,
-             "sampling.operating_jitter": SamplingSettings.operating_jitter}
+             "sampling.operating_jitter": SamplingSettings.operating_jitter,
+             "gauss_newton.linalg": GaussNewtonSettings.linalg}
     if nx <= LARGE_PLANT:
         return small
     return {**small, "net.ansatz": NetSettings.ansatz if dae else "exponential",
             "sampling.operating_fraction": 1.0,
-            "sampling.operating_level_fraction": 0.0, "sampling.operating_jitter": 0.0}
+            "sampling.operating_level_fraction": 0.0, "sampling.operating_jitter": 0.0,
+            "gauss_newton.linalg": "matrix_free"}
 
 
 def stiffness_mode(settings: TrainSettings) -> bool | str:

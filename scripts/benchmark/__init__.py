@@ -4,7 +4,8 @@ integration, inside and outside the MPC.  ``make bench`` / ``python scripts/benc
 Every timed call is jitted, warmed up (compile time reported separately) and wrapped in
 ``block_until_ready``; each figure is the median (and spread) of several repeats, and every
 comparison is a ratio of two measurements taken side by side in the same run.  Writes
-``results/benchmark.json``, ``results/benchmark.md`` and ``results/benchmark_scaling.png``.
+``results/benchmark.json``, ``results/benchmark.md``, ``results/benchmark_scaling.png`` and,
+with the ``state_scaling`` section, ``results/benchmark_states.png``.
 
 ``SECTIONS`` is the one table of sections, in the order of a full run; ``--only NAME ...``
 reruns some of them and merges them into an existing ``benchmark.json``.  A section is a
@@ -31,7 +32,8 @@ from ._export_rti import export_rti
 from ._guard import guard_section
 from ._mpc import mpc_runs, plain_command, step_breakdown
 from ._numerics import gradient, prediction, rk4, scaling
-from ._report import markdown, scaling_plot
+from ._report import markdown, scaling_plot, states_plot
+from ._states import state_scaling
 from ._timing import latency, machine, timeit, updated
 from ._training import accuracy, adam_throughput, recipes
 
@@ -46,6 +48,7 @@ SECTIONS: dict[str, Callable[[Case], Any]] = {
     "guard": guard_section,
     "plain_command": plain_command,
     "scaling": scaling,
+    "state_scaling": state_scaling,
     "training": adam_throughput,
     "recipes": recipes,
     "accuracy": accuracy,
@@ -69,6 +72,10 @@ def parser() -> argparse.ArgumentParser:
                     help="a directory with more case/<name>.yaml files")
     ap.add_argument("--mpc-steps", type=int, default=None,
                     help="closed-loop steps per MPC row (default: the case's full schedule)")
+    ap.add_argument("--scaling-steps", type=int, default=20,
+                    help="closed-loop steps per row of the state_scaling section")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="config overrides for every case (model_dir=models/column)")
     ap.add_argument("--train-steps", type=int, default=200)
     ap.add_argument("--recipes", nargs="*", default=["fourtank"],
                     help="the cases whose default and Adam-only recipes are trained side by "
@@ -98,6 +105,8 @@ def _write(out: str, results: dict, plot: bool) -> str:
     write_text(os.path.join(out, "benchmark.md"), md + "\n")
     if plot:
         scaling_plot(results, os.path.join(out, "benchmark_scaling.png"))
+    if any("state_scaling" in r for r in results["cases"].values()):
+        states_plot(results, os.path.join(out, "benchmark_states.png"))
     return md
 
 

@@ -19,7 +19,8 @@ class Case:
     def __init__(self, name: str, args: argparse.Namespace) -> None:
         self.name = name
         self.args = args
-        self.exp = setup.experiment(setup.compose_case(name, config_dir=args.config_dir))
+        self.exp = setup.experiment(setup.compose_case(name, list(getattr(args, "set", [])),
+                                                       config_dir=args.config_dir))
 
     @functools.cached_property
     def model(self) -> PINNModel:

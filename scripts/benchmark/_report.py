@@ -11,6 +11,7 @@ from pinn_jax.io import write_bytes
 from ._export_loops import LABELS, RATIOS
 from ._mpc import MPC_COMPARISONS
 from ._numerics import REFERENCES
+from ._states import PREDICTORS as STATE_ROWS
 
 
 def _key(d: dict, k: Any) -> Any:
@@ -188,10 +189,32 @@ def _guard_rows(case: str, r: dict) -> list[str]:
     return rows
 
 
+def _state_rows(case: str, r: dict) -> list[str]:
+    st = r.get("state_scaling")
+    if not st:
+        return []
+    med = {k: (st[k]["solve_time_ms"]["median"] if isinstance(st[k], dict) else None)
+           for k in STATE_ROWS}
+    rows = []
+    for k in STATE_ROWS[1:]:
+        ref = f"{med[k]:.4g} ({k})" if med[k] is not None else f"{st[k]} ({k})"
+        ratio = (f"{st['speedup_median_vs_' + k]:.3g}x (ISE ratio "
+                 f"{st['ise_ratio_vs_' + k]:.4f})" if med[k] is not None else "")
+        if k == "rk4" and med[k] is not None and not st["rk4"]["rk4_stable"]:
+            ratio += f"; RK4 one-step error {st['rk4']['rk4_max_step_error']:.2g} of the range"
+        rows.append(f"| {case} | MPC step median (ms), nx = {st['nx']}, {st['steps']} steps | "
+                    f"{med['pinn']:.4g} | {ref} | {ratio} |")
+    return rows
+
+
 def markdown(results: dict) -> str:
-    """The benchmark's summary table (``benchmark.md``) from ``benchmark.json``'s content."""
+    """The benchmark's summary table (``benchmark.md``) from ``benchmark.json``'s content;
+    a case with the ``state_scaling`` section alone (``--only``) gets its rows only."""
     lines = ["| case | quantity | PINN | reference | ratio |", "|---|---|---|---|---|"]
     for case, r in results["cases"].items():
+        lines += _state_rows(case, r)
+        if "prediction" not in r:
+            continue
         lines += _numerics_rows(case, r) + _mpc_rows(case, r) + _guard_rows(case, r)
         lines += _estimation_rows(case, r)
         lines += _batch_rows(case, r) + _export_rows(case, r) + _export_loop_rows(case, r)
@@ -225,6 +248,34 @@ def scaling_plot(results: dict, path: str) -> None:
     axes[1].set_title("MPC objective + gradient (P=20)")
     axes[2].set_title("20-step PINN rollout")
     axes[0].legend()
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    write_bytes(path, buf.getvalue())
+
+
+def states_plot(results: dict, path: str) -> None:
+    """``benchmark_states.png``: the median MPC step of each ``state_scaling`` row against the
+    cases' state counts, log-log."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = sorted(((r["state_scaling"]["nx"], r["state_scaling"])
+                   for r in results["cases"].values() if r.get("state_scaling")),
+                  key=lambda row: row[0])
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    for k in STATE_ROWS:
+        pts = [(nx, st[k]["solve_time_ms"]["median"]) for nx, st in rows
+               if isinstance(st.get(k), dict)]
+        if pts:
+            ax.loglog(*zip(*pts, strict=True), "o-", label=k)
+    ax.set_xlabel("states nx")
+    ax.set_ylabel("median MPC step (ms)")
+    ax.set_title("MPC step against the state count")
+    ax.legend()
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)

@@ -78,8 +78,9 @@ class GaussNewtonConfig:
     gram: str = _GN.gram  # float64 | float32 (preconditioner of cg_steps float64 CG steps)
     cg_steps: int = _GN.cg_steps
     # where the Gram matrix and its Cholesky solve run: host (numpy/scipy) | xla | matrix_free |
-    # auto (host on a CPU backend, else xla)
-    linalg: str = _GN.linalg
+    # auto (host on a CPU backend, else xla); null: by the plant's size (auto up to 8 states,
+    # else matrix_free)
+    linalg: str | None = None
     # auto picks matrix_free (conjugate gradients on Jacobian-vector products, J never formed)
     # for a network above max_params or a pool Jacobian above max_jacobian_mb MiB
     max_jacobian_mb: float = _GN.max_jacobian_mb
