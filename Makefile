@@ -38,7 +38,7 @@ TEST_JOBS ?= 2
 TEST_ENV  := JAX_COMPILATION_CACHE_DIR=$(abspath $(VENV))/jax-cache \
 	JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0.05
 test: install
-	$(TEST_ENV) $(BIN)/python -m pytest -q -n $(TEST_JOBS)
+	$(TEST_ENV) $(BIN)/python -m pytest -q -n $(TEST_JOBS) --durations=15
 
 test-all: install
 	$(TEST_ENV) $(BIN)/python -m pytest -q -n $(TEST_JOBS) --runslow

@@ -252,6 +252,28 @@ def test_offset_free_removes_the_offset_of_a_biased_linear_model():
     assert off[True] < 0.25 * off[False]
 
 
+def test_a_plant_parameter_schedule_moves_the_plant_from_its_step_on():
+    n, at = 8, 4
+    x0, u0 = closed_loop.initial_state(CSTR, None, None)
+    ctrl = _biased_linear_controller([0.0, 0.0])
+    s = _settings(CSTR, P=4, M=1, starts=1, polish=1)
+    kw = dict(steps=n, setpoint=np.full(n, 0.265), tracked=0, seed=0, x0=x0, u_prev=u0,
+              progress=False)
+    base = closed_loop.run(CSTR, ctrl, s, **kw)["records"]
+    feed = np.full(n, CSTR.params["CA0"])
+    same = closed_loop.run(CSTR, ctrl, s, plant_params={"CA0": feed}, **kw)["records"]
+    np.testing.assert_allclose(same["x_plant"], base["x_plant"], rtol=1e-10)
+    feed[at:] *= 1.1  # a richer feed from step 4: the plant moves from x_plant[5] on
+    rich = closed_loop.run(CSTR, ctrl, s, plant_params={"CA0": feed}, **kw)["records"]
+    np.testing.assert_allclose(rich["x_plant"][: at + 1], base["x_plant"][: at + 1], rtol=1e-10)
+    # more reactant releases more heat: the reactor runs hotter from that step on
+    assert rich["x_plant"][at + 1, 1] > base["x_plant"][at + 1, 1] + 0.1
+    with pytest.raises(ValueError, match="'CA9' is not a parameter"):
+        closed_loop.run(CSTR, ctrl, s, plant_params={"CA9": feed}, **kw)
+    with pytest.raises(ValueError, match=r"needs 8 finite values .* got shape \(3,\)"):
+        closed_loop.run(CSTR, ctrl, s, plant_params={"CA0": feed[:3]}, **kw)
+
+
 def test_the_shipped_pinn_mpc_reaches_its_setpoint():
     # the cheap check (test_shipped has the slow one with the shipped settings): the shipped
     # CSTR model in float32, a 10-step horizon with 2 moves and a single start, from the

@@ -116,4 +116,4 @@ def test_package_data_covers_every_config_and_shipped_model():
     models = os.path.join(PKG, "models")
     needed = {os.path.join(models, d, f) for d in os.listdir(models)
               if os.path.isdir(os.path.join(models, d)) for f in ("model.json", "params.msgpack")}
-    assert len(needed) == 6 and needed <= covered  # cstr, electrochem, fourtank
+    assert len(needed) == 12 and needed <= covered  # cstr, electrochem, fourtank, column, cascade8, cascade20

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import jax.numpy as jnp
@@ -13,7 +13,15 @@ from tqdm.auto import tqdm
 from pinn_jax import estimation, mpc, reference
 from pinn_jax.closed_loop import _summary
 from pinn_jax.closed_loop._controllers import Controller
-from pinn_jax.closed_loop._cycle import Loop, build_loop, compile_loop, cycle, new_records, start
+from pinn_jax.closed_loop._cycle import (
+    Loop,
+    build_loop,
+    compile_loop,
+    cycle,
+    new_records,
+    scheduled_plant_step,
+    start,
+)
 from pinn_jax.systems.base import System
 
 
@@ -78,7 +86,8 @@ def run(system: System, controller: Controller, settings: mpc.MPCSettings, *, st
         measured: tuple[int, ...] | None = None,
         estimator: estimation.EstimatorSettings | None = None,
         plant: reference.Integrator | None = None,
-        plant_system: System | None = None) -> dict[str, Any]:
+        plant_system: System | None = None,
+        plant_params: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Run the closed loop; returns the records (arrays) and the summary (dict).
 
     ``tracked`` are the indices of the tracked states (an int: one), ``setpoint`` (steps,
@@ -97,7 +106,9 @@ def run(system: System, controller: Controller, settings: mpc.MPCSettings, *, st
     predictor and starts from ``x0``; it raises ``ValueError`` before any work when the
     augmented model is not observable at (``x0``, ``u_prev``).  ``plant`` is the plant's
     integrator (default: the accurate reference); ``plant_system`` the plant's own equations
-    and parameters (default: ``system``), for a plant that does not match the model.
+    and parameters (default: ``system``), for a plant that does not match the model;
+    ``plant_params`` ({name: (steps,)}) the values some of its parameters take at each step
+    (a disturbance schedule, in the plant only).
     """
     nx = system.nx
     tracked = (int(tracked),) if np.ndim(tracked) == 0 else tuple(int(i) for i in tracked)
@@ -107,6 +118,8 @@ def run(system: System, controller: Controller, settings: mpc.MPCSettings, *, st
     check_tracking(system, settings, setpoint, tracked, steps)
     loop = build_loop(system, controller, settings, x0, u_prev, measured, estimator, plant,
                       plant_system)
+    schedule = plant_schedule(plant_system or system, plant_params, steps)
+    scheduled = None if schedule is None else scheduled_plant_step(plant_system or system, plant)
     tr = np.asarray(tracked)
     noise = np.random.default_rng(seed).normal(0.0, system.noise_std, size=(steps, nx))
     rec = new_records(system, settings, steps, x0)
@@ -122,7 +135,8 @@ def run(system: System, controller: Controller, settings: mpc.MPCSettings, *, st
             xm = np.asarray(measurement_hook(k, xm.copy()), np.float64)
         x_ref[tr] = setpoint[k]
         u, carry = cycle(k, k == 0, xm, x_ref, carry, loop, settings, rec)
-        x_plant[k + 1] = np.asarray(loop.plant(x_plant[k], u))
+        x_plant[k + 1] = np.asarray(loop.plant(x_plant[k], u) if scheduled is None else scheduled(
+            x_plant[k], u, {n: v[k] for n, v in schedule.items()}))
         bar.set_postfix_str(" ".join(f"{system.state_names[i]}={x_plant[k + 1, i]:.4g}"
                                      f"(sp {setpoint[k, j]:.4g})" for j, i in enumerate(tracked))
                             + f" {1e3 * rec['solve_time_s'][k]:.2f} ms", refresh=False)
@@ -132,6 +146,26 @@ def run(system: System, controller: Controller, settings: mpc.MPCSettings, *, st
     return {"summary": _run_summary(system, controller, settings, rec, tracked, loop, seed,
                                 compile_s),
             "records": rec}
+
+
+def plant_schedule(system: System, plant_params: Mapping[str, Any] | None, steps: int
+                   ) -> dict[str, np.ndarray] | None:
+    """``plant_params`` checked against the plant ``system`` and ``steps``: {name: (steps,)
+    float64}, or None when empty; an unknown name, a wrong length or a non-finite value
+    raises ``ValueError`` naming it."""
+    if not plant_params:
+        return None
+    out = {}
+    for name, v in plant_params.items():
+        if name not in system.params:
+            raise ValueError(f"plant_params: {name!r} is not a parameter of {system.name!r} "
+                             f"({sorted(system.params)})")
+        a = np.asarray(v, np.float64)
+        if a.shape != (steps,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"plant_params[{name!r}]: needs {steps} finite values (one per "
+                             f"step), got shape {a.shape}")
+        out[name] = a
+    return out
 
 
 def _run_summary(system: System, controller: Controller, settings: mpc.MPCSettings,
