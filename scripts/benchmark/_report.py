@@ -236,6 +236,8 @@ def scaling_plot(results: dict, path: str) -> None:
 
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.5))
     for case, r in results["cases"].items():
+        if "scaling" not in r:
+            continue
         sc = r["scaling"]
         for ax, key, xl in zip(axes, ("horizon", "width", "batch"),
                                ("prediction horizon P", "network width", "batch size"),

@@ -135,9 +135,38 @@ def _provenance(bench: dict) -> str:
     return "\n".join(lines)
 
 
+STATE_ROWS = (("pinn", "PINN"), ("rk4", "RK4"), ("stiff", "adaptive Kvaerno5"),
+              ("ipopt", "IPOPT"))
+
+
+def _state_table(bench: dict) -> str:
+    """The ``state_scaling`` rows of every case that has them, by state count."""
+    rows = []
+    for case, r in sorted(((c, r["state_scaling"]) for c, r in bench["cases"].items()
+                           if r.get("state_scaling")), key=lambda cr: cr[1]["nx"]):
+        cells = [case, str(r["nx"])]
+        for key, _ in STATE_ROWS:
+            v = r[key]
+            if not isinstance(v, dict):
+                cells.append(str(v))
+                continue
+            ms = v["solve_time_ms"]["median"]
+            cells.append(num(ms, 3) if key == "pinn" else
+                         f"{num(ms, 3)} ({times(r['speedup_median_vs_' + key])}, ISE "
+                         f"{ratio(r['ise_ratio_vs_' + key])})")
+        rows.append(cells)
+    if not rows:
+        return ""
+    return ("## The MPC step against the state count\n\n`state_scaling`: the case's schedule "
+            "for its first steps (a setpoint change inside them) on each predictor, one run "
+            "per case on one core, median ms per step; in brackets the predictor's median over "
+            "the PINN's and the PINN-MPC's ISE over its ISE.\n\n"
+            + table(["case", "nx", *[label for _, label in STATE_ROWS]], rows))
+
+
 def render() -> str:
     bench = load(BENCH)
-    cases = bench["cases"]
+    cases = {c: r for c, r in bench["cases"].items() if "mpc" in r}
     main = [row for c, r in cases.items() for row in _main_rows(c, r)]
     head = ["case", "quantity", "PINN", "accurate", "fast Kvaerno5", "RK4"]
     return page(
@@ -152,6 +181,7 @@ def render() -> str:
         _provenance(bench),
         table(head, main),
         _wins(cases),
+        _state_table(bench),
         "## MPC variants\n\nEvery closed loop of the `mpc` section (noise seed 0). The L-BFGS-B "
         "pair runs the first 40 steps only.\n\n"
         + table(["case", "run", "solver, mode, multi-start", "predictor", "steps", "median ms",
