@@ -220,7 +220,8 @@ def test_forward_linearisation_equals_the_reverse_mode_one_off_the_trajectory():
            for j in ("forward", "reverse")}
     for a, b in zip(lin["forward"], lin["reverse"], strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-13)
-    assert mpc.jacobian_mode(s, 6) == "reverse"  # 2 (3 * 2 + 1) >= 6: the node Jacobians
+    assert mpc.jacobian_mode(s, 6) == "reverse"  # 3 * 2 + 1 >= 6: the node Jacobians
+    assert mpc.jacobian_mode(s, 8) == "forward"  # 7 tangents, 8 cotangents
     assert mpc.jacobian_mode(s, 82) == "forward"
 
     @jax.custom_vjp

@@ -33,7 +33,7 @@ mpc:
   rti_damping: 0.1        # rti: Levenberg-Marquardt damping (relative to the diagonal of J^T J)
   jacobian: auto          # the predictor's derivative in the gn solver and rti: reverse (each node's
                           # full Jacobian, nx cotangents) | forward (M nu + 1 tangents along the
-                          # horizon) | auto (forward when M nu + 1 < nx / 2: the large plants)
+                          # horizon) | auto (forward when M nu + 1 < nx: the large plants)
   x_min: null             # state limits, one entry per state, null for none (or from limits=NAME)
   x_max: null
   state_penalty: 1.0e4    # exact (L1 + quadratic) penalty weight on the predicted excess over the limits,

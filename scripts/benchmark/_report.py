@@ -264,6 +264,7 @@ def states_plot(results: dict, path: str) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullLocator
 
     rows = sorted(((r["state_scaling"]["nx"], r["state_scaling"])
                    for r in results["cases"].values() if r.get("state_scaling")),
@@ -274,6 +275,8 @@ def states_plot(results: dict, path: str) -> None:
                if isinstance(st.get(k), dict)]
         if pts:
             ax.loglog(*zip(*pts, strict=True), "o-", label=k)
+    ax.set_xticks([nx for nx, _ in rows], [str(nx) for nx, _ in rows], minor=False)
+    ax.xaxis.set_minor_locator(NullLocator())
     ax.set_xlabel("states nx")
     ax.set_ylabel("median MPC step (ms)")
     ax.set_title("MPC step against the state count")
