@@ -162,11 +162,6 @@ mismatch-seeds: install
 		> results/mismatch/fourtank_seeds.log 2>&1) & \
 	wait; $(BIN)/python scripts/docs_results
 
-# The guarded PINN-MPC away from operation (results/stress/): starts across each state box under
-# the unguarded and guarded PINN-MPC and the true-model MPC, mid-run disturbances and edge
-# setpoints, randomized batched loops with the guard on (64 loops, a tolerance sweep, and 10^6
-# steps per case), the bound's coverage; the CSTR and the electrode, then the four-tank, each
-# pinned; hours on one core (the four-tank's 10^6 steps most of it)
 # the controller on the plant network: plant server + guarded PINN-MPC service over OPC UA
 # (secured, faults injected) on localhost in accelerated time -> results/plant_demo/
 plant-demo: install
@@ -176,11 +171,25 @@ plant-demo: install
 opcua-load: install
 	$(BIN)/python scripts/opcua_load.py --loops 20 --minutes 10 --out results/opcua
 
+# The guarded PINN-MPC away from operation (results/stress/): starts across each state box under
+# the unguarded and guarded PINN-MPC and the true-model MPC, mid-run disturbances and edge
+# setpoints, randomized batched loops with the guard on (64 loops, a tolerance sweep, and 10^6
+# steps per case), the bound's coverage; the four-tank's randomized loops and its 10^6 steps
+# also with its level limits (limits=fourtank), the disturbances and the CSTR's tolerance
+# sweep also with mpc.multistart=always; one run after another (they merge into one record),
+# each pinned; hours on one core
 stress: install
 	@mkdir -p results/stress
 	$(PIN) $(BIN)/python scripts/stress_study.py --cases cstr electrochem \
 		> results/stress/cstr_electrochem.log 2>&1
-	$(PIN1) $(BIN)/python scripts/stress_study.py --cases fourtank > results/stress/fourtank.log 2>&1
+	$(PIN1) $(BIN)/python scripts/stress_study.py --cases fourtank --sections starts randomized \
+		disturbances tolerance coverage > results/stress/fourtank.log 2>&1
+	$(PIN1) $(BIN)/python scripts/stress_study.py --cases fourtank --limits --sections randomized \
+		scale > results/stress/fourtank_limits.log 2>&1
+	$(PIN) $(BIN)/python scripts/stress_study.py --multistart always --sections disturbances \
+		> results/stress/multistart.log 2>&1
+	$(PIN) $(BIN)/python scripts/stress_study.py --cases cstr --multistart always --sections \
+		tolerance >> results/stress/multistart.log 2>&1
 	$(BIN)/python scripts/stress_study.py --table-only
 
 # State limits and the real-time-iteration mode over seeds 0-4, every case (results/mpc_study/)

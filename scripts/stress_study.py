@@ -31,6 +31,11 @@ For each case (the CSTR, the electrode, the four-tank):
   of nominal operation at scale.
 
 ``--sections`` runs some of them and merges them into the record of the same config.
+``--limits`` runs them with the case's state limits (``limits=CASE``, for the cases that have
+a limits file: the four-tank's minimum levels, the CSTR's temperature limit) enforced by the
+MPC's state penalty, each recorded as ``<section>_limits`` beside the run without them;
+``--multistart always`` runs them with the other starts of the MPC solved every step on every
+controller (``mpc.multistart=always``), recorded as ``<section>_multistart``.
 
     python scripts/stress_study.py [--cases cstr electrochem fourtank] [--starts 8]
     python scripts/stress_study.py --table-only      # rebuild stress.md from stress.json
@@ -62,12 +67,15 @@ SECTIONS = ("starts", "randomized", "disturbances", "tolerance", "coverage", "sc
 CONFIG_DIRS = {"fourtank": os.path.join(ROOT, "examples", "fourtank")}
 
 
-def experiment(case: str, steps: int) -> Any:
+def experiment(case: str, steps: int, limits: bool = False, multistart: str | None = None
+               ) -> Any:
     """The case's closed-loop experiment over ``steps`` steps, the true model on the
-    error-controlled integrator."""
-    cfg = setup.compose_case(case, [f"closed_loop.steps={steps}", "eval.figures=false",
-                                    "mpc.true_integrator=accurate"],
-                             config_dir=CONFIG_DIRS.get(case))
+    error-controlled integrator; with ``limits`` the case's state limits (``limits=CASE``),
+    with ``multistart`` that ``mpc.multistart``."""
+    over = [f"closed_loop.steps={steps}", "eval.figures=false", "mpc.true_integrator=accurate"]
+    over += [f"limits={case}"] if limits else []
+    over += [f"mpc.multistart={multistart}"] if multistart else []
+    cfg = setup.compose_case(case, over, config_dir=CONFIG_DIRS.get(case))
     return setup.experiment(cfg)
 
 
@@ -249,10 +257,16 @@ def _stats(r: np.ndarray) -> dict[str, float]:
 
 
 def study_case(case: str, args: argparse.Namespace) -> dict[str, Any]:
-    """The sections ``args.sections`` of one case."""
-    exp = experiment(case, args.steps)
+    """The sections ``args.sections`` of one case (under ``args.limits`` each named
+    ``<section>_limits``, nothing for a case without a limits file; under
+    ``args.multistart`` ``<section>_multistart``)."""
+    limits = bool(args.limits)
+    if limits and not setup.has_limits(case, CONFIG_DIRS.get(case)):
+        print(f"  {case}: no limits file, skipped under --limits", flush=True)
+        return {}
+    exp = experiment(case, args.steps, limits, args.multistart)
     model = setup.load_model(exp)
-    out: dict[str, Any] = {}
+    out = _Sections("_limits" * limits + "_multistart" * bool(args.multistart), exp)
     if "starts" in args.sections:
         t0 = time.perf_counter()
         rows = run_starts(exp, model, start_states(exp.system, args.starts, args.seed))
@@ -278,7 +292,35 @@ def study_case(case: str, args: argparse.Namespace) -> dict[str, Any]:
         full = pj.load_pinn(model.path, system=exp.system)  # float64, as evaluate reads it
         out["coverage"] = evaluate.evaluate(
             full, recorded_settings(full.path, evaluate.EvalSettings.seed))["bound"]
-    return out
+    return dict(out)
+
+
+class _Sections(dict):
+    """A case's section records; each key stored with ``suffix``, and with a suffix each
+    section that is a dict notes the state limits it ran under (``limits``: the lower and
+    upper limits, None for none) and ``mpc.multistart``."""
+
+    def __init__(self, suffix: str, exp: Any):
+        super().__init__()
+        self.suffix = suffix
+        s = exp.settings
+        self.multistart = s.multistart
+        self.limits = ({"x_min": _listed(s.x_min), "x_max": _listed(s.x_max)}
+                       if len(s.x_min) or len(s.x_max) else None)
+
+    def __setitem__(self, key: str, value: Any) -> None:
+        if isinstance(value, dict) and self.suffix:
+            value = {**value, "limits": self.limits, "multistart": self.multistart}
+        super().__setitem__(key + self.suffix, value)
+
+    def update(self, other: dict[str, Any]) -> None:  # type: ignore[override]
+        for k, v in other.items():
+            self[k] = v
+
+
+def _listed(a: tuple[float, ...]) -> list[float | None] | None:
+    """A limit tuple as JSON: None for none, an infinite entry (no limit) as None."""
+    return [float(v) if np.isfinite(v) else None for v in a] if len(a) else None
 
 
 def _merged(path: str, config: dict[str, Any], cases: dict[str, Any]) -> dict[str, Any]:
@@ -312,6 +354,12 @@ def main(argv: list[str] | None = None) -> int:
                     help="section tolerance: the guard tolerances tried on the randomized set")
     ap.add_argument("--disturbance-seeds", type=int, default=4,
                     help="section disturbances: noise seeds per disturbance")
+    ap.add_argument("--limits", action="store_true",
+                    help="run the sections with the case's state limits (limits=CASE), "
+                    "recorded as <section>_limits")
+    ap.add_argument("--multistart", choices=("on_bounds", "always"), default=None,
+                    help="run the sections with this mpc.multistart on every controller, "
+                    "recorded as <section>_multistart")
     ap.add_argument("--out", default=os.path.join(ROOT, "results", "stress"))
     ap.add_argument("--table-only", action="store_true")
     args = ap.parse_args(argv)

@@ -67,3 +67,45 @@ def test_stress_study_writes_its_record_and_table(tmp_path):
                          timeout=300)
     assert bad.returncode == 2 and "--starts=0" in bad.stderr
     assert not (tmp_path / "bad").exists()
+
+
+def test_stress_report_shows_the_limited_and_multistart_runs():
+    import sys
+
+    sys.path.insert(0, os.path.join(ROOT, "scripts"))
+    from docs_results._stress import report
+
+    batch = {"n": 2, "steps_total": 8, "guard_steps": 1, "guard_share": 0.125,
+             "guard_bound_max": 1.5, "predictor_failures": 0, "max_bound_violation": 0.0,
+             "max_move_violation": 0.0, "steps_per_s": 10.0}
+    ratio = {"median": 1.0, "p95": 1.1, "max": 1.2}
+    kinds = {"kinds": {"feed: k x 2": {"unguarded_over_true": ratio, "guarded_over_true": ratio,
+                                       "guard_share": 0.0, "predictor_failures": 0,
+                                       "max_violation": 0.0}}}
+    case = {"randomized": batch,
+            "randomized_limits": {**batch, "guard_steps": 0, "guard_share": 0.0,
+                                  "limits": {"x_min": [None, 1.0], "x_max": None},
+                                  "multistart": "on_bounds"},
+            "disturbances": kinds, "disturbances_multistart": {**kinds, "multistart": "always"}}
+    text = report({"config": {"starts": 1, "steps": 4, "seed": 0}, "cases": {"tank": case}})
+    assert "| tank | none | 2 | 8 | 1 (12.50 %) |" in text
+    assert "| tank | min [-, 1.0] | 2 | 8 | 0 (0.00 %) |" in text
+    assert "| tank | feed: k x 2 | on_bounds |" in text
+    assert "| tank | feed: k x 2 | always |" in text
+
+
+def test_stress_sections_name_and_note_their_settings():
+    from types import SimpleNamespace
+
+    study = _script("stress_study")
+    exp = SimpleNamespace(settings=SimpleNamespace(x_min=(-float("inf"), 1.0), x_max=(),
+                                                   multistart="always"))
+    out = study._Sections("_limits_multistart", exp)
+    out["scale"] = {"n": 1}
+    out.update({"coverage": {"n": 2}})
+    assert set(out) == {"scale_limits_multistart", "coverage_limits_multistart"}
+    assert out["scale_limits_multistart"] == {
+        "n": 1, "limits": {"x_min": [None, 1.0], "x_max": None}, "multistart": "always"}
+    plain = study._Sections("", exp)
+    plain["scale"] = {"n": 1}
+    assert plain == {"scale": {"n": 1}}

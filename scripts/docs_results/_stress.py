@@ -21,20 +21,33 @@ def _spread(r: dict[str, float]) -> str:
     return f"{_fmt(r['median'])}, {_fmt(r['p95'])}, {_fmt(r['max'])}"
 
 
+def _limits(z: dict[str, Any]) -> str:
+    """The state limits a batched run ran under (``--limits``), or "none"."""
+    lim = z.get("limits")
+    if not lim:
+        return "none"
+    parts = [f"{side} {v}" for side, key in (("min", "x_min"), ("max", "x_max"))
+             for v in [lim.get(key)] if v]
+    return "; ".join(p.replace("None", "-") for p in parts)
+
+
 def _batch_table(record: dict[str, Any], key: str, title: str, share_digits: int
                  ) -> list[str]:
     """The table of the batched guarded runs under ``key`` of each case (``randomized``,
-    ``scale``), the share of steps on the fallback to ``share_digits`` decimals (percent)."""
-    rows = [(case, r[key]) for case, r in record["cases"].items() if r.get(key)]
+    ``scale``), and under ``key_limits`` (the same with the case's state limits), the share
+    of steps on the fallback to ``share_digits`` decimals (percent)."""
+    rows = [(case, r[k]) for case, r in record["cases"].items()
+            for k in (key, f"{key}_limits") if r.get(k)]
     if not rows:
         return []
     lines = ["", title, "",
-             "| case | scenarios | closed-loop steps | steps on the fallback | largest bound / "
-             "tolerance | predictor failures | bound / move violation | steps/s |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| case | state limits | scenarios | closed-loop steps | steps on the fallback | "
+             "largest bound / tolerance | predictor failures | bound / move violation | "
+             "steps/s |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for case, z in rows:
-        lines.append(f"| {case} | {z['n']} | {z['steps_total']} | {z['guard_steps']} "
-                     f"({100 * z['guard_share']:.{share_digits}f} %) | "
+        lines.append(f"| {case} | {_limits(z)} | {z['n']} | {z['steps_total']} | "
+                     f"{z['guard_steps']} ({100 * z['guard_share']:.{share_digits}f} %) | "
                      f"{_fmt(z['guard_bound_max'])} | {z['predictor_failures']} | "
                      f"{z['max_bound_violation']:.2g} / {z['max_move_violation']:.2g} | "
                      f"{z['steps_per_s']:.0f} |")
@@ -86,39 +99,47 @@ def report(record: dict[str, Any]) -> str:
 
 
 def _disturbance_lines(record: dict[str, Any]) -> list[str]:
-    rows = [(case, kind, v) for case, r in record["cases"].items()
-            for kind, v in r.get("disturbances", {}).get("kinds", {}).items()]
+    rows = [(case, kind, v, r[key].get("multistart", "on_bounds"))
+            for case, r in record["cases"].items()
+            for key in ("disturbances", "disturbances_multistart") if r.get(key)
+            for kind, v in r[key]["kinds"].items()]
     if not rows:
         return []
     lines = ["", "Disturbances (batched, from the case's start; a plant parameter stepped at "
              "mid-run, or setpoints at the low then the high edge of the reachable steady "
-             "states), the model nominal:", "",
-             "| case | disturbance | unguarded / true ISE (median, p95, max) | guarded / true "
-             "ISE (median, p95, max) | steps on the fallback | predictor failures | largest "
-             "bound or move violation |", "|---|---|---|---|---|---|---|"]
-    for case, kind, v in rows:
+             "states), the model nominal; the MPC's other starts (`mpc.multistart`) as the case "
+             "sets them (on_bounds), or solved every step on all three controllers (always):",
+             "",
+             "| case | disturbance | other starts | unguarded / true ISE (median, p95, max) | "
+             "guarded / true ISE (median, p95, max) | steps on the fallback | predictor "
+             "failures | largest bound or move violation |", "|---|---|---|---|---|---|---|---|"]
+    for case, kind, v, ms in rows:
         u, g = v["unguarded_over_true"], v["guarded_over_true"]
-        lines.append(f"| {case} | {kind} | {_spread(u)} | {_spread(g)} | "
+        lines.append(f"| {case} | {kind} | {ms} | {_spread(u)} | {_spread(g)} | "
                      f"{100 * v['guard_share']:.1f} % | "
                      f"{v['predictor_failures']} | {v['max_violation']:.2g} |")
     return lines
 
 
 def _tolerance_lines(record: dict[str, Any]) -> list[str]:
-    rows = [(case, r["tolerance"]) for case, r in record["cases"].items() if r.get("tolerance")]
+    rows = [(case, r[key], r[key].get("multistart", "on_bounds"))
+            for case, r in record["cases"].items()
+            for key in ("tolerance", "tolerance_multistart") if r.get(key)]
     if not rows:
         return []
     lines = ["", "Setting the tolerance: the randomized set under the true-model MPC and under "
-             "the PINN-MPC guarded at each tolerance (a fraction of each state's range):", "",
-             "| case | tolerance | guarded / true ISE (median, p95, max) | steps on the "
-             "fallback | largest bound or move violation |", "|---|---|---|---|---|"]
-    for case, z in rows:
+             "the PINN-MPC guarded at each tolerance (a fraction of each state's range), with "
+             "the MPC's other starts as the case sets them (on_bounds) or every step on both "
+             "(always):", "",
+             "| case | other starts | tolerance | guarded / true ISE (median, p95, max) | steps "
+             "on the fallback | largest bound or move violation |", "|---|---|---|---|---|---|"]
+    for case, z, ms in rows:
         u = z["unguarded_over_true"]
-        lines.append(f"| {case} | none (unguarded) | {_spread(u)} | 0 | |")
+        lines.append(f"| {case} | {ms} | none (unguarded) | {_spread(u)} | 0 | |")
         for tol, v in z["tolerances"].items():
             g = v["guarded_over_true"]
-            lines.append(f"| {case} | {tol} | {_spread(g)} | {100 * v['guard_share']:.2f} % | "
-                         f"{v['max_violation']:.2g} |")
+            lines.append(f"| {case} | {ms} | {tol} | {_spread(g)} | "
+                         f"{100 * v['guard_share']:.2f} % | {v['max_violation']:.2g} |")
     return lines
 
 
