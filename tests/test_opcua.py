@@ -70,7 +70,12 @@ def test_deterministic_loop_over_opcua_equals_the_closed_loop_bitwise(cstr):
     tr = srv.trajectory()
     assert np.array_equal(tr["u"], ref["u"])
     assert np.array_equal(tr["x_plant"], ref["x_plant"])
-    assert svc.summary()["rejected"] == 0 and svc.summary()["held"] == 0
+    summ = svc.summary()
+    assert summ["rejected"] == 0 and summ["held"] == 0
+    # the policy sample holds the solve; the cycle holds the policy sample
+    assert all(p >= s for p, s in zip(svc.policy_ms, svc.solve_ms, strict=True))
+    assert len(svc.policy_ms) == exp.steps
+    assert 0.0 < summ["service_overhead_ms"]["median"] <= summ["overhead_ms"]["median"]
 
 
 @pytest.mark.parametrize("kind,value,reason", [("nan", 0.0, "nan"), ("bad", 0.0, "status"),

@@ -154,6 +154,7 @@ class Service:
         self.start_lag_ms: list[float] = []
         self.solve_ms: list[float] = []
         self.cycle_ms: list[float] = []
+        self.policy_ms: list[float] = []
         self.rejected_run = 0
         self.resync = False  # after a reconnect: the next move starts from the inputs read
         self.pending: Any = None  # a solve past its deadline, still running
@@ -259,11 +260,13 @@ class Service:
                first: bool) -> tuple[np.ndarray, closed_loop.LoopState, dict[str, Any]]:
         """One sample of the policy from ``state`` (pure: the service commits the result);
         the move, the next state and the record row."""
+        t0 = time.perf_counter()
         sysm, st = self.plan.system, self.plan.settings
         rec = closed_loop.new_records(sysm, st, 1, xm)
         x_ref = np.zeros(sysm.nx)
         x_ref[np.asarray(self.plan.tracked)] = sp
         u, state = closed_loop.cycle(0, first, xm, x_ref, state, self.loop, st, rec)
+        rec["policy_time_s"] = np.array([time.perf_counter() - t0])
         return u, state, rec
 
     def _overrun(self, xm: np.ndarray) -> tuple[np.ndarray, closed_loop.LoopState,
@@ -277,6 +280,7 @@ class Service:
         rec = closed_loop.new_records(sysm, settings, 1, xm)
         rec["fallback"][0] = True
         rec["x_estimate"][0] = xm
+        rec["policy_time_s"] = np.zeros(1)
         state = st._replace(u_last=move.u, plan=move.plan, x_warm=move.x_warm)
         return np.asarray(move.u), state, rec
 
@@ -376,6 +380,7 @@ class Service:
             self.historian.append(row)
         self.moves.append(np.asarray(applied))
         self.solve_ms.append(solve_ms)
+        self.policy_ms.append(1e3 * float(rec["policy_time_s"][0]))
         self.cycle_ms.append(1e3 * (time.perf_counter() - t0))
         self.counts["cycles"] += 1
         self.k += 1
@@ -443,13 +448,20 @@ class Service:
         return self.summary()
 
     def summary(self) -> dict[str, Any]:
-        """Counts, and the median / p95 of the solve and whole-cycle times (ms)."""
+        """Counts, and the median / p95 / p99 / max of the times (ms): ``solve_ms`` the MPC
+        solve, ``policy_ms`` the whole sample of the closed-loop policy (the solve, the
+        offset-free estimate or the estimator, the guard and the move rules: what a cycle of
+        ``python -m pinn_jax.mpc`` runs), ``cycle_ms`` the whole cycle; ``overhead_ms`` is the
+        cycle less the solve, ``service_overhead_ms`` the cycle less the policy sample (the
+        communication, checks, historian and hand-offs the service adds)."""
         def stats(v: list[float]) -> dict[str, float]:
             a = np.asarray(v if v else [np.nan])
             return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)),
                     "p99": float(np.percentile(a, 99)), "max": float(np.max(a))}
 
         return {**self.counts, "solve_ms": stats(self.solve_ms), "cycle_ms": stats(self.cycle_ms),
+                "policy_ms": stats(self.policy_ms),
                 "overhead_ms": stats(list(np.subtract(self.cycle_ms, self.solve_ms))),
+                "service_overhead_ms": stats(list(np.subtract(self.cycle_ms, self.policy_ms))),
                 "start_lag_ms": stats(self.start_lag_ms),
                 "mode": self.mode, "compile_s": self.compile_s}
