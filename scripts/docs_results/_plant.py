@@ -52,11 +52,13 @@ def _load() -> list[str]:
             "the start-up); both processes on one core.", "",
             "| cycle-start lag p99, worst loop (ms) | overruns | late cycles | historian rows "
             "missing | integrity_check | solve ms (median over loops) | overhead ms (median "
-            "over loops) |", "|---|---|---|---|---|---|---|",
+            "over loops) | service overhead ms (median over loops) |",
+            "|---|---|---|---|---|---|---|---|",
             f"| {r['start_lag_p99_ms_max_over_loops']:.2f} | {r['overruns']} | "
             f"{r['late_cycles']} | {r['historian_rows_missing']} | "
             f"{', '.join(r['historian_integrity'])} | {med('solve_ms'):.2f} | "
-            f"{med('overhead_ms'):.2f} |"]
+            f"{med('overhead_ms'):.2f} | "
+            f"{med('service_overhead_ms') if 'service_overhead_ms' in per[0] else float('nan'):.2f} |"]
 
 
 def render() -> str:
@@ -64,5 +66,7 @@ def render() -> str:
                 "The controller as an OPC UA service (`python -m pinn_jax.serve`) against the "
                 "simulated plant server (`python -m pinn_jax.plant_server`); how to run it is "
                 "in [On the plant](../plant.md). The overhead is a cycle's time less its MPC "
-                "step: the reads and writes over OPC UA, the checks and the historian.",
+                "solve; the service overhead is a cycle's time less its whole policy sample "
+                "(the solve, the offset-free estimate, the guard and the move rules): the reads "
+                "and writes over OPC UA, the checks, the historian and the hand-offs.",
                 "\n".join(_demo()), "\n".join(_load()))
