@@ -266,7 +266,7 @@ def study_case(case: str, args: argparse.Namespace) -> dict[str, Any]:
         return {}
     exp = experiment(case, args.steps, limits, args.multistart)
     model = setup.load_model(exp)
-    out = _Sections("_limits" * limits + "_multistart" * bool(args.multistart), exp)
+    out: dict[str, Any] = {}
     if "starts" in args.sections:
         t0 = time.perf_counter()
         rows = run_starts(exp, model, start_states(exp.system, args.starts, args.seed))
@@ -292,30 +292,20 @@ def study_case(case: str, args: argparse.Namespace) -> dict[str, Any]:
         full = pj.load_pinn(model.path, system=exp.system)  # float64, as evaluate reads it
         out["coverage"] = evaluate.evaluate(
             full, recorded_settings(full.path, evaluate.EvalSettings.seed))["bound"]
-    return dict(out)
+    return named_sections(out, "_limits" * limits + "_multistart" * bool(args.multistart),
+                          exp.settings)
 
 
-class _Sections(dict):
-    """A case's section records; each key stored with ``suffix``, and with a suffix each
-    section that is a dict notes the state limits it ran under (``limits``: the lower and
-    upper limits, None for none) and ``mpc.multistart``."""
-
-    def __init__(self, suffix: str, exp: Any):
-        super().__init__()
-        self.suffix = suffix
-        s = exp.settings
-        self.multistart = s.multistart
-        self.limits = ({"x_min": _listed(s.x_min), "x_max": _listed(s.x_max)}
-                       if len(s.x_min) or len(s.x_max) else None)
-
-    def __setitem__(self, key: str, value: Any) -> None:
-        if isinstance(value, dict) and self.suffix:
-            value = {**value, "limits": self.limits, "multistart": self.multistart}
-        super().__setitem__(key + self.suffix, value)
-
-    def update(self, other: dict[str, Any]) -> None:  # type: ignore[override]
-        for k, v in other.items():
-            self[k] = v
+def named_sections(out: dict[str, Any], suffix: str, settings: Any) -> dict[str, Any]:
+    """The section records ``out`` with each key given ``suffix``; with a suffix, each section
+    that is a dict notes the state limits it ran under (``limits``: the lower and upper
+    limits, None for none) and ``mpc.multistart`` (from the MPC ``settings``)."""
+    if not suffix:
+        return dict(out)
+    limits = ({"x_min": _listed(settings.x_min), "x_max": _listed(settings.x_max)}
+              if len(settings.x_min) or len(settings.x_max) else None)
+    notes = {"limits": limits, "multistart": settings.multistart}
+    return {k + suffix: {**v, **notes} if isinstance(v, dict) else v for k, v in out.items()}
 
 
 def _listed(a: tuple[float, ...]) -> list[float | None] | None:

@@ -98,14 +98,11 @@ def test_stress_sections_name_and_note_their_settings():
     from types import SimpleNamespace
 
     study = _script("stress_study")
-    exp = SimpleNamespace(settings=SimpleNamespace(x_min=(-float("inf"), 1.0), x_max=(),
-                                                   multistart="always"))
-    out = study._Sections("_limits_multistart", exp)
-    out["scale"] = {"n": 1}
-    out.update({"coverage": {"n": 2}})
+    settings = SimpleNamespace(x_min=(-float("inf"), 1.0), x_max=(), multistart="always")
+    out = study.named_sections({"scale": {"n": 1}, "coverage": {"n": 2}}, "_limits_multistart",
+                               settings)
     assert set(out) == {"scale_limits_multistart", "coverage_limits_multistart"}
     assert out["scale_limits_multistart"] == {
         "n": 1, "limits": {"x_min": [None, 1.0], "x_max": None}, "multistart": "always"}
-    plain = study._Sections("", exp)
-    plain["scale"] = {"n": 1}
+    plain = study.named_sections({"scale": {"n": 1}}, "", settings)
     assert plain == {"scale": {"n": 1}}

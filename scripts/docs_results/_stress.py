@@ -22,13 +22,20 @@ def _spread(r: dict[str, float]) -> str:
 
 
 def _limits(z: dict[str, Any]) -> str:
-    """The state limits a batched run ran under (``--limits``), or "none"."""
+    """The state limits a batched run ran under (``--limits``), or "none"; a state without a
+    limit as "-"."""
     lim = z.get("limits")
     if not lim:
         return "none"
-    parts = [f"{side} {v}" for side, key in (("min", "x_min"), ("max", "x_max"))
-             for v in [lim.get(key)] if v]
-    return "; ".join(p.replace("None", "-") for p in parts)
+    return "; ".join(f"{side} [{', '.join('-' if v is None else str(v) for v in lim[key])}]"
+                     for side, key in (("min", "x_min"), ("max", "x_max")) if lim.get(key))
+
+
+def _runs(record: dict[str, Any], key: str, variant: str) -> list[tuple[str, dict[str, Any]]]:
+    """(case, section record) of section ``key`` in every case, and after each its run under
+    ``--limits`` or ``--multistart`` (``variant``: "limits" or "multistart")."""
+    return [(case, r[k]) for case, r in record["cases"].items()
+            for k in (key, f"{key}_{variant}") if r.get(k)]
 
 
 def _batch_table(record: dict[str, Any], key: str, title: str, share_digits: int
@@ -36,8 +43,7 @@ def _batch_table(record: dict[str, Any], key: str, title: str, share_digits: int
     """The table of the batched guarded runs under ``key`` of each case (``randomized``,
     ``scale``), and under ``key_limits`` (the same with the case's state limits), the share
     of steps on the fallback to ``share_digits`` decimals (percent)."""
-    rows = [(case, r[k]) for case, r in record["cases"].items()
-            for k in (key, f"{key}_limits") if r.get(k)]
+    rows = _runs(record, key, "limits")
     if not rows:
         return []
     lines = ["", title, "",
@@ -99,10 +105,9 @@ def report(record: dict[str, Any]) -> str:
 
 
 def _disturbance_lines(record: dict[str, Any]) -> list[str]:
-    rows = [(case, kind, v, r[key].get("multistart", "on_bounds"))
-            for case, r in record["cases"].items()
-            for key in ("disturbances", "disturbances_multistart") if r.get(key)
-            for kind, v in r[key]["kinds"].items()]
+    rows = [(case, kind, v, z.get("multistart", "on_bounds"))
+            for case, z in _runs(record, "disturbances", "multistart")
+            for kind, v in z["kinds"].items()]
     if not rows:
         return []
     lines = ["", "Disturbances (batched, from the case's start; a plant parameter stepped at "
@@ -122,9 +127,8 @@ def _disturbance_lines(record: dict[str, Any]) -> list[str]:
 
 
 def _tolerance_lines(record: dict[str, Any]) -> list[str]:
-    rows = [(case, r[key], r[key].get("multistart", "on_bounds"))
-            for case, r in record["cases"].items()
-            for key in ("tolerance", "tolerance_multistart") if r.get(key)]
+    rows = [(case, z, z.get("multistart", "on_bounds"))
+            for case, z in _runs(record, "tolerance", "multistart")]
     if not rows:
         return []
     lines = ["", "Setting the tolerance: the randomized set under the true-model MPC and under "
