@@ -6,7 +6,9 @@ and settings name their key."""
 from __future__ import annotations
 
 import asyncio
+import datetime
 import socket
+import time
 
 import numpy as np
 import pytest
@@ -429,3 +431,71 @@ def test_a_cycle_that_raises_is_counted_and_alarmed_and_the_loop_goes_on(cstr, m
     assert summary["errors"] == 1 and summary["cycles"] == 4 and len(srv.trajectory()["u"]) == 5
     u = srv.trajectory()["u"]
     assert np.array_equal(u[2], u[1])  # the failed cycle wrote nothing: the input held
+
+
+def _dv(value: float, stamp_s: float | None):
+    from asyncua import ua
+
+    stamp = None if stamp_s is None else opcua.EPOCH + datetime.timedelta(seconds=stamp_s)
+    return ua.DataValue(ua.Variant(value, ua.VariantType.Double), SourceTimestamp=stamp)
+
+
+def test_the_feed_stands_in_for_a_read_only_while_no_newer_sample_can_be_in_flight():
+    feed = opcua.Feed([None] * 5, nx=2, nu=2, period_s=1.0)
+    feed.margin_s = 0.1
+    assert feed.current(0.0) is None  # nothing cached yet
+    for i in range(5):
+        feed.note(i, _dv(float(i), 10.0), 0.0)
+    assert [d.Value.Value for d in feed.current(0.5)] == [0.0, 1.0, 2.0, 3.0, 4.0]
+    assert feed.current(0.95) is None  # the next sample is due: it may be on its way
+    feed.note(0, _dv(5.0, 11.0), 1.0)  # sample 11 of state 0; state 1 stays frozen at 10
+    assert feed.current(1.5) is not None and feed.sample_at == 1.0
+    feed.note(1, _dv(6.0, 9.0), 1.2)  # an older stamp is not a newer sample
+    assert feed.sample_at == 1.0
+    feed.wrote(np.array([7.0, 3.0]), 1.3)  # input 0 moved, input 1 held at its value
+    assert feed.current(1.4) is None  # the move has not come back yet
+    feed.note(2, _dv(7.0, None), 1.35)
+    assert feed.current(1.4) is not None
+
+
+def test_real_time_measurements_come_by_subscription_and_equal_a_read(cstr, monkeypatch):
+    exp, ctrl = cstr
+    nx, nu = exp.system.nx, exp.system.nu
+    tags = opcua.default_tags(exp.system, exp.tracked)
+    factor = exp.system.dt * exp.system.seconds_per_time_unit / 0.1  # a 0.1 s cycle
+    same: list[bool] = []
+    real = opcua.Service._read
+
+    async def checked(self):
+        from asyncua import ua
+
+        fed = None if self.feed is None else self.feed.current(time.monotonic())
+        out = await real(self)
+        if fed is not None:
+            nodes = [*self.nodes["states"], *self.nodes["inputs"]]
+            read = await self.client.read_attributes(nodes, ua.AttributeIds.Value)
+            key = lambda d: (d.Value.Value, d.StatusCode.value, d.SourceTimestamp)  # noqa: E731
+            same.append([key(d) for d in fed[:nx + nu]] == [key(d) for d in read])
+        return out
+
+    monkeypatch.setattr(opcua.Service, "_read", checked)
+
+    async def go():
+        ep = f"opc.tcp://127.0.0.1:{_port()}/pinn_jax/"
+        srv = opcua.PlantServer(exp.system, tags, exp.x0, exp.u_prev, exp.setpoint,
+                                endpoint=ep, seed=0, deterministic=False, time_factor=factor)
+        await srv.start()
+        plan = opcua.Plan(exp.system, ctrl, exp.settings, exp.tracked, None, None, exp.x0,
+                          exp.u_prev)
+        svc = opcua.Service(plan, tags, opcua.ServiceSettings(
+            ep, time_factor=factor, cycles=15, phase_s=0.05), None)
+        plant = asyncio.ensure_future(srv.run(3.0))  # samples at 0.1 s, the cycles between
+        try:
+            return await svc.run()
+        finally:
+            plant.cancel()
+            await srv.stop()
+
+    summary = asyncio.run(go())
+    assert summary["cycles"] == 15 and summary["polled_reads"] <= 3
+    assert len(same) >= 12 and all(same)

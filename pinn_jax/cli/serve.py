@@ -39,6 +39,9 @@ def _opcua(cfg: Any) -> Any:
         raise ValueError(f"config opcua.time_factor={o.time_factor!r}: must be > 0")
     if o.deadline_s is not None and not o.deadline_s >= 0:
         raise ValueError(f"config opcua.deadline_s={o.deadline_s!r}: must be >= 0 (0: none)")
+    if o.publishing_ms is not None and not o.publishing_ms >= 0:
+        raise ValueError(f"config opcua.publishing_ms={o.publishing_ms!r}: must be >= 0 "
+                         "(wall ms; 0: a read request each cycle)")
     if o.loops < 1:
         raise ValueError(f"config opcua.loops={o.loops!r}: must be >= 1")
     if o.loops > 1 and o.tags:
@@ -129,7 +132,8 @@ def serve(cfg: Any) -> dict[str, Any]:
             exp.system, exp.tracked, prefix=f"{exp.system.name}_{i}")
         s = opcua.ServiceSettings(str(o.endpoint), bool(o.deterministic), float(o.time_factor),
                                   o.staleness_s, int(o.reject_limit), int(o.cycles),
-                                  deadline_s=o.deadline_s, phase_s=i * period / n)
+                                  deadline_s=o.deadline_s, phase_s=i * period / n,
+                                  publishing_ms=o.publishing_ms)
         path = None if o.historian is None else (
             str(o.historian) if n == 1 else str(o.historian).replace(".db", "") + f"_{i}.db")
         h = None if path is None else historian.Historian(path, historian.meta_of(exp.system))

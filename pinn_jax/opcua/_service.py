@@ -18,12 +18,13 @@ import logging
 import time
 from typing import Any, NamedTuple
 
-import jax
 import numpy as np
 
 from pinn_jax import closed_loop, mpc
 from pinn_jax.opcua import _checks
+from pinn_jax.opcua._feed import Feed
 from pinn_jax.opcua._plant import EPOCH
+from pinn_jax.opcua._state import state_from_json, state_json
 from pinn_jax.opcua._tags import MODES, TagMap
 from pinn_jax.systems.base import System
 
@@ -39,7 +40,10 @@ class ServiceSettings(NamedTuple):
     to ``reconnect_max_s``; ``deadline_s``, the wall seconds a solve may take in real time
     before the shifted plan is applied instead (None: half the cycle; 0: no deadline, the
     solve runs in the event loop's thread); ``phase_s``, the
-    offset of this loop's cycles (several loops in one process spread over the cycle)."""
+    offset of this loop's cycles (several loops in one process spread over the cycle);
+    ``publishing_ms``, in real time the publishing interval (wall ms) of the subscription
+    that brings the measurements between cycles (``_feed``; None: a fiftieth of the cycle
+    within 5-20 ms; 0: a read request every cycle, as in deterministic mode)."""
 
     endpoint: str
     deterministic: bool = False
@@ -51,6 +55,7 @@ class ServiceSettings(NamedTuple):
     reconnect_max_s: float = 5.0
     deadline_s: float | None = None
     phase_s: float = 0.0
+    publishing_ms: float | None = None
 
 
 class Plan(NamedTuple):
@@ -99,32 +104,6 @@ def refused(endpoint: str, err: BaseException) -> ValueError:
                       "opcua.security: certificate, user and password)")
 
 
-def state_json(state: closed_loop.LoopState) -> dict[str, Any]:
-    """The controller state as JSON-ready lists (the estimator's state as its leaves)."""
-    leaves = None if state.est_state is None else [
-        np.asarray(a).tolist() for a in jax.tree_util.tree_leaves(state.est_state)]
-    arr = lambda a: None if a is None else np.asarray(a, np.float64).tolist()  # noqa: E731
-    return {"u_last": arr(state.u_last), "plan": arr(state.plan), "x_warm": arr(state.x_warm),
-            "dist": arr(state.dist), "last_meas": arr(state.last_meas),
-            "last_u": arr(state.last_u), "est": leaves, "calm": int(state.calm),
-            "guarded": bool(state.guarded)}
-
-
-def state_from_json(js: dict[str, Any], start: closed_loop.LoopState
-                    ) -> closed_loop.LoopState:
-    """The controller state of ``state_json``, the estimator's structure from ``start``."""
-    arr = lambda a: None if a is None else np.asarray(  # noqa: E731
-        [[np.nan if v is None else v for v in r] if isinstance(r, list) else
-         (np.nan if r is None else r) for r in a], np.float64)
-    est = start.est_state
-    if est is not None and js["est"] is not None:
-        treedef = jax.tree_util.tree_structure(est)
-        est = jax.tree_util.tree_unflatten(treedef, [np.asarray(v) for v in js["est"]])
-    return closed_loop.LoopState(arr(js["u_last"]), arr(js["plan"]), arr(js["x_warm"]),
-                                 arr(js["dist"]), arr(js["last_meas"]), arr(js["last_u"]),
-                                 est, int(js["calm"]), bool(js["guarded"]))
-
-
 class Service:
     """One control loop on an OPC UA server: ``await run()`` connects, cycles and returns a
     summary; ``moves`` holds every move written."""
@@ -150,14 +129,20 @@ class Service:
         self.moves: list[np.ndarray] = []
         self.counts = {"cycles": 0, "rejected": 0, "held": 0, "reconnects": 0,
                        "overruns": 0, "late_cycles": 0, "predictor_failures": 0,
-                       "guard_steps": 0, "errors": 0}
+                       "guard_steps": 0, "errors": 0, "polled_reads": 0}
         self.start_lag_ms: list[float] = []
         self.solve_ms: list[float] = []
         self.cycle_ms: list[float] = []
         self.policy_ms: list[float] = []
+        self.parts_ms: dict[str, list[float]] = {"read": [], "write": [], "historian": []}
         self.rejected_run = 0
         self.resync = False  # after a reconnect: the next move starts from the inputs read
         self.pending: Any = None  # a solve past its deadline, still running
+        self.feed: Feed | None = None
+        wall = self.period / settings.time_factor
+        pub = settings.publishing_ms
+        self.publishing_ms = 0.0 if settings.deterministic else (
+            min(20.0, max(5.0, 1e3 * wall / 50)) if pub is None else float(pub))
         self._overruns_seen = 0
         if historian is not None:
             self._resume(historian.last())
@@ -200,6 +185,23 @@ class Service:
                                  f"unknown on {self.s.endpoint} ({dv.StatusCode.name})")
         self.plant_obj = self.client.get_node(ua.NodeId.from_string(t.plant))
         self.advance = self.client.get_node(ua.NodeId.from_string(t.advance))
+        await self._subscribe()
+
+    async def _subscribe(self) -> None:
+        """A new feed of the tags a cycle reads (none when ``publishing_ms`` is 0)."""
+        if self.feed is not None:
+            await self.feed.close()
+            self.feed = None
+        if self.publishing_ms > 0:
+            sysm = self.plan.system
+            feed = Feed(self._read_nodes(), sysm.nx, sysm.nu,
+                        self.period / self.s.time_factor)
+            await feed.start(self.client, self.publishing_ms)
+            self.feed = feed
+
+    def _read_nodes(self) -> list[Any]:
+        n = self.nodes
+        return [*n["states"], *n["inputs"], *n["setpoints"], self.mode_node]
 
     async def _reconnect(self) -> None:
         """Retry the connection with doubling backoff until it holds."""
@@ -229,9 +231,10 @@ class Service:
         from asyncua import ua
 
         sysm = self.plan.system
-        n = self.nodes
-        every = [*n["states"], *n["inputs"], *n["setpoints"], self.mode_node]
-        dvs = await self.client.read_attributes(every, ua.AttributeIds.Value)
+        dvs = None if self.feed is None else self.feed.current(time.monotonic())
+        if dvs is None:
+            dvs = await self.client.read_attributes(self._read_nodes(), ua.AttributeIds.Value)
+            self.counts["polled_reads"] += int(self.feed is not None)
         xs, us = dvs[:sysm.nx], dvs[sysm.nx:sysm.nx + sysm.nu]
         sps = dvs[sysm.nx + sysm.nu:-1]
         val = np.array([np.nan if d.Value is None or d.Value.Value is None else
@@ -339,6 +342,7 @@ class Service:
 
         t0 = time.perf_counter()
         reading, u_read, sp, mode = await self._read()
+        t_read = time.perf_counter()
         if mode not in MODES:
             mode = "hold"
         self.mode = mode
@@ -366,7 +370,11 @@ class Service:
             u = self._safe(u, u_read)
             nodes = [*self.nodes["inputs"], *nodes]
             vals = [*(ua.Variant(float(v), ua.VariantType.Double) for v in u), *vals]
+        t_write = time.perf_counter()
         await self.client.write_values(nodes, vals)
+        t_written = time.perf_counter()
+        if self.feed is not None and u is not None:
+            self.feed.wrote(u, time.monotonic())
         applied = u_read if u is None else u
         self.counts["held"] += int(u is None and self.mode == "auto")
         self.counts["guard_steps"] += int(rec["guard_active"][0])
@@ -378,10 +386,14 @@ class Service:
                "state": state_json(self.state)}
         if self.historian is not None:
             self.historian.append(row)
+        t_end = time.perf_counter()
+        for part, ms in (("read", t_read - t0), ("write", t_written - t_write),
+                         ("historian", t_end - t_written)):
+            self.parts_ms[part].append(1e3 * ms)
         self.moves.append(np.asarray(applied))
         self.solve_ms.append(solve_ms)
         self.policy_ms.append(1e3 * float(rec["policy_time_s"][0]))
-        self.cycle_ms.append(1e3 * (time.perf_counter() - t0))
+        self.cycle_ms.append(1e3 * (t_end - t0))
         self.counts["cycles"] += 1
         self.k += 1
         return row
@@ -441,6 +453,8 @@ class Service:
                         t_next = loop.time()
                     await asyncio.sleep(max(0.0, t_next - loop.time()))
         finally:
+            if self.feed is not None:
+                await self.feed.close()
             try:
                 await self.client.disconnect()
             except Exception:  # noqa: BLE001 - the connection may be gone already
@@ -453,7 +467,9 @@ class Service:
         offset-free estimate or the estimator, the guard and the move rules: what a cycle of
         ``python -m pinn_jax.mpc`` runs), ``cycle_ms`` the whole cycle; ``overhead_ms`` is the
         cycle less the solve, ``service_overhead_ms`` the cycle less the policy sample (the
-        communication, checks, historian and hand-offs the service adds)."""
+        communication, checks, historian and hand-offs the service adds), of which
+        ``read_ms`` is the measurement read, ``write_ms`` the moves' and status tags' write
+        and ``historian_ms`` the row's encoding and commit."""
         def stats(v: list[float]) -> dict[str, float]:
             a = np.asarray(v if v else [np.nan])
             return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)),
@@ -464,4 +480,5 @@ class Service:
                 "overhead_ms": stats(list(np.subtract(self.cycle_ms, self.solve_ms))),
                 "service_overhead_ms": stats(list(np.subtract(self.cycle_ms, self.policy_ms))),
                 "start_lag_ms": stats(self.start_lag_ms),
+                **{f"{part}_ms": stats(v) for part, v in self.parts_ms.items()},
                 "mode": self.mode, "compile_s": self.compile_s}
