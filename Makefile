@@ -167,9 +167,10 @@ mismatch-seeds: install
 plant-demo: install
 	$(BIN)/python scripts/plant_demo.py --case cstr --cycle-s 0.25 --out results/plant_demo
 
-# 20 loops on one plant server, 10 minutes at a 1 s cycle -> results/opcua/load.json
+# 20 loops on one plant server, 10 minutes at a 1 s cycle, then 3 with a read request each
+# cycle in place of the subscription -> results/opcua/load.json
 opcua-load: install
-	$(BIN)/python scripts/opcua_load.py --loops 20 --minutes 10 --out results/opcua
+	$(BIN)/python scripts/opcua_load.py --loops 20 --minutes 10 --baseline-minutes 3 --out results/opcua
 
 # The guarded PINN-MPC away from operation (results/stress/): starts across each state box under
 # the unguarded and guarded PINN-MPC and the true-model MPC, mid-run disturbances and edge

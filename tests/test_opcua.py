@@ -188,6 +188,9 @@ def test_bad_tags_and_settings_name_their_key():
         serve(cfg)
     with pytest.raises(ValueError, match="opcua.allow_insecure"):
         serve(setup.compose_case("cstr", []))
+    cfg = setup.compose_case("cstr", ["opcua.publishing_ms=-5", "opcua.allow_insecure=true"])
+    with pytest.raises(ValueError, match="opcua.publishing_ms=-5"):
+        serve(cfg)
 
 
 def test_an_unknown_node_id_is_refused_before_any_write(cstr):

@@ -16,6 +16,7 @@ import asyncio
 import json
 import logging
 import sys
+import time
 from typing import Any
 
 import hydra
@@ -39,9 +40,9 @@ def _opcua(cfg: Any) -> Any:
         raise ValueError(f"config opcua.time_factor={o.time_factor!r}: must be > 0")
     if o.deadline_s is not None and not o.deadline_s >= 0:
         raise ValueError(f"config opcua.deadline_s={o.deadline_s!r}: must be >= 0 (0: none)")
-    if o.publishing_ms is not None and not o.publishing_ms >= 0:
+    if not o.publishing_ms >= 0:
         raise ValueError(f"config opcua.publishing_ms={o.publishing_ms!r}: must be >= 0 "
-                         "(wall ms; 0: a read request each cycle)")
+                         "(wall ms; 0: the server's fastest)")
     if o.loops < 1:
         raise ValueError(f"config opcua.loops={o.loops!r}: must be >= 1")
     if o.loops > 1 and o.tags:
@@ -115,7 +116,8 @@ def plant_server(cfg: Any) -> dict[str, Any]:
 def serve(cfg: Any) -> dict[str, Any]:
     """Run the controller service of ``cfg`` (``opcua.loops`` loops, each on its own cycle,
     spread over the cycle, with its own historian ``NAME_{i}.db``); its summary (one per
-    loop under ``loops`` when there are several)."""
+    loop under ``loops`` when there are several) and ``process_cpu_ms_per_cycle``, the
+    process's CPU time (every thread, from the first connection on) per cycle of all loops."""
     from pinn_jax import historian, opcua
 
     exp = setup.experiment(cfg)
@@ -133,7 +135,8 @@ def serve(cfg: Any) -> dict[str, Any]:
         s = opcua.ServiceSettings(str(o.endpoint), bool(o.deterministic), float(o.time_factor),
                                   o.staleness_s, int(o.reject_limit), int(o.cycles),
                                   deadline_s=o.deadline_s, phase_s=i * period / n,
-                                  publishing_ms=o.publishing_ms)
+                                  subscribe=bool(o.subscribe),
+                                  publishing_ms=float(o.publishing_ms))
         path = None if o.historian is None else (
             str(o.historian) if n == 1 else str(o.historian).replace(".db", "") + f"_{i}.db")
         h = None if path is None else historian.Historian(path, historian.meta_of(exp.system))
@@ -143,13 +146,16 @@ def serve(cfg: Any) -> dict[str, Any]:
     async def main() -> list[dict[str, Any]]:
         return list(await asyncio.gather(*(svc.run() for svc in services)))
 
+    cpu0 = time.process_time()
     try:
         out = asyncio.run(main())
     finally:
         for h in dbs:
             if h is not None:
                 h.close()
-    return out[0] if n == 1 else {"loops": out}
+    cpu = {"process_cpu_ms_per_cycle": 1e3 * (time.process_time() - cpu0)
+           / max(1, sum(o["cycles"] for o in out))}
+    return {**out[0], **cpu} if n == 1 else {"loops": out, **cpu}
 
 
 def _main(fn: Any, cfg: DictConfig) -> None:

@@ -1,6 +1,10 @@
 """The service's measurements by subscription: the server pushes each change of the tags a
 cycle reads (states, inputs, setpoints, mode) between cycles, so that a cycle takes them from
-this cache instead of waiting on a read request.
+this cache instead of waiting on a read request.  The states come on a fast subscription
+(``publishing_ms``; 0: the server's fastest, at once for asyncua); the inputs, setpoints and
+mode on one publishing every quarter cycle, so that the echo of the cycle's own move arrives
+after the cycle rather than inside its write, and an operator's setpoint or mode reaches the
+next cycle.
 
 The cache stands in for a read only when it holds what a read would return at that instant:
 
@@ -38,35 +42,39 @@ class Feed:
         self.written: tuple[float, np.ndarray] | None = None  # (time, inputs) of the last write
         self.interval_s = 0.0  # the server's revised publishing interval
         self.margin_s = 0.0
-        self.sub: Any = None
-        self.task: asyncio.Task[None] | None = None
+        self.tasks: list[asyncio.Task[None]] = []
 
     async def start(self, client: Any, interval_ms: float) -> None:
         """Subscribe every node, each change (value, status or source timestamp) reported."""
+        fast = await self._subscribe(client, float(interval_ms), range(self.nx))
+        # the interval the server revised to (asyncua updates the parameters with it)
+        self.interval_s = float(fast.parameters.RequestedPublishingInterval) / 1e3
+        self.margin_s = self.interval_s + 0.05 * self.period_s
+        await self._subscribe(client, 250.0 * self.period_s, range(self.nx, len(self.nodes)))
+
+    async def _subscribe(self, client: Any, interval_ms: float, which: range) -> Any:
         from asyncua import ua
 
-        self.sub = await client.create_subscription(float(interval_ms), None)
-        # the interval the server revised to (asyncua updates the parameters with it)
-        self.interval_s = float(self.sub.parameters.RequestedPublishingInterval) / 1e3
-        self.margin_s = self.interval_s + 0.05 * self.period_s
+        sub = await client.create_subscription(interval_ms, None)
         flt = ua.DataChangeFilter(Trigger=ua.DataChangeTrigger.StatusValueTimestamp)
         items = []
-        for i, node in enumerate(self.nodes):
+        for i in which:
             params = ua.MonitoringParameters(ClientHandle=i + 1, SamplingInterval=0.0,
                                              Filter=flt, QueueSize=1, DiscardOldest=True)
             items.append(ua.MonitoredItemCreateRequest(
-                ItemToMonitor=ua.ReadValueId(NodeId=node.nodeid,
+                ItemToMonitor=ua.ReadValueId(NodeId=self.nodes[i].nodeid,
                                              AttributeId=ua.AttributeIds.Value),
                 MonitoringMode=ua.MonitoringMode.Reporting, RequestedParameters=params))
-        results = await self.sub.create_monitored_items(items)
-        bad = [n.nodeid.to_string() for n, r in zip(self.nodes, results, strict=True)
+        results = await sub.create_monitored_items(items)
+        bad = [self.nodes[i].nodeid.to_string() for i, r in zip(which, results, strict=True)
                if isinstance(r, ua.StatusCode)]
         if bad:
             raise ValueError(f"config opcua.tags: cannot subscribe {bad}")
-        self.task = asyncio.ensure_future(self._consume())
+        self.tasks.append(asyncio.ensure_future(self._consume(sub)))
+        return sub
 
-    async def _consume(self) -> None:
-        async for ev in self.sub:
+    async def _consume(self, sub: Any) -> None:
+        async for ev in sub:
             item = getattr(getattr(ev, "data", None), "monitored_item", None)
             if item is not None:
                 self.note(int(item.ClientHandle) - 1, item.Value, time.monotonic())
@@ -100,11 +108,11 @@ class Feed:
         return list(self.values)
 
     async def close(self) -> None:
-        """Stop consuming (the subscription goes with the session)."""
-        if self.task is not None:
-            self.task.cancel()
+        """Stop consuming (the subscriptions go with the session)."""
+        for task in self.tasks:
+            task.cancel()
             try:
-                await self.task
-            except BaseException:  # noqa: BLE001 - cancelled, or the session already gone
+                await task
+            except (asyncio.CancelledError, Exception):  # noqa: BLE001 - or the session is gone
                 pass
-            self.task = None
+        self.tasks = []

@@ -41,9 +41,9 @@ class ServiceSettings(NamedTuple):
     before the shifted plan is applied instead (None: half the cycle; 0: no deadline, the
     solve runs in the event loop's thread); ``phase_s``, the
     offset of this loop's cycles (several loops in one process spread over the cycle);
-    ``publishing_ms``, in real time the publishing interval (wall ms) of the subscription
-    that brings the measurements between cycles (``_feed``; None: a fiftieth of the cycle
-    within 5-20 ms; 0: a read request every cycle, as in deterministic mode)."""
+    ``subscribe``, in real time the measurements by subscription between cycles (``Feed``;
+    False, and always in deterministic mode: a read request every cycle) at the publishing
+    interval ``publishing_ms`` (wall ms; 0: the server's fastest)."""
 
     endpoint: str
     deterministic: bool = False
@@ -55,7 +55,8 @@ class ServiceSettings(NamedTuple):
     reconnect_max_s: float = 5.0
     deadline_s: float | None = None
     phase_s: float = 0.0
-    publishing_ms: float | None = None
+    subscribe: bool = True
+    publishing_ms: float = 0.0
 
 
 class Plan(NamedTuple):
@@ -139,10 +140,6 @@ class Service:
         self.resync = False  # after a reconnect: the next move starts from the inputs read
         self.pending: Any = None  # a solve past its deadline, still running
         self.feed: Feed | None = None
-        wall = self.period / settings.time_factor
-        pub = settings.publishing_ms
-        self.publishing_ms = 0.0 if settings.deterministic else (
-            min(20.0, max(5.0, 1e3 * wall / 50)) if pub is None else float(pub))
         self._overruns_seen = 0
         if historian is not None:
             self._resume(historian.last())
@@ -175,6 +172,7 @@ class Service:
         self.nodes = {g: [self.client.get_node(ua.NodeId.from_string(n)) for n in ids]
                       for g, ids in groups.items()}
         self.status_names = sorted(t.status)
+        self.status_sent: dict[str, Any] = {}  # the status tags written on this connection
         self.mode_node = self.nodes["status"][self.status_names.index("mode")]
         every = [n for g in groups for n in self.nodes[g]]
         values = await self.client.read_attributes(every, ua.AttributeIds.NodeClass)
@@ -188,15 +186,16 @@ class Service:
         await self._subscribe()
 
     async def _subscribe(self) -> None:
-        """A new feed of the tags a cycle reads (none when ``publishing_ms`` is 0)."""
+        """A new feed of the tags a cycle reads (none in deterministic mode or without
+        ``subscribe``)."""
         if self.feed is not None:
             await self.feed.close()
             self.feed = None
-        if self.publishing_ms > 0:
+        if self.s.subscribe and not self.s.deterministic:
             sysm = self.plan.system
             feed = Feed(self._read_nodes(), sysm.nx, sysm.nu,
                         self.period / self.s.time_factor)
-            await feed.start(self.client, self.publishing_ms)
+            await feed.start(self.client, self.s.publishing_ms)
             self.feed = feed
 
     def _read_nodes(self) -> list[Any]:
@@ -323,18 +322,19 @@ class Service:
         return np.asarray(u, np.float64)
 
     def _status(self, alarms: list[str], solve_ms: float, guard: bool
-                ) -> tuple[list[Any], list[Any]]:
-        """The status tags' nodes and values of this cycle."""
+                ) -> tuple[dict[str, Any], list[Any], list[Any]]:
+        """The status tags of this cycle that differ from those last written on this
+        connection (the heartbeat always does): their values, nodes and variants."""
         from asyncua import ua
 
-        vals = {"heartbeat": ua.Variant(self.k, ua.VariantType.Int64),
-                "solve_ms": ua.Variant(float(solve_ms), ua.VariantType.Double),
-                "alarms": ua.Variant("; ".join(alarms), ua.VariantType.String),
-                "guard": ua.Variant(bool(guard), ua.VariantType.Boolean),
-                "overruns": ua.Variant(self.counts["overruns"], ua.VariantType.Int64)}
+        kinds = {"heartbeat": ua.VariantType.Int64, "solve_ms": ua.VariantType.Double,
+                 "alarms": ua.VariantType.String, "guard": ua.VariantType.Boolean,
+                 "overruns": ua.VariantType.Int64}
+        now = {"heartbeat": self.k, "solve_ms": float(solve_ms), "alarms": "; ".join(alarms),
+               "guard": bool(guard), "overruns": self.counts["overruns"]}
         nodes = dict(zip(self.status_names, self.nodes["status"], strict=True))
-        names = [k for k in vals if k in nodes]
-        return [nodes[k] for k in names], [vals[k] for k in names]
+        new = {k: v for k, v in now.items() if k in nodes and self.status_sent.get(k) != v}
+        return new, [nodes[k] for k in new], [ua.Variant(v, kinds[k]) for k, v in new.items()]
 
     async def cycle(self) -> dict[str, Any]:
         """One cycle: read, check, solve, write, record; the historian row."""
@@ -365,7 +365,7 @@ class Service:
             alarms.append("solve overran its deadline: the shifted plan applied")
         self._overruns_seen = self.counts["overruns"]
         solve_ms = 1e3 * float(rec["solve_time_s"][0])
-        nodes, vals = self._status(alarms, solve_ms, bool(rec["guard_active"][0]))
+        status, nodes, vals = self._status(alarms, solve_ms, bool(rec["guard_active"][0]))
         if u is not None:  # the moves first, then the status, in one request
             u = self._safe(u, u_read)
             nodes = [*self.nodes["inputs"], *nodes]
@@ -373,6 +373,7 @@ class Service:
         t_write = time.perf_counter()
         await self.client.write_values(nodes, vals)
         t_written = time.perf_counter()
+        self.status_sent.update(status)
         if self.feed is not None and u is not None:
             self.feed.wrote(u, time.monotonic())
         applied = u_read if u is None else u
@@ -412,6 +413,7 @@ class Service:
             try:
                 await self.client.write_values([nodes["alarms"]],
                                                [ua.Variant(alarm, ua.VariantType.String)])
+                self.status_sent["alarms"] = alarm
             except Exception:  # noqa: BLE001 - the alarm is best effort; the count is not
                 pass
 
