@@ -12,7 +12,7 @@ on the values) of the arguments.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple
 
 import diffrax
@@ -336,6 +336,16 @@ def step(system: System, x0: Array, u: Array, t: Array, p: dict[str, Array],
     return jnp.concatenate([x_t, solve_algebraic(system, x_t, u, p)])
 
 
+def sample_step(system: System, integrator: Integrator = ACCURATE
+                ) -> Callable[[Array, Array, Mapping[str, Array]], Array]:
+    """The plant's sampling step ``(x, u, p) -> x_next``: ``step`` over one ``system.dt``
+    with the parameters ``p`` ({name: value}, a subset) over the system's own; pure, for
+    jit and vmap (``p`` may change from step to step: a disturbance)."""
+    nominal = params(system, None)
+    dt = jnp.asarray(system.dt)
+    return lambda x, u, p: step(system, x, u, dt, {**nominal, **p}, integrator)
+
+
 def rollout(system: System, x0: Array, us: Array, *, integrator: Integrator = ACCURATE,
             params: Mapping[str, Any] | None = None) -> Array:
     """States (N, nx) at the end of each of N sampling steps of length ``system.dt``.
@@ -378,6 +388,7 @@ __all__ = [
     "consistent",
     "params",
     "rollout",
+    "sample_step",
     "simulate",
     "solve_algebraic",
     "step",

@@ -136,6 +136,16 @@ def test_params_override_changes_result_and_is_checked():
         pj.reference.simulate(CSTR, CSTR.x_nominal, CSTR.u_nominal, 0.6, params={"k1": 1.0})
 
 
+def test_sample_step_is_one_dt_under_the_overrides_over_the_nominal_parameters():
+    step = jax.jit(pj.reference.sample_step(CSTR))
+    x, u = CSTR.x_nominal, CSTR.u_nominal
+    a = step(x, u, {"CA0": jnp.asarray(2.1)})
+    b = pj.reference.simulate(CSTR, x, u, CSTR.dt, params={"CA0": 2.1})
+    np.testing.assert_allclose(a, b, rtol=1e-12)
+    np.testing.assert_allclose(step(x, u, {}), pj.reference.simulate(CSTR, x, u, CSTR.dt),
+                               rtol=1e-12)
+
+
 @pytest.mark.parametrize(
     "call, match",
     [

@@ -62,9 +62,8 @@ def scheduled_plant_step(system: System, integrator: reference.Integrator | None
     """The plant's sampling step ``(x, u, p) -> x_next`` under the parameters ``p`` ({name:
     value}, the others the system's own), jitted: a disturbance that changes from step to
     step."""
-    integ = reference.ACCURATE if integrator is None else integrator
-    return jax.jit(lambda x, u, p: reference.step(
-        system, x, u, jnp.asarray(system.dt), {**reference.params(system, None), **p}, integ))
+    return jax.jit(reference.sample_step(
+        system, reference.ACCURATE if integrator is None else integrator))
 
 
 @functools.lru_cache(maxsize=16)

@@ -52,9 +52,7 @@ def make_closed_loop_cost(system: System, predictor, settings: mpc.MPCSettings,
     tr = jnp.asarray(tracked)
     du_max = jnp.asarray(system.du_max)
     plant = plant._replace(throw=False)
-    pnom = reference.params(system, None)
-    plant_step = jax.vmap(lambda x, u, p: reference.step(system, x, u, jnp.asarray(system.dt),
-                                                         {**pnom, **p}, plant))
+    plant_step = jax.vmap(reference.sample_step(system, plant))
     predict = jax.vmap(predictor)
     g = None if guard is None else _guard_parts(guard, s, predictor, capacity)
 

@@ -74,9 +74,7 @@ def make_batch_loop(system: System, controller: Controller, settings: mpc.MPCSet
     # a failed plant integration gives NaN (that scenario falls back), not an error for all
     plant = (reference.ACCURATE if plant is None else plant)._replace(throw=False)
 
-    def plant_step(x, u, p):
-        return reference.step(system, x, u, jnp.asarray(system.dt),
-                              {**reference.params(system, None), **p}, plant)
+    plant_step = reference.sample_step(system, plant)
 
     guard = controller.guard
     fb = None if guard is None else _GuardParts(

@@ -71,11 +71,8 @@ def describe(plant: reference.Integrator | None) -> str:
 @functools.lru_cache(maxsize=8)
 def _accurate_steps(system: System) -> Callable:
     """The accurate step of many (x, u, parameter overrides) at once, jitted."""
-    acc = reference.ACCURATE._replace(throw=False)
-    nominal = reference.params(system, None)
-    dt = jnp.asarray(system.dt)
-    return jax.jit(jax.vmap(lambda x, u, p: reference.step(system, x, u, dt, {**nominal, **p},
-                                                           acc)))
+    return jax.jit(jax.vmap(reference.sample_step(system,
+                                                  reference.ACCURATE._replace(throw=False))))
 
 
 def _pick(change: np.ndarray, states: int) -> np.ndarray:
