@@ -444,21 +444,30 @@ def _dv(value: float, stamp_s: float | None):
 
 
 def test_the_feed_stands_in_for_a_read_only_while_no_newer_sample_can_be_in_flight():
-    feed = opcua.Feed([None] * 5, nx=2, nu=2, period_s=1.0)
+    feed = opcua.Feed([None] * 5, nx=2, nu=2, period_s=1.0)  # plant s = wall s
     feed.margin_s = 0.1
     assert feed.current(0.0) is None  # nothing cached yet
     for i in range(5):
-        feed.note(i, _dv(float(i), 10.0), 0.0)
-    assert [d.Value.Value for d in feed.current(0.5)] == [0.0, 1.0, 2.0, 3.0, 4.0]
-    assert feed.current(0.95) is None  # the next sample is due: it may be on its way
-    feed.note(0, _dv(5.0, 11.0), 1.0)  # sample 11 of state 0; state 1 stays frozen at 10
-    assert feed.current(1.5) is not None and feed.sample_at == 1.0
-    feed.note(1, _dv(6.0, 9.0), 1.2)  # an older stamp is not a newer sample
-    assert feed.sample_at == 1.0
-    feed.wrote(np.array([7.0, 3.0]), 1.3)  # input 0 moved, input 1 held at its value
-    assert feed.current(1.4) is None  # the move has not come back yet
-    feed.note(2, _dv(7.0, None), 1.35)
-    assert feed.current(1.4) is not None
+        feed.note(i, _dv(float(i), 10.0), 0.5)  # the values at subscription, sample 10
+    assert feed.current(0.6) is None  # sample 10 may be a period old: wait for a new one
+    feed.note(0, _dv(5.0, 11.0), 1.02)  # sample 11, state 0 first (published at 1.0)
+    assert feed.current(1.05) is None  # state 1 of the same sample may be on its way
+    feed.note(1, _dv(6.0, 11.0), 1.03)
+    assert [d.Value.Value for d in feed.current(1.5)] == [5.0, 6.0, 2.0, 3.0, 4.0]
+    assert feed.current(1.95) is None  # sample 12 is due: it may be on its way
+    feed.note(0, _dv(7.0, 12.0), 2.06)  # a late arrival: the smallest delay (0.02 s) stays
+    assert feed.delay_s == pytest.approx(1.02 - 11.0)
+    assert feed.current(2.1) is None  # state 1 has not moved yet
+    assert feed.current(2.2) is not None  # ... nor a margin later: frozen, for the checks
+    feed.note(1, _dv(6.0, 9.0), 2.3)  # an older stamp is not a newer sample
+    assert feed.newest_s == pytest.approx((opcua.EPOCH.replace(second=12) - opcua.EPOCH)
+                                          .total_seconds())
+    feed.wrote(np.array([7.0, 3.0]), 2.4)  # input 0 moved, input 1 held at its value
+    assert feed.current(2.5) is None  # the move has not come back yet
+    feed.note(2, _dv(7.0, None), 2.45)
+    assert feed.current(2.5) is not None
+    feed.alive = False  # a status change: the session is gone
+    assert feed.current(2.5) is None
 
 
 def test_real_time_measurements_come_by_subscription_and_equal_a_read(cstr, monkeypatch):
@@ -492,9 +501,12 @@ def test_real_time_measurements_come_by_subscription_and_equal_a_read(cstr, monk
                           exp.u_prev)
         svc = opcua.Service(plan, tags, opcua.ServiceSettings(
             ep, time_factor=factor, cycles=15, phase_s=0.05), None)
-        plant = asyncio.ensure_future(srv.run(3.0))  # samples at 0.1 s, the cycles between
+        run = asyncio.ensure_future(svc.run())
+        while not svc.connections and not run.done():
+            await asyncio.sleep(0.002)
+        plant = asyncio.ensure_future(srv.run(3.0))  # samples every 0.1 s, the cycles between
         try:
-            return await svc.run()
+            return await run
         finally:
             plant.cancel()
             await srv.stop()

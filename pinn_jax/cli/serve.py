@@ -117,7 +117,8 @@ def serve(cfg: Any) -> dict[str, Any]:
     """Run the controller service of ``cfg`` (``opcua.loops`` loops, each on its own cycle,
     spread over the cycle, with its own historian ``NAME_{i}.db``); its summary (one per
     loop under ``loops`` when there are several) and ``process_cpu_ms_per_cycle``, the
-    process's CPU time (every thread, from the first connection on) per cycle of all loops."""
+    process's CPU time (every thread, once every loop has connected) per cycle of all loops
+    after that."""
     from pinn_jax import historian, opcua
 
     exp = setup.experiment(cfg)
@@ -143,18 +144,21 @@ def serve(cfg: Any) -> dict[str, Any]:
         dbs.append(h)
         services.append(opcua.Service(plan, tags, s, h, sec))
 
-    async def main() -> list[dict[str, Any]]:
-        return list(await asyncio.gather(*(svc.run() for svc in services)))
+    async def main() -> tuple[list[dict[str, Any]], float, int]:
+        runs = asyncio.gather(*(svc.run() for svc in services))
+        while not runs.done() and not all(svc.connections for svc in services):
+            await asyncio.sleep(0.01)  # the CPU from when every loop has connected
+        cpu0, done0 = time.process_time(), sum(svc.counts["cycles"] for svc in services)
+        return list(await runs), cpu0, done0
 
-    cpu0 = time.process_time()
     try:
-        out = asyncio.run(main())
+        out, cpu0, done0 = asyncio.run(main())
     finally:
         for h in dbs:
             if h is not None:
                 h.close()
     cpu = {"process_cpu_ms_per_cycle": 1e3 * (time.process_time() - cpu0)
-           / max(1, sum(o["cycles"] for o in out))}
+           / max(1, sum(o["cycles"] for o in out) - done0)}
     return {**out[0], **cpu} if n == 1 else {"loops": out, **cpu}
 
 

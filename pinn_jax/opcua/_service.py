@@ -56,7 +56,7 @@ class ServiceSettings(NamedTuple):
     deadline_s: float | None = None
     phase_s: float = 0.0
     subscribe: bool = True
-    publishing_ms: float = 0.0
+    publishing_ms: float = 10.0
 
 
 class Plan(NamedTuple):
@@ -140,6 +140,9 @@ class Service:
         self.resync = False  # after a reconnect: the next move starts from the inputs read
         self.pending: Any = None  # a solve past its deadline, still running
         self.feed: Feed | None = None
+        self.status_names: list[str] = []
+        self.status_sent: dict[str, Any] = {}  # the status tags written on this connection
+        self.connections = 0
         self._overruns_seen = 0
         if historian is not None:
             self._resume(historian.last())
@@ -158,6 +161,9 @@ class Service:
         from asyncua import Client, ua
 
         self.client = Client(self.s.endpoint, timeout=4)
+        # a session lost with its connection (and its subscriptions) ends this soon on the
+        # server; publishing and asyncua's keep-alive probes hold a live one open
+        self.client.session_timeout = 1e3 * max(10.0, 3 * self.period / self.s.time_factor)
         if self.security is not None:
             await self.security.apply_client(self.client)
         try:
@@ -172,7 +178,7 @@ class Service:
         self.nodes = {g: [self.client.get_node(ua.NodeId.from_string(n)) for n in ids]
                       for g, ids in groups.items()}
         self.status_names = sorted(t.status)
-        self.status_sent: dict[str, Any] = {}  # the status tags written on this connection
+        self.status_sent = {}
         self.mode_node = self.nodes["status"][self.status_names.index("mode")]
         every = [n for g in groups for n in self.nodes[g]]
         values = await self.client.read_attributes(every, ua.AttributeIds.NodeClass)
@@ -183,7 +189,12 @@ class Service:
                                  f"unknown on {self.s.endpoint} ({dv.StatusCode.name})")
         self.plant_obj = self.client.get_node(ua.NodeId.from_string(t.plant))
         self.advance = self.client.get_node(ua.NodeId.from_string(t.advance))
-        await self._subscribe()
+        try:
+            await self._subscribe()
+        except ValueError:
+            await self.client.disconnect()
+            raise
+        self.connections += 1
 
     async def _subscribe(self) -> None:
         """A new feed of the tags a cycle reads (none in deterministic mode or without
@@ -194,11 +205,12 @@ class Service:
         if self.s.subscribe and not self.s.deterministic:
             sysm = self.plan.system
             feed = Feed(self._read_nodes(), sysm.nx, sysm.nu,
-                        self.period / self.s.time_factor)
+                        self.period / self.s.time_factor, self.s.time_factor)
             await feed.start(self.client, self.s.publishing_ms)
             self.feed = feed
 
     def _read_nodes(self) -> list[Any]:
+        """The nodes a cycle reads: the states, inputs, setpoints and the mode."""
         n = self.nodes
         return [*n["states"], *n["inputs"], *n["setpoints"], self.mode_node]
 
@@ -287,10 +299,11 @@ class Service:
         return np.asarray(move.u), state, rec
 
     async def _control(self, xm: np.ndarray, sp: np.ndarray, u_read: np.ndarray, hold: bool
-                       ) -> tuple[np.ndarray | None, dict[str, Any]]:
+                       ) -> tuple[np.ndarray | None, dict[str, Any], closed_loop.LoopState]:
         """One sample of the policy within the deadline (real time; the late solve is
         dropped and the shifted plan applied, counted in ``overruns``); the move to write
-        (None: none in manual, hold or after a predictor failure) and the record row."""
+        (None: none in manual, hold or after a predictor failure), the record row and the
+        controller's next state (the cycle commits it once the write went through)."""
         if self.pending is not None:  # a late solve still running: let it finish, unused
             await self.pending
             self.pending = None
@@ -311,8 +324,7 @@ class Service:
                                    x_warm=np.full_like(state.x_warm, np.nan),
                                    last_u=None if state.last_meas is None else u_read)
             u = None
-        self.state, self.first = state, False
-        return u, rec
+        return u, rec, state
 
     def _safe(self, u: np.ndarray, u_read: np.ndarray) -> np.ndarray:
         """``u`` within the input bounds and one move limit of the input read back."""
@@ -357,7 +369,7 @@ class Service:
         if self.resync:  # bumpless after a reconnect: from the inputs the plant holds
             self.state = self.state._replace(u_last=u_read)
             self.resync = False
-        u, rec = await self._control(self._measurement(reading, why), sp, u_read, hold)
+        u, rec, state = await self._control(self._measurement(reading, why), sp, u_read, hold)
         if bool(rec["predictor_failed"][0]):
             self.counts["predictor_failures"] += 1
             alarms.append("predictor failed: hold")
@@ -373,6 +385,7 @@ class Service:
         t_write = time.perf_counter()
         await self.client.write_values(nodes, vals)
         t_written = time.perf_counter()
+        self.state, self.first = state, False
         self.status_sent.update(status)
         if self.feed is not None and u is not None:
             self.feed.wrote(u, time.monotonic())

@@ -211,10 +211,10 @@ class OpcuaConfig:
     reject_limit: int = 3  # cycles in a row with a rejected measurement before holding
     cycles: int = 0  # controller cycles to run (0: until stopped)
     deadline_s: float | None = None  # wall s a solve may take (null: half the cycle; 0: none)
-    # real time: the measurements by subscription (false: a read request each cycle) at this
-    # publishing interval (wall ms; 0: the server's fastest)
+    # real time: the measurements by subscription (false: a read request each cycle), the
+    # states at this publishing interval (wall ms; 0: the server's fastest)
     subscribe: bool = True
-    publishing_ms: float = 0.0
+    publishing_ms: float = 10.0
     loops: int = 1  # plants on the server / control loops in the service (tags {case}_{i}.*)
     duration_s: float = 0.0  # plant_server in real time: wall seconds to serve (0: forever)
     historian: str | None = "historian.db"  # SQLite file of the cycles (null: none)
