@@ -462,6 +462,11 @@ def test_the_feed_stands_in_for_a_read_only_while_no_newer_sample_can_be_in_flig
     feed.note(1, _dv(6.0, 9.0), 2.3)  # an older stamp is not a newer sample
     assert feed.newest_s == pytest.approx((opcua.EPOCH.replace(second=12) - opcua.EPOCH)
                                           .total_seconds())
+    # sample 12 was published at 2.02: a cycle start within the margin of a sample moves to
+    # a margin after it
+    assert feed.clear_of_samples(2.5) == pytest.approx(2.5)
+    assert feed.clear_of_samples(2.05) == pytest.approx(2.12)
+    assert feed.clear_of_samples(2.95) == pytest.approx(3.12)
     feed.wrote(np.array([7.0, 3.0]), 2.4)  # input 0 moved, input 1 held at its value
     assert feed.current(2.5) is None  # the move has not come back yet
     feed.note(2, _dv(7.0, None), 2.45)
@@ -470,7 +475,9 @@ def test_the_feed_stands_in_for_a_read_only_while_no_newer_sample_can_be_in_flig
     assert feed.current(2.5) is None
 
 
-def test_real_time_measurements_come_by_subscription_and_equal_a_read(cstr, monkeypatch):
+@pytest.mark.parametrize("phase_s", [0.05, 0.0])  # between the samples; on them (moved off)
+def test_real_time_measurements_come_by_subscription_and_equal_a_read(cstr, monkeypatch,
+                                                                      phase_s):
     exp, ctrl = cstr
     nx, nu = exp.system.nx, exp.system.nu
     tags = opcua.default_tags(exp.system, exp.tracked)
@@ -500,7 +507,7 @@ def test_real_time_measurements_come_by_subscription_and_equal_a_read(cstr, monk
         plan = opcua.Plan(exp.system, ctrl, exp.settings, exp.tracked, None, None, exp.x0,
                           exp.u_prev)
         svc = opcua.Service(plan, tags, opcua.ServiceSettings(
-            ep, time_factor=factor, cycles=15, phase_s=0.05), None)
+            ep, time_factor=factor, cycles=15, phase_s=phase_s), None)
         run = asyncio.ensure_future(svc.run())
         while not svc.connections and not run.done():
             await asyncio.sleep(0.002)

@@ -5,6 +5,7 @@ subscription (``Feed``), the measurement checks (``check``) and the historian
 (``pinn_jax.historian``).  Needs the extra ``opcua`` (asyncua)."""
 
 from pinn_jax.opcua._checks import REASONS, Reading, alarms, check
+from pinn_jax.opcua._errors import refused
 from pinn_jax.opcua._feed import Feed
 from pinn_jax.opcua._plant import EPOCH, FAULTS, PlantServer
 from pinn_jax.opcua._security import (
@@ -18,7 +19,6 @@ from pinn_jax.opcua._service import (
     Plan,
     Service,
     ServiceSettings,
-    refused,
 )
 from pinn_jax.opcua._state import state_from_json, state_json
 from pinn_jax.opcua._tags import MODES, STATUS_TAGS, TagMap, default_tags, tag_map

@@ -151,6 +151,20 @@ class Feed:
                     return None
         return list(self.values)
 
+    def clear_of_samples(self, t: float) -> float:
+        """The cycle start ``t`` (monotonic s), moved to ``margin_s`` after the plant's
+        sample when it falls within ``margin_s`` of one (there the cache could be a sample
+        behind and the cycle would read); ``t`` itself while the samples' timing is unknown."""
+        if not np.isfinite(self.delay_s) or self.margin_s <= 0:
+            return t
+        published = self.newest_s / self.time_factor + self.delay_s
+        since = (t - published) % self.period_s  # from the last sample due at or before t
+        if since < self.margin_s:
+            return t - since + self.margin_s
+        if since > self.period_s - self.margin_s:
+            return t - since + self.period_s + self.margin_s
+        return t
+
     async def close(self) -> None:
         """Stop consuming (the service then closes the session, and the server its
         subscriptions with it, or at the session timeout when the connection is lost)."""

@@ -22,6 +22,7 @@ import numpy as np
 
 from pinn_jax import closed_loop, mpc
 from pinn_jax.opcua import _checks
+from pinn_jax.opcua._errors import is_io_error, refusal, refused
 from pinn_jax.opcua._feed import Feed
 from pinn_jax.opcua._plant import EPOCH
 from pinn_jax.opcua._state import state_from_json, state_json
@@ -71,38 +72,6 @@ class Plan(NamedTuple):
     estimator: Any
     x0: np.ndarray
     u_prev: np.ndarray
-
-
-_IO_ERRORS = (OSError, ConnectionError, asyncio.TimeoutError, EOFError)
-
-
-_REFUSALS = ("BadUserAccessDenied", "BadIdentityTokenInvalid", "BadIdentityTokenRejected",
-             "BadSecurityChecksFailed", "BadCertificateInvalid", "BadCertificateUntrusted",
-             "BadSecurityPolicyRejected", "BadNoValidCertificates")
-
-
-def _is_io_error(err: BaseException) -> bool:
-    from asyncua import ua
-
-    return isinstance(err, (*_IO_ERRORS, ua.UaError)) and _refusal(err) is None
-
-
-def _refusal(err: BaseException) -> str | None:
-    """Why the server refused the session or an operation, when it did (a wrong user or
-    password, a missing or untrusted certificate, no write permission); else None."""
-    from asyncua import ua
-
-    if isinstance(err, ua.UaStatusCodeError) and ua.StatusCode(err.code).name in _REFUSALS:
-        return ua.StatusCode(err.code).name
-    if isinstance(err, ua.UaError) and "No matching endpoints" in str(err):
-        return "no endpoint with this security (a certificate is needed)"
-    return None
-
-
-def refused(endpoint: str, err: BaseException) -> ValueError:
-    """The error of a refused connection or write, naming the reason; no retry helps."""
-    return ValueError(f"opcua: {endpoint} refused the service: {_refusal(err)} (check "
-                      "opcua.security: certificate, user and password)")
 
 
 class Service:
@@ -169,7 +138,7 @@ class Service:
         try:
             await self.client.connect()
         except Exception as err:  # noqa: BLE001 - a refusal is a config error, else retried
-            if _refusal(err) is not None:
+            if refusal(err) is not None:
                 raise refused(self.s.endpoint, err) from err
             raise
         t = self.tags
@@ -451,9 +420,9 @@ class Service:
                         await self.plant_obj.call_method(self.advance)
                         advance = False
                 except Exception as err:  # noqa: BLE001 - no fault escapes the loop
-                    if _refusal(err) is not None:
+                    if refusal(err) is not None:
                         raise refused(self.s.endpoint, err) from err
-                    if not _is_io_error(err) and not isinstance(err, ua.UaStatusCodeError):
+                    if not is_io_error(err) and not isinstance(err, ua.UaStatusCodeError):
                         await self._cycle_error(err)  # the inputs hold; counted, alarmed
                         advance = self.s.deterministic
                         continue
@@ -463,6 +432,8 @@ class Service:
                 done += 1
                 if not self.s.deterministic:
                     t_next += period
+                    if self.feed is not None:  # the schedule kept clear of the samples
+                        t_next = self.feed.clear_of_samples(t_next)
                     if loop.time() > t_next:  # the cycle took longer than its period
                         self.counts["late_cycles"] += 1
                         t_next = loop.time()
