@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from pinn_jax.opcua._plant import EPOCH
+from pinn_jax.opcua._plant import stamp_seconds
 
 log = logging.getLogger("pinn_jax.serve")
 
@@ -120,7 +120,7 @@ class Feed:
         self.values[i], self.arrived[i] = dv, now
         if i >= self.nx or dv.SourceTimestamp is None:
             return
-        s = (dv.SourceTimestamp.replace(tzinfo=EPOCH.tzinfo) - EPOCH).total_seconds()
+        s = stamp_seconds(dv.SourceTimestamp)
         self.stamp_s[i] = s
         if s > self.newest_s:
             if np.isfinite(self.newest_s):  # a sample published since the subscription began

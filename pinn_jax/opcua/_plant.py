@@ -35,6 +35,11 @@ EPOCH = _dt.datetime(2026, 1, 1, tzinfo=_dt.timezone.utc)
 """The wall-clock origin of the plant time in source timestamps (deterministic mode)."""
 
 
+def stamp_seconds(stamp: _dt.datetime) -> float:
+    """A source timestamp as seconds after ``EPOCH`` (a naive one taken as UTC)."""
+    return (stamp.replace(tzinfo=EPOCH.tzinfo) - EPOCH).total_seconds()
+
+
 class Fault(NamedTuple):
     """An active fault: its ``kind``, the samples left and the spike offset ``value``."""
 

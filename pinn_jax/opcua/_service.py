@@ -24,7 +24,7 @@ from pinn_jax import closed_loop, mpc
 from pinn_jax.opcua import _checks
 from pinn_jax.opcua._errors import is_io_error, refusal, refused
 from pinn_jax.opcua._feed import Feed
-from pinn_jax.opcua._plant import EPOCH
+from pinn_jax.opcua._plant import stamp_seconds
 from pinn_jax.opcua._state import state_from_json, state_json
 from pinn_jax.opcua._tags import MODES, TagMap
 from pinn_jax.systems.base import System
@@ -221,8 +221,7 @@ class Service:
                         float(d.Value.Value) for d in xs])
         code = np.array([int(d.StatusCode.value) for d in xs], np.int64)
         stamps = [d.SourceTimestamp for d in xs]
-        secs = np.array([np.nan if s is None else (s.replace(tzinfo=EPOCH.tzinfo) - EPOCH)
-                         .total_seconds() for s in stamps])
+        secs = np.array([np.nan if s is None else stamp_seconds(s) for s in stamps])
         newest = np.nanmax(secs) if np.any(np.isfinite(secs)) else np.nan
         age = np.where(np.isfinite(secs), newest - secs, np.inf)
         u_read = np.array([float(d.Value.Value) for d in us], np.float64)
