@@ -159,9 +159,11 @@ def _guarded_batch(fb: _GuardParts, sol: Any, args: tuple, c: _Carry, limits: An
     nodes = jnp.full_like(c.x_warm, jnp.nan)
 
     def solve_fallback(x, u_last, x_ref, dist, plan, pinn_plan, ok, nodes):
-        return closed_loop.lower_objective(
-            fb.step(x, u_last, x_ref, dist, plan, nodes),
-            fb.step(x, u_last, x_ref, dist, jnp.where(ok[:, None, None], pinn_plan, plan), nodes))
+        # the two starts in a loop of two: one fallback solve in the program, not two
+        starts = jnp.stack([plan, jnp.where(ok[:, None, None], pinn_plan, plan)])
+        both = jax.lax.map(lambda p: fb.step(x, u_last, x_ref, dist, p, nodes), starts)
+        first, second = (jax.tree_util.tree_map(lambda v, i=i: v[i], both) for i in (0, 1))
+        return closed_loop.lower_objective(first, second)
 
     sol = mpc.masked_blocks(solve_fallback, use, (*args, c.plan, sol.plan, ok_p, nodes), sol,
                             FALLBACK_BLOCK)
