@@ -210,7 +210,7 @@ def test_simulate_from_a_closed_loop_on_the_mismatched_plant(tmp_path):
                                       "closed_loop.setpoint_values=[0.6]", "mpc.alpha=[1.0,0.0]",
                                       "plant.params.speed=1.2", "simulate.inputs=closed_loop",
                                       "simulate.steps=8", "simulate.measured=[0,1]",
-                                      f"simulate.out={out}"])
+                                      "mpc.polish=1", f"simulate.out={out}"])
     summary = simulate.simulate(cfg)
     tr = data.read(str(out), pj.systems.get(SPEC))
     assert summary["rows"] == 8 and tr.x.shape == (8, 2)

@@ -171,7 +171,8 @@ def test_mpc_cli_runs_and_rejects_bad_values(tmp_path):
     assert not (tmp_path / "bad" / "summary.json").exists()
     out = tmp_path / "run"
     ok = subprocess.run([sys.executable, "-m", "pinn_jax.mpc", "case=electrochem", "model=pinn",
-                         "closed_loop.steps=2", "eval.figures=false", f"hydra.run.dir={out}"],
+                         "closed_loop.steps=2", "eval.figures=false", "mpc.polish=1",
+                         f"hydra.run.dir={out}"],
                         cwd=root, env=env, capture_output=True, text=True, timeout=300)
     assert ok.returncode == 0, ok.stderr[-2000:]
     summary = json.loads((out / "summary.json").read_text())

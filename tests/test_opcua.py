@@ -27,7 +27,10 @@ def _port() -> int:
 
 
 def _exp(case: str = "cstr", steps: int = 12, config_dir: str | None = None):
-    return setup.experiment(setup.compose_case(case, ["seed=0"], config_dir=config_dir), steps)
+    """The case's experiment with one polished start (``mpc.polish=1``): the same cycle as the
+    default's three, at half its compile time."""
+    return setup.experiment(setup.compose_case(case, ["seed=0", "mpc.polish=1"],
+                                               config_dir=config_dir), steps)
 
 
 async def _loop(exp, ctrl, cycles, *, db=None, faults=(), actions=None, reject_limit=3):

@@ -261,7 +261,7 @@ def test_scenarios_cli(tmp_path, tiny_models):
                          f"model_dir={MODEL_DIR}", "scenarios.n=3",
                          "closed_loop.steps=4", "mpc.P=5", "mpc.M=2", "scenarios.randomize=true",
                          "scenarios.steady_samples=16", "scenarios.param_spread={k0: 0.05}",
-                         f"hydra.run.dir={out}"], cwd=root, env=env, capture_output=True,
+                         "mpc.polish=1", f"hydra.run.dir={out}"], cwd=root, env=env, capture_output=True,
                         text=True, timeout=600)
     assert ok.returncode == 0, ok.stderr[-3000:]
     s = json.loads((out / "scenarios.json").read_text())
