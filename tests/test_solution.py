@@ -146,14 +146,15 @@ def test_bad_tunables_are_rejected():
 
 
 def test_cstr_solution_map_matches_finite_differences():
-    # the shipped CSTR model (float64 predictor), shipped weights, a tight tolerance
+    # the shipped CSTR model (float64 predictor), shipped weights, a tight tolerance, one
+    # polished start
     from pinn_jax.cli import setup
 
     system = pj.systems.get("cstr")
     model = pj.load_pinn(os.path.join(os.path.dirname(__file__), "..", "pinn_jax", "models", "cstr"),
                          system=system, dtype=jnp.float64)
     exp = setup.experiment(setup.compose_case("cstr", []))
-    s = exp.settings._replace(tol=1e-10, maxiter=300, multistart="on_bounds")
+    s = exp.settings._replace(tol=1e-10, maxiter=300, multistart="on_bounds", polish=1)
     ctrl = closed_loop.pinn_controller(model)
     solve = mpc.make_solution(ctrl.predictor, s, ctrl.domain_fn)
     x, up = jnp.asarray(exp.x0), jnp.asarray(exp.u_prev)
