@@ -26,7 +26,7 @@ def test_ntk_diagonal_matches_brute_force_jacobian():
     flat, unravel = ravel_pytree(params)
     for k in ("res_y1", "alg_y2"):
         # brute force: forward-mode Jacobian of the whole residual vector, K = J J^T
-        jac = jax.jacfwd(lambda th, k=k: res_fn(unravel(th), b)[k])(flat)
+        jac = jax.jit(jax.jacfwd(lambda th, k=k: res_fn(unravel(th), b)[k]))(flat)
         kernel = jac @ jac.T
         np.testing.assert_allclose(diag[k], np.diag(kernel), rtol=1e-9)
     tr = ntk.ntk_traces(res_fn, params, b)
