@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import asyncio
 import datetime
+import os
 import socket
 import time
 
@@ -412,8 +413,11 @@ def test_a_solve_past_its_deadline_applies_the_shifted_plan_and_is_counted(cstr)
 
 
 @pytest.mark.slow
-def test_deterministic_loop_over_opcua_equals_the_closed_loop_on_the_fourtank():
-    exp = _exp("fourtank", 10, "examples/fourtank")
+def test_deterministic_loop_over_opcua_equals_the_closed_loop_on_the_fourtank(monkeypatch):
+    here = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "examples",
+                        "fourtank")
+    monkeypatch.syspath_prepend(here)  # the plant module, as PYTHONPATH gives it to the CLIs
+    exp = _exp("fourtank", 10, here)
     ctrl = setup.controller(exp)
     ref = exp.run(ctrl, progress=False)["records"]
     _, srv, _ = asyncio.run(_loop(exp, ctrl, exp.steps))
