@@ -11,6 +11,11 @@ therefore ask for one compute thread unless the user decides otherwise:
   ``xla_cpu_multi_thread_eigen`` (the user's flags win);
 - ``PINN_JAX_THREADS=auto``: XLA's own defaults (all cores).
 
+The same mode puts numpy's BLAS on one thread (``threadpoolctl``), unless
+``OPENBLAS_NUM_THREADS``, ``OMP_NUM_THREADS`` or ``MKL_NUM_THREADS`` is set: OpenBLAS's idle
+worker spins after each call, and numpy's calls in a cycle are on matrices of a few states.
+The service's process used 115 ms of CPU per 0.25 s cycle with it, 10 ms on one thread.
+
 JAX's CPU client also hands every computation above a few thousand flops to a worker thread
 and lets the caller wait for it (asynchronous dispatch).  A controller waits for each step
 anyway, so the hand-off is pure latency: about 0.03 ms per call, measured on one pinned core,
@@ -32,6 +37,7 @@ import sys
 from typing import Any
 
 SINGLE_THREAD_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def configure() -> str:
@@ -47,6 +53,10 @@ def configure() -> str:
     flags = os.environ.get("XLA_FLAGS", "")
     if mode == "1" and "xla_cpu_multi_thread_eigen" not in flags:
         os.environ["XLA_FLAGS"] = f"{flags} {SINGLE_THREAD_FLAGS}".strip()
+    if mode == "1" and not any(v in os.environ for v in BLAS_THREAD_VARS):
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1, user_api="blas")
     if dispatch == "sync" and "JAX_CPU_ENABLE_ASYNC_DISPATCH" not in os.environ:
         import jax
 
@@ -73,10 +83,18 @@ def runtime() -> dict[str, Any]:
     return {"XLA_FLAGS": os.environ.get("XLA_FLAGS", ""),
             "PINN_JAX_THREADS": os.environ.get("PINN_JAX_THREADS", "1"),
             "cpu_async_dispatch": _async_dispatch(),
-            "cpu_affinity_cores": cores}
+            "cpu_affinity_cores": cores, "blas_threads": _blas_threads()}
 
 
 def _async_dispatch() -> bool | None:
     """JAX's ``jax_cpu_enable_async_dispatch`` as this process set it (None: JAX not imported)."""
     jax = sys.modules.get("jax")
     return None if jax is None else bool(jax.config.values["jax_cpu_enable_async_dispatch"])
+
+
+def _blas_threads() -> int | None:
+    """The most threads numpy's BLAS libraries run with now (None: none loaded)."""
+    from threadpoolctl import threadpool_info
+
+    counts = [i["num_threads"] for i in threadpool_info() if i.get("user_api") == "blas"]
+    return max(counts) if counts else None

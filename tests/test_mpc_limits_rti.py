@@ -257,6 +257,21 @@ def test_runtime_configuration(monkeypatch):
     monkeypatch.setenv("PINN_JAX_THREADS", "8")
     with pytest.raises(ValueError, match="PINN_JAX_THREADS"):
         runtime.configure()
+    # numpy's BLAS: one thread in mode 1, unless a thread variable says otherwise
+    from threadpoolctl import threadpool_limits
+
+    monkeypatch.setenv("PINN_JAX_THREADS", "1")
+    for var in runtime.BLAS_THREAD_VARS:
+        monkeypatch.delenv(var, raising=False)
+    threadpool_limits(2, user_api="blas")
+    assert runtime.runtime()["blas_threads"] == 2
+    runtime.configure()
+    assert runtime.runtime()["blas_threads"] == 1
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "2")
+    threadpool_limits(2, user_api="blas")
+    runtime.configure()
+    assert runtime.runtime()["blas_threads"] == 2
+    threadpool_limits(1, user_api="blas")
     monkeypatch.setenv("PINN_JAX_THREADS", "1")
     monkeypatch.setenv("PINN_JAX_DISPATCH", "later")
     with pytest.raises(ValueError, match="PINN_JAX_DISPATCH='later'"):
