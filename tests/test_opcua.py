@@ -173,6 +173,17 @@ def test_history_export_is_plant_data(cstr, tmp_path):
     assert not (tmp_path / "x.csv").exists()
 
 
+def test_history_export_of_a_user_plant_names_the_config_dir(tmp_path, capsys):
+    from pinn_jax.cli.history import main
+
+    path = str(tmp_path / "h.db")
+    historian.Historian(path, {**historian.meta_of(_exp().system), "system": "myplant"}).close()
+    assert main(["export", path, "--out", str(tmp_path / "x.csv")]) == 2
+    err = capsys.readouterr().err
+    assert "case 'myplant'" in err and "--config-dir" in err and "Traceback" not in err
+    assert not (tmp_path / "x.csv").exists()
+
+
 def test_historian_of_another_plant_is_refused(tmp_path):
     exp = _exp()
     path = str(tmp_path / "h.db")
