@@ -97,7 +97,7 @@ def test_validate_names_the_bad_setting():
         certify.validate(certify.BoundSettings(factor=-1.0))
 
 
-@pytest.mark.parametrize("case", ["cstr", "electrochem"])
+@pytest.mark.parametrize("case", ["cstr", pytest.param("electrochem", marks=pytest.mark.slow)])
 def test_shipped_model_bounds_cover_the_true_error_near_operation(case):
     model = pj.load_pinn(f"models/{case}")
     s = model.system

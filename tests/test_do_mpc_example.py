@@ -12,6 +12,7 @@ pytest.importorskip("casadi")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+@pytest.mark.slow  # two closed loops, one of them in do-mpc
 def test_do_mpc_on_the_exported_pinn_tracks_like_the_pinn_mpc(monkeypatch):
     monkeypatch.syspath_prepend(os.path.join(ROOT, "examples", "do_mpc"))
     sys.modules.pop("cstr_pinn", None)

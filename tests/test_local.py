@@ -172,6 +172,7 @@ def test_a_budget_that_stops_the_local_run_leaves_the_global_network():
     assert res.info["local"]["stopped"]["reason"] == "time_budget_s"
 
 
+@pytest.mark.slow  # two training runs with calibration
 def test_joint_training_trains_one_network_and_says_so(caplog):
     from pinn_jax import data
 

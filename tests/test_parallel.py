@@ -54,6 +54,7 @@ def _rel(a, b):
     return float(np.max(np.abs(a - b) / np.abs(a)))
 
 
+@pytest.mark.slow  # two training runs in a process with two host devices
 def test_two_host_devices_reproduce_the_one_device_run():
     env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=ROOT,
                XLA_FLAGS="--xla_force_host_platform_device_count=2")
