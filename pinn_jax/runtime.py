@@ -14,7 +14,7 @@ therefore ask for one compute thread unless the user decides otherwise:
 The same mode puts numpy's BLAS on one thread (``threadpoolctl``), unless
 ``OPENBLAS_NUM_THREADS``, ``OMP_NUM_THREADS`` or ``MKL_NUM_THREADS`` is set: OpenBLAS's idle
 worker spins after each call, and numpy's calls in a cycle are on matrices of a few states.
-The service's process used 115 ms of CPU per 0.25 s cycle with it, 10 ms on one thread.
+The service's process used 115 ms of CPU per 0.25 s cycle with it, 13 ms on one thread.
 
 JAX's CPU client also hands every computation above a few thousand flops to a worker thread
 and lets the caller wait for it (asynchronous dispatch).  A controller waits for each step

@@ -241,3 +241,8 @@ def test_the_recipe_sizes_follow_the_state_count_unless_the_config_sets_them():
     node = config.sized(c.train, big)  # a set value wins over the size rule
     assert node.net.width == 16 and node.sampling.operating_fraction == 1.0
     assert c.train.sampling.operating_fraction is None  # the config itself is left as it was
+
+
+def test_a_case_without_its_file_names_the_case_and_the_config_dir():
+    with pytest.raises(ValueError, match=r"case 'myplant' has no case/myplant\.yaml.*--config-dir"):
+        config.compose("mpc", ["case=myplant"])

@@ -17,22 +17,14 @@ def main(argv: list[str] | None = None) -> int:
     ex.add_argument("--case", default=None, help="the system (default: the historian's)")
     ex.add_argument("--config-dir", default=None)
     args = ap.parse_args(argv)
-    from hydra.errors import MissingConfigException
-
     from pinn_jax import historian
     from pinn_jax.cli import setup
     from pinn_jax.io import write_text
 
     try:
         case = args.case or historian.system_of(args.db)
-        try:
-            cfg = setup.compose_case(case, config_dir=args.config_dir)
-        except MissingConfigException as err:
-            raise ValueError(f"case {case!r} has no case/{case}.yaml in the shipped cases or "
-                             f"--config-dir={args.config_dir!r}: a user plant's historian needs "
-                             "--config-dir DIR (the folder of case/NAME.yaml, as for the "
-                             "service)") from err
-        text = historian.export_csv(args.db, setup.experiment(cfg).system)
+        exp = setup.experiment(setup.compose_case(case, config_dir=args.config_dir))
+        text = historian.export_csv(args.db, exp.system)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -130,9 +130,11 @@ def compose(config_name: str, overrides: list[str] | None = None,
     """Compose ``conf/<config_name>.yaml`` with Hydra overrides, outside a Hydra app (for
     scripts and tests); ``config_dir`` adds a user's config directory (holding
     ``case/NAME.yaml``), as ``--config-dir`` does on the command line.  Interpolations of
-    ``hydra:`` nodes are left unresolved."""
+    ``hydra:`` nodes are left unresolved.  A group option with no file (a user plant's case
+    without ``config_dir``) raises ``ValueError`` naming it."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
+    from hydra.errors import MissingConfigException
 
     register()
     extra = list(overrides or [])
@@ -142,4 +144,14 @@ def compose(config_name: str, overrides: list[str] | None = None,
         check_config_dir(config_dir, extra)
         extra.append(f"hydra.searchpath=[file://{os.path.abspath(config_dir)}]")
     with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR):
-        return hydra_compose(config_name, overrides=extra)
+        try:
+            return hydra_compose(config_name, overrides=extra)
+        except MissingConfigException as err:
+            if err.missing_cfg_file is None:
+                raise
+            group, _, name = err.missing_cfg_file.rpartition("/")
+            raise ValueError(
+                f"{group or 'config'} {name!r} has no {err.missing_cfg_file}.yaml in the shipped "
+                f"configs ({', '.join(err.options or [])}) or config_dir={config_dir!r}: a user "
+                f"plant's {group or 'config'} needs --config-dir DIR (the folder holding "
+                f"{err.missing_cfg_file}.yaml)") from err
